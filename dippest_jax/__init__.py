@@ -1,0 +1,1 @@
+"""dippest-jax: DiPPeR / DiPPeST diffusion path planning in JAX."""

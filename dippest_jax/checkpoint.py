@@ -1,0 +1,105 @@
+"""Model checkpoints: ``params.msgpack`` (flax msgpack) beside ``config.json``.
+
+The JSON sidecar holds the :class:`~dippest_jax.model.ModelConfig`, so a model is rebuilt from
+the folder alone. Restoring checks the file against a template built by ``jax.eval_shape``:
+any missing, unexpected or mis-shaped key raises ``ValueError`` naming it.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import flax.serialization
+import flax.traverse_util
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from dippest_jax.model import ModelConfig, init_params
+
+FORMAT = "dippest-jax/1"
+CONFIG_FILE = "config.json"
+PARAMS_FILE = "params.msgpack"
+WEIGHT_DTYPES = ("float32", "float16", "bfloat16")
+
+
+def save(
+    directory, cfg: ModelConfig, params, weights_dtype: str = "float32", metadata: dict | None = None
+) -> Path:
+    """Write ``directory/config.json`` and ``directory/params.msgpack``; returns the folder.
+
+    ``weights_dtype="float16"`` halves the file; :func:`load` upcasts to float32.
+    ``metadata`` (JSON-serialisable: training record, source file, ...) is kept in the sidecar.
+    """
+    if weights_dtype not in WEIGHT_DTYPES:
+        raise ValueError(f"weights_dtype: expected one of {WEIGHT_DTYPES}, got {weights_dtype!r}")
+    _check_tree("params", params, template(cfg))
+    d = Path(directory)
+    d.mkdir(parents=True, exist_ok=True)
+    cast = jax.tree.map(lambda x: np.asarray(jnp.asarray(x, weights_dtype)), params)
+    (d / PARAMS_FILE).write_bytes(flax.serialization.msgpack_serialize(cast))
+    sidecar = {
+        "format": FORMAT,
+        "model": cfg.to_dict(),
+        "weights_dtype": weights_dtype,
+        "metadata": metadata or {},
+    }
+    (d / CONFIG_FILE).write_text(json.dumps(sidecar, indent=2) + "\n")
+    return d
+
+
+def load_config(directory) -> tuple[ModelConfig, dict[str, Any]]:
+    """(config, sidecar dict) of a checkpoint folder."""
+    d = Path(directory)
+    f = d / CONFIG_FILE
+    if not d.is_dir():
+        raise FileNotFoundError(f"checkpoint: folder {d} does not exist")
+    if not f.is_file():
+        raise FileNotFoundError(f"checkpoint: {f} is missing")
+    try:
+        side = json.loads(f.read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"checkpoint: {f} is not valid JSON ({e})") from e
+    if side.get("format") != FORMAT:
+        raise ValueError(f"checkpoint: {f} has format {side.get('format')!r}, expected {FORMAT!r}")
+    return ModelConfig.from_dict(side["model"]), side
+
+
+def template(cfg: ModelConfig):
+    """Shapes and dtypes of ``cfg``'s parameters, without allocating them."""
+    return jax.eval_shape(lambda: init_params(cfg, jax.random.key(0)))
+
+
+def load(directory) -> tuple[ModelConfig, dict]:
+    """(config, float32 params) from a checkpoint folder written by :func:`save`."""
+    cfg, _ = load_config(directory)
+    f = Path(directory) / PARAMS_FILE
+    if not f.is_file():
+        raise FileNotFoundError(f"checkpoint: {f} is missing")
+    try:
+        raw = flax.serialization.msgpack_restore(f.read_bytes())
+    except Exception as e:  # msgpack raises several types on truncated or corrupt data
+        raise ValueError(f"checkpoint: {f} is truncated or corrupt ({type(e).__name__}: {e})") from e
+    _check_tree(str(f), raw, template(cfg))
+    params = jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), raw)
+    return cfg, params
+
+
+def _check_tree(what: str, tree, tmpl) -> None:
+    if not isinstance(tree, dict):
+        raise ValueError(f"{what}: expected a nested dict of arrays, got {type(tree).__name__}")
+    got = flax.traverse_util.flatten_dict(tree, sep="/")
+    want = flax.traverse_util.flatten_dict(tmpl, sep="/")
+    missing = sorted(set(want) - set(got))
+    unexpected = sorted(set(got) - set(want))
+    if missing:
+        raise ValueError(f"{what}: missing key(s) {missing[:5]}{' ...' if len(missing) > 5 else ''}")
+    if unexpected:
+        raise ValueError(
+            f"{what}: unexpected key(s) {unexpected[:5]}{' ...' if len(unexpected) > 5 else ''}"
+        )
+    for k, v in want.items():
+        if tuple(np.shape(got[k])) != tuple(v.shape):
+            raise ValueError(f"{what}: key {k} has shape {np.shape(got[k])}, expected {v.shape}")

@@ -1,0 +1,133 @@
+"""Pure functions over (config, params): initialise, encode, predict noise, map coordinates.
+
+``params`` is ``{"encoder": ..., "unet": ...}`` (either part may be absent when the config has
+no such part). All functions take batched inputs; the sampler vmaps over problems and samples.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from dippest_jax._checks import check_array, check_batch, check_range, is_concrete
+from dippest_jax.model.config import ModelConfig, cond_dim
+from dippest_jax.model.networks import ConditionalUnet1D, ResNetEncoder
+
+
+def _dtype(cfg: ModelConfig):
+    return jnp.dtype(cfg.compute_dtype)
+
+
+def _encoder(cfg: ModelConfig) -> ResNetEncoder:
+    if cfg.encoder is None:
+        raise ValueError("cfg.encoder: this model has no image encoder")
+    return ResNetEncoder(cfg.encoder, _dtype(cfg))
+
+
+def _unet(cfg: ModelConfig) -> ConditionalUnet1D:
+    if cfg.unet is None:
+        raise ValueError("cfg.unet: this model has no noise-prediction network")
+    return ConditionalUnet1D(cfg.unet, _dtype(cfg))
+
+
+def init_params(cfg: ModelConfig, key: jax.Array) -> dict:
+    """Random float32 parameters for every part of ``cfg``."""
+    k_enc, k_unet = jax.random.split(key)
+    h, w = cfg.layout.image_size
+    params = {}
+    if cfg.encoder is not None:
+        params["encoder"] = _encoder(cfg).init(k_enc, jnp.zeros((1, h, w, 3)))["params"]
+    if cfg.unet is not None:
+        u = cfg.unet
+        t = 2 * u.downsample_factor
+        params["unet"] = _unet(cfg).init(
+            k_unet,
+            jnp.zeros((1, t, u.input_dim)),
+            jnp.zeros((1,), jnp.int32),
+            jnp.zeros((1, u.global_cond_dim)),
+        )["params"]
+    return params
+
+
+def encode_image(cfg: ModelConfig, params: dict, image: jax.Array) -> jax.Array:
+    """image [B, H, W, 3] float32 in [0, 1] (H, W = layout.image_size) -> [B, encoder.out_dim]."""
+    h, w = cfg.layout.image_size
+    check_array("image", image, 4, (None, h, w, 3), kind="float")
+    check_range("image", image, 0.0, 1.0)
+    return _encoder(cfg).apply({"params": params["encoder"]}, image)
+
+
+def make_global_cond(cfg: ModelConfig, image_feature, start, goal) -> jax.Array:
+    """concat(parts in layout.cond_order): image_feature [B, F], start/goal [B, 2] network frame."""
+    parts = {"image": image_feature, "start": start, "goal": goal}
+    return jnp.concatenate([parts[p].astype(jnp.float32) for p in cfg.layout.cond_order], -1)
+
+
+def global_cond(cfg: ModelConfig, params: dict, image, start, goal) -> jax.Array:
+    """image [B, H, W, 3] in [0, 1], start/goal [B, 2] network frame -> [B, global_cond_dim]."""
+    check_array("start", start, 2, (None, 2), kind="float")
+    check_array("goal", goal, 2, (None, 2), kind="float")
+    check_batch(("image", "start", "goal"), image, start, goal)
+    return make_global_cond(cfg, encode_image(cfg, params, image), start, goal)
+
+
+def predict_noise_from_cond(cfg: ModelConfig, params: dict, x_t, k, global_cond) -> jax.Array:
+    """x_t [B, T, 2] network frame, k [B] int diffusion step, global_cond [B, D] -> eps [B, T, 2].
+
+    T must be a multiple of ``cfg.unet.downsample_factor``.
+    """
+    u = cfg.unet
+    if u is None:
+        raise ValueError("cfg.unet: this model has no noise-prediction network")
+    check_array("x_t", x_t, 3, (None, None, u.input_dim), kind="float")
+    if x_t.shape[1] % u.downsample_factor:
+        raise ValueError(
+            f"x_t: horizon T={x_t.shape[1]} must be a multiple of {u.downsample_factor} "
+            f"(2 ** (len(down_dims) - 1))"
+        )
+    check_array("k", k, 1, (x_t.shape[0],), kind="int")
+    check_array("global_cond", global_cond, 2, (x_t.shape[0], u.global_cond_dim), kind="float")
+    if is_concrete(k):
+        check_range("k", k, 0, 10**6)
+    return _unet(cfg).apply({"params": params["unet"]}, x_t, k, global_cond)
+
+
+def predict_noise(cfg: ModelConfig, params: dict, image, start, goal, x_t, k) -> jax.Array:
+    """image [B, H, W, 3] float32 in [0, 1]; start/goal [B, 2] and x_t [B, T, 2] in the network
+    frame ([-1, 1] for the default layout); k [B] int -> eps [B, T, 2]."""
+    check_batch(("image", "x_t", "k"), image, x_t, k)
+    return predict_noise_from_cond(cfg, params, x_t, k, global_cond(cfg, params, image, start, goal))
+
+
+def pixels_to_net(cfg: ModelConfig, p, size_hw=None) -> jax.Array:
+    """Pixel coordinates [..., 2] (x = column, y = row) of an image of ``size_hw`` (default the
+    network's image_size) -> the network frame; for "pm1": n = 2 * p / (size - 1) - 1."""
+    h, w = size_hw or cfg.layout.image_size
+    scale = jnp.array([w - 1, h - 1], jnp.float32)
+    n = jnp.asarray(p, jnp.float32) / scale
+    if cfg.layout.coord_norm == "pm1":
+        n = 2.0 * n - 1.0
+    return n[..., ::-1] if cfg.layout.coord_order == "yx" else n
+
+
+def net_to_pixels(cfg: ModelConfig, n, size_hw=None) -> jax.Array:
+    """Inverse of :func:`pixels_to_net`."""
+    h, w = size_hw or cfg.layout.image_size
+    n = jnp.asarray(n, jnp.float32)
+    n = n[..., ::-1] if cfg.layout.coord_order == "yx" else n
+    if cfg.layout.coord_norm == "pm1":
+        n = (n + 1.0) / 2.0
+    return n * jnp.array([w - 1, h - 1], jnp.float32)
+
+
+__all__ = [
+    "cond_dim",
+    "encode_image",
+    "global_cond",
+    "init_params",
+    "make_global_cond",
+    "net_to_pixels",
+    "pixels_to_net",
+    "predict_noise",
+    "predict_noise_from_cond",
+]

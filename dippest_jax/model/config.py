@@ -1,0 +1,190 @@
+"""Static configuration of the DiPPeR noise-prediction network and its conditioning layout.
+
+Everything here drives Python control flow and array shapes; nothing is traced. A checkpoint
+stores a :class:`ModelConfig` as JSON beside its weights (see :mod:`dippest_jax.checkpoint`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+COND_PARTS = ("image", "start", "goal")
+COORD_ORDERS = ("xy", "yx")
+COORD_NORMS = ("pm1", "01")
+DTYPES = ("float32", "bfloat16", "float16")
+
+
+@dataclass(frozen=True)
+class EncoderConfig:
+    """ResNet-18-style image encoder with GroupNorm(C // 16) in place of every BatchNorm.
+
+    ``width`` is the stem width (64 = torchvision ResNet-18); the output feature has
+    ``8 * width`` channels (512 for ResNet-18) after global average pooling.
+    """
+
+    width: int = 64
+    blocks: tuple[int, ...] = (2, 2, 2, 2)
+    group_size: int = 16  # GroupNorm(num_groups = C // group_size)
+
+    @property
+    def out_dim(self) -> int:
+        return self.width * 2 ** (len(self.blocks) - 1)
+
+
+@dataclass(frozen=True)
+class UNetConfig:
+    """Diffusion Policy's ConditionalUnet1D (FiLM-conditioned 1-D temporal U-Net)."""
+
+    input_dim: int = 2
+    global_cond_dim: int = 516
+    down_dims: tuple[int, ...] = (256, 512, 1024)
+    kernel_size: int = 5
+    n_groups: int = 8
+    step_embed_dim: int = 256
+    cond_predict_scale: bool = True  # FiLM: True = scale and bias, False = bias only
+
+    @property
+    def downsample_factor(self) -> int:
+        """Horizon T must be a multiple of this (one stride-2 conv per level but the last)."""
+        return 2 ** (len(self.down_dims) - 1)
+
+
+@dataclass(frozen=True)
+class LayoutConfig:
+    """How an (image, start, goal) problem becomes the network's conditioning ("DiPPeR layout").
+
+    ``global_cond = concat(parts in cond_order)``; start, goal and the path share one frame:
+    ``coord_order="xy"`` means x = column, y = row; ``coord_norm="pm1"`` maps pixel p of an axis
+    with ``size`` pixels to ``n = 2 * p / (size - 1) - 1`` ("01": ``n = p / (size - 1)``).
+    ``image_size`` is (height, width) of the network input.
+    """
+
+    image_size: tuple[int, int] = (100, 100)
+    cond_order: tuple[str, ...] = COND_PARTS
+    coord_order: str = "xy"
+    coord_norm: str = "pm1"
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """The whole network. ``encoder`` or ``unet`` may be None for a checkpoint holding one part."""
+
+    encoder: EncoderConfig | None = field(default_factory=EncoderConfig)
+    unet: UNetConfig | None = field(default_factory=UNetConfig)
+    layout: LayoutConfig = field(default_factory=LayoutConfig)
+    compute_dtype: str = "float32"  # "bfloat16" for mixed precision; params stay float32
+
+    def __post_init__(self):
+        validate_config(self)
+
+    def replace(self, **changes) -> ModelConfig:
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> ModelConfig:
+        def tup(sub: dict | None, kind):
+            if sub is None:
+                return None
+            kw = {k: tuple(v) if isinstance(v, list) else v for k, v in sub.items()}
+            names = {f.name for f in dataclasses.fields(kind)}
+            unknown = set(kw) - names
+            if unknown:
+                raise ValueError(f"config: unknown {kind.__name__} field(s) {sorted(unknown)}")
+            return kind(**kw)
+
+        unknown = set(d) - {f.name for f in dataclasses.fields(cls)}
+        if unknown:
+            raise ValueError(f"config: unknown ModelConfig field(s) {sorted(unknown)}")
+        return cls(
+            encoder=tup(d.get("encoder"), EncoderConfig),
+            unet=tup(d.get("unet"), UNetConfig),
+            layout=tup(d.get("layout", {}), LayoutConfig),
+            compute_dtype=d.get("compute_dtype", "float32"),
+        )
+
+
+def cond_dim(encoder: EncoderConfig | None, layout: LayoutConfig) -> int:
+    """Length of ``global_cond`` implied by the encoder and the layout."""
+    dims = {"image": encoder.out_dim if encoder else 0, "start": 2, "goal": 2}
+    return sum(dims[p] for p in layout.cond_order)
+
+
+def validate_config(cfg: ModelConfig) -> None:
+    lay = cfg.layout
+    if sorted(lay.cond_order) != sorted(set(lay.cond_order)) or not set(lay.cond_order) <= set(
+        COND_PARTS
+    ):
+        raise ValueError(f"layout.cond_order: expected a permutation of {COND_PARTS}, got {lay.cond_order}")
+    if lay.coord_order not in COORD_ORDERS:
+        raise ValueError(f"layout.coord_order: expected one of {COORD_ORDERS}, got {lay.coord_order!r}")
+    if lay.coord_norm not in COORD_NORMS:
+        raise ValueError(f"layout.coord_norm: expected one of {COORD_NORMS}, got {lay.coord_norm!r}")
+    if len(lay.image_size) != 2 or min(lay.image_size) < 2:
+        raise ValueError(f"layout.image_size: expected (height, width) >= 2, got {lay.image_size}")
+    if cfg.compute_dtype not in DTYPES:
+        raise ValueError(f"compute_dtype: expected one of {DTYPES}, got {cfg.compute_dtype!r}")
+    if cfg.encoder is not None:
+        e = cfg.encoder
+        for c in (e.width * 2**i for i in range(len(e.blocks))):
+            if c % e.group_size:
+                raise ValueError(
+                    f"encoder.width: every stage width must be divisible by group_size="
+                    f"{e.group_size} (GroupNorm(C // {e.group_size})), got width {e.width}"
+                )
+    if cfg.unet is not None:
+        u = cfg.unet
+        if not u.down_dims:
+            raise ValueError("unet.down_dims: expected at least one level")
+        if any(d % u.n_groups for d in u.down_dims):
+            raise ValueError(f"unet.down_dims: each must be divisible by n_groups={u.n_groups}")
+        if u.kernel_size % 2 != 1:
+            raise ValueError(f"unet.kernel_size: expected an odd size, got {u.kernel_size}")
+        if u.step_embed_dim % 2 or u.step_embed_dim < 4:
+            raise ValueError(f"unet.step_embed_dim: expected an even size >= 4, got {u.step_embed_dim}")
+        if cfg.encoder is not None and u.global_cond_dim != cond_dim(cfg.encoder, lay):
+            raise ValueError(
+                f"unet.global_cond_dim: layout {lay.cond_order} with encoder out_dim "
+                f"{cfg.encoder.out_dim} needs {cond_dim(cfg.encoder, lay)}, got {u.global_cond_dim}"
+            )
+
+
+def make_config(
+    width: int = 64,
+    down_dims: tuple[int, ...] = (256, 512, 1024),
+    kernel_size: int = 5,
+    step_embed_dim: int = 256,
+    cond_predict_scale: bool = True,
+    n_groups: int = 8,
+    blocks: tuple[int, ...] = (2, 2, 2, 2),
+    layout: LayoutConfig | None = None,
+    compute_dtype: str = "float32",
+) -> ModelConfig:
+    """A full model config with ``global_cond_dim`` derived from the encoder and layout."""
+    layout = layout or LayoutConfig()
+    enc = EncoderConfig(width=width, blocks=tuple(blocks))
+    unet = UNetConfig(
+        global_cond_dim=cond_dim(enc, layout),
+        down_dims=tuple(down_dims),
+        kernel_size=kernel_size,
+        n_groups=n_groups,
+        step_embed_dim=step_embed_dim,
+        cond_predict_scale=cond_predict_scale,
+    )
+    return ModelConfig(encoder=enc, unet=unet, layout=layout, compute_dtype=compute_dtype)
+
+
+def default_config() -> ModelConfig:
+    """The paper-size DiPPeR network: ResNet-18 (GroupNorm) + ConditionalUnet1D(256, 512, 1024)."""
+    return make_config()
+
+
+def tiny_config() -> ModelConfig:
+    """A CPU-sized network for tests: width-16 encoder with one block a stage, two U-Net levels."""
+    return make_config(
+        width=16, blocks=(1, 1, 1, 1), down_dims=(16, 32), kernel_size=3, step_embed_dim=16
+    )

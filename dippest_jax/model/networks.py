@@ -1,0 +1,202 @@
+"""Flax networks of DiPPeR: a GroupNorm ResNet-18 image encoder and ConditionalUnet1D.
+
+Layouts are channels-last (images NHWC, paths [B, T, C]); padding reproduces torch's
+(``Conv2d(padding=p)``, ``MaxPool2d(3, 2, 1)``, ``ConvTranspose1d(k=4, s=2, p=1)``), so weights
+converted from torch give the same numbers (see :mod:`dippest_jax.convert`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+from dippest_jax.model.config import EncoderConfig, UNetConfig
+
+GN_EPS = 1e-5  # torch.nn.GroupNorm default
+
+
+def mish(x):
+    return x * jnp.tanh(jax.nn.softplus(x))
+
+
+def _gn(groups: int, dtype, name: str) -> nn.GroupNorm:
+    return nn.GroupNorm(
+        num_groups=groups, epsilon=GN_EPS, dtype=dtype, use_fast_variance=False, name=name
+    )
+
+
+class BasicBlock(nn.Module):
+    features: int
+    stride: int
+    group_size: int
+    dtype: jnp.dtype = jnp.float32
+
+    @nn.compact
+    def __call__(self, x):
+        g = self.features // self.group_size
+        s = (self.stride, self.stride)
+        conv = lambda name, st: nn.Conv(
+            self.features, (3, 3), st, padding=((1, 1), (1, 1)), use_bias=False,
+            dtype=self.dtype, name=name,
+        )  # fmt: skip
+        y = nn.relu(_gn(g, self.dtype, "bn1")(conv("conv1", s)(x)))
+        y = _gn(g, self.dtype, "bn2")(conv("conv2", (1, 1))(y))
+        if self.stride != 1 or x.shape[-1] != self.features:
+            x = nn.Conv(
+                self.features, (1, 1), s, padding="VALID", use_bias=False, dtype=self.dtype,
+                name="downsample_conv",
+            )(x)  # fmt: skip
+            x = _gn(g, self.dtype, "downsample_bn")(x)
+        return nn.relu(x + y)
+
+
+class ResNetEncoder(nn.Module):
+    """image [B, H, W, 3] float in [0, 1] -> feature [B, 8 * width]."""
+
+    cfg: EncoderConfig
+    dtype: jnp.dtype = jnp.float32
+
+    @nn.compact
+    def __call__(self, x):
+        c = self.cfg
+        x = x.astype(self.dtype)
+        x = nn.Conv(
+            c.width, (7, 7), (2, 2), padding=((3, 3), (3, 3)), use_bias=False, dtype=self.dtype,
+            name="conv1",
+        )(x)  # fmt: skip
+        x = nn.relu(_gn(c.width // c.group_size, self.dtype, "bn1")(x))
+        x = nn.max_pool(x, (3, 3), (2, 2), padding=((1, 1), (1, 1)))
+        for i, n in enumerate(c.blocks):
+            for j in range(n):
+                stride = 2 if (i > 0 and j == 0) else 1
+                x = BasicBlock(
+                    c.width * 2**i, stride, c.group_size, self.dtype, name=f"layer{i + 1}_{j}"
+                )(x)
+        return jnp.mean(x.astype(jnp.float32), axis=(1, 2))
+
+
+def sinusoidal_embedding(k, dim: int):
+    """k [B] -> [B, dim]: Diffusion Policy's SinusoidalPosEmb (sin half, then cos half)."""
+    half = dim // 2
+    freqs = jnp.exp(jnp.arange(half, dtype=jnp.float32) * -(math.log(10000.0) / (half - 1)))
+    ang = k.astype(jnp.float32)[:, None] * freqs[None, :]
+    return jnp.concatenate([jnp.sin(ang), jnp.cos(ang)], axis=-1)
+
+
+class Conv1dBlock(nn.Module):
+    """Conv1d -> GroupNorm -> Mish."""
+
+    features: int
+    kernel_size: int
+    n_groups: int
+    dtype: jnp.dtype = jnp.float32
+
+    @nn.compact
+    def __call__(self, x):
+        p = self.kernel_size // 2
+        x = nn.Conv(
+            self.features, (self.kernel_size,), padding=((p, p),), dtype=self.dtype, name="conv"
+        )(x)
+        return mish(_gn(self.n_groups, self.dtype, "norm")(x))
+
+
+class CondResBlock1D(nn.Module):
+    """Two Conv1dBlocks with FiLM of ``cond`` between them and a 1x1 residual projection."""
+
+    features: int
+    kernel_size: int
+    n_groups: int
+    predict_scale: bool
+    dtype: jnp.dtype = jnp.float32
+
+    @nn.compact
+    def __call__(self, x, cond):
+        out = Conv1dBlock(self.features, self.kernel_size, self.n_groups, self.dtype, name="block0")(x)
+        n = self.features * (2 if self.predict_scale else 1)
+        emb = nn.Dense(n, dtype=self.dtype, name="cond")(mish(cond))[:, None, :]
+        if self.predict_scale:
+            out = emb[..., : self.features] * out + emb[..., self.features :]
+        else:
+            out = out + emb
+        out = Conv1dBlock(self.features, self.kernel_size, self.n_groups, self.dtype, name="block1")(
+            out
+        )
+        if x.shape[-1] != self.features:
+            x = nn.Conv(self.features, (1,), dtype=self.dtype, name="residual")(x)
+        return out + x
+
+
+class ConvTranspose1d(nn.Module):
+    """torch ``ConvTranspose1d(C, C, 4, stride=2, padding=1)``: [B, L, C] -> [B, 2L, C].
+
+    ``kernel`` is stored as [K, C_in, C_out] in the torch tap order (not flipped).
+    """
+
+    features: int
+    kernel_size: int = 4
+    stride: int = 2
+    padding: int = 1
+    dtype: jnp.dtype = jnp.float32
+
+    @nn.compact
+    def __call__(self, x):
+        k = self.kernel_size
+        w = self.param(
+            "kernel", nn.initializers.lecun_normal(), (k, x.shape[-1], self.features), jnp.float32
+        )
+        b = self.param("bias", nn.initializers.zeros, (self.features,), jnp.float32)
+        pad = k - 1 - self.padding
+        y = jax.lax.conv_general_dilated(
+            x.astype(self.dtype),
+            w[::-1].astype(self.dtype),
+            window_strides=(1,),
+            padding=((pad, pad),),
+            lhs_dilation=(self.stride,),
+            dimension_numbers=("NWC", "WIO", "NWC"),
+        )
+        return y + b.astype(self.dtype)
+
+
+class ConditionalUnet1D(nn.Module):
+    """x_t [B, T, input_dim], k [B] int, global_cond [B, D] -> eps [B, T, input_dim]."""
+
+    cfg: UNetConfig
+    dtype: jnp.dtype = jnp.float32
+
+    @nn.compact
+    def __call__(self, x, k, global_cond):
+        c = self.cfg
+        d = c.step_embed_dim
+        emb = sinusoidal_embedding(k, d)
+        emb = nn.Dense(4 * d, dtype=self.dtype, name="step_fc1")(emb)
+        emb = nn.Dense(d, dtype=self.dtype, name="step_fc2")(mish(emb))
+        cond = jnp.concatenate([emb, global_cond.astype(emb.dtype)], axis=-1)
+
+        block = lambda f, name: CondResBlock1D(
+            f, c.kernel_size, c.n_groups, c.cond_predict_scale, self.dtype, name=name
+        )
+        x = x.astype(self.dtype)
+        skips = []
+        n = len(c.down_dims)
+        for i, f in enumerate(c.down_dims):
+            x = block(f, f"down{i}_res0")(x, cond)
+            x = block(f, f"down{i}_res1")(x, cond)
+            skips.append(x)
+            if i < n - 1:
+                x = nn.Conv(
+                    f, (3,), (2,), padding=((1, 1),), dtype=self.dtype, name=f"down{i}_downsample"
+                )(x)
+        for j in range(2):
+            x = block(c.down_dims[-1], f"mid{j}")(x, cond)
+        # Diffusion Policy's up path: one level fewer than down; the first skip is never used.
+        for i, f in enumerate(reversed(c.down_dims[:-1])):
+            x = jnp.concatenate([x, skips.pop()], axis=-1)
+            x = block(f, f"up{i}_res0")(x, cond)
+            x = block(f, f"up{i}_res1")(x, cond)
+            x = ConvTranspose1d(f, dtype=self.dtype, name=f"up{i}_upsample")(x)
+        x = Conv1dBlock(c.down_dims[0], c.kernel_size, c.n_groups, self.dtype, name="final_block")(x)
+        x = nn.Conv(c.input_dim, (1,), dtype=self.dtype, name="final_conv")(x)
+        return x.astype(jnp.float32)

@@ -1,0 +1,130 @@
+"""The whole reverse diffusion process as one jitted function.
+
+``sample`` is written for one problem and one sample (``_denoise_one``, a ``lax.scan`` over the
+scheduler's timesteps) and vmapped twice, over ``num_samples`` and over problems. The image is
+encoded once per problem, outside the sample vmap.
+
+Horizon T is a static bucket: a multiple of 8 and of the U-Net's downsampling factor; each
+distinct T compiles once.
+
+Endpoint inpainting (``inpaint=True``): after the initial draw and after every reverse step the
+first point is overwritten with the start and the last with the goal (in the network frame), so
+the returned path always begins and ends exactly at the endpoints. With ``inpaint=False`` the
+network alone is responsible for reaching them (it is conditioned on both).
+
+Randomness: ``keys`` holds one key per problem; problem b's samples use only ``keys[b]``, so a
+batched call equals a loop of single-problem calls with the same keys, and problems in a batch
+get independent noise.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+
+from dippest_jax._checks import check_array, check_batch, check_range
+from dippest_jax.model import ModelConfig, global_cond, predict_noise_from_cond
+from dippest_jax.schedulers import SchedulerState, ddim_step, ddpm_step, make_scheduler
+
+HORIZON_MULTIPLE = 8
+
+
+@dataclass(frozen=True)
+class SamplerConfig:
+    scheduler: str = "ddim"  # "ddim" or "ddpm"
+    steps: int = 10  # inference steps (<= num_train_timesteps)
+    horizon: int = 64  # T, a multiple of 8
+    num_samples: int = 1
+    inpaint: bool = False
+    eta: float = 0.0  # DDIM only
+    num_train_timesteps: int = 100
+    beta_schedule: str = "squaredcos_cap_v2"
+    clip_sample: bool = True
+
+    def replace(self, **changes) -> SamplerConfig:
+        return dataclasses.replace(self, **changes)
+
+
+def make_sampler_scheduler(scfg: SamplerConfig) -> SchedulerState:
+    return make_scheduler(
+        scfg.scheduler, scfg.steps, scfg.num_train_timesteps,
+        beta_schedule=scfg.beta_schedule, clip_sample=scfg.clip_sample,
+    )  # fmt: skip
+
+
+def check_sampler_config(model_cfg: ModelConfig, scfg: SamplerConfig) -> None:
+    if scfg.scheduler not in ("ddim", "ddpm"):
+        raise ValueError(f"scheduler: expected 'ddim' or 'ddpm', got {scfg.scheduler!r}")
+    if not isinstance(scfg.steps, int) or not 1 <= scfg.steps <= scfg.num_train_timesteps:
+        raise ValueError(f"steps: expected an int in [1, {scfg.num_train_timesteps}], got {scfg.steps!r}")
+    mult = max(HORIZON_MULTIPLE, model_cfg.unet.downsample_factor)
+    if not isinstance(scfg.horizon, int) or scfg.horizon <= 0 or scfg.horizon % mult:
+        raise ValueError(f"horizon: expected a positive multiple of {mult}, got {scfg.horizon!r}")
+    if not isinstance(scfg.num_samples, int) or scfg.num_samples < 1:
+        raise ValueError(f"num_samples: expected an int >= 1, got {scfg.num_samples!r}")
+    if scfg.eta < 0:
+        raise ValueError(f"eta: expected >= 0, got {scfg.eta}")
+
+
+def _denoise_one(model_cfg, scfg, sched, params, cond, start, goal, key):
+    """cond [D], start/goal [2], key -> path [T, 2] in the network frame."""
+    pin = (lambda x: x.at[0].set(start).at[-1].set(goal)) if scfg.inpaint else (lambda x: x)
+    k_init, k_steps = jax.random.split(key)
+    x = pin(jax.random.normal(k_init, (scfg.horizon, 2), jnp.float32))
+
+    def step(x, inp):
+        t, k_noise = inp
+        eps = predict_noise_from_cond(model_cfg, params, x[None], t[None], cond[None])[0]
+        if scfg.scheduler == "ddpm":
+            x = ddpm_step(sched, eps, t, x, jax.random.normal(k_noise, x.shape))
+        elif scfg.eta > 0:
+            x = ddim_step(sched, eps, t, x, scfg.eta, jax.random.normal(k_noise, x.shape))
+        else:
+            x = ddim_step(sched, eps, t, x)
+        return pin(x), None
+
+    steps = (sched.timesteps, jax.random.split(k_steps, sched.timesteps.shape[0]))
+    x, _ = jax.lax.scan(step, x, steps)
+    return x
+
+
+def sample(model_cfg: ModelConfig, scfg: SamplerConfig, params, images, starts, goals, keys):
+    """Run the reverse process for a batch of problems.
+
+    images [B, H, W, 3] float32 in [0, 1] (H, W = layout.image_size); starts, goals [B, 2] in the
+    network frame; keys [B] (``jax.random.split(key, B)``) -> paths [B, num_samples, T, 2] in the
+    network frame.
+    """
+    check_sampler_config(model_cfg, scfg)
+    check_array("keys", keys, 1)
+    check_batch(("images", "starts", "goals", "keys"), images, starts, goals, keys)
+    sched = make_sampler_scheduler(scfg)
+    cond = global_cond(model_cfg, params, images, starts, goals)
+
+    def one_problem(cond, start, goal, key):
+        keys_s = jax.random.split(key, scfg.num_samples)
+        fn = partial(_denoise_one, model_cfg, scfg, sched, params, cond, start, goal)
+        return jax.vmap(fn)(keys_s)
+
+    return jax.vmap(one_problem)(cond, starts, goals, keys)
+
+
+def make_sample_fn(model_cfg: ModelConfig, scfg: SamplerConfig):
+    """A jitted ``fn(params, images, starts, goals, keys)`` with its inputs checked outside jit."""
+    check_sampler_config(model_cfg, scfg)
+    jitted = jax.jit(partial(sample, model_cfg, scfg))
+    h, w = model_cfg.layout.image_size
+
+    def fn(params, images, starts, goals, keys):
+        check_array("images", images, 4, (None, h, w, 3), kind="float")
+        check_range("images", images, 0.0, 1.0)
+        check_array("starts", starts, 2, (None, 2), kind="float")
+        check_array("goals", goals, 2, (None, 2), kind="float")
+        return jitted(params, images, starts, goals, keys)
+
+    fn.jitted = jitted
+    return fn

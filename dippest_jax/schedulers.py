@@ -1,0 +1,173 @@
+"""DDPM and DDIM schedulers as pure functions over a small state pytree.
+
+Numerically equal to diffusers' ``DDPMScheduler`` (variance_type="fixed_small",
+prediction_type="epsilon") and ``DDIMScheduler`` (set_alpha_to_one=True, steps_offset=0,
+timestep_spacing="leading"); ``tests/test_schedulers.py`` checks both. The reverse update is the
+paper's eq. (1), A^{k-1} = alpha (A^k - gamma eps_theta(O, A^k, k) + N(0, sigma^2 I)), with
+alpha, gamma, sigma given by the schedule below.
+"""
+
+from __future__ import annotations
+
+import math
+
+import flax.struct
+import jax.numpy as jnp
+import numpy as np
+
+BETA_SCHEDULES = ("linear", "scaled_linear", "squaredcos_cap_v2")
+
+
+@flax.struct.dataclass
+class SchedulerState:
+    """betas / alphas_cumprod: [N] float32; timesteps: [n] int32, the inference steps, descending."""
+
+    betas: jnp.ndarray
+    alphas_cumprod: jnp.ndarray
+    timesteps: jnp.ndarray
+    num_train_timesteps: int = flax.struct.field(pytree_node=False)
+    num_inference_steps: int = flax.struct.field(pytree_node=False)
+    clip_sample: bool = flax.struct.field(pytree_node=False, default=True)
+    clip_sample_range: float = flax.struct.field(pytree_node=False, default=1.0)
+    final_alpha_cumprod: float = flax.struct.field(pytree_node=False, default=1.0)
+
+    @property
+    def step_ratio(self) -> int:
+        return self.num_train_timesteps // self.num_inference_steps
+
+
+def make_betas(
+    num_train_timesteps: int, beta_schedule: str, beta_start: float = 1e-4, beta_end: float = 0.02
+) -> np.ndarray:
+    """[N] float32 betas, computed as diffusers computes them."""
+    n = num_train_timesteps
+    if beta_schedule == "linear":
+        return np.linspace(beta_start, beta_end, n, dtype=np.float32)
+    if beta_schedule == "scaled_linear":
+        return (np.linspace(beta_start**0.5, beta_end**0.5, n, dtype=np.float32) ** 2).astype(
+            np.float32
+        )
+    if beta_schedule == "squaredcos_cap_v2":
+        alpha_bar = lambda t: math.cos((t + 0.008) / 1.008 * math.pi / 2) ** 2
+        b = [min(1 - alpha_bar((i + 1) / n) / alpha_bar(i / n), 0.999) for i in range(n)]
+        return np.asarray(b, dtype=np.float32)
+    raise ValueError(f"beta_schedule: expected one of {BETA_SCHEDULES}, got {beta_schedule!r}")
+
+
+def _make(num_train_timesteps, beta_schedule, beta_start, beta_end, n_inf, **kw) -> SchedulerState:
+    if not isinstance(num_train_timesteps, int) or num_train_timesteps < 1:
+        raise ValueError(f"num_train_timesteps: expected an int >= 1, got {num_train_timesteps!r}")
+    n_inf = num_train_timesteps if n_inf is None else n_inf
+    if not isinstance(n_inf, int) or not 1 <= n_inf <= num_train_timesteps:
+        raise ValueError(
+            f"num_inference_steps: expected an int in [1, {num_train_timesteps}], got {n_inf!r}"
+        )
+    betas = make_betas(num_train_timesteps, beta_schedule, beta_start, beta_end)
+    # cumulative product in float32, as torch.cumprod on a float32 tensor
+    alphas_cumprod = np.cumprod(1.0 - betas, dtype=np.float32)
+    ratio = num_train_timesteps // n_inf
+    timesteps = (np.arange(n_inf) * ratio).round()[::-1].astype(np.int32)  # "leading" spacing
+    return SchedulerState(
+        betas=jnp.asarray(betas),
+        alphas_cumprod=jnp.asarray(alphas_cumprod),
+        timesteps=jnp.asarray(timesteps.copy()),
+        num_train_timesteps=num_train_timesteps,
+        num_inference_steps=n_inf,
+        **kw,
+    )
+
+
+def make_ddpm(
+    num_train_timesteps: int = 100,
+    beta_schedule: str = "squaredcos_cap_v2",
+    clip_sample: bool = True,
+    num_inference_steps: int | None = None,
+    beta_start: float = 1e-4,
+    beta_end: float = 0.02,
+    clip_sample_range: float = 1.0,
+) -> SchedulerState:
+    """DDPM; ``num_inference_steps`` None = every training step (plain ancestral sampling)."""
+    return _make(
+        num_train_timesteps, beta_schedule, beta_start, beta_end, num_inference_steps,
+        clip_sample=clip_sample, clip_sample_range=clip_sample_range,
+    )  # fmt: skip
+
+
+def make_ddim(
+    num_train_timesteps: int = 100,
+    beta_schedule: str = "squaredcos_cap_v2",
+    clip_sample: bool = True,
+    num_inference_steps: int = 10,
+    beta_start: float = 1e-4,
+    beta_end: float = 0.02,
+    clip_sample_range: float = 1.0,
+    set_alpha_to_one: bool = True,
+) -> SchedulerState:
+    state = _make(
+        num_train_timesteps, beta_schedule, beta_start, beta_end, num_inference_steps,
+        clip_sample=clip_sample, clip_sample_range=clip_sample_range,
+    )  # fmt: skip
+    final = 1.0 if set_alpha_to_one else float(state.alphas_cumprod[0])
+    return state.replace(final_alpha_cumprod=final)
+
+
+def _alphas(state: SchedulerState, t):
+    prev_t = t - state.step_ratio
+    a_t = state.alphas_cumprod[t]
+    a_prev = jnp.where(
+        prev_t >= 0, state.alphas_cumprod[jnp.maximum(prev_t, 0)], state.final_alpha_cumprod
+    )
+    return a_t, a_prev
+
+
+def _pred_x0(state: SchedulerState, eps, t, x_t, a_t):
+    x0 = (x_t - jnp.sqrt(1.0 - a_t) * eps) / jnp.sqrt(a_t)
+    if state.clip_sample:
+        x0 = jnp.clip(x0, -state.clip_sample_range, state.clip_sample_range)
+    return x0
+
+
+def ddpm_step(state: SchedulerState, eps, t, x_t, noise):
+    """One reverse DDPM step from training step ``t`` (scalar int) to ``t - step_ratio``.
+
+    eps, x_t, noise: same shape, float32. ``noise`` is the standard-normal draw for the
+    "fixed_small" variance term, unused at t = 0. Returns x_{t-1}.
+    """
+    a_t, a_prev = _alphas(state, t)  # a_prev = 1 before step 0, as diffusers' `one`
+    b_t, b_prev = 1.0 - a_t, 1.0 - a_prev
+    cur_alpha = a_t / a_prev
+    cur_beta = 1.0 - cur_alpha
+    x0 = _pred_x0(state, eps, t, x_t, a_t)
+    mean = (jnp.sqrt(a_prev) * cur_beta / b_t) * x0 + (jnp.sqrt(cur_alpha) * b_prev / b_t) * x_t
+    var = jnp.maximum(b_prev / b_t * cur_beta, 1e-20)  # "fixed_small"
+    return mean + jnp.where(t > 0, jnp.sqrt(var), 0.0) * noise
+
+
+def ddim_step(state: SchedulerState, eps, t, x_t, eta: float = 0.0, noise=None):
+    """One DDIM step from ``t`` to ``t - step_ratio``; ``noise`` is required when eta > 0."""
+    a_t, a_prev = _alphas(state, t)
+    b_t = 1.0 - a_t
+    x0 = _pred_x0(state, eps, t, x_t, a_t)
+    var = (1.0 - a_prev) / b_t * (1.0 - a_t / a_prev)
+    std = eta * jnp.sqrt(var)
+    x_prev = jnp.sqrt(a_prev) * x0 + jnp.sqrt(1.0 - a_prev - std**2) * eps
+    if not isinstance(eta, int | float) or eta > 0:
+        if noise is None:
+            raise ValueError("noise: required by ddim_step when eta > 0")
+        x_prev = x_prev + std * noise
+    return x_prev
+
+
+def add_noise(state: SchedulerState, x0, noise, t):
+    """Forward process q(x_t | x_0): x0, noise [B, ...], t [B] int."""
+    a = state.alphas_cumprod[t].reshape((-1,) + (1,) * (x0.ndim - 1))
+    return jnp.sqrt(a) * x0 + jnp.sqrt(1.0 - a) * noise
+
+
+def make_scheduler(kind: str, steps: int, num_train_timesteps: int = 100, **kw) -> SchedulerState:
+    """``kind`` "ddpm" or "ddim" with ``steps`` inference steps."""
+    if kind == "ddpm":
+        return make_ddpm(num_train_timesteps, num_inference_steps=steps, **kw)
+    if kind == "ddim":
+        return make_ddim(num_train_timesteps, num_inference_steps=steps, **kw)
+    raise ValueError(f"scheduler: expected 'ddpm' or 'ddim', got {kind!r}")

@@ -1,0 +1,1 @@
+"""MJX Go1 world (placeholder: see the MJX issue)."""
