@@ -25,6 +25,8 @@ def check_array(name: str, x, ndim: int | None = None, shape: tuple | None = Non
         for want, got in zip(shape, x.shape, strict=True):
             if want is not None and want != got:
                 raise ValueError(f"{name}: expected shape {_fmt(shape)}, got {tuple(x.shape)}")
+    if kind is None:
+        return
     dt = np.dtype(x.dtype)
     if kind == "float" and not np.issubdtype(dt, np.floating):
         raise ValueError(f"{name}: expected a float array, got dtype {dt}")

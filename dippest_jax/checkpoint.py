@@ -26,7 +26,11 @@ WEIGHT_DTYPES = ("float32", "float16", "bfloat16")
 
 
 def save(
-    directory, cfg: ModelConfig, params, weights_dtype: str = "float32", metadata: dict | None = None
+    directory,
+    cfg: ModelConfig,
+    params,
+    weights_dtype: str = "float32",
+    metadata: dict | None = None,
 ) -> Path:
     """Write ``directory/config.json`` and ``directory/params.msgpack``; returns the folder.
 
@@ -81,7 +85,9 @@ def load(directory) -> tuple[ModelConfig, dict]:
     try:
         raw = flax.serialization.msgpack_restore(f.read_bytes())
     except Exception as e:  # msgpack raises several types on truncated or corrupt data
-        raise ValueError(f"checkpoint: {f} is truncated or corrupt ({type(e).__name__}: {e})") from e
+        raise ValueError(
+            f"checkpoint: {f} is truncated or corrupt ({type(e).__name__}: {e})"
+        ) from e
     _check_tree(str(f), raw, template(cfg))
     params = jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), raw)
     return cfg, params
@@ -95,7 +101,9 @@ def _check_tree(what: str, tree, tmpl) -> None:
     missing = sorted(set(want) - set(got))
     unexpected = sorted(set(got) - set(want))
     if missing:
-        raise ValueError(f"{what}: missing key(s) {missing[:5]}{' ...' if len(missing) > 5 else ''}")
+        raise ValueError(
+            f"{what}: missing key(s) {missing[:5]}{' ...' if len(missing) > 5 else ''}"
+        )
     if unexpected:
         raise ValueError(
             f"{what}: unexpected key(s) {unexpected[:5]}{' ...' if len(unexpected) > 5 else ''}"

@@ -117,9 +117,14 @@ def infer_config(state: Mapping[str, np.ndarray], **overrides) -> ModelConfig:
     bad = set(overrides) - _LAYOUT_FIELDS - _OTHER_OVERRIDES
     if bad:
         raise ValueError(
-            f"layout_overrides: unknown {sorted(bad)}; expected {sorted(_LAYOUT_FIELDS | _OTHER_OVERRIDES)}"
+            f"layout_overrides: unknown {sorted(bad)}; "
+            f"expected {sorted(_LAYOUT_FIELDS | _OTHER_OVERRIDES)}"
         )
-    lay_kw = {k: tuple(v) if isinstance(v, list) else v for k, v in overrides.items() if k in _LAYOUT_FIELDS}
+    lay_kw = {
+        k: tuple(v) if isinstance(v, list) else v
+        for k, v in overrides.items()
+        if k in _LAYOUT_FIELDS
+    }
     layout = LayoutConfig(**lay_kw)
     parts = _split_parts(state)
     enc = unet = None
@@ -132,7 +137,9 @@ def infer_config(state: Mapping[str, np.ndarray], **overrides) -> ModelConfig:
             blocks.append(sum(1 for j in range(64) if f"layer{i}.{j}.conv1.weight" in sd))
         if not blocks:
             raise ValueError(f"state_dict: missing key {ENC}.layer1.0.conv1.weight")
-        enc = EncoderConfig(width=width, blocks=tuple(blocks), group_size=overrides.get("group_size", 16))
+        enc = EncoderConfig(
+            width=width, blocks=tuple(blocks), group_size=overrides.get("group_size", 16)
+        )
     if UNET in parts:
         sd = parts[UNET]
         d = _need(sd, UNET, "diffusion_step_encoder.1.weight").shape[1]
@@ -140,7 +147,9 @@ def infer_config(state: Mapping[str, np.ndarray], **overrides) -> ModelConfig:
         while f"down_modules.{len(dims)}.0.blocks.0.block.0.weight" in sd:
             dims.append(sd[f"down_modules.{len(dims)}.0.blocks.0.block.0.weight"].shape[0])
         if not dims:
-            raise ValueError(f"state_dict: missing key {UNET}.down_modules.0.0.blocks.0.block.0.weight")
+            raise ValueError(
+                f"state_dict: missing key {UNET}.down_modules.0.0.blocks.0.block.0.weight"
+            )
         w0 = sd["down_modules.0.0.blocks.0.block.0.weight"]
         cond_w = _need(sd, UNET, "down_modules.0.0.cond_encoder.1.weight")
         unet = UNetConfig(
@@ -184,7 +193,9 @@ def torch_key(path: tuple[str, ...]) -> str:
         if mod in ("conv1", "bn1"):
             return f"{ENC}.{mod}.{_leaf(rest[0])}"
         i, j = re.fullmatch(r"layer(\d+)_(\d+)", mod).groups()
-        sub = {"downsample_conv": "downsample.0", "downsample_bn": "downsample.1"}.get(rest[0], rest[0])
+        sub = {"downsample_conv": "downsample.0", "downsample_bn": "downsample.1"}.get(
+            rest[0], rest[0]
+        )
         return f"{ENC}.layer{i}.{j}.{sub}.{_leaf(rest[1])}"
     if mod in ("step_fc1", "step_fc2"):
         return f"{UNET}.diffusion_step_encoder.{1 if mod == 'step_fc1' else 3}.{_leaf(rest[0])}"
@@ -214,6 +225,28 @@ def _to_flax_layout(path: tuple[str, ...], t: np.ndarray) -> np.ndarray:
     if path[-2].endswith("upsample"):  # ConvTranspose1d (I, O, K) -> (K, I, O)
         return t.transpose(2, 0, 1)
     return t.transpose(2, 1, 0)  # Conv1d (O, I, K) -> (K, I, O)
+
+
+def _to_torch_layout(path: tuple[str, ...], a: np.ndarray) -> np.ndarray:
+    if path[-1] != "kernel":
+        return a
+    if a.ndim == 2:
+        return a.T
+    if a.ndim == 4:
+        return a.transpose(3, 2, 0, 1)
+    if path[-2].endswith("upsample"):
+        return a.transpose(1, 2, 0)
+    return a.transpose(2, 1, 0)
+
+
+def to_state_dict(params) -> dict[str, np.ndarray]:
+    """params -> flat {torch key: float32 array} in the ModuleDict layout (the inverse of
+    :func:`from_state_dict`; load it with ``torch.nn.Module.load_state_dict(strict=True)``)."""
+    flat = flax.traverse_util.flatten_dict(params)
+    return {
+        torch_key(p): np.ascontiguousarray(_to_torch_layout(p, np.asarray(v, np.float32)))
+        for p, v in flat.items()
+    }
 
 
 def from_state_dict(state: Mapping[str, np.ndarray], **overrides) -> tuple[ModelConfig, dict]:

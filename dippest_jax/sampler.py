@@ -60,7 +60,9 @@ def check_sampler_config(model_cfg: ModelConfig, scfg: SamplerConfig) -> None:
     if scfg.scheduler not in ("ddim", "ddpm"):
         raise ValueError(f"scheduler: expected 'ddim' or 'ddpm', got {scfg.scheduler!r}")
     if not isinstance(scfg.steps, int) or not 1 <= scfg.steps <= scfg.num_train_timesteps:
-        raise ValueError(f"steps: expected an int in [1, {scfg.num_train_timesteps}], got {scfg.steps!r}")
+        raise ValueError(
+            f"steps: expected an int in [1, {scfg.num_train_timesteps}], got {scfg.steps!r}"
+        )
     mult = max(HORIZON_MULTIPLE, model_cfg.unet.downsample_factor)
     if not isinstance(scfg.horizon, int) or scfg.horizon <= 0 or scfg.horizon % mult:
         raise ValueError(f"horizon: expected a positive multiple of {mult}, got {scfg.horizon!r}")

@@ -20,7 +20,7 @@ BETA_SCHEDULES = ("linear", "scaled_linear", "squaredcos_cap_v2")
 
 @flax.struct.dataclass
 class SchedulerState:
-    """betas / alphas_cumprod: [N] float32; timesteps: [n] int32, the inference steps, descending."""
+    """betas, alphas_cumprod: [N] float32; timesteps: [n] int32 inference steps, descending."""
 
     betas: jnp.ndarray
     alphas_cumprod: jnp.ndarray

@@ -95,7 +95,9 @@ class ConditionalResidualBlock1D(nn.Module):
         self.out_channels = cout
         self.cond_predict_scale = cond_predict_scale
         n = cout * 2 if cond_predict_scale else cout
-        self.cond_encoder = nn.Sequential(nn.Mish(), nn.Linear(cond_dim, n), nn.Unflatten(-1, (-1, 1)))
+        self.cond_encoder = nn.Sequential(
+            nn.Mish(), nn.Linear(cond_dim, n), nn.Unflatten(-1, (-1, 1))
+        )
         self.residual_conv = nn.Conv1d(cin, cout, 1) if cin != cout else nn.Identity()
 
     def forward(self, x, cond):
@@ -211,3 +213,48 @@ def torch_global_cond(model: nn.ModuleDict, cfg, image_nhwc, start, goal):
     feat = model["vision_encoder"](image_nhwc.permute(0, 3, 1, 2))
     parts = {"image": feat, "start": start, "goal": goal}
     return torch.cat([parts[p] for p in cfg.layout.cond_order], dim=-1)
+
+
+class TorchSampler:
+    """Batched DDPM / DDIM(eta=0) sampling with a torch model, for the benchmark."""
+
+    def __init__(self, model, cfg, sched, kind: str, horizon: int, device, unet_fn=None):
+        self.model, self.cfg, self.kind, self.horizon = model, cfg, kind, horizon
+        self.device = device
+        ac = torch.tensor(np_array(sched.alphas_cumprod), device=device)
+        self.ts = [int(t) for t in np_array(sched.timesteps)]
+        self.ratio = sched.step_ratio
+        self.ac = ac
+        self.final = float(sched.final_alpha_cumprod)
+        self.unet = unet_fn or model["noise_pred_net"]
+
+    @torch.no_grad()
+    def __call__(self, images_nhwc, starts, goals, generator=None):
+        cond = torch_global_cond(self.model, self.cfg, images_nhwc, starts, goals)
+        b = images_nhwc.shape[0]
+        x = torch.randn((b, self.horizon, 2), device=self.device, generator=generator)
+        for t in self.ts:
+            k = torch.full((b,), t, device=self.device, dtype=torch.long)
+            eps = self.unet(x, k, cond).float()
+            a_t = self.ac[t]
+            prev = t - self.ratio
+            a_prev = self.ac[prev] if prev >= 0 else torch.tensor(self.final, device=self.device)
+            x0 = ((x - (1 - a_t).sqrt() * eps) / a_t.sqrt()).clamp(-1, 1)
+            if self.kind == "ddim":
+                x = a_prev.sqrt() * x0 + (1 - a_prev).sqrt() * eps
+            else:
+                cur_a = a_t / a_prev
+                b_t, b_prev = 1 - a_t, 1 - a_prev
+                x = (a_prev.sqrt() * (1 - cur_a) / b_t) * x0 + (cur_a.sqrt() * b_prev / b_t) * x
+                if t > 0:
+                    var = (b_prev / b_t * (1 - cur_a)).clamp(min=1e-20)
+                    x = x + var.sqrt() * torch.randn(
+                        x.shape, device=self.device, generator=generator
+                    )
+        return x
+
+
+def np_array(x):
+    import numpy as np
+
+    return np.asarray(x)

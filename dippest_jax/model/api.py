@@ -95,8 +95,14 @@ def predict_noise_from_cond(cfg: ModelConfig, params: dict, x_t, k, global_cond)
 def predict_noise(cfg: ModelConfig, params: dict, image, start, goal, x_t, k) -> jax.Array:
     """image [B, H, W, 3] float32 in [0, 1]; start/goal [B, 2] and x_t [B, T, 2] in the network
     frame ([-1, 1] for the default layout); k [B] int -> eps [B, T, 2]."""
+    h, w = cfg.layout.image_size
+    check_array("image", image, 4, (None, h, w, 3), kind="float")
+    check_array("x_t", x_t, 3, kind="float")
+    check_array("k", k, 1, kind="int")
     check_batch(("image", "x_t", "k"), image, x_t, k)
-    return predict_noise_from_cond(cfg, params, x_t, k, global_cond(cfg, params, image, start, goal))
+    return predict_noise_from_cond(
+        cfg, params, x_t, k, global_cond(cfg, params, image, start, goal)
+    )
 
 
 def pixels_to_net(cfg: ModelConfig, p, size_hw=None) -> jax.Array:

@@ -119,11 +119,17 @@ def validate_config(cfg: ModelConfig) -> None:
     if sorted(lay.cond_order) != sorted(set(lay.cond_order)) or not set(lay.cond_order) <= set(
         COND_PARTS
     ):
-        raise ValueError(f"layout.cond_order: expected a permutation of {COND_PARTS}, got {lay.cond_order}")
+        raise ValueError(
+            f"layout.cond_order: expected a permutation of {COND_PARTS}, got {lay.cond_order}"
+        )
     if lay.coord_order not in COORD_ORDERS:
-        raise ValueError(f"layout.coord_order: expected one of {COORD_ORDERS}, got {lay.coord_order!r}")
+        raise ValueError(
+            f"layout.coord_order: expected one of {COORD_ORDERS}, got {lay.coord_order!r}"
+        )
     if lay.coord_norm not in COORD_NORMS:
-        raise ValueError(f"layout.coord_norm: expected one of {COORD_NORMS}, got {lay.coord_norm!r}")
+        raise ValueError(
+            f"layout.coord_norm: expected one of {COORD_NORMS}, got {lay.coord_norm!r}"
+        )
     if len(lay.image_size) != 2 or min(lay.image_size) < 2:
         raise ValueError(f"layout.image_size: expected (height, width) >= 2, got {lay.image_size}")
     if cfg.compute_dtype not in DTYPES:
@@ -145,7 +151,9 @@ def validate_config(cfg: ModelConfig) -> None:
         if u.kernel_size % 2 != 1:
             raise ValueError(f"unet.kernel_size: expected an odd size, got {u.kernel_size}")
         if u.step_embed_dim % 2 or u.step_embed_dim < 4:
-            raise ValueError(f"unet.step_embed_dim: expected an even size >= 4, got {u.step_embed_dim}")
+            raise ValueError(
+                f"unet.step_embed_dim: expected an even size >= 4, got {u.step_embed_dim}"
+            )
         if cfg.encoder is not None and u.global_cond_dim != cond_dim(cfg.encoder, lay):
             raise ValueError(
                 f"unet.global_cond_dim: layout {lay.cond_order} with encoder out_dim "

@@ -114,16 +114,18 @@ class CondResBlock1D(nn.Module):
 
     @nn.compact
     def __call__(self, x, cond):
-        out = Conv1dBlock(self.features, self.kernel_size, self.n_groups, self.dtype, name="block0")(x)
+        out = Conv1dBlock(
+            self.features, self.kernel_size, self.n_groups, self.dtype, name="block0"
+        )(x)
         n = self.features * (2 if self.predict_scale else 1)
         emb = nn.Dense(n, dtype=self.dtype, name="cond")(mish(cond))[:, None, :]
         if self.predict_scale:
             out = emb[..., : self.features] * out + emb[..., self.features :]
         else:
             out = out + emb
-        out = Conv1dBlock(self.features, self.kernel_size, self.n_groups, self.dtype, name="block1")(
-            out
-        )
+        out = Conv1dBlock(
+            self.features, self.kernel_size, self.n_groups, self.dtype, name="block1"
+        )(out)
         if x.shape[-1] != self.features:
             x = nn.Conv(self.features, (1,), dtype=self.dtype, name="residual")(x)
         return out + x
@@ -197,6 +199,8 @@ class ConditionalUnet1D(nn.Module):
             x = block(f, f"up{i}_res0")(x, cond)
             x = block(f, f"up{i}_res1")(x, cond)
             x = ConvTranspose1d(f, dtype=self.dtype, name=f"up{i}_upsample")(x)
-        x = Conv1dBlock(c.down_dims[0], c.kernel_size, c.n_groups, self.dtype, name="final_block")(x)
+        x = Conv1dBlock(c.down_dims[0], c.kernel_size, c.n_groups, self.dtype, name="final_block")(
+            x
+        )
         x = nn.Conv(c.input_dim, (1,), dtype=self.dtype, name="final_conv")(x)
         return x.astype(jnp.float32)

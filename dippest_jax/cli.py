@@ -1,0 +1,143 @@
+"""``dippest`` command line: plan a path on an image, convert a torch checkpoint."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+ASSETS = Path(__file__).resolve().parent / "assets"
+EXAMPLE_MAP = ASSETS / "example_map.png"
+
+
+def _point(text: str) -> tuple[float, float]:
+    try:
+        x, y = (float(v) for v in text.split(","))
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(
+            f"expected 'x,y' (x = column, y = row), got {text!r}"
+        ) from e
+    return x, y
+
+
+def _cmd_plan(args) -> int:
+    import jax
+    import numpy as np
+
+    from dippest_jax.planner import load_planner
+    from dippest_jax.viz import ORANGE, RED, load_rgb, overlay_paths, save_png
+
+    if args.image is None:
+        image_path = EXAMPLE_MAP
+        ex = json.loads(EXAMPLE_MAP.with_suffix(".json").read_text())
+        start = tuple(args.start or ex["start"])
+        goal = tuple(args.goal or ex["goal"])
+    else:
+        image_path = Path(args.image)
+        if args.start is None or args.goal is None:
+            print("error: --start and --goal are required with an IMAGE", file=sys.stderr)
+            return 2
+        start, goal = args.start, args.goal
+    image = load_rgb(image_path)
+    planner = load_planner(args.checkpoint)
+    t0 = time.perf_counter()
+    res = planner.plan(
+        image[None], np.asarray([start], np.float32), np.asarray([goal], np.float32),
+        jax.random.key(args.seed), scheduler=args.scheduler, steps=args.steps,
+        num_samples=args.samples, horizon=args.horizon, inpaint=args.inpaint,
+    )  # fmt: skip
+    path = np.asarray(res.paths[0])
+    valid = bool(res.valid[0])
+    dt = time.perf_counter() - t0
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    save_png(out, overlay_paths(image, [path], start, goal, colors=[RED if valid else ORANGE]))
+    record = {
+        "image": str(image_path),
+        "checkpoint": planner.source,
+        "start": list(start),
+        "goal": list(goal),
+        "scheduler": args.scheduler,
+        "steps": args.steps,
+        "num_samples": args.samples,
+        "valid": valid,
+        "length_px": float(res.length[0]),
+        "path": path.round(3).tolist(),
+    }
+    if args.json:
+        Path(args.json).write_text(json.dumps(record, indent=1) + "\n")
+    print(
+        f"{'valid' if valid else 'INVALID'} path, {len(path)} points, length "
+        f"{record['length_px']:.1f} px, {args.scheduler}-{args.steps} x{args.samples} "
+        f"({dt:.2f} s incl. compile) -> {out}"
+    )
+    return 0
+
+
+def _cmd_convert(args) -> int:
+    from dippest_jax import checkpoint
+    from dippest_jax.convert import from_torch
+
+    overrides = {}
+    if args.image_size:
+        overrides["image_size"] = tuple(int(v) for v in args.image_size.split(","))
+    if args.n_groups:
+        overrides["n_groups"] = args.n_groups
+    cfg, params = from_torch(args.input, allow_pickle=args.allow_pickle, **overrides)
+    checkpoint.save(
+        args.output, cfg, params, weights_dtype="float16" if args.fp16 else "float32",
+        metadata={"converted_from": str(args.input)},
+    )  # fmt: skip
+    parts = [p for p in ("encoder", "unet") if getattr(cfg, p) is not None]
+    print(f"converted {args.input} ({' + '.join(parts)}) -> {args.output}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="dippest", description=__doc__)
+    sub = p.add_subparsers(dest="command", required=True)
+
+    pl = sub.add_parser("plan", help="plan a global path on a map image and write an overlay PNG")
+    pl.add_argument("image", nargs="?", help="map image (white = free); default: bundled example")
+    pl.add_argument("--start", type=_point, help="start pixel 'x,y' (x = column, y = row)")
+    pl.add_argument("--goal", type=_point, help="goal pixel 'x,y'")
+    pl.add_argument("--out", default="out/plan.png", help="overlay PNG (default: out/plan.png)")
+    pl.add_argument("--json", help="also write the path and its scores as JSON")
+    pl.add_argument("--checkpoint", help="checkpoint folder (default: the shipped checkpoint)")
+    pl.add_argument("--scheduler", choices=("ddim", "ddpm"), default="ddim")
+    pl.add_argument("--steps", type=int, default=10, help="denoising steps (default 10)")
+    pl.add_argument("--samples", type=int, default=8, help="samples, best valid kept (default 8)")
+    pl.add_argument("--horizon", type=int, help="path points T, a multiple of 8 (default: auto)")
+    pl.add_argument(
+        "--inpaint", action="store_true", help="pin the path's endpoints while sampling"
+    )
+    pl.add_argument("--seed", type=int, default=0)
+    pl.set_defaults(func=_cmd_plan)
+
+    cv = sub.add_parser(
+        "convert", help="convert a torch DiPPeR checkpoint to this library's format"
+    )
+    cv.add_argument("input", help="torch file: state_dict, ModuleDict state or workspace payload")
+    cv.add_argument("output", help="output checkpoint folder")
+    cv.add_argument("--fp16", action="store_true", help="store weights in float16")
+    cv.add_argument("--image-size", help="network input 'H,W' if not 100,100")
+    cv.add_argument("--n-groups", type=int, help="U-Net GroupNorm groups if not 8")
+    cv.add_argument("--allow-pickle", action="store_true",
+                    help="let torch unpickle objects (workspace payloads; trusted files)")  # fmt: skip
+    cv.set_defaults(func=_cmd_convert)
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (ValueError, FileNotFoundError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

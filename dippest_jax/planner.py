@@ -1,0 +1,147 @@
+"""User-facing global planner: pixel-coordinate problems in, scored pixel paths out.
+
+``load_planner(path=None).plan(images, starts, goals, key)`` resizes each uint8 image to the
+network's input size, maps start/goal pixels to the network frame, runs the jitted sampler,
+maps the paths back to the caller's pixels and scores every sample on the image (see
+:mod:`dippest_jax.validity`). One jitted function per (scheduler, steps, num_samples, horizon,
+inpaint, image size) is compiled and cached.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, field
+from functools import partial
+from pathlib import Path
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from dippest_jax import checkpoint
+from dippest_jax._checks import check_array, check_batch
+from dippest_jax.model import ModelConfig, net_to_pixels, pixels_to_net
+from dippest_jax.sampler import SamplerConfig, check_sampler_config, sample
+from dippest_jax.validity import free_mask_from_image, score_paths, select_best
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_CHECKPOINT = REPO_ROOT / "checkpoints" / "dipper_bw"
+CHECKPOINT_ENV = "DIPPEST_CHECKPOINT"
+MIN_HORIZON, MAX_HORIZON = 16, 512
+
+
+@flax.struct.dataclass
+class PlanResult:
+    """paths [B, T, 2] pixels (x = column, y = row) of the input image: the selected sample;
+    valid [B] bool; samples [B, S, T, 2] and sample_valid [B, S]: every sample; length [B]."""
+
+    paths: jax.Array
+    valid: jax.Array
+    length: jax.Array
+    samples: jax.Array
+    sample_valid: jax.Array
+    sample_length: jax.Array
+    sample_free_fraction: jax.Array
+
+
+def default_horizon(starts, goals, image_hw, net_hw, scale: float = 1.5, multiple: int = 8) -> int:
+    """Horizon bucket for a batch: the longest start-goal distance in network pixels, times
+    ``scale`` (detours), plus one bucket, rounded up to ``multiple`` and clipped to
+    [16, 512]. Training paths have ~1 px spacing, so T tracks path length."""
+    sy = (net_hw[0] - 1) / (image_hw[0] - 1)
+    sx = (net_hw[1] - 1) / (image_hw[1] - 1)
+    d = np.asarray(goals, np.float64) - np.asarray(starts, np.float64)
+    dist = float(np.max(np.hypot(d[:, 0] * sx, d[:, 1] * sy)))
+    t = math.ceil((dist * scale + multiple) / multiple) * multiple
+    return int(min(max(t, MIN_HORIZON), MAX_HORIZON))
+
+
+def _plan(cfg: ModelConfig, scfg: SamplerConfig, params, images_u8, starts, goals, keys):
+    b, h, w, _ = images_u8.shape
+    nh, nw = cfg.layout.image_size
+    img = images_u8.astype(jnp.float32) / 255.0
+    if (h, w) != (nh, nw):
+        img = jax.image.resize(img, (b, nh, nw, 3), "linear", antialias=True)
+        img = jnp.clip(img, 0.0, 1.0)
+    # the network frame is resolution independent: n = 2 p / (size - 1) - 1 on either image
+    s_net = pixels_to_net(cfg, starts, (h, w))
+    g_net = pixels_to_net(cfg, goals, (h, w))
+    paths_net = sample(cfg, scfg, params, img, s_net, g_net, keys)  # [B, S, T, 2]
+    paths = net_to_pixels(cfg, paths_net, (h, w))
+    free = jax.vmap(free_mask_from_image)(images_u8)
+    scores = jax.vmap(score_paths, in_axes=(0, 0, 0, 0, None, None))(
+        free, paths, starts, goals, 2.0, 3.0
+    )
+    best = jax.vmap(select_best)(scores["valid"], scores["length"], scores["free_fraction"])
+    take = lambda a: jnp.take_along_axis(a, best.reshape((b,) + (1,) * (a.ndim - 1)), 1)[:, 0]
+    return PlanResult(
+        paths=take(paths),
+        valid=take(scores["valid"]),
+        length=take(scores["length"]),
+        samples=paths,
+        sample_valid=scores["valid"],
+        sample_length=scores["length"],
+        sample_free_fraction=scores["free_fraction"],
+    )
+
+
+@dataclass
+class Planner:
+    cfg: ModelConfig
+    params: dict
+    source: str = "<memory>"
+    _cache: dict = field(default_factory=dict, repr=False)
+
+    def plan(
+        self,
+        images,
+        starts,
+        goals,
+        key: jax.Array,
+        scheduler: str = "ddim",
+        steps: int = 10,
+        num_samples: int = 1,
+        horizon: int | None = None,
+        inpaint: bool = False,
+    ) -> PlanResult:
+        """images [B, H, W, 3] uint8 (any H, W >= 2); starts, goals [B, 2] pixel coordinates of
+        those images (x = column, y = row); key: one PRNG key (split per problem inside).
+        horizon None = :func:`default_horizon`. With num_samples > 1 the shortest valid sample
+        is returned. Returns a :class:`PlanResult` in the same pixel coordinates."""
+        check_array("images", images, 4, (None, None, None, 3), kind="uint8")
+        b, h, w, _ = images.shape
+        if h < 2 or w < 2:
+            raise ValueError(f"images: expected H, W >= 2, got {h}x{w}")
+        for name, p in (("starts", starts), ("goals", goals)):
+            check_array(name, p, 2, (b, 2), kind="float")
+            p = np.asarray(p)
+            if np.any(p < 0) or np.any(p[:, 0] > w - 1) or np.any(p[:, 1] > h - 1):
+                raise ValueError(f"{name}: every point must lie inside the {w}x{h} image (x in "
+                                 f"[0, {w - 1}], y in [0, {h - 1}])")  # fmt: skip
+        check_batch(("images", "starts", "goals"), images, starts, goals)
+        if horizon is None:
+            horizon = default_horizon(starts, goals, (h, w), self.cfg.layout.image_size)
+        scfg = SamplerConfig(
+            scheduler=scheduler, steps=steps, horizon=horizon, num_samples=num_samples,
+            inpaint=inpaint,
+        )  # fmt: skip
+        check_sampler_config(self.cfg, scfg)
+        fn = self._cache.get(scfg)
+        if fn is None:
+            fn = self._cache[scfg] = jax.jit(partial(_plan, self.cfg, scfg))
+        keys = jax.random.split(key, b)
+        return fn(
+            self.params, jnp.asarray(images), jnp.asarray(starts, jnp.float32),
+            jnp.asarray(goals, jnp.float32), keys,
+        )  # fmt: skip
+
+
+def load_planner(path=None) -> Planner:
+    """A :class:`Planner` from a checkpoint folder; None = ``$DIPPEST_CHECKPOINT`` or the
+    shipped default checkpoint."""
+    if path is None:
+        path = os.environ.get(CHECKPOINT_ENV) or DEFAULT_CHECKPOINT
+    cfg, params = checkpoint.load(path)
+    return Planner(cfg, params, str(path))

@@ -1,0 +1,72 @@
+"""Scoring paths on an occupancy image: pure functions, written for one path.
+
+A path is valid when every segment stays in free pixels (checked at ``DENSE`` points per segment,
+each rounded to its nearest pixel), its first point is within ``start_tol`` px of the start and its
+last within ``goal_tol`` px of the goal.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+DENSE = 8  # points checked per segment (segments are ~1-2 px long, so this is sub-pixel)
+
+
+def free_mask_from_image(image_u8: jax.Array, threshold: float = 0.5) -> jax.Array:
+    """image [H, W, 3] uint8 -> [H, W] bool, True where luminance > threshold (white = free)."""
+    rgb = image_u8.astype(jnp.float32) / 255.0
+    lum = rgb @ jnp.array([0.299, 0.587, 0.114], jnp.float32)
+    return lum > threshold
+
+
+def densify(path: jax.Array, n: int = DENSE) -> jax.Array:
+    """path [T, 2] -> [(T - 1) * n + 1, 2], ``n`` evenly spaced points on every segment."""
+    a, b = path[:-1], path[1:]
+    w = jnp.arange(n, dtype=path.dtype)[None, :, None] / n
+    pts = (a[:, None, :] * (1 - w) + b[:, None, :] * w).reshape(-1, 2)
+    return jnp.concatenate([pts, path[-1:]], axis=0)
+
+
+def free_fraction(free: jax.Array, path: jax.Array) -> jax.Array:
+    """free [H, W] bool, path [T, 2] pixels (x = column, y = row) -> fraction of dense points that
+    are inside the image and free."""
+    h, w = free.shape
+    pts = jnp.round(densify(path)).astype(jnp.int32)
+    inside = (pts[:, 0] >= 0) & (pts[:, 0] < w) & (pts[:, 1] >= 0) & (pts[:, 1] < h)
+    x = jnp.clip(pts[:, 0], 0, w - 1)
+    y = jnp.clip(pts[:, 1], 0, h - 1)
+    return jnp.mean(inside & free[y, x])
+
+
+def path_length(path: jax.Array) -> jax.Array:
+    """path [T, 2] -> sum of segment lengths."""
+    return jnp.sum(jnp.linalg.norm(jnp.diff(path, axis=0), axis=-1))
+
+
+def score_path(free, path, start, goal, start_tol: float = 2.0, goal_tol: float = 3.0):
+    """-> dict(valid, collision_free, free_fraction, length, start_err, goal_err) for one path."""
+    frac = free_fraction(free, path)
+    start_err = jnp.linalg.norm(path[0] - start)
+    goal_err = jnp.linalg.norm(path[-1] - goal)
+    collision_free = frac >= 1.0
+    return {
+        "valid": collision_free & (start_err <= start_tol) & (goal_err <= goal_tol),
+        "collision_free": collision_free,
+        "free_fraction": frac,
+        "length": path_length(path),
+        "start_err": start_err,
+        "goal_err": goal_err,
+    }
+
+
+def select_best(valid, lengths, free_frac):
+    """valid/lengths/free_frac [S] -> index of the shortest valid sample; when none is valid, the
+    sample with the largest free fraction (ties: shortest)."""
+    big = jnp.finfo(jnp.float32).max
+    best_valid = jnp.argmin(jnp.where(valid, lengths, big))
+    fallback = jnp.lexsort((lengths, -free_frac))[0]
+    return jnp.where(jnp.any(valid), best_valid, fallback)
+
+
+score_paths = jax.vmap(score_path, in_axes=(None, 0, None, None, None, None))

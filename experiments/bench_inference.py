@@ -1,0 +1,301 @@
+"""Inference benchmark: full DiPPeR planning calls in JAX vs the same network in torch.
+
+    python experiments/bench_inference.py --framework jax   --out out/bench_jax.json
+    python experiments/bench_inference.py --framework torch --out out/bench_torch.json
+    python experiments/bench_inference.py --report out/bench_jax.json out/bench_torch.json \
+        --md docs/benchmarks_inference.md
+
+A "plan" is one problem: encode the image once, then ``steps`` U-Net evaluations and scheduler
+updates on a [T=64, 2] path. JAX runs ``dippest_jax.sampler.make_sample_fn`` (one jitted call:
+lax.scan over steps, vmapped over problems); torch runs ``tests.torch_reference.TorchSampler``
+(a Python loop over steps, eager or with the U-Net under ``torch.compile``). Both use the same
+weights (``init_params(cfg, key(0))``, exported with ``dippest_jax.convert.to_state_dict``).
+Timing: compile/first call reported separately, then warm-up and the median of repeats, each
+synchronised (``jax.block_until_ready`` / ``torch.cuda.synchronize``). FLOPs per plan come from
+XLA's cost analysis of one encoder call plus ``steps`` U-Net calls (no loops in either, so the
+counts are exact); MFU is against a measured bf16 matmul peak on the same card. "float32" means
+each framework's default float32 path with TF32 tensor cores enabled for convolutions and
+matmuls in both (torch: ``allow_tf32 = True``; XLA's default precision on Hopper).
+Each run stops starting new cases after ``--budget`` seconds and writes what it has.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+CONFIGS = {
+    # the paper's network: ResNet-18 (GroupNorm) + ConditionalUnet1D(256, 512, 1024), kernel 5
+    "dipper": dict(width=64, down_dims=(256, 512, 1024), kernel_size=5, step_embed_dim=256),
+    # a smaller network of the size we train
+    "small": dict(width=32, down_dims=(64, 128, 256), kernel_size=5, step_embed_dim=64),
+}
+SCHEDULERS = {"ddpm100": ("ddpm", 100), "ddim5": ("ddim", 5), "ddim10": ("ddim", 10),
+              "ddim25": ("ddim", 25)}  # fmt: skip
+HORIZON = 64
+
+
+def cases(args):
+    """(config, scheduler, dtype, batch) in priority order, so a budget cut keeps the targets."""
+    out = []
+    add = lambda *c: out.append(c) if c not in out else None
+    for b in (1, 1024):  # the targets first
+        for s in ("ddpm100", "ddim10"):
+            add("dipper", s, "float32", b)
+    for b in args.batches:
+        for s in ("ddim10", "ddpm100"):
+            add("dipper", s, "float32", b)
+    for s in ("ddim5", "ddim25"):
+        for b in (1, 1024):
+            add("dipper", s, "float32", b)
+    for b in (1, 1024, 4096):
+        for s in ("ddim10", "ddpm100"):
+            add("dipper", s, "bfloat16", b)
+    for b in args.batches:
+        for s in ("ddim10", "ddpm100"):
+            add("small", s, "float32", b)
+    for b in (1, 1024):
+        add("small", "ddim10", "bfloat16", b)
+    return [c for c in out if c[0] in args.configs and c[3] in args.batches]
+
+
+def repeats_for(seconds: float) -> int:
+    return int(min(50, max(3, 2.0 / max(seconds, 1e-4))))
+
+
+def _problem(np, b, size=100, seed=0):
+    rng = np.random.default_rng(seed)
+    img = rng.uniform(size=(b, size, size, 3)).astype(np.float32)
+    s = rng.uniform(-1, 1, (b, 2)).astype(np.float32)
+    g = rng.uniform(-1, 1, (b, 2)).astype(np.float32)
+    return img, s, g
+
+
+def run_jax(args) -> dict:
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from dippest_jax import model as M
+    from dippest_jax.sampler import SamplerConfig, make_sample_fn
+
+    dev = jax.devices()[0]
+    info = {"framework": "jax", "jax": jax.__version__, "device": dev.device_kind,
+            "platform": dev.platform, "python": platform.python_version()}  # fmt: skip
+    # measured bf16 matmul peak
+    n = 8192 if dev.platform == "gpu" else 1024
+    a = jax.random.normal(jax.random.key(1), (n, n), jnp.bfloat16)
+    mm = jax.jit(lambda x, y: x @ y)
+    mm(a, a).block_until_ready()
+    ts = []
+    for _ in range(10):
+        t0 = time.perf_counter()
+        mm(a, a).block_until_ready()
+        ts.append(time.perf_counter() - t0)
+    info["bf16_matmul_tflops"] = 2 * n**3 / statistics.median(ts) / 1e12
+    print(
+        f"device {info['device']}: bf16 matmul {info['bf16_matmul_tflops']:.0f} TFLOP/s", flush=True
+    )
+
+    params_by_cfg, flops_cache, rows = {}, {}, []
+    t_start = time.perf_counter()
+    for cname, sname, dtype, b in cases(args):
+        if time.perf_counter() - t_start > args.budget:
+            print("budget reached; stopping", flush=True)
+            break
+        cfg = M.make_config(**CONFIGS[cname], compute_dtype=dtype)
+        if cname not in params_by_cfg:
+            params_by_cfg[cname] = M.init_params(cfg, jax.random.key(0))
+        params = params_by_cfg[cname]
+        kind, steps = SCHEDULERS[sname]
+        fn = make_sample_fn(cfg, SamplerConfig(kind, steps=steps, horizon=HORIZON))
+        img, s, g = (jnp.asarray(x) for x in _problem(np, b))
+        keys = jax.random.split(jax.random.key(0), b)
+        t0 = time.perf_counter()
+        compiled = fn.jitted.lower(params, img, s, g, keys).compile()
+        t_compile = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        jax.block_until_ready(compiled(params, img, s, g, keys))
+        t_first = time.perf_counter() - t0
+        reps = repeats_for(t_first)
+        times = []
+        for r in range(reps):
+            kr = jax.random.split(jax.random.key(r + 1), b)
+            t0 = time.perf_counter()
+            jax.block_until_ready(compiled(params, img, s, g, kr))
+            times.append(time.perf_counter() - t0)
+        med = statistics.median(times)
+        key = (cname, dtype, b)
+        if key not in flops_cache:
+            flops_cache[key] = _jax_flops(cfg, params, b, jnp, jax, M)
+        f_enc, f_unet = flops_cache[key]
+        flops = (f_enc + steps * f_unet) / b
+        row = dict(config=cname, scheduler=sname, dtype=dtype, batch=b, framework="jax",
+                   compile_s=t_compile, median_ms=med * 1e3, plans_per_s=b / med,
+                   gflops_per_plan=flops / 1e9, reps=reps,
+                   mfu=flops * b / med / (info["bf16_matmul_tflops"] * 1e12))  # fmt: skip
+        rows.append(row)
+        print(f"jax {cname:6s} {sname:7s} {dtype:8s} B={b:5d}: {med * 1e3:9.2f} ms  "
+              f"{b / med:10.0f} plans/s  compile {t_compile:5.1f} s  MFU {row['mfu']:.3f}",
+              flush=True)  # fmt: skip
+        _write(args.out, info, rows)
+    return {"info": info, "rows": rows}
+
+
+def _jax_flops(cfg, params, b, jnp, jax, M):
+    img = jnp.zeros((b, 100, 100, 3))
+    enc = jax.jit(lambda p, i: M.encode_image(cfg, p, i)).lower(params, img).compile()
+    x = jnp.zeros((b, HORIZON, 2))
+    k = jnp.zeros((b,), jnp.int32)
+    c = jnp.zeros((b, cfg.unet.global_cond_dim))
+    un = jax.jit(lambda p, x, k, c: M.predict_noise_from_cond(cfg, p, x, k, c))
+    un = un.lower(params, x, k, c).compile()
+    get = lambda comp: float((comp.cost_analysis() or {}).get("flops", float("nan")))
+    return get(enc), get(un)
+
+
+def run_torch(args) -> dict:
+    import jax
+    import numpy as np
+    import torch
+
+    from dippest_jax import model as M
+    from dippest_jax.convert import to_state_dict
+    from dippest_jax.sampler import SamplerConfig, make_sampler_scheduler
+    from tests.torch_reference import TorchSampler, make_torch_model
+
+    torch.backends.cuda.matmul.allow_tf32 = True
+    torch.backends.cudnn.allow_tf32 = True
+    dev = torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    info = {"framework": "torch", "torch": torch.__version__, "python": platform.python_version(),
+            "device": torch.cuda.get_device_name() if dev.type == "cuda" else "cpu"}  # fmt: skip
+    sync = torch.cuda.synchronize if dev.type == "cuda" else (lambda: None)
+    models, rows = {}, []
+    t_start = time.perf_counter()
+    for cname, sname, dtype, b in cases(args):
+        for mode in args.torch_modes:
+            if time.perf_counter() - t_start > args.budget:
+                print("budget reached; stopping", flush=True)
+                _write(args.out, info, rows)
+                return {"info": info, "rows": rows}
+            if mode == "compile" and (b not in (1, 1024) or sname not in ("ddpm100", "ddim10")):
+                continue
+            cfg = M.make_config(**CONFIGS[cname])
+            if cname not in models:
+                with jax.default_device(jax.devices("cpu")[0]):
+                    params = M.init_params(cfg, jax.random.key(0))
+                tm = make_torch_model(cfg)
+                tm.load_state_dict({k: torch.tensor(v) for k, v in to_state_dict(params).items()})
+                models[cname] = tm.to(dev).eval()
+            tm = models[cname]
+            kind, steps = SCHEDULERS[sname]
+            sched = make_sampler_scheduler(SamplerConfig(kind, steps=steps, horizon=HORIZON))
+            unet = tm["noise_pred_net"]
+            if mode == "compile":
+                unet = torch.compile(unet)
+            sampler = TorchSampler(tm, cfg, sched, kind, HORIZON, dev, unet_fn=unet)
+            img, s, g = (torch.tensor(x, device=dev) for x in _problem(np, b))
+            ctx = (torch.autocast("cuda", torch.bfloat16) if dtype == "bfloat16"
+                   else torch.autocast("cuda", enabled=False))  # fmt: skip
+            with ctx:
+                t0 = time.perf_counter()
+                sampler(img, s, g)
+                sync()
+                t_first = time.perf_counter() - t0
+                sampler(img, s, g)  # warm-up
+                sync()
+                t0 = time.perf_counter()
+                sampler(img, s, g)
+                sync()
+                one = time.perf_counter() - t0
+                times = []
+                for _ in range(repeats_for(one)):
+                    t0 = time.perf_counter()
+                    sampler(img, s, g)
+                    sync()
+                    times.append(time.perf_counter() - t0)
+            med = statistics.median(times)
+            row = dict(config=cname, scheduler=sname, dtype=dtype, batch=b,
+                       framework=f"torch-{mode}", compile_s=t_first, median_ms=med * 1e3,
+                       plans_per_s=b / med, reps=len(times))  # fmt: skip
+            rows.append(row)
+            print(f"torch-{mode:7s} {cname:6s} {sname:7s} {dtype:8s} B={b:5d}: {med * 1e3:9.2f} ms "
+                  f"{b / med:10.0f} plans/s  first call {t_first:5.1f} s", flush=True)  # fmt: skip
+            _write(args.out, info, rows)
+    return {"info": info, "rows": rows}
+
+
+def _write(path, info, rows):
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    Path(path).write_text(json.dumps({"info": info, "rows": rows}, indent=1))
+
+
+def report(paths, md_path=None) -> str:
+    runs = [json.loads(Path(p).read_text()) for p in paths]
+    rows = [r for run in runs for r in run["rows"]]
+    infos = {run["info"]["framework"]: run["info"] for run in runs}
+    idx = {(r["config"], r["scheduler"], r["dtype"], r["batch"], r["framework"]): r for r in rows}
+    jx = infos.get("jax", {})
+    lines = [
+        f"Card: {jx.get('device', '?')}; jax {jx.get('jax', '?')}"
+        + (f", torch {infos['torch']['torch']}" if "torch" in infos else "")
+        + f"; measured bf16 matmul peak {jx.get('bf16_matmul_tflops', float('nan')):.0f} TFLOP/s. "
+        f"T = {HORIZON}. Latency = median of repeats of one full planning call.",
+        "",
+        "| config | scheduler | dtype | batch | JAX ms | JAX plans/s | JAX compile s | GFLOP/plan "
+        "| MFU | torch eager ms | torch.compile ms | JAX vs eager | JAX vs compile |",
+        "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for r in rows:
+        if r["framework"] != "jax":
+            continue
+        k = (r["config"], r["scheduler"], r["dtype"], r["batch"])
+        e = idx.get((*k, "torch-eager"))
+        c = idx.get((*k, "torch-compile"))
+        f = lambda x, fmt="{:.2f}": fmt.format(x) if x is not None else "-"
+        lines.append(
+            f"| {k[0]} | {k[1]} | {k[2]} | {k[3]} | {r['median_ms']:.2f} | {r['plans_per_s']:.0f} "
+            f"| {r['compile_s']:.1f} | {r['gflops_per_plan']:.2f} | {r['mfu']:.3f} "
+            f"| {f(e and e['median_ms'])} | {f(c and c['median_ms'])} "
+            f"| {f(e and e['median_ms'] / r['median_ms'], '{:.1f}x')} "
+            f"| {f(c and c['median_ms'] / r['median_ms'], '{:.1f}x')} |"
+        )
+    text = "\n".join(lines) + "\n"
+    if md_path:
+        Path(md_path).write_text(text)
+    return text
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("--framework", choices=("jax", "torch"))
+    p.add_argument("--out", default="out/bench_inference.json")
+    p.add_argument("--configs", default="dipper,small")
+    p.add_argument("--batches", default="1,8,64,512,1024,4096")
+    p.add_argument("--torch-modes", default="eager,compile")
+    p.add_argument("--budget", type=float, default=400.0, help="seconds before no new case starts")
+    p.add_argument("--report", nargs="+", help="merge JSON files into a markdown table")
+    p.add_argument("--md", help="write the report table here")
+    args = p.parse_args(argv)
+    args.configs = args.configs.split(",")
+    args.batches = [int(b) for b in args.batches.split(",")]
+    args.torch_modes = args.torch_modes.split(",")
+    if args.report:
+        print(report(args.report, args.md))
+        return
+    if args.framework is None:
+        p.error("--framework or --report is required")
+    os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
+    (run_jax if args.framework == "jax" else run_torch)(args)
+
+
+if __name__ == "__main__":
+    main()

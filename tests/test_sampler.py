@@ -1,0 +1,91 @@
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from dippest_jax.sampler import SamplerConfig, make_sample_fn, sample
+from tests.conftest import random_problem
+
+
+def _inputs(rng, b):
+    img, s, g, _, _ = random_problem(rng, b)
+    return jnp.asarray(img), jnp.asarray(s), jnp.asarray(g)
+
+
+@pytest.mark.parametrize(
+    "scfg",
+    [
+        SamplerConfig("ddim", steps=3, horizon=16, num_samples=2),
+        SamplerConfig("ddpm", steps=4, horizon=16, num_samples=3, inpaint=True),
+    ],
+)
+def test_batched_equals_loop_of_single_calls(tiny, rng, scfg):
+    cfg, params = tiny
+    img, s, g = _inputs(rng, 3)
+    keys = jax.random.split(jax.random.key(3), 3)
+    fn = make_sample_fn(cfg, scfg)
+    batched = np.asarray(fn(params, img, s, g, keys))
+    assert batched.shape == (3, scfg.num_samples, 16, 2)
+    for i in range(3):
+        single = np.asarray(fn(params, img[i : i + 1], s[i : i + 1], g[i : i + 1], keys[i : i + 1]))
+        np.testing.assert_allclose(batched[i], single[0], rtol=1e-5, atol=1e-5)
+
+
+def test_determinism_and_independent_noise(tiny, rng):
+    cfg, params = tiny
+    img, s, g = _inputs(rng, 2)
+    # the same problem twice in a batch, with different keys
+    img, s, g = (jnp.concatenate([a[:1], a[:1]]) for a in (img, s, g))
+    fn = make_sample_fn(cfg, SamplerConfig("ddpm", steps=5, horizon=16, num_samples=2))
+    keys = jax.random.split(jax.random.key(0), 2)
+    a = np.asarray(fn(params, img, s, g, keys))
+    b = np.asarray(fn(params, img, s, g, keys))
+    np.testing.assert_array_equal(a, b)  # same key -> identical output
+    assert np.abs(a[0] - a[1]).mean() > 0.1  # other problem's key -> other noise
+    assert np.abs(a[0, 0] - a[0, 1]).mean() > 0.1  # samples of one problem differ
+    c = np.asarray(fn(params, img, s, g, jax.random.split(jax.random.key(1), 2)))
+    assert np.abs(a - c).mean() > 0.1
+
+
+def test_inpainting_pins_endpoints(tiny, rng):
+    cfg, params = tiny
+    img, s, g = _inputs(rng, 2)
+    out = sample(cfg, SamplerConfig("ddim", 4, 16, 2, inpaint=True), params, img, s, g,
+                 jax.random.split(jax.random.key(0), 2))  # fmt: skip
+    np.testing.assert_array_equal(np.asarray(out[:, :, 0]), np.repeat(np.asarray(s)[:, None], 2, 1))
+    np.testing.assert_array_equal(
+        np.asarray(out[:, :, -1]), np.repeat(np.asarray(g)[:, None], 2, 1)
+    )
+    assert np.all(np.abs(np.asarray(out)) <= 1.0 + 1e-6)  # DDIM-eta-0 final x = clipped x0
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (dict(horizon=20), "horizon: expected a positive multiple of 8"),
+        (dict(steps=0), "steps"),
+        (dict(scheduler="euler"), "scheduler"),
+        (dict(num_samples=0), "num_samples"),
+    ],
+)
+def test_bad_sampler_config(tiny, change, message):
+    cfg, _ = tiny
+    with pytest.raises(ValueError, match=message):
+        make_sample_fn(cfg, SamplerConfig(horizon=16).replace(**change))
+
+
+def test_bad_inputs_are_caught_outside_jit(tiny, rng):
+    cfg, params = tiny
+    img, s, g = _inputs(rng, 2)
+    keys = jax.random.split(jax.random.key(0), 2)
+    fn = make_sample_fn(cfg, SamplerConfig(horizon=16, steps=2))
+    with pytest.raises(ValueError, match=r"images: values must lie in \[0.0, 1.0\]"):
+        fn(params, img * 255, s, g, keys)
+    with pytest.raises(ValueError, match="starts: contains NaN"):
+        fn(params, img, s.at[0, 0].set(jnp.nan), g, keys)
+    with pytest.raises(ValueError, match="goals: expected rank 2"):
+        fn(params, img, s, g[0], keys)
+    with pytest.raises(ValueError, match="images: expected rank 4"):
+        fn(params, img[0], s, g, keys)
+    with pytest.raises(ValueError, match="batch sizes differ"):
+        fn(params, img, s, g, keys[:1])
