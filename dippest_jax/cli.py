@@ -124,8 +124,8 @@ def build_parser() -> argparse.ArgumentParser:
     cv.add_argument("--fp16", action="store_true", help="store weights in float16")
     cv.add_argument("--image-size", help="network input 'H,W' if not 100,100")
     cv.add_argument("--n-groups", type=int, help="U-Net GroupNorm groups if not 8")
-    cv.add_argument("--allow-pickle", action="store_true",
-                    help="let torch unpickle objects (workspace payloads; trusted files)")  # fmt: skip
+    unpickle = "let torch unpickle objects (workspace payloads; trusted files only)"
+    cv.add_argument("--allow-pickle", action="store_true", help=unpickle)
     cv.set_defaults(func=_cmd_convert)
     return p
 
