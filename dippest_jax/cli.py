@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -95,6 +96,22 @@ def _cmd_convert(args) -> int:
     return 0
 
 
+def _cmd_train(args) -> int:
+    from dippest_jax.training import TrainConfig, tiny_train_config, train
+
+    if args.config == "tiny":
+        tc = tiny_train_config()
+    elif args.config:
+        tc = TrainConfig.from_dict(json.loads(Path(args.config).read_text()))
+    else:
+        tc = TrainConfig()
+    if args.steps:
+        tc = dataclasses.replace(tc, steps=args.steps)
+    state = train(tc, args.run_dir, max_wall_s=args.max_wall_s)
+    print(f"trained to step {int(state.step)}; model checkpoint in {Path(args.run_dir) / 'model'}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="dippest", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
@@ -127,6 +144,12 @@ def build_parser() -> argparse.ArgumentParser:
     unpickle = "let torch unpickle objects (workspace payloads; trusted files only)"
     cv.add_argument("--allow-pickle", action="store_true", help=unpickle)
     cv.set_defaults(func=_cmd_convert)
+    tr = sub.add_parser("train", help="train a DiPPeR checkpoint on generated maps")
+    tr.add_argument("--config", help="TrainConfig JSON (see experiments/configs), or 'tiny'")
+    tr.add_argument("--run-dir", default="out/run", help="run folder (resumes if it has state)")
+    tr.add_argument("--steps", type=int, help="override the config's step count")
+    tr.add_argument("--max-wall-s", type=float, help="stop (resumably) after this many seconds")
+    tr.set_defaults(func=_cmd_train)
     return p
 
 

@@ -46,19 +46,26 @@ class PlanResult:
     sample_free_fraction: jax.Array
 
 
-def default_horizon(starts, goals, image_hw, net_hw, scale: float = 1.5, multiple: int = 8) -> int:
-    """Horizon bucket for a batch: the longest start-goal distance in network pixels, times
-    ``scale`` (detours), plus one bucket, rounded up to ``multiple`` and clipped to
-    [16, 512]. Training paths have ~1 px spacing, so T tracks path length."""
+def default_horizon(
+    starts, goals, image_hw, net_hw, buckets=None, scale: float = 2.0, multiple: int = 8
+) -> int:
+    """Horizon for a batch: the longest start-goal distance in network pixels times ``scale``
+    (room for detours) plus 8, then the smallest of ``buckets`` (the checkpoint's training
+    horizons) at least that long, else the largest; with no buckets, rounded up to ``multiple``
+    and clipped to [16, 512]. Training paths have <= 1 px spacing and are padded by repeating
+    the goal, so T tracks path length and a longer T is safe."""
     sy = (net_hw[0] - 1) / (image_hw[0] - 1)
     sx = (net_hw[1] - 1) / (image_hw[1] - 1)
     d = np.asarray(goals, np.float64) - np.asarray(starts, np.float64)
-    dist = float(np.max(np.hypot(d[:, 0] * sx, d[:, 1] * sy)))
-    t = math.ceil((dist * scale + multiple) / multiple) * multiple
+    need = float(np.max(np.hypot(d[:, 0] * sx, d[:, 1] * sy))) * scale + 8
+    if buckets:
+        fits = [b for b in sorted(buckets) if b >= need]
+        return int(fits[0] if fits else max(buckets))
+    t = math.ceil(need / multiple) * multiple
     return int(min(max(t, MIN_HORIZON), MAX_HORIZON))
 
 
-def _plan(cfg: ModelConfig, scfg: SamplerConfig, params, images_u8, starts, goals, keys):
+def _plan(cfg: ModelConfig, scfg: SamplerConfig, params, images_u8, free, starts, goals, keys):
     b, h, w, _ = images_u8.shape
     nh, nw = cfg.layout.image_size
     img = images_u8.astype(jnp.float32) / 255.0
@@ -70,7 +77,6 @@ def _plan(cfg: ModelConfig, scfg: SamplerConfig, params, images_u8, starts, goal
     g_net = pixels_to_net(cfg, goals, (h, w))
     paths_net = sample(cfg, scfg, params, img, s_net, g_net, keys)  # [B, S, T, 2]
     paths = net_to_pixels(cfg, paths_net, (h, w))
-    free = jax.vmap(free_mask_from_image)(images_u8)
     scores = jax.vmap(score_paths, in_axes=(0, 0, 0, 0, None, None))(
         free, paths, starts, goals, 2.0, 3.0
     )
@@ -92,6 +98,7 @@ class Planner:
     cfg: ModelConfig
     params: dict
     source: str = "<memory>"
+    horizon_buckets: tuple[int, ...] = ()  # training horizons, from the checkpoint's record
     _cache: dict = field(default_factory=dict, repr=False)
 
     def plan(
@@ -103,13 +110,16 @@ class Planner:
         scheduler: str = "ddim",
         steps: int = 10,
         num_samples: int = 1,
-        horizon: int | None = None,
+        horizon: int | str | None = None,
         inpaint: bool = False,
+        free_masks=None,
     ) -> PlanResult:
         """images [B, H, W, 3] uint8 (any H, W >= 2); starts, goals [B, 2] pixel coordinates of
         those images (x = column, y = row); key: one PRNG key (split per problem inside).
-        horizon None = :func:`default_horizon`. With num_samples > 1 the shortest valid sample
-        is returned. Returns a :class:`PlanResult` in the same pixel coordinates."""
+        horizon: None = :func:`default_horizon`, "max" = the largest training horizon, or an
+        int (a multiple of 8). free_masks [B, H, W] bool: the occupancy to score paths on
+        (default: luminance > 0.5 of the image). With num_samples > 1 the shortest valid
+        sample is returned. Returns a :class:`PlanResult` in the same pixel coordinates."""
         check_array("images", images, 4, (None, None, None, 3), kind="uint8")
         b, h, w, _ = images.shape
         if h < 2 or w < 2:
@@ -121,8 +131,15 @@ class Planner:
                 raise ValueError(f"{name}: every point must lie inside the {w}x{h} image (x in "
                                  f"[0, {w - 1}], y in [0, {h - 1}])")  # fmt: skip
         check_batch(("images", "starts", "goals"), images, starts, goals)
+        if free_masks is None:
+            free_masks = jax.vmap(free_mask_from_image)(jnp.asarray(images))
+        check_array("free_masks", free_masks, 3, (b, h, w))
         if horizon is None:
-            horizon = default_horizon(starts, goals, (h, w), self.cfg.layout.image_size)
+            horizon = default_horizon(
+                starts, goals, (h, w), self.cfg.layout.image_size, self.horizon_buckets
+            )
+        elif horizon == "max":
+            horizon = max(self.horizon_buckets or (MAX_HORIZON,))
         scfg = SamplerConfig(
             scheduler=scheduler, steps=steps, horizon=horizon, num_samples=num_samples,
             inpaint=inpaint,
@@ -133,8 +150,8 @@ class Planner:
             fn = self._cache[scfg] = jax.jit(partial(_plan, self.cfg, scfg))
         keys = jax.random.split(key, b)
         return fn(
-            self.params, jnp.asarray(images), jnp.asarray(starts, jnp.float32),
-            jnp.asarray(goals, jnp.float32), keys,
+            self.params, jnp.asarray(images), jnp.asarray(free_masks, bool),
+            jnp.asarray(starts, jnp.float32), jnp.asarray(goals, jnp.float32), keys,
         )  # fmt: skip
 
 
@@ -144,4 +161,6 @@ def load_planner(path=None) -> Planner:
     if path is None:
         path = os.environ.get(CHECKPOINT_ENV) or DEFAULT_CHECKPOINT
     cfg, params = checkpoint.load(path)
-    return Planner(cfg, params, str(path))
+    _, side = checkpoint.load_config(path)
+    buckets = side.get("metadata", {}).get("train_config", {}).get("buckets", ())
+    return Planner(cfg, params, str(path), tuple(buckets))

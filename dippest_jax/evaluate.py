@@ -1,0 +1,75 @@
+"""Global-planning evaluation on held-out problems with exact optimal paths.
+
+Success (per problem) = every segment of the returned path stays in free pixels (dense
+sampling), its first point is within 2 px of the start and its last within 3 px of the goal
+(:func:`dippest_jax.validity.score_path`). Length ratio = returned length / optimal octile length,
+over successes. Results are broken down by map family and optimal length (< 50, 50-100, > 100).
+"""
+
+from __future__ import annotations
+
+import time
+
+import jax
+import numpy as np
+
+from dippest_jax.data import FAMILIES, to_rgb
+from dippest_jax.data.colour import colourise
+
+LENGTH_BINS = (("<50", 0, 50), ("50-100", 50, 100), (">100", 100, np.inf))
+
+
+def colour_images(free: np.ndarray, seed: int) -> np.ndarray:
+    """free [N, H, W] -> uint8 RGB with floor/obstacle luminance contrast 25-30 % and 3 pads."""
+    keys = jax.random.split(jax.random.key(seed), len(free))
+    f = jax.jit(jax.vmap(lambda m, k: colourise(m, k, 0.25, 0.30, 3)))
+    img = np.asarray(f(free, keys))
+    return np.round(img * 255).astype(np.uint8)
+
+
+def evaluate(planner, problems: dict, images=None, batch: int = 256, seed: int = 0, **plan_kw):
+    """Run ``planner.plan`` over ``problems`` (see :func:`dippest_jax.data.make_problems`) in
+    batches. images: uint8 [N, H, W, 3] (default: the black/white maps). Returns a dict with
+    per-problem arrays and a summary."""
+    n = len(problems["free"])
+    if images is None:
+        images = np.stack([to_rgb(f) for f in problems["free"]])
+    valid, length, paths = [], [], []
+    t0 = time.perf_counter()
+    for i in range(0, n, batch):
+        sl = slice(i, min(n, i + batch))
+        res = planner.plan(
+            images[sl], problems["start"][sl], problems["goal"][sl],
+            jax.random.key(seed + i), free_masks=problems["free"][sl], **plan_kw,
+        )  # fmt: skip
+        valid.append(np.asarray(res.valid))
+        length.append(np.asarray(res.length))
+        paths.append(np.asarray(res.paths))
+    wall = time.perf_counter() - t0
+    valid = np.concatenate(valid)
+    length = np.concatenate(length)
+    ratio = length / np.maximum(problems["length"], 1e-6)
+    return {
+        "valid": valid,
+        "ratio": ratio,
+        "paths": paths,
+        "summary": summarize(valid, ratio, problems),
+        "wall_s": wall,
+    }
+
+
+def summarize(valid, ratio, problems) -> dict:
+    def stats(sel):
+        ok = valid & sel
+        return {
+            "n": int(sel.sum()),
+            "success": float(ok.sum() / max(sel.sum(), 1)),
+            "length_ratio": float(ratio[ok].mean()) if ok.any() else float("nan"),
+        }
+
+    out = {"all": stats(np.ones_like(valid))}
+    for i, fam in enumerate(FAMILIES):
+        out[f"family:{fam}"] = stats(problems["family"] == i)
+    for name, lo, hi in LENGTH_BINS:
+        out[f"length:{name}"] = stats((problems["length"] >= lo) & (problems["length"] < hi))
+    return out

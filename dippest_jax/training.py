@@ -1,0 +1,319 @@
+"""Training DiPPeR: epsilon-prediction MSE, AdamW + warmup-cosine, EMA, orbax resume, data parallel.
+
+Everything a step needs is derived from ``(TrainConfig, TrainState)``: the horizon bucket of
+step s is drawn from ``numpy.random.default_rng([seed, s])`` and every random array from
+``fold_in(state.key, s)``, so a run resumed from a checkpoint reproduces the uninterrupted run.
+
+Data: problems from :func:`dippest_jax.data.make_problems` live on the device(s), split by
+horizon bucket (the smallest bucket >= the path's point count; shorter paths are padded by
+repeating the goal). A step gathers a batch from one bucket, applies a random label-exact
+symmetry and (``colour=True``) colour augmentation, noises the path and regresses the noise.
+The batch is sharded over a 1-D mesh of all local devices (axis ``data``); params are replicated.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from functools import partial
+from pathlib import Path
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from dippest_jax import checkpoint
+from dippest_jax.data import augment, make_problems
+from dippest_jax.data.colour import colourise
+from dippest_jax.model import ModelConfig, init_params, make_config, pixels_to_net, predict_noise
+from dippest_jax.schedulers import add_noise, make_ddpm
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    model: dict = field(
+        default_factory=lambda: dict(
+            width=32, down_dims=(64, 128, 256), kernel_size=5, step_embed_dim=64
+        )
+    )
+    steps: int = 8000
+    batch_size: int = 256
+    lr: float = 3e-4
+    warmup_steps: int = 500
+    weight_decay: float = 1e-4
+    ema_decay: float = 0.999
+    grad_clip: float = 1.0
+    buckets: tuple[int, ...] = (64, 128, 192, 256)
+    n_train: int = 60000
+    n_val: int = 512
+    data_seed: int = 0
+    val_seed: int = 10**6  # held-out problems come from a disjoint seed
+    seed: int = 0
+    colour: bool = False
+    compute_dtype: str = "float32"
+    num_train_timesteps: int = 100
+    log_every: int = 100
+    ckpt_every: int = 1000
+
+    def model_config(self) -> ModelConfig:
+        kw = {k: tuple(v) if isinstance(v, list) else v for k, v in self.model.items()}
+        return make_config(**kw, compute_dtype=self.compute_dtype)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> TrainConfig:
+        names = {f.name for f in dataclasses.fields(cls)}
+        bad = set(d) - names
+        if bad:
+            raise ValueError(f"config: unknown TrainConfig field(s) {sorted(bad)}")
+        d = {k: tuple(v) if k == "buckets" else v for k, v in d.items()}
+        return cls(**d)
+
+
+def tiny_train_config(**changes) -> TrainConfig:
+    """CPU-sized: tiny network, a few hundred problems, a few steps."""
+    base = TrainConfig(
+        model=dict(width=16, blocks=(1, 1, 1, 1), down_dims=(16, 32), kernel_size=3,
+                   step_embed_dim=16),
+        steps=6, batch_size=8, warmup_steps=2, buckets=(64, 128, 256), n_train=64, n_val=16,
+        log_every=2, ckpt_every=3,
+    )  # fmt: skip
+    return dataclasses.replace(base, **changes)
+
+
+@flax.struct.dataclass
+class TrainState:
+    step: jax.Array
+    params: dict
+    ema_params: dict
+    opt_state: optax.OptState
+    key: jax.Array  # raw uint32 key data (orbax stores plain arrays)
+
+
+def make_optimizer(tc: TrainConfig) -> optax.GradientTransformation:
+    sched = optax.warmup_cosine_decay_schedule(
+        0.0, tc.lr, tc.warmup_steps, max(tc.steps, tc.warmup_steps + 1), tc.lr * 0.05
+    )
+    return optax.chain(
+        optax.clip_by_global_norm(tc.grad_clip), optax.adamw(sched, weight_decay=tc.weight_decay)
+    )
+
+
+def init_state(tc: TrainConfig) -> TrainState:
+    cfg = tc.model_config()
+    key = jax.random.key(tc.seed)
+    params = init_params(cfg, jax.random.fold_in(key, 0))
+    return TrainState(
+        step=jnp.zeros((), jnp.int32),
+        params=params,
+        ema_params=jax.tree.map(jnp.copy, params),
+        opt_state=make_optimizer(tc).init(params),
+        key=jax.random.key_data(jax.random.fold_in(key, 1)),
+    )
+
+
+def bucket_data(problems: dict, buckets) -> dict[int, dict[str, np.ndarray]]:
+    """{T: the problems whose path fits in T points, path cropped to [N_T, T, 2]}. Buckets are
+    nested (a short path is in every bucket it fits), so the network sees every amount of goal
+    padding and any bucket >= the path's length is a safe horizon at inference."""
+    n = problems["n_points"]
+    out = {}
+    for t in buckets:
+        sel = n <= t
+        if sel.any():
+            out[t] = {
+                "free": problems["free"][sel],
+                "start": problems["start"][sel],
+                "goal": problems["goal"][sel],
+                "path": problems["path"][sel, :t],
+            }
+    return out
+
+
+def bucket_for_step(tc: TrainConfig, sizes: dict[int, int], step: int) -> int:
+    """Buckets are drawn uniformly (each holds every problem that fits it)."""
+    ts = sorted(sizes)
+    return int(ts[np.random.default_rng([tc.seed, step]).integers(len(ts))])
+
+
+def make_batch(tc: TrainConfig, data: dict, key):
+    """Gather and augment a batch: -> (images [B, 100, 100, 3] in [0, 1], start, goal [B, 2],
+    path [B, T, 2] in pixels)."""
+    k_idx, k_aug, k_col = jax.random.split(key, 3)
+    n = data["free"].shape[0]
+    idx = jax.random.randint(k_idx, (tc.batch_size,), 0, n)
+    sym = jax.random.randint(k_aug, (tc.batch_size,), 0, 8)
+    free, s, g, p = jax.vmap(augment)(
+        data["free"][idx], data["start"][idx], data["goal"][idx], data["path"][idx], sym
+    )
+    if tc.colour:
+        img = jax.vmap(colourise)(free, jax.random.split(k_col, tc.batch_size))
+    else:
+        img = jnp.repeat(free[..., None].astype(jnp.float32), 3, axis=-1)
+    return img, s, g, p
+
+
+def loss_fn(cfg: ModelConfig, sched, params, img, s, g, path, key):
+    k_t, k_n = jax.random.split(key)
+    b = path.shape[0]
+    x0 = pixels_to_net(cfg, path)
+    t = jax.random.randint(k_t, (b,), 0, sched.num_train_timesteps)
+    noise = jax.random.normal(k_n, x0.shape)
+    x_t = add_noise(sched, x0, noise, t)
+    eps = predict_noise(cfg, params, img, pixels_to_net(cfg, s), pixels_to_net(cfg, g), x_t, t)
+    return jnp.mean((eps - noise) ** 2)
+
+
+def make_train_step(tc: TrainConfig, mesh: Mesh):
+    cfg = tc.model_config()
+    sched = make_ddpm(tc.num_train_timesteps)
+    opt = make_optimizer(tc)
+    batch_sharding = NamedSharding(mesh, PartitionSpec("data"))
+
+    @partial(jax.jit, donate_argnums=(0,))
+    def train_step(state: TrainState, data: dict):
+        key = jax.random.fold_in(jax.random.wrap_key_data(state.key), state.step)
+        k_batch, k_loss = jax.random.split(key)
+        batch = make_batch(tc, data, k_batch)
+        batch = jax.lax.with_sharding_constraint(batch, batch_sharding)
+        loss, grads = jax.value_and_grad(partial(loss_fn, cfg, sched))(state.params, *batch, k_loss)
+        updates, opt_state = opt.update(grads, state.opt_state, state.params)
+        params = optax.apply_updates(state.params, updates)
+        d = tc.ema_decay
+        ema = jax.tree.map(lambda e, p: d * e + (1 - d) * p, state.ema_params, params)
+        new = state.replace(step=state.step + 1, params=params, ema_params=ema, opt_state=opt_state)
+        return new, {"loss": loss, "grad_norm": optax.global_norm(grads)}
+
+    return train_step
+
+
+def make_mesh() -> Mesh:
+    return Mesh(np.asarray(jax.devices()), ("data",))
+
+
+def _ckpt_dir(run_dir: Path, step: int) -> Path:
+    return run_dir / "state" / f"step_{step:08d}"
+
+
+def latest_state_step(run_dir: Path) -> int | None:
+    d = Path(run_dir) / "state"
+    steps = sorted(int(p.name.split("_")[1]) for p in d.glob("step_*")) if d.is_dir() else []
+    return steps[-1] if steps else None
+
+
+def save_state(run_dir: Path, state: TrainState) -> None:
+    import orbax.checkpoint as ocp
+
+    path = _ckpt_dir(run_dir, int(state.step)).resolve()
+    with ocp.StandardCheckpointer() as ckptr:
+        ckptr.save(path, state)
+        ckptr.wait_until_finished()
+
+
+def restore_state(run_dir: Path, step: int, template: TrainState) -> TrainState:
+    import orbax.checkpoint as ocp
+
+    path = _ckpt_dir(run_dir, step).resolve()
+    abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), template)
+    with ocp.StandardCheckpointer() as ckptr:
+        return ckptr.restore(path, abstract)
+
+
+def train(
+    tc: TrainConfig,
+    run_dir,
+    problems: dict | None = None,
+    progress: bool = True,
+    max_wall_s: float | None = None,
+):
+    """Train (resuming from ``run_dir/state`` if present). Writes ``run_dir/train_config.json``,
+    ``run_dir/loss.jsonl`` and, at the end, the EMA weights as a model checkpoint in
+    ``run_dir/model``. ``max_wall_s`` stops early (after a state checkpoint) once training has
+    run that long; the schedule still spans ``tc.steps``, so a later call resumes the same run.
+    Returns the final TrainState."""
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "train_config.json").write_text(json.dumps(tc.to_dict(), indent=2) + "\n")
+    t0 = time.perf_counter()
+    if problems is None:
+        problems = make_problems(
+            tc.data_seed, tc.n_train, progress=_bar("data") if progress else None
+        )
+    t_data = time.perf_counter() - t0
+    mesh = make_mesh()
+    repl = NamedSharding(mesh, PartitionSpec())
+    buckets = {
+        t: jax.device_put({k: jnp.asarray(v) for k, v in d.items()}, repl)
+        for t, d in bucket_data(problems, tc.buckets).items()
+    }
+    sizes = {t: int(d["free"].shape[0]) for t, d in buckets.items()}
+    state = init_state(tc)
+    last = latest_state_step(run_dir)
+    if last is not None:
+        state = restore_state(run_dir, last, state)
+    state = jax.device_put(state, repl)
+    step_fn = make_train_step(tc, mesh)
+    log = (run_dir / "loss.jsonl").open("a")
+    bar = _bar("train") if progress else None
+    t_train = time.perf_counter()
+    start_step = int(state.step)
+    losses = []
+    for s in range(start_step, tc.steps):
+        state, m = step_fn(state, buckets[bucket_for_step(tc, sizes, s)])
+        losses.append(m["loss"])
+        if (s + 1) % tc.log_every == 0 or s + 1 == tc.steps:
+            vals = [float(v) for v in jax.device_get(losses)]
+            losses = []
+            rec = {"step": s + 1, "loss": float(np.mean(vals)), "grad_norm": float(m["grad_norm"]),
+                   "wall_s": time.perf_counter() - t_train}  # fmt: skip
+            log.write(json.dumps(rec) + "\n")
+            log.flush()
+            if bar:
+                bar(s + 1 - start_step, tc.steps - start_step, f"loss {rec['loss']:.4f}")
+        out_of_time = max_wall_s is not None and time.perf_counter() - t_train > max_wall_s
+        if (s + 1) % tc.ckpt_every == 0 or s + 1 == tc.steps or out_of_time:
+            save_state(run_dir, state)
+        if out_of_time:
+            if bar:
+                print(f"\nstopping at step {s + 1}: max_wall_s={max_wall_s} reached", flush=True)
+            break
+    log.close()
+    wall = time.perf_counter() - t_train
+    meta = {
+        "train_config": tc.to_dict(),
+        "steps": int(state.step),
+        "train_wall_s": wall,
+        "data_wall_s": t_data,
+        "devices": [d.device_kind for d in jax.devices()],
+        "jax": jax.__version__,
+    }
+    checkpoint.save(run_dir / "model", tc.model_config().replace(compute_dtype="float32"),
+                    jax.device_get(state.ema_params), weights_dtype="float16", metadata=meta)  # fmt: skip
+    return state
+
+
+def _bar(label: str):
+    t0 = time.perf_counter()
+
+    def show(done, total, extra=""):
+        el = time.perf_counter() - t0
+        eta = el / max(done, 1) * (total - done)
+        frac = done / max(total, 1)
+        bar = "#" * int(30 * frac)
+        end = "\n" if done >= total else ""
+        print(f"\r{label} [{bar:<30}] {done}/{total} {extra} eta {_hms(eta)}", end=end, flush=True)
+
+    return show
+
+
+def _hms(s: float) -> str:
+    s = int(math.ceil(s))
+    return f"{s // 3600:d}:{s // 60 % 60:02d}:{s % 60:02d}"

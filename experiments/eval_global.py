@@ -1,0 +1,118 @@
+"""Global-planning evaluation of DiPPeR checkpoints on held-out generator problems.
+
+    python experiments/eval_global.py --checkpoint checkpoints/dipper_bw --n 1000 --out out/eval
+
+Held-out problems come from ``make_problems(seed=--seed)``, a seed never used for training
+(training uses seed 0). Runs DDPM-100 and DDIM-5/10/20, with and without endpoint inpainting,
+num_samples 1 and 8 (``--quick``: DDIM-10 only), and the colourised maps (floor/obstacle
+contrast 25-30 %, three colour pads). Writes ``eval.json``, ``eval.md`` and a contact sheet
+``contact_sheet.png`` of successes and failures (DDIM-10, 1 sample).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+
+def settings(quick: bool):
+    if quick:
+        return [("ddim", 10, False, 1), ("ddim", 10, False, 8)]
+    out = []
+    for sch, st in (("ddim", 10), ("ddim", 5), ("ddim", 20), ("ddpm", 100)):
+        for inpaint in (False, True):
+            for ns in (1, 8):
+                out.append((sch, st, inpaint, ns))
+    return out
+
+
+def contact_sheet(problems, paths, valid, n_each=8):
+    import cv2
+
+    from dippest_jax.data import to_rgb
+    from dippest_jax.viz import ORANGE, RED, overlay_paths
+
+    tiles = []
+    for want in (True, False):
+        idx = np.flatnonzero(valid == want)[:n_each]
+        for i in idx:
+            t = overlay_paths(to_rgb(problems["free"][i]), [paths[i]], problems["start"][i],
+                              problems["goal"][i], colors=[RED if want else ORANGE], scale=3)  # fmt: skip
+            tiles.append(t)
+        tiles += [np.full_like(tiles[0], 255)] * (n_each - len(idx)) if tiles else []
+    if not tiles:
+        return None
+    rows = [np.concatenate(tiles[r * n_each : (r + 1) * n_each], 1) for r in range(2)]
+    sheet = np.concatenate(rows, 0)
+    cv2.putText(sheet, "top: successes   bottom: failures", (5, 15), 0, 0.5, (0, 0, 255), 1)
+    return sheet
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("--checkpoint", nargs="+", default=["checkpoints/dipper_bw"])
+    p.add_argument("--n", type=int, default=1000, help="held-out problems")
+    p.add_argument("--seed", type=int, default=10**6, help="held-out generator seed")
+    p.add_argument("--horizon", default=None, help="int, 'max', or default (auto)")
+    p.add_argument("--quick", action="store_true")
+    p.add_argument("--out", default="out/eval")
+    args = p.parse_args(argv)
+
+    from dippest_jax.data import make_problems
+    from dippest_jax.evaluate import colour_images, evaluate
+    from dippest_jax.planner import load_planner
+    from dippest_jax.viz import save_png
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    horizon = int(args.horizon) if args.horizon and args.horizon.isdigit() else args.horizon
+    t0 = time.perf_counter()
+    probs = make_problems(args.seed, args.n)
+    print(f"{args.n} held-out problems in {time.perf_counter() - t0:.1f} s", flush=True)
+    colour = colour_images(probs["free"], args.seed)
+    results, lines = [], []
+    for ck in args.checkpoint:
+        planner = load_planner(ck)
+        for sch, st, inpaint, ns in settings(args.quick):
+            r = evaluate(planner, probs, scheduler=sch, steps=st, num_samples=ns, inpaint=inpaint,
+                         horizon=horizon)  # fmt: skip
+            results.append(dict(checkpoint=ck, maps="bw", scheduler=f"{sch}-{st}", inpaint=inpaint,
+                                num_samples=ns, summary=r["summary"], wall_s=r["wall_s"]))  # fmt: skip
+            a = r["summary"]["all"]
+            print(f"{ck} bw {sch}-{st} inpaint={inpaint} ns={ns}: success {a['success']:.3f} "
+                  f"ratio {a['length_ratio']:.3f} ({r['wall_s']:.1f} s)", flush=True)  # fmt: skip
+            if (sch, st, inpaint, ns) == ("ddim", 10, False, 1) and ck == args.checkpoint[0]:
+                sheet = contact_sheet(probs, np.concatenate(r["paths"]), r["valid"])
+                if sheet is not None:
+                    save_png(out / "contact_sheet.png", sheet)
+        for ns in (1, 8):
+            r = evaluate(planner, probs, images=colour, scheduler="ddim", steps=10, num_samples=ns,
+                         horizon=horizon)  # fmt: skip
+            results.append(dict(checkpoint=ck, maps="colour", scheduler="ddim-10", inpaint=False,
+                                num_samples=ns, summary=r["summary"], wall_s=r["wall_s"]))  # fmt: skip
+            a = r["summary"]["all"]
+            print(f"{ck} colour ddim-10 ns={ns}: success {a['success']:.3f}", flush=True)
+    (out / "eval.json").write_text(json.dumps({"n": args.n, "seed": args.seed,
+                                               "results": results}, indent=1))  # fmt: skip
+    keys = list(results[0]["summary"]) if results else []
+    lines.append("| checkpoint | maps | scheduler | inpaint | samples | " + " | ".join(keys) + " |")
+    lines.append("|---" * (5 + len(keys)) + "|")
+    for r in results:
+        cells = [f"{r['summary'][k]['success'] * 100:.1f} % / {r['summary'][k]['length_ratio']:.2f}"
+                 for k in keys]  # fmt: skip
+        lines.append(f"| {Path(r['checkpoint']).name} | {r['maps']} | {r['scheduler']} | "
+                     f"{r['inpaint']} | {r['num_samples']} | " + " | ".join(cells) + " |")  # fmt: skip
+    (out / "eval.md").write_text("Cells: success / mean length ratio (successes).\n\n"
+                                 + "\n".join(lines) + "\n")  # fmt: skip
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
