@@ -115,7 +115,8 @@ class Planner:
         free_masks=None,
     ) -> PlanResult:
         """images [B, H, W, 3] uint8 (any H, W >= 2); starts, goals [B, 2] pixel coordinates of
-        those images (x = column, y = row); key: one PRNG key (split per problem inside).
+        those images (x = column, y = row); key: one PRNG key (split into B per-problem keys
+        inside) or [B] per-problem keys (problem b's result depends only on its key).
         horizon: None = :func:`default_horizon`, "max" = the largest training horizon, or an
         int (a multiple of 8). free_masks [B, H, W] bool: the occupancy to score paths on
         (default: luminance > 0.5 of the image). With num_samples > 1 the shortest valid
@@ -148,7 +149,11 @@ class Planner:
         fn = self._cache.get(scfg)
         if fn is None:
             fn = self._cache[scfg] = jax.jit(partial(_plan, self.cfg, scfg))
-        keys = jax.random.split(key, b)
+        if getattr(key, "ndim", None) == 1:
+            check_array("key", key, 1, (b,))
+            keys = key
+        else:
+            keys = jax.random.split(key, b)
         return fn(
             self.params, jnp.asarray(images), jnp.asarray(free_masks, bool),
             jnp.asarray(starts, jnp.float32), jnp.asarray(goals, jnp.float32), keys,

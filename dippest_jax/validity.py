@@ -28,15 +28,21 @@ def densify(path: jax.Array, n: int = DENSE) -> jax.Array:
     return jnp.concatenate([pts, path[-1:]], axis=0)
 
 
-def free_fraction(free: jax.Array, path: jax.Array) -> jax.Array:
-    """free [H, W] bool, path [T, 2] pixels (x = column, y = row) -> fraction of dense points that
-    are inside the image and free."""
+def free_points(free: jax.Array, path: jax.Array) -> jax.Array:
+    """free [H, W] bool, path [T, 2] pixels (x = column, y = row) -> [(T - 1) * DENSE + 1] bool:
+    each dense point is inside the image and on a free pixel."""
     h, w = free.shape
     pts = jnp.round(densify(path)).astype(jnp.int32)
     inside = (pts[:, 0] >= 0) & (pts[:, 0] < w) & (pts[:, 1] >= 0) & (pts[:, 1] < h)
     x = jnp.clip(pts[:, 0], 0, w - 1)
     y = jnp.clip(pts[:, 1], 0, h - 1)
-    return jnp.mean(inside & free[y, x])
+    return inside & free[y, x]
+
+
+def free_fraction(free: jax.Array, path: jax.Array) -> jax.Array:
+    """Fraction of :func:`free_points` that are free (1.0 only when all are)."""
+    ok = free_points(free, path)
+    return jnp.where(jnp.all(ok), 1.0, jnp.mean(ok))
 
 
 def path_length(path: jax.Array) -> jax.Array:
@@ -46,10 +52,11 @@ def path_length(path: jax.Array) -> jax.Array:
 
 def score_path(free, path, start, goal, start_tol: float = 2.0, goal_tol: float = 3.0):
     """-> dict(valid, collision_free, free_fraction, length, start_err, goal_err) for one path."""
-    frac = free_fraction(free, path)
+    ok = free_points(free, path)
+    collision_free = jnp.all(ok)
+    frac = jnp.where(collision_free, 1.0, jnp.mean(ok))
     start_err = jnp.linalg.norm(path[0] - start)
     goal_err = jnp.linalg.norm(path[-1] - goal)
-    collision_free = frac >= 1.0
     return {
         "valid": collision_free & (start_err <= start_tol) & (goal_err <= goal_tol),
         "collision_free": collision_free,

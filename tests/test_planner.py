@@ -1,0 +1,131 @@
+import json
+import subprocess
+import sys
+
+import jax
+import numpy as np
+import pytest
+
+from dippest_jax import checkpoint
+from dippest_jax.cli import EXAMPLE_MAP, main
+from dippest_jax.planner import Planner, default_horizon, load_planner
+from dippest_jax.viz import load_rgb
+from dippest_jax.validity import free_mask_from_image, score_path
+
+
+@pytest.fixture(scope="module")
+def planner(tiny):
+    cfg, params = tiny
+    return Planner(cfg, params, "tiny", horizon_buckets=(16, 32))
+
+
+@pytest.fixture(scope="module")
+def example():
+    img = load_rgb(EXAMPLE_MAP)
+    rec = json.loads(EXAMPLE_MAP.with_suffix(".json").read_text())
+    return img[None], np.float32([rec["start"]]), np.float32([rec["goal"]])
+
+
+def test_plan_returns_scored_pixel_paths(planner, example):
+    img, s, g = example
+    res = planner.plan(img, s, g, jax.random.key(0), steps=2, num_samples=3, horizon=16,
+                       inpaint=True)  # fmt: skip
+    assert res.paths.shape == (1, 16, 2) and res.samples.shape == (1, 3, 16, 2)
+    # inpainting pins the endpoints exactly, in the caller's pixels
+    np.testing.assert_allclose(np.asarray(res.paths[0, 0]), s[0], atol=1e-3)
+    np.testing.assert_allclose(np.asarray(res.paths[0, -1]), g[0], atol=1e-3)
+    free = free_mask_from_image(img[0])
+    for j in range(3):
+        sc = score_path(free, res.samples[0, j], s[0], g[0], 2.0, 3.0)
+        assert bool(sc["valid"]) == bool(res.sample_valid[0, j])
+        assert float(sc["length"]) == pytest.approx(float(res.sample_length[0, j]), rel=1e-5)
+    # the selected sample is the shortest valid one, else the one with most free points
+    if np.any(res.sample_valid):
+        lens = np.where(res.sample_valid[0], res.sample_length[0], np.inf)
+        assert float(res.length[0]) == pytest.approx(lens.min())
+
+
+def test_any_image_size_and_batched_equals_single(planner, rng):
+    img = (rng.uniform(size=(3, 60, 80, 3)) * 255).astype(np.uint8)
+    s = rng.uniform(0, 59, (3, 2)).astype(np.float32)
+    g = rng.uniform(0, 59, (3, 2)).astype(np.float32)
+    key = jax.random.key(4)
+    res = planner.plan(img, s, g, key, steps=2, horizon=16)
+    keys = jax.random.split(key, 3)
+    res_k = planner.plan(img, s, g, keys, steps=2, horizon=16)
+    np.testing.assert_array_equal(np.asarray(res.paths), np.asarray(res_k.paths))
+    for i in range(3):
+        single = planner.plan(img[i : i + 1], s[i : i + 1], g[i : i + 1], keys[i : i + 1],
+                              steps=2, horizon=16)  # fmt: skip
+        np.testing.assert_allclose(np.asarray(res.paths[i]), np.asarray(single.paths[0]), atol=1e-4)
+        assert bool(res.valid[i]) == bool(single.valid[0])
+
+
+def test_default_horizon_picks_a_training_bucket():
+    # distance 40 px at the network's size: need 2 * 40 + 8 = 88 -> bucket 128
+    assert default_horizon([[10, 10]], [[50, 10]], (100, 100), (100, 100), (64, 128, 256)) == 128
+    assert default_horizon([[0, 0]], [[99, 99]], (100, 100), (100, 100), (64, 128)) == 128
+    # no buckets: round 88 up to a multiple of 8
+    assert default_horizon([[10, 10]], [[50, 10]], (100, 100), (100, 100)) == 88
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (lambda i, s, g: (i.astype(np.float32), s, g), "images: expected dtype uint8"),
+        (lambda i, s, g: (i[0], s, g), "images: expected rank 4"),
+        (lambda i, s, g: (i, s + 200, g), "starts: every point must lie inside the 100x100 image"),
+        (lambda i, s, g: (i, s, g * np.nan), "goals: contains NaN"),
+        (lambda i, s, g: (i, s[:, :1], g), r"starts: expected shape \[1, 2\]"),
+    ],
+)
+def test_bad_input(planner, example, change, message):
+    with pytest.raises(ValueError, match=message):
+        planner.plan(*change(*example), jax.random.key(0), steps=2, horizon=16)
+
+
+def test_checkpoint_roundtrip_and_errors(tiny, tmp_path):
+    cfg, params = tiny
+    checkpoint.save(tmp_path / "ck", cfg, params, weights_dtype="float16",
+                    metadata={"train_config": {"buckets": [16, 32]}})  # fmt: skip
+    p = load_planner(tmp_path / "ck")
+    assert p.cfg == cfg and p.horizon_buckets == (16, 32)
+    a, b = jax.tree.leaves(params), jax.tree.leaves(p.params)
+    assert all(np.allclose(u, v, rtol=1e-3, atol=1e-3) for u, v in zip(a, b, strict=True))
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        load_planner(tmp_path / "nope")
+    raw = (tmp_path / "ck" / "params.msgpack").read_bytes()
+    (tmp_path / "ck" / "params.msgpack").write_bytes(raw[: len(raw) // 2])
+    with pytest.raises(ValueError, match="params.msgpack is truncated or corrupt"):
+        load_planner(tmp_path / "ck")
+    (tmp_path / "ck" / "params.msgpack").unlink()
+    with pytest.raises(FileNotFoundError, match="params.msgpack is missing"):
+        load_planner(tmp_path / "ck")
+    other = cfg.replace(unet=cfg.unet.__class__(**{**cfg.unet.__dict__, "kernel_size": 5}))
+    checkpoint.save(tmp_path / "ck2", cfg, params)
+    (tmp_path / "ck2" / "config.json").write_text(
+        (tmp_path / "ck2" / "config.json").read_text().replace('"kernel_size": 3', '"kernel_size": 5')
+    )
+    assert other.unet.kernel_size == 5
+    with pytest.raises(ValueError, match="has shape"):
+        checkpoint.load(tmp_path / "ck2")
+
+
+def test_cli_plan_writes_overlay_and_json(tiny, tmp_path):
+    cfg, params = tiny
+    checkpoint.save(tmp_path / "ck", cfg, params)
+    out, js = tmp_path / "plan.png", tmp_path / "plan.json"
+    rc = main(["plan", "--checkpoint", str(tmp_path / "ck"), "--out", str(out), "--json", str(js),
+               "--steps", "2", "--samples", "2", "--horizon", "16"])  # fmt: skip
+    assert rc == 0
+    assert load_rgb(out).shape[0] >= 500
+    rec = json.loads(js.read_text())
+    assert len(rec["path"]) == 16 and rec["num_samples"] == 2
+    assert main(["plan", "--checkpoint", str(tmp_path / "nope")]) == 2
+
+
+def test_cli_help_runs():
+    r = subprocess.run([sys.executable, "-m", "dippest_jax.cli", "--help"], capture_output=True,
+                       text=True, check=True)  # fmt: skip
+    for cmd in ("plan", "convert", "train"):
+        assert cmd in r.stdout

@@ -1,0 +1,79 @@
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+from dippest_jax.data import make_problems
+from dippest_jax.training import TrainConfig, bucket_data, tiny_train_config, train
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def problems():
+    return make_problems(0, 48, chunk=48)
+
+
+def test_resume_equals_uninterrupted(problems, tmp_path):
+    tc = tiny_train_config(steps=4, ckpt_every=2, log_every=1, buckets=(256,))
+    full = train(tc, tmp_path / "a", problems, progress=False)
+    # interrupted (max_wall_s=0 stops after step 1, with a state checkpoint), then resumed
+    train(tc, tmp_path / "b", problems, progress=False, max_wall_s=0.0)
+    resumed = train(tc, tmp_path / "b", problems, progress=False)
+    assert int(full.step) == int(resumed.step) == 4
+    for u, v in zip(jax.tree.leaves(full.params), jax.tree.leaves(resumed.params), strict=True):
+        np.testing.assert_array_equal(np.asarray(u), np.asarray(v))
+    for u, v in zip(jax.tree.leaves(full.ema_params), jax.tree.leaves(resumed.ema_params),
+                    strict=True):  # fmt: skip
+        np.testing.assert_array_equal(np.asarray(u), np.asarray(v))
+    losses = [json.loads(line) for line in (tmp_path / "a" / "loss.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in losses] == [1, 2, 3, 4]
+    assert all(np.isfinite(r["loss"]) for r in losses)
+    meta = json.loads((tmp_path / "a" / "model" / "config.json").read_text())["metadata"]
+    assert meta["steps"] == 4 and meta["train_config"]["buckets"] == [256]
+
+
+def test_buckets_are_nested(problems):
+    b = bucket_data(problems, (64, 128, 256))
+    n = problems["n_points"]
+    assert len(b[256]["free"]) == len(n)
+    assert len(b[64]["free"]) == int((n <= 64).sum())
+    assert b[128]["path"].shape[1:] == (128, 2)
+
+
+def test_config_json_roundtrip():
+    tc = TrainConfig()
+    d = json.loads(json.dumps(tc.to_dict()))
+    assert TrainConfig.from_dict(d) == dataclasses.replace(tc, model={**d["model"]})
+    with pytest.raises(ValueError, match="unknown TrainConfig field"):
+        TrainConfig.from_dict({"stepz": 3})
+
+
+SHARD_SCRIPT = """
+import json, sys
+import jax, numpy as np
+from dippest_jax.data import make_problems
+from dippest_jax.training import tiny_train_config, train
+tc = tiny_train_config(steps=2, buckets=(256,), batch_size=8)
+st = train(tc, sys.argv[1], make_problems(0, 32, chunk=32), progress=False)
+print(json.dumps({"devices": jax.device_count(),
+                  "sum": float(sum(np.abs(np.asarray(x)).sum() for x in jax.tree.leaves(st.params)))}))
+"""
+
+
+def test_data_parallel_on_two_cpu_devices_matches_one(tmp_path):
+    out = {}
+    for n in (1, 2):
+        env = {**os.environ, "XLA_FLAGS": f"--xla_force_host_platform_device_count={n}",
+               "JAX_PLATFORMS": "cpu", "PYTHONPATH": str(ROOT)}  # fmt: skip
+        r = subprocess.run([sys.executable, "-c", SHARD_SCRIPT, str(tmp_path / f"r{n}")],
+                           capture_output=True, text=True, env=env, check=True)  # fmt: skip
+        out[n] = json.loads(r.stdout.strip().splitlines()[-1])
+    assert out[1]["devices"] == 1 and out[2]["devices"] == 2
+    assert out[2]["sum"] == pytest.approx(out[1]["sum"], rel=1e-5)
