@@ -45,10 +45,16 @@ def _cmd_plan(args) -> int:
     planner = load_planner(args.checkpoint)
     t0 = time.perf_counter()
     res = planner.plan(
-        image[None], np.asarray([start], np.float32), np.asarray([goal], np.float32),
-        jax.random.key(args.seed), scheduler=args.scheduler, steps=args.steps,
-        num_samples=args.samples, horizon=args.horizon, inpaint=args.inpaint,
-    )  # fmt: skip
+        image[None],
+        np.asarray([start], np.float32),
+        np.asarray([goal], np.float32),
+        jax.random.key(args.seed),
+        scheduler=args.scheduler,
+        steps=args.steps,
+        num_samples=args.samples,
+        horizon=args.horizon,
+        inpaint=args.inpaint,
+    )
     path = np.asarray(res.paths[0])
     valid = bool(res.valid[0])
     dt = time.perf_counter() - t0
@@ -88,9 +94,12 @@ def _cmd_convert(args) -> int:
         overrides["n_groups"] = args.n_groups
     cfg, params = from_torch(args.input, allow_pickle=args.allow_pickle, **overrides)
     checkpoint.save(
-        args.output, cfg, params, weights_dtype="float16" if args.fp16 else "float32",
+        args.output,
+        cfg,
+        params,
+        weights_dtype="float16" if args.fp16 else "float32",
         metadata={"converted_from": str(args.input)},
-    )  # fmt: skip
+    )
     parts = [p for p in ("encoder", "unet") if getattr(cfg, p) is not None]
     print(f"converted {args.input} ({' + '.join(parts)}) -> {args.output}")
     return 0
@@ -127,9 +136,8 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--steps", type=int, default=10, help="denoising steps (default 10)")
     pl.add_argument("--samples", type=int, default=8, help="samples, best valid kept (default 8)")
     pl.add_argument("--horizon", type=int, help="path points T, a multiple of 8 (default: auto)")
-    pl.add_argument(
-        "--inpaint", action="store_true", help="pin the path's endpoints while sampling"
-    )
+    no_pin = "do not pin the path's endpoints while sampling (pinned by default)"
+    pl.add_argument("--no-inpaint", dest="inpaint", action="store_false", help=no_pin)
     pl.add_argument("--seed", type=int, default=0)
     pl.set_defaults(func=_cmd_plan)
 

@@ -163,9 +163,11 @@ def infer_config(state: Mapping[str, np.ndarray], **overrides) -> ModelConfig:
         )
     try:
         return ModelConfig(
-            encoder=enc, unet=unet, layout=layout,
+            encoder=enc,
+            unet=unet,
+            layout=layout,
             compute_dtype=overrides.get("compute_dtype", "float32"),
-        )  # fmt: skip
+        )
     except ValueError as e:
         raise ValueError(f"state_dict: inferred shapes do not fit the layout: {e}") from e
 
@@ -271,7 +273,9 @@ def from_state_dict(state: Mapping[str, np.ndarray], **overrides) -> tuple[Model
         used.add(key)
     unexpected = sorted(set(flat_torch) - used)
     if unexpected:
-        raise ValueError(f"state_dict: unexpected key {unexpected[0]}" + (
-            f" (and {len(unexpected) - 1} more)" if len(unexpected) > 1 else ""))  # fmt: skip
+        raise ValueError(
+            f"state_dict: unexpected key {unexpected[0]}"
+            + (f" (and {len(unexpected) - 1} more)" if len(unexpected) > 1 else "")
+        )
     params = jax.tree.map(np.asarray, flax.traverse_util.unflatten_dict(out))
     return cfg, params

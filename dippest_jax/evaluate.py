@@ -39,9 +39,13 @@ def evaluate(planner, problems: dict, images=None, batch: int = 256, seed: int =
     for i in range(0, n, batch):
         sl = slice(i, min(n, i + batch))
         res = planner.plan(
-            images[sl], problems["start"][sl], problems["goal"][sl],
-            jax.random.key(seed + i), free_masks=problems["free"][sl], **plan_kw,
-        )  # fmt: skip
+            images[sl],
+            problems["start"][sl],
+            problems["goal"][sl],
+            jax.random.key(seed + i),
+            free_masks=problems["free"][sl],
+            **plan_kw,
+        )
         valid.append(np.asarray(res.valid))
         length.append(np.asarray(res.length))
         paths.append(np.asarray(res.paths))

@@ -111,7 +111,7 @@ class Planner:
         steps: int = 10,
         num_samples: int = 1,
         horizon: int | str | None = None,
-        inpaint: bool = False,
+        inpaint: bool = True,
         free_masks=None,
     ) -> PlanResult:
         """images [B, H, W, 3] uint8 (any H, W >= 2); starts, goals [B, 2] pixel coordinates of
@@ -120,7 +120,9 @@ class Planner:
         horizon: None = :func:`default_horizon`, "max" = the largest training horizon, or an
         int (a multiple of 8). free_masks [B, H, W] bool: the occupancy to score paths on
         (default: luminance > 0.5 of the image). With num_samples > 1 the shortest valid
-        sample is returned. Returns a :class:`PlanResult` in the same pixel coordinates."""
+        sample is returned. inpaint (default True: better on held-out maps, see
+        docs/eval_global.md) pins the endpoints while sampling. Returns a :class:`PlanResult`
+        in the same pixel coordinates."""
         check_array("images", images, 4, (None, None, None, 3), kind="uint8")
         b, h, w, _ = images.shape
         if h < 2 or w < 2:
@@ -129,8 +131,10 @@ class Planner:
             check_array(name, p, 2, (b, 2), kind="float")
             p = np.asarray(p)
             if np.any(p < 0) or np.any(p[:, 0] > w - 1) or np.any(p[:, 1] > h - 1):
-                raise ValueError(f"{name}: every point must lie inside the {w}x{h} image (x in "
-                                 f"[0, {w - 1}], y in [0, {h - 1}])")  # fmt: skip
+                raise ValueError(
+                    f"{name}: every point must lie inside the {w}x{h} image (x in "
+                    f"[0, {w - 1}], y in [0, {h - 1}])"
+                )
         check_batch(("images", "starts", "goals"), images, starts, goals)
         if free_masks is None:
             free_masks = jax.vmap(free_mask_from_image)(jnp.asarray(images))
@@ -142,9 +146,12 @@ class Planner:
         elif horizon == "max":
             horizon = max(self.horizon_buckets or (MAX_HORIZON,))
         scfg = SamplerConfig(
-            scheduler=scheduler, steps=steps, horizon=horizon, num_samples=num_samples,
+            scheduler=scheduler,
+            steps=steps,
+            horizon=horizon,
+            num_samples=num_samples,
             inpaint=inpaint,
-        )  # fmt: skip
+        )
         check_sampler_config(self.cfg, scfg)
         fn = self._cache.get(scfg)
         if fn is None:
@@ -155,9 +162,13 @@ class Planner:
         else:
             keys = jax.random.split(key, b)
         return fn(
-            self.params, jnp.asarray(images), jnp.asarray(free_masks, bool),
-            jnp.asarray(starts, jnp.float32), jnp.asarray(goals, jnp.float32), keys,
-        )  # fmt: skip
+            self.params,
+            jnp.asarray(images),
+            jnp.asarray(free_masks, bool),
+            jnp.asarray(starts, jnp.float32),
+            jnp.asarray(goals, jnp.float32),
+            keys,
+        )
 
 
 def load_planner(path=None) -> Planner:

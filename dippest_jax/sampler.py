@@ -44,6 +44,7 @@ class SamplerConfig:
     num_train_timesteps: int = 100
     beta_schedule: str = "squaredcos_cap_v2"
     clip_sample: bool = True
+    unroll: int = 1  # lax.scan unroll factor over denoising steps (a speed knob, same result)
 
     def replace(self, **changes) -> SamplerConfig:
         return dataclasses.replace(self, **changes)
@@ -51,9 +52,12 @@ class SamplerConfig:
 
 def make_sampler_scheduler(scfg: SamplerConfig) -> SchedulerState:
     return make_scheduler(
-        scfg.scheduler, scfg.steps, scfg.num_train_timesteps,
-        beta_schedule=scfg.beta_schedule, clip_sample=scfg.clip_sample,
-    )  # fmt: skip
+        scfg.scheduler,
+        scfg.steps,
+        scfg.num_train_timesteps,
+        beta_schedule=scfg.beta_schedule,
+        clip_sample=scfg.clip_sample,
+    )
 
 
 def check_sampler_config(model_cfg: ModelConfig, scfg: SamplerConfig) -> None:
@@ -90,7 +94,7 @@ def _denoise_one(model_cfg, scfg, sched, params, cond, start, goal, key):
         return pin(x), None
 
     steps = (sched.timesteps, jax.random.split(k_steps, sched.timesteps.shape[0]))
-    x, _ = jax.lax.scan(step, x, steps)
+    x, _ = jax.lax.scan(step, x, steps, unroll=scfg.unroll)
     return x
 
 

@@ -88,9 +88,14 @@ def make_ddpm(
 ) -> SchedulerState:
     """DDPM; ``num_inference_steps`` None = every training step (plain ancestral sampling)."""
     return _make(
-        num_train_timesteps, beta_schedule, beta_start, beta_end, num_inference_steps,
-        clip_sample=clip_sample, clip_sample_range=clip_sample_range,
-    )  # fmt: skip
+        num_train_timesteps,
+        beta_schedule,
+        beta_start,
+        beta_end,
+        num_inference_steps,
+        clip_sample=clip_sample,
+        clip_sample_range=clip_sample_range,
+    )
 
 
 def make_ddim(
@@ -104,9 +109,14 @@ def make_ddim(
     set_alpha_to_one: bool = True,
 ) -> SchedulerState:
     state = _make(
-        num_train_timesteps, beta_schedule, beta_start, beta_end, num_inference_steps,
-        clip_sample=clip_sample, clip_sample_range=clip_sample_range,
-    )  # fmt: skip
+        num_train_timesteps,
+        beta_schedule,
+        beta_start,
+        beta_end,
+        num_inference_steps,
+        clip_sample=clip_sample,
+        clip_sample_range=clip_sample_range,
+    )
     final = 1.0 if set_alpha_to_one else float(state.alphas_cumprod[0])
     return state.replace(final_alpha_cumprod=final)
 

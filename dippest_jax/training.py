@@ -81,11 +81,18 @@ class TrainConfig:
 def tiny_train_config(**changes) -> TrainConfig:
     """CPU-sized: tiny network, a few hundred problems, a few steps."""
     base = TrainConfig(
-        model=dict(width=16, blocks=(1, 1, 1, 1), down_dims=(16, 32), kernel_size=3,
-                   step_embed_dim=16),
-        steps=6, batch_size=8, warmup_steps=2, buckets=(64, 128, 256), n_train=64, n_val=16,
-        log_every=2, ckpt_every=3,
-    )  # fmt: skip
+        model=dict(
+            width=16, blocks=(1, 1, 1, 1), down_dims=(16, 32), kernel_size=3, step_embed_dim=16
+        ),
+        steps=6,
+        batch_size=8,
+        warmup_steps=2,
+        buckets=(64, 128, 256),
+        n_train=64,
+        n_val=16,
+        log_every=2,
+        ckpt_every=3,
+    )
     return dataclasses.replace(base, **changes)
 
 
@@ -272,8 +279,12 @@ def train(
         if (s + 1) % tc.log_every == 0 or s + 1 == tc.steps:
             vals = [float(v) for v in jax.device_get(losses)]
             losses = []
-            rec = {"step": s + 1, "loss": float(np.mean(vals)), "grad_norm": float(m["grad_norm"]),
-                   "wall_s": time.perf_counter() - t_train}  # fmt: skip
+            rec = {
+                "step": s + 1,
+                "loss": float(np.mean(vals)),
+                "grad_norm": float(m["grad_norm"]),
+                "wall_s": time.perf_counter() - t_train,
+            }
             log.write(json.dumps(rec) + "\n")
             log.flush()
             if bar:
@@ -295,8 +306,13 @@ def train(
         "devices": [d.device_kind for d in jax.devices()],
         "jax": jax.__version__,
     }
-    checkpoint.save(run_dir / "model", tc.model_config().replace(compute_dtype="float32"),
-                    jax.device_get(state.ema_params), weights_dtype="float16", metadata=meta)  # fmt: skip
+    checkpoint.save(
+        run_dir / "model",
+        tc.model_config().replace(compute_dtype="float32"),
+        jax.device_get(state.ema_params),
+        weights_dtype="float16",
+        metadata=meta,
+    )
     return state
 
 

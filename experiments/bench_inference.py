@@ -38,8 +38,12 @@ CONFIGS = {
     # a smaller network of the size we train
     "small": dict(width=32, down_dims=(64, 128, 256), kernel_size=5, step_embed_dim=64),
 }
-SCHEDULERS = {"ddpm100": ("ddpm", 100), "ddim5": ("ddim", 5), "ddim10": ("ddim", 10),
-              "ddim25": ("ddim", 25)}  # fmt: skip
+SCHEDULERS = {
+    "ddpm100": ("ddpm", 100),
+    "ddim5": ("ddim", 5),
+    "ddim10": ("ddim", 10),
+    "ddim25": ("ddim", 25),
+}
 HORIZON = 64
 
 
@@ -88,8 +92,13 @@ def run_jax(args) -> dict:
     from dippest_jax.sampler import SamplerConfig, make_sample_fn
 
     dev = jax.devices()[0]
-    info = {"framework": "jax", "jax": jax.__version__, "device": dev.device_kind,
-            "platform": dev.platform, "python": platform.python_version()}  # fmt: skip
+    info = {
+        "framework": "jax",
+        "jax": jax.__version__,
+        "device": dev.device_kind,
+        "platform": dev.platform,
+        "python": platform.python_version(),
+    }
     # measured bf16 matmul peak
     n = 8192 if dev.platform == "gpu" else 1024
     a = jax.random.normal(jax.random.key(1), (n, n), jnp.bfloat16)
@@ -116,7 +125,9 @@ def run_jax(args) -> dict:
             params_by_cfg[cname] = M.init_params(cfg, jax.random.key(0))
         params = params_by_cfg[cname]
         kind, steps = SCHEDULERS[sname]
-        fn = make_sample_fn(cfg, SamplerConfig(kind, steps=steps, horizon=HORIZON))
+        fn = make_sample_fn(
+            cfg, SamplerConfig(kind, steps=steps, horizon=HORIZON, unroll=args.unroll)
+        )
         img, s, g = (jnp.asarray(x) for x in _problem(np, b))
         keys = jax.random.split(jax.random.key(0), b)
         t0 = time.perf_counter()
@@ -138,28 +149,55 @@ def run_jax(args) -> dict:
             flops_cache[key] = _jax_flops(cfg, params, b, jnp, jax, M)
         f_enc, f_unet = flops_cache[key]
         flops = (f_enc + steps * f_unet) / b
-        row = dict(config=cname, scheduler=sname, dtype=dtype, batch=b, framework="jax",
-                   compile_s=t_compile, median_ms=med * 1e3, plans_per_s=b / med,
-                   gflops_per_plan=flops / 1e9, reps=reps,
-                   mfu=flops * b / med / (info["bf16_matmul_tflops"] * 1e12))  # fmt: skip
+        row = dict(
+            config=cname,
+            scheduler=sname,
+            dtype=dtype,
+            batch=b,
+            framework="jax",
+            compile_s=t_compile,
+            median_ms=med * 1e3,
+            plans_per_s=b / med,
+            gflops_per_plan=flops / 1e9,
+            reps=reps,
+            mfu=flops * b / med / (info["bf16_matmul_tflops"] * 1e12),
+        )
         rows.append(row)
-        print(f"jax {cname:6s} {sname:7s} {dtype:8s} B={b:5d}: {med * 1e3:9.2f} ms  "
-              f"{b / med:10.0f} plans/s  compile {t_compile:5.1f} s  MFU {row['mfu']:.3f}",
-              flush=True)  # fmt: skip
+        print(
+            f"jax {cname:6s} {sname:7s} {dtype:8s} B={b:5d}: {med * 1e3:9.2f} ms  "
+            f"{b / med:10.0f} plans/s  compile {t_compile:5.1f} s  MFU {row['mfu']:.3f}",
+            flush=True,
+        )
         _write(args.out, info, rows)
     return {"info": info, "rows": rows}
 
 
 def _jax_flops(cfg, params, b, jnp, jax, M):
-    img = jnp.zeros((b, 100, 100, 3))
-    enc = jax.jit(lambda p, i: M.encode_image(cfg, p, i)).lower(params, img).compile()
-    x = jnp.zeros((b, HORIZON, 2))
-    k = jnp.zeros((b,), jnp.int32)
-    c = jnp.zeros((b, cfg.unet.global_cond_dim))
+    """(encoder, one U-Net call) FLOPs at batch b, from XLA's cost analysis of the lowered
+    (pre-optimisation) HLO: on GPU the compiled module hides convolutions inside cuDNN custom
+    calls, which cost analysis does not count, so the compiled count would be far too low."""
+    img = jax.ShapeDtypeStruct((b, 100, 100, 3), jnp.float32)
+    enc = jax.jit(lambda p, i: M.encode_image(cfg, p, i)).lower(params, img)
+    x = jax.ShapeDtypeStruct((b, HORIZON, 2), jnp.float32)
+    k = jax.ShapeDtypeStruct((b,), jnp.int32)
+    c = jax.ShapeDtypeStruct((b, cfg.unet.global_cond_dim), jnp.float32)
     un = jax.jit(lambda p, x, k, c: M.predict_noise_from_cond(cfg, p, x, k, c))
-    un = un.lower(params, x, k, c).compile()
-    get = lambda comp: float((comp.cost_analysis() or {}).get("flops", float("nan")))
+    un = un.lower(params, x, k, c)
+    get = lambda low: float((low.cost_analysis() or {}).get("flops", float("nan")))
     return get(enc), get(un)
+
+
+def flops_per_plan(cname: str, sname: str) -> float:
+    """FLOPs of one plan (encoder + steps U-Net calls), counted on shapes alone."""
+    import jax
+    import jax.numpy as jnp
+
+    from dippest_jax import model as M
+
+    cfg = M.make_config(**CONFIGS[cname])
+    params = jax.eval_shape(lambda: M.init_params(cfg, jax.random.key(0)))
+    f_enc, f_unet = _jax_flops(cfg, params, 1, jnp, jax, M)
+    return f_enc + SCHEDULERS[sname][1] * f_unet
 
 
 def run_torch(args) -> dict:
@@ -175,8 +213,12 @@ def run_torch(args) -> dict:
     torch.backends.cuda.matmul.allow_tf32 = True
     torch.backends.cudnn.allow_tf32 = True
     dev = torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    info = {"framework": "torch", "torch": torch.__version__, "python": platform.python_version(),
-            "device": torch.cuda.get_device_name() if dev.type == "cuda" else "cpu"}  # fmt: skip
+    info = {
+        "framework": "torch",
+        "torch": torch.__version__,
+        "python": platform.python_version(),
+        "device": torch.cuda.get_device_name() if dev.type == "cuda" else "cpu",
+    }
     sync = torch.cuda.synchronize if dev.type == "cuda" else (lambda: None)
     models, rows = {}, []
     t_start = time.perf_counter()
@@ -203,8 +245,11 @@ def run_torch(args) -> dict:
                 unet = torch.compile(unet)
             sampler = TorchSampler(tm, cfg, sched, kind, HORIZON, dev, unet_fn=unet)
             img, s, g = (torch.tensor(x, device=dev) for x in _problem(np, b))
-            ctx = (torch.autocast("cuda", torch.bfloat16) if dtype == "bfloat16"
-                   else torch.autocast("cuda", enabled=False))  # fmt: skip
+            ctx = (
+                torch.autocast("cuda", torch.bfloat16)
+                if dtype == "bfloat16"
+                else torch.autocast("cuda", enabled=False)
+            )
             with ctx:
                 t0 = time.perf_counter()
                 sampler(img, s, g)
@@ -223,12 +268,23 @@ def run_torch(args) -> dict:
                     sync()
                     times.append(time.perf_counter() - t0)
             med = statistics.median(times)
-            row = dict(config=cname, scheduler=sname, dtype=dtype, batch=b,
-                       framework=f"torch-{mode}", compile_s=t_first, median_ms=med * 1e3,
-                       plans_per_s=b / med, reps=len(times))  # fmt: skip
+            row = dict(
+                config=cname,
+                scheduler=sname,
+                dtype=dtype,
+                batch=b,
+                framework=f"torch-{mode}",
+                compile_s=t_first,
+                median_ms=med * 1e3,
+                plans_per_s=b / med,
+                reps=len(times),
+            )
             rows.append(row)
-            print(f"torch-{mode:7s} {cname:6s} {sname:7s} {dtype:8s} B={b:5d}: {med * 1e3:9.2f} ms "
-                  f"{b / med:10.0f} plans/s  first call {t_first:5.1f} s", flush=True)  # fmt: skip
+            print(
+                f"torch-{mode:7s} {cname:6s} {sname:7s} {dtype:8s} B={b:5d}: {med * 1e3:9.2f} ms "
+                f"{b / med:10.0f} plans/s  first call {t_first:5.1f} s",
+                flush=True,
+            )
             _write(args.out, info, rows)
     return {"info": info, "rows": rows}
 
@@ -254,9 +310,16 @@ def report(paths, md_path=None) -> str:
         "| MFU | torch eager ms | torch.compile ms | JAX vs eager | JAX vs compile |",
         "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
+    peak = jx.get("bf16_matmul_tflops", float("nan")) * 1e12
+    flops = {}
     for r in rows:
         if r["framework"] != "jax":
             continue
+        key = (r["config"], r["scheduler"])
+        if key not in flops:
+            flops[key] = flops_per_plan(*key)
+        r["gflops_per_plan"] = flops[key] / 1e9
+        r["mfu"] = flops[key] * r["plans_per_s"] / peak
         k = (r["config"], r["scheduler"], r["dtype"], r["batch"])
         e = idx.get((*k, "torch-eager"))
         c = idx.get((*k, "torch-compile"))
@@ -282,6 +345,7 @@ def main(argv=None):
     p.add_argument("--batches", default="1,8,64,512,1024,4096")
     p.add_argument("--torch-modes", default="eager,compile")
     p.add_argument("--budget", type=float, default=400.0, help="seconds before no new case starts")
+    p.add_argument("--unroll", type=int, default=1, help="lax.scan unroll over steps (JAX)")
     p.add_argument("--report", nargs="+", help="merge JSON files into a markdown table")
     p.add_argument("--md", help="write the report table here")
     args = p.parse_args(argv)

@@ -3,7 +3,8 @@
     python experiments/eval_global.py --checkpoint checkpoints/dipper_bw --n 1000 --out out/eval
 
 Held-out problems come from ``make_problems(seed=--seed)``, a seed never used for training
-(training uses seed 0). Runs DDPM-100 and DDIM-5/10/20, with and without endpoint inpainting,
+(training uses seed 0), with the planner's default horizon unless --horizon. Runs DDPM-100
+and DDIM-5/10/20, with and without endpoint inpainting,
 num_samples 1 and 8 (``--quick``: DDIM-10 only), and the colourised maps (floor/obstacle
 contrast 25-30 %, three colour pads). Writes ``eval.json``, ``eval.md`` and a contact sheet
 ``contact_sheet.png`` of successes and failures (DDIM-10, 1 sample).
@@ -24,7 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 def settings(quick: bool):
     if quick:
-        return [("ddim", 10, False, 1), ("ddim", 10, False, 8)]
+        return [(s, 10, inp, ns) for s in ("ddim",) for inp in (False, True) for ns in (1, 8)]
     out = []
     for sch, st in (("ddim", 10), ("ddim", 5), ("ddim", 20), ("ddpm", 100)):
         for inpaint in (False, True):
@@ -43,8 +44,14 @@ def contact_sheet(problems, paths, valid, n_each=8):
     for want in (True, False):
         idx = np.flatnonzero(valid == want)[:n_each]
         for i in idx:
-            t = overlay_paths(to_rgb(problems["free"][i]), [paths[i]], problems["start"][i],
-                              problems["goal"][i], colors=[RED if want else ORANGE], scale=3)  # fmt: skip
+            t = overlay_paths(
+                to_rgb(problems["free"][i]),
+                [paths[i]],
+                problems["start"][i],
+                problems["goal"][i],
+                colors=[RED if want else ORANGE],
+                scale=3,
+            )
             tiles.append(t)
         tiles += [np.full_like(tiles[0], 255)] * (n_each - len(idx)) if tiles else []
     if not tiles:
@@ -81,36 +88,78 @@ def main(argv=None):
     for ck in args.checkpoint:
         planner = load_planner(ck)
         for sch, st, inpaint, ns in settings(args.quick):
-            r = evaluate(planner, probs, scheduler=sch, steps=st, num_samples=ns, inpaint=inpaint,
-                         horizon=horizon)  # fmt: skip
-            results.append(dict(checkpoint=ck, maps="bw", scheduler=f"{sch}-{st}", inpaint=inpaint,
-                                num_samples=ns, summary=r["summary"], wall_s=r["wall_s"]))  # fmt: skip
+            r = evaluate(
+                planner,
+                probs,
+                scheduler=sch,
+                steps=st,
+                num_samples=ns,
+                inpaint=inpaint,
+                horizon=horizon,
+            )
+            results.append(
+                dict(
+                    checkpoint=ck,
+                    maps="bw",
+                    scheduler=f"{sch}-{st}",
+                    inpaint=inpaint,
+                    num_samples=ns,
+                    summary=r["summary"],
+                    wall_s=r["wall_s"],
+                )
+            )
             a = r["summary"]["all"]
-            print(f"{ck} bw {sch}-{st} inpaint={inpaint} ns={ns}: success {a['success']:.3f} "
-                  f"ratio {a['length_ratio']:.3f} ({r['wall_s']:.1f} s)", flush=True)  # fmt: skip
-            if (sch, st, inpaint, ns) == ("ddim", 10, False, 1) and ck == args.checkpoint[0]:
+            print(
+                f"{ck} bw {sch}-{st} inpaint={inpaint} ns={ns}: success {a['success']:.3f} "
+                f"ratio {a['length_ratio']:.3f} ({r['wall_s']:.1f} s)",
+                flush=True,
+            )
+            if (sch, st, inpaint, ns) == ("ddim", 10, True, 1) and ck == args.checkpoint[0]:
                 sheet = contact_sheet(probs, np.concatenate(r["paths"]), r["valid"])
                 if sheet is not None:
                     save_png(out / "contact_sheet.png", sheet)
         for ns in (1, 8):
-            r = evaluate(planner, probs, images=colour, scheduler="ddim", steps=10, num_samples=ns,
-                         horizon=horizon)  # fmt: skip
-            results.append(dict(checkpoint=ck, maps="colour", scheduler="ddim-10", inpaint=False,
-                                num_samples=ns, summary=r["summary"], wall_s=r["wall_s"]))  # fmt: skip
+            r = evaluate(
+                planner,
+                probs,
+                images=colour,
+                scheduler="ddim",
+                steps=10,
+                num_samples=ns,
+                horizon=horizon,
+                inpaint=True,
+            )
+            results.append(
+                dict(
+                    checkpoint=ck,
+                    maps="colour",
+                    scheduler="ddim-10",
+                    inpaint=True,
+                    num_samples=ns,
+                    summary=r["summary"],
+                    wall_s=r["wall_s"],
+                )
+            )
             a = r["summary"]["all"]
             print(f"{ck} colour ddim-10 ns={ns}: success {a['success']:.3f}", flush=True)
-    (out / "eval.json").write_text(json.dumps({"n": args.n, "seed": args.seed,
-                                               "results": results}, indent=1))  # fmt: skip
+    (out / "eval.json").write_text(
+        json.dumps({"n": args.n, "seed": args.seed, "results": results}, indent=1)
+    )
     keys = list(results[0]["summary"]) if results else []
     lines.append("| checkpoint | maps | scheduler | inpaint | samples | " + " | ".join(keys) + " |")
     lines.append("|---" * (5 + len(keys)) + "|")
     for r in results:
-        cells = [f"{r['summary'][k]['success'] * 100:.1f} % / {r['summary'][k]['length_ratio']:.2f}"
-                 for k in keys]  # fmt: skip
-        lines.append(f"| {Path(r['checkpoint']).name} | {r['maps']} | {r['scheduler']} | "
-                     f"{r['inpaint']} | {r['num_samples']} | " + " | ".join(cells) + " |")  # fmt: skip
-    (out / "eval.md").write_text("Cells: success / mean length ratio (successes).\n\n"
-                                 + "\n".join(lines) + "\n")  # fmt: skip
+        cells = [
+            f"{r['summary'][k]['success'] * 100:.1f} % / {r['summary'][k]['length_ratio']:.2f}"
+            for k in keys
+        ]
+        lines.append(
+            f"| {Path(r['checkpoint']).name} | {r['maps']} | {r['scheduler']} | "
+            f"{r['inpaint']} | {r['num_samples']} | " + " | ".join(cells) + " |"
+        )
+    (out / "eval.md").write_text(
+        "Cells: success / mean length ratio (successes).\n\n" + "\n".join(lines) + "\n"
+    )
     print("\n".join(lines))
 
 

@@ -112,17 +112,24 @@ def test_single_part_and_prefix(converted, tmp_path):
 @pytest.mark.parametrize(
     "edit, message",
     [
-        (lambda sd: sd.pop("noise_pred_net.mid_modules.1.blocks.0.block.1.bias"),
-         "missing key noise_pred_net.mid_modules.1.blocks.0.block.1.bias"),
-        (lambda sd: sd.__setitem__("noise_pred_net.extra.weight", torch.zeros(3)),
-         "unexpected key noise_pred_net.extra.weight"),
-        (lambda sd: sd.__setitem__(
-            "vision_encoder.layer2.0.bn2.weight", torch.zeros(7)),
-         "vision_encoder.layer2.0.bn2.weight has shape"),
-        (lambda sd: sd.__setitem__("optimizer.step", torch.zeros(1)),
-         "unexpected key 'optimizer.step'"),
+        (
+            lambda sd: sd.pop("noise_pred_net.mid_modules.1.blocks.0.block.1.bias"),
+            "missing key noise_pred_net.mid_modules.1.blocks.0.block.1.bias",
+        ),
+        (
+            lambda sd: sd.__setitem__("noise_pred_net.extra.weight", torch.zeros(3)),
+            "unexpected key noise_pred_net.extra.weight",
+        ),
+        (
+            lambda sd: sd.__setitem__("vision_encoder.layer2.0.bn2.weight", torch.zeros(7)),
+            "vision_encoder.layer2.0.bn2.weight has shape",
+        ),
+        (
+            lambda sd: sd.__setitem__("optimizer.step", torch.zeros(1)),
+            "unexpected key 'optimizer.step'",
+        ),
     ],
-)  # fmt: skip
+)
 def test_bad_keys_raise_naming_the_key(converted, tmp_path, edit, message):
     _, tm, _, _, _ = converted
     sd = dict(tm.state_dict())

@@ -66,7 +66,9 @@ def test_paths_are_collision_free_and_connect_endpoints(problems):
         path = problems["path"][i]
         np.testing.assert_allclose(path[0], problems["start"][i])
         np.testing.assert_allclose(path[n - 1], problems["goal"][i], atol=1e-4)
-        np.testing.assert_allclose(path[n:], np.broadcast_to(path[n - 1], path[n:].shape), atol=1e-4)
+        np.testing.assert_allclose(
+            path[n:], np.broadcast_to(path[n - 1], path[n:].shape), atol=1e-4
+        )
         assert float(free_fraction(jnp.asarray(problems["free"][i]), jnp.asarray(path))) == 1.0
         seg = np.linalg.norm(np.diff(path[:n], axis=0), axis=-1)
         assert seg.max() <= 1.0 + 1e-4  # <= 1 px spacing

@@ -9,8 +9,8 @@ import pytest
 from dippest_jax import checkpoint
 from dippest_jax.cli import EXAMPLE_MAP, main
 from dippest_jax.planner import Planner, default_horizon, load_planner
-from dippest_jax.viz import load_rgb
 from dippest_jax.validity import free_mask_from_image, score_path
+from dippest_jax.viz import load_rgb
 
 
 @pytest.fixture(scope="module")
@@ -28,8 +28,9 @@ def example():
 
 def test_plan_returns_scored_pixel_paths(planner, example):
     img, s, g = example
-    res = planner.plan(img, s, g, jax.random.key(0), steps=2, num_samples=3, horizon=16,
-                       inpaint=True)  # fmt: skip
+    res = planner.plan(
+        img, s, g, jax.random.key(0), steps=2, num_samples=3, horizon=16, inpaint=True
+    )
     assert res.paths.shape == (1, 16, 2) and res.samples.shape == (1, 3, 16, 2)
     # inpainting pins the endpoints exactly, in the caller's pixels
     np.testing.assert_allclose(np.asarray(res.paths[0, 0]), s[0], atol=1e-3)
@@ -55,8 +56,9 @@ def test_any_image_size_and_batched_equals_single(planner, rng):
     res_k = planner.plan(img, s, g, keys, steps=2, horizon=16)
     np.testing.assert_array_equal(np.asarray(res.paths), np.asarray(res_k.paths))
     for i in range(3):
-        single = planner.plan(img[i : i + 1], s[i : i + 1], g[i : i + 1], keys[i : i + 1],
-                              steps=2, horizon=16)  # fmt: skip
+        single = planner.plan(
+            img[i : i + 1], s[i : i + 1], g[i : i + 1], keys[i : i + 1], steps=2, horizon=16
+        )
         np.testing.assert_allclose(np.asarray(res.paths[i]), np.asarray(single.paths[0]), atol=1e-4)
         assert bool(res.valid[i]) == bool(single.valid[0])
 
@@ -86,8 +88,13 @@ def test_bad_input(planner, example, change, message):
 
 def test_checkpoint_roundtrip_and_errors(tiny, tmp_path):
     cfg, params = tiny
-    checkpoint.save(tmp_path / "ck", cfg, params, weights_dtype="float16",
-                    metadata={"train_config": {"buckets": [16, 32]}})  # fmt: skip
+    checkpoint.save(
+        tmp_path / "ck",
+        cfg,
+        params,
+        weights_dtype="float16",
+        metadata={"train_config": {"buckets": [16, 32]}},
+    )
     p = load_planner(tmp_path / "ck")
     assert p.cfg == cfg and p.horizon_buckets == (16, 32)
     a, b = jax.tree.leaves(params), jax.tree.leaves(p.params)
@@ -104,7 +111,9 @@ def test_checkpoint_roundtrip_and_errors(tiny, tmp_path):
     other = cfg.replace(unet=cfg.unet.__class__(**{**cfg.unet.__dict__, "kernel_size": 5}))
     checkpoint.save(tmp_path / "ck2", cfg, params)
     (tmp_path / "ck2" / "config.json").write_text(
-        (tmp_path / "ck2" / "config.json").read_text().replace('"kernel_size": 3', '"kernel_size": 5')
+        (tmp_path / "ck2" / "config.json")
+        .read_text()
+        .replace('"kernel_size": 3', '"kernel_size": 5')
     )
     assert other.unet.kernel_size == 5
     with pytest.raises(ValueError, match="has shape"):
@@ -115,8 +124,23 @@ def test_cli_plan_writes_overlay_and_json(tiny, tmp_path):
     cfg, params = tiny
     checkpoint.save(tmp_path / "ck", cfg, params)
     out, js = tmp_path / "plan.png", tmp_path / "plan.json"
-    rc = main(["plan", "--checkpoint", str(tmp_path / "ck"), "--out", str(out), "--json", str(js),
-               "--steps", "2", "--samples", "2", "--horizon", "16"])  # fmt: skip
+    rc = main(
+        [
+            "plan",
+            "--checkpoint",
+            str(tmp_path / "ck"),
+            "--out",
+            str(out),
+            "--json",
+            str(js),
+            "--steps",
+            "2",
+            "--samples",
+            "2",
+            "--horizon",
+            "16",
+        ]
+    )
     assert rc == 0
     assert load_rgb(out).shape[0] >= 500
     rec = json.loads(js.read_text())
@@ -125,7 +149,11 @@ def test_cli_plan_writes_overlay_and_json(tiny, tmp_path):
 
 
 def test_cli_help_runs():
-    r = subprocess.run([sys.executable, "-m", "dippest_jax.cli", "--help"], capture_output=True,
-                       text=True, check=True)  # fmt: skip
+    r = subprocess.run(
+        [sys.executable, "-m", "dippest_jax.cli", "--help"],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
     for cmd in ("plan", "convert", "train"):
         assert cmd in r.stdout

@@ -50,8 +50,15 @@ def test_determinism_and_independent_noise(tiny, rng):
 def test_inpainting_pins_endpoints(tiny, rng):
     cfg, params = tiny
     img, s, g = _inputs(rng, 2)
-    out = sample(cfg, SamplerConfig("ddim", 4, 16, 2, inpaint=True), params, img, s, g,
-                 jax.random.split(jax.random.key(0), 2))  # fmt: skip
+    out = sample(
+        cfg,
+        SamplerConfig("ddim", 4, 16, 2, inpaint=True),
+        params,
+        img,
+        s,
+        g,
+        jax.random.split(jax.random.key(0), 2),
+    )
     np.testing.assert_array_equal(np.asarray(out[:, :, 0]), np.repeat(np.asarray(s)[:, None], 2, 1))
     np.testing.assert_array_equal(
         np.asarray(out[:, :, -1]), np.repeat(np.asarray(g)[:, None], 2, 1)

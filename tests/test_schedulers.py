@@ -44,9 +44,12 @@ def test_ddpm_trajectory_matches_diffusers(beta_schedule, steps, rng, monkeypatc
 @pytest.mark.parametrize("eta", [0.0, 0.7])
 def test_ddim_trajectory_matches_diffusers(beta_schedule, steps, eta, rng):
     ref = DDIMScheduler(
-        num_train_timesteps=100, beta_schedule=beta_schedule, clip_sample=True,
-        set_alpha_to_one=True, steps_offset=0,
-    )  # fmt: skip
+        num_train_timesteps=100,
+        beta_schedule=beta_schedule,
+        clip_sample=True,
+        set_alpha_to_one=True,
+        steps_offset=0,
+    )
     ref.set_timesteps(steps)
     s = S.make_ddim(100, beta_schedule, clip_sample=True, num_inference_steps=steps)
     np.testing.assert_array_equal(np.asarray(s.timesteps), ref.timesteps.numpy())

@@ -29,8 +29,9 @@ def test_resume_equals_uninterrupted(problems, tmp_path):
     assert int(full.step) == int(resumed.step) == 4
     for u, v in zip(jax.tree.leaves(full.params), jax.tree.leaves(resumed.params), strict=True):
         np.testing.assert_array_equal(np.asarray(u), np.asarray(v))
-    for u, v in zip(jax.tree.leaves(full.ema_params), jax.tree.leaves(resumed.ema_params),
-                    strict=True):  # fmt: skip
+    for u, v in zip(
+        jax.tree.leaves(full.ema_params), jax.tree.leaves(resumed.ema_params), strict=True
+    ):
         np.testing.assert_array_equal(np.asarray(u), np.asarray(v))
     losses = [json.loads(line) for line in (tmp_path / "a" / "loss.jsonl").read_text().splitlines()]
     assert [r["step"] for r in losses] == [1, 2, 3, 4]
@@ -62,18 +63,27 @@ from dippest_jax.data import make_problems
 from dippest_jax.training import tiny_train_config, train
 tc = tiny_train_config(steps=2, buckets=(256,), batch_size=8)
 st = train(tc, sys.argv[1], make_problems(0, 32, chunk=32), progress=False)
-print(json.dumps({"devices": jax.device_count(),
-                  "sum": float(sum(np.abs(np.asarray(x)).sum() for x in jax.tree.leaves(st.params)))}))
+total = sum(np.abs(np.asarray(x)).sum() for x in jax.tree.leaves(st.params))
+print(json.dumps({"devices": jax.device_count(), "sum": float(total)}))
 """
 
 
 def test_data_parallel_on_two_cpu_devices_matches_one(tmp_path):
     out = {}
     for n in (1, 2):
-        env = {**os.environ, "XLA_FLAGS": f"--xla_force_host_platform_device_count={n}",
-               "JAX_PLATFORMS": "cpu", "PYTHONPATH": str(ROOT)}  # fmt: skip
-        r = subprocess.run([sys.executable, "-c", SHARD_SCRIPT, str(tmp_path / f"r{n}")],
-                           capture_output=True, text=True, env=env, check=True)  # fmt: skip
+        env = {
+            **os.environ,
+            "XLA_FLAGS": f"--xla_force_host_platform_device_count={n}",
+            "JAX_PLATFORMS": "cpu",
+            "PYTHONPATH": str(ROOT),
+        }
+        r = subprocess.run(
+            [sys.executable, "-c", SHARD_SCRIPT, str(tmp_path / f"r{n}")],
+            capture_output=True,
+            text=True,
+            env=env,
+            check=True,
+        )
         out[n] = json.loads(r.stdout.strip().splitlines()[-1])
     assert out[1]["devices"] == 1 and out[2]["devices"] == 2
     assert out[2]["sum"] == pytest.approx(out[1]["sum"], rel=1e-5)

@@ -132,9 +132,15 @@ class Upsample1d(nn.Module):
 
 class ConditionalUnet1D(nn.Module):
     def __init__(
-        self, input_dim, global_cond_dim, diffusion_step_embed_dim=256,
-        down_dims=(256, 512, 1024), kernel_size=5, n_groups=8, cond_predict_scale=False,
-    ):  # fmt: skip
+        self,
+        input_dim,
+        global_cond_dim,
+        diffusion_step_embed_dim=256,
+        down_dims=(256, 512, 1024),
+        kernel_size=5,
+        n_groups=8,
+        cond_predict_scale=False,
+    ):
         super().__init__()
         all_dims = [input_dim, *down_dims]
         d = diffusion_step_embed_dim
@@ -190,9 +196,14 @@ def make_torch_model(cfg) -> nn.ModuleDict:
     if cfg.unet is not None:
         u = cfg.unet
         parts["noise_pred_net"] = ConditionalUnet1D(
-            u.input_dim, u.global_cond_dim, u.step_embed_dim, u.down_dims, u.kernel_size,
-            u.n_groups, u.cond_predict_scale,
-        )  # fmt: skip
+            u.input_dim,
+            u.global_cond_dim,
+            u.step_embed_dim,
+            u.down_dims,
+            u.kernel_size,
+            u.n_groups,
+            u.cond_predict_scale,
+        )
     return nn.ModuleDict(parts)
 
 
@@ -226,7 +237,7 @@ class TorchSampler:
         self.ratio = sched.step_ratio
         self.ac = ac
         self.final = float(sched.final_alpha_cumprod)
-        self.unet = unet_fn or model["noise_pred_net"]
+        self.unet = model["noise_pred_net"] if unet_fn is None else unet_fn
 
     @torch.no_grad()
     def __call__(self, images_nhwc, starts, goals, generator=None):

@@ -82,9 +82,12 @@ def make_problems(
         starts = np.asarray(starts, np.int32).reshape(-1, 2)
         if len(keep):
             path, n_pts, length = _paths(
-                jnp.asarray(free[keep]), jnp.asarray(dist[keep]), jnp.asarray(starts),
-                max_len + 1, max_points,
-            )  # fmt: skip
+                jnp.asarray(free[keep]),
+                jnp.asarray(dist[keep]),
+                jnp.asarray(starts),
+                max_len + 1,
+                max_points,
+            )
             out["free"].append(free[keep])
             out["start"].append(starts.astype(np.float32))
             out["goal"].append(goals[keep].astype(np.float32))

@@ -39,16 +39,26 @@ class BasicBlock(nn.Module):
         g = self.features // self.group_size
         s = (self.stride, self.stride)
         conv = lambda name, st: nn.Conv(
-            self.features, (3, 3), st, padding=((1, 1), (1, 1)), use_bias=False,
-            dtype=self.dtype, name=name,
-        )  # fmt: skip
+            self.features,
+            (3, 3),
+            st,
+            padding=((1, 1), (1, 1)),
+            use_bias=False,
+            dtype=self.dtype,
+            name=name,
+        )
         y = nn.relu(_gn(g, self.dtype, "bn1")(conv("conv1", s)(x)))
         y = _gn(g, self.dtype, "bn2")(conv("conv2", (1, 1))(y))
         if self.stride != 1 or x.shape[-1] != self.features:
             x = nn.Conv(
-                self.features, (1, 1), s, padding="VALID", use_bias=False, dtype=self.dtype,
+                self.features,
+                (1, 1),
+                s,
+                padding="VALID",
+                use_bias=False,
+                dtype=self.dtype,
                 name="downsample_conv",
-            )(x)  # fmt: skip
+            )(x)
             x = _gn(g, self.dtype, "downsample_bn")(x)
         return nn.relu(x + y)
 
@@ -64,9 +74,14 @@ class ResNetEncoder(nn.Module):
         c = self.cfg
         x = x.astype(self.dtype)
         x = nn.Conv(
-            c.width, (7, 7), (2, 2), padding=((3, 3), (3, 3)), use_bias=False, dtype=self.dtype,
+            c.width,
+            (7, 7),
+            (2, 2),
+            padding=((3, 3), (3, 3)),
+            use_bias=False,
+            dtype=self.dtype,
             name="conv1",
-        )(x)  # fmt: skip
+        )(x)
         x = nn.relu(_gn(c.width // c.group_size, self.dtype, "bn1")(x))
         x = nn.max_pool(x, (3, 3), (2, 2), padding=((1, 1), (1, 1)))
         for i, n in enumerate(c.blocks):
