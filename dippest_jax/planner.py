@@ -65,13 +65,20 @@ def default_horizon(
     return int(min(max(t, MIN_HORIZON), MAX_HORIZON))
 
 
-def _plan(cfg: ModelConfig, scfg: SamplerConfig, params, images_u8, free, starts, goals, keys):
+def prepare_images(cfg: ModelConfig, images_u8) -> jax.Array:
+    """[B, H, W, 3] uint8 -> [B, h, w, 3] float32 in [0, 1] at the network's image_size
+    (antialiased bilinear resize when the size differs)."""
     b, h, w, _ = images_u8.shape
     nh, nw = cfg.layout.image_size
     img = images_u8.astype(jnp.float32) / 255.0
     if (h, w) != (nh, nw):
-        img = jax.image.resize(img, (b, nh, nw, 3), "linear", antialias=True)
-        img = jnp.clip(img, 0.0, 1.0)
+        img = jnp.clip(jax.image.resize(img, (b, nh, nw, 3), "linear", antialias=True), 0.0, 1.0)
+    return img
+
+
+def _plan(cfg: ModelConfig, scfg: SamplerConfig, params, images_u8, free, starts, goals, keys):
+    b, h, w, _ = images_u8.shape
+    img = prepare_images(cfg, images_u8)
     # the network frame is resolution independent: n = 2 p / (size - 1) - 1 on either image
     s_net = pixels_to_net(cfg, starts, (h, w))
     g_net = pixels_to_net(cfg, goals, (h, w))

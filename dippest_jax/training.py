@@ -197,7 +197,8 @@ def make_train_step(tc: TrainConfig, mesh: Mesh):
         d = tc.ema_decay
         ema = jax.tree.map(lambda e, p: d * e + (1 - d) * p, state.ema_params, params)
         new = state.replace(step=state.step + 1, params=params, ema_params=ema, opt_state=opt_state)
-        return new, {"loss": loss, "grad_norm": optax.global_norm(grads)}
+        gnorm = jnp.sqrt(sum(jnp.sum(g * g) for g in jax.tree.leaves(grads)))
+        return new, {"loss": loss, "grad_norm": gnorm}
 
     return train_step
 

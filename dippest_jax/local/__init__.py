@@ -1,0 +1,1 @@
+"""DiPPeST local planner (in progress): Lucas-Kanade waypoint tracking."""
