@@ -1,0 +1,242 @@
+"""DiPPeST: the zero-shot local planner (Sec. IV), one environment at a time.
+
+``init`` plans a global path with DiPPeR on the first frame and keeps ``n_waypoints`` points of
+it; each ``step`` tracks the waypoints and the goal into the new frame (pyramidal LK, eq. 2),
+selects an intermediate waypoint (eqs. 3-4), builds the ROI and picks the local goal px*
+(eqs. 5-6), sets the path step count ps (eq. 7), generates the local path with DiPPeR and
+checks it (every path pixel inside the ROI and within tau of px_int).
+
+Static buckets: ps is mapped to the smallest of ``horizon_buckets`` >= ps (in network pixels).
+One environment runs only its own bucket (``lax.switch``); under ``jax.vmap`` the switch
+becomes a select, so every bucket is computed for every environment and each environment keeps
+its own: results equal single-environment planning exactly, at the cost of the sum of the
+buckets. Paths are returned padded to the largest bucket by repeating their last point.
+
+Replanning: the R + 1 candidates (``replans``) are drawn in parallel with independent noise and
+the first valid one is kept, which is the sequential "replan with fresh noise up to R times"
+with the draws made up front; ``n_replans`` is its index. When none is valid the fallback is
+``"keep"`` (return the previous valid path, ``valid=False``) or ``"stop"`` (a path that stays at
+the current position).
+
+Recovery for what the world does: waypoints lost by the tracker are dropped; when all are lost
+the tracked goal is the waypoint; a lost goal keeps its last position.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import partial
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from dippest_jax._checks import check_array
+from dippest_jax.local.lk import LKConfig, Pyramid, build_pyramid, to_gray, track
+from dippest_jax.local.selection import (
+    LUMA,
+    SelectionConfig,
+    horizon_bucket,
+    path_steps,
+    roi_mask,
+    roi_stats,
+    select_waypoint,
+)
+from dippest_jax.model import ModelConfig, net_to_pixels, pixels_to_net
+from dippest_jax.planner import prepare_images
+from dippest_jax.sampler import SamplerConfig, sample
+from dippest_jax.validity import densify
+
+
+@dataclass(frozen=True)
+class DiPPeSTConfig:
+    model: ModelConfig
+    lk: LKConfig = field(default_factory=LKConfig)
+    selection: SelectionConfig = field(default_factory=SelectionConfig)
+    n_waypoints: int = 16
+    horizon_buckets: tuple[int, ...] = (32, 64, 128)
+    global_horizon: int = 128
+    scheduler: str = "ddim"
+    steps: int = 10
+    replans: int = 3  # R: candidates = R + 1
+    fallback: str = "keep"  # or "stop"
+    current_px: tuple[float, float] | None = None  # default: bottom-centre of the frame
+    frame_hw: tuple[int, int] = (100, 100)
+
+    def __post_init__(self):
+        if self.fallback not in ("keep", "stop"):
+            raise ValueError(f"fallback: expected 'keep' or 'stop', got {self.fallback!r}")
+        if not self.horizon_buckets or any(b % 8 for b in self.horizon_buckets):
+            raise ValueError(
+                f"horizon_buckets: expected multiples of 8, got {self.horizon_buckets}"
+            )
+
+    @property
+    def t_max(self) -> int:
+        return max(max(self.horizon_buckets), self.global_horizon)
+
+    @property
+    def current(self) -> jax.Array:
+        h, w = self.frame_hw
+        c = self.current_px if self.current_px is not None else ((w - 1) / 2.0, h - 1.0)
+        return jnp.asarray(c, jnp.float32)
+
+
+@flax.struct.dataclass
+class LocalPlan:
+    path: jax.Array  # [t_max, 2] frame pixels
+    goal: jax.Array  # [2] px*
+    ps: jax.Array  # eq. (7), float
+    horizon: jax.Array  # the bucket used, int
+    valid: jax.Array  # bool
+    n_replans: jax.Array  # int: index of the kept candidate (R + 1 when none was valid)
+    waypoint: jax.Array  # [2] the intermediate waypoint
+
+
+@flax.struct.dataclass
+class DiPPeSTState:
+    waypoints: jax.Array  # [N, 2]
+    kept: jax.Array  # [N] bool
+    goal: jax.Array  # [2] tracked global goal
+    prev_pyr: Pyramid
+    prev_int: jax.Array  # float, -1 = none yet
+    last_path: jax.Array  # [t_max, 2]
+    global_path: jax.Array  # [t_max, 2]
+    key: jax.Array
+
+
+def _pad(path, t_max):
+    return jnp.concatenate([path, jnp.repeat(path[-1:], t_max - path.shape[0], axis=0)])
+
+
+def _intensity_ok(grey, mask, path, px_int, tau):
+    """Every dense path point inside ``mask`` and within tau of px_int."""
+    h, w = grey.shape
+    pts = jnp.round(densify(path)).astype(jnp.int32)
+    inside = (pts[:, 0] >= 0) & (pts[:, 0] < w) & (pts[:, 1] >= 0) & (pts[:, 1] < h)
+    x, y = jnp.clip(pts[:, 0], 0, w - 1), jnp.clip(pts[:, 1], 0, h - 1)
+    return jnp.all(inside & mask[y, x] & (jnp.abs(grey[y, x] - px_int) <= tau))
+
+
+def _candidates(cfg: DiPPeSTConfig, params, img, start_px, goal_px, key, horizon: int):
+    """R + 1 DiPPeR samples [R + 1, horizon, 2] in frame pixels from start to goal."""
+    scfg = SamplerConfig(cfg.scheduler, cfg.steps, horizon, cfg.replans + 1, inpaint=True)
+    s = pixels_to_net(cfg.model, start_px[None], cfg.frame_hw)
+    g = pixels_to_net(cfg.model, goal_px[None], cfg.frame_hw)
+    out = sample(cfg.model, scfg, params, img[None], s, g, key[None])[0]
+    return net_to_pixels(cfg.model, out, cfg.frame_hw)
+
+
+def _first_valid(cands, ok):
+    idx = jnp.argmax(ok)  # first True (0 when none)
+    return cands[idx], jnp.any(ok), jnp.where(jnp.any(ok), idx, ok.shape[0])
+
+
+def _check_frame(cfg: DiPPeSTConfig, frame):
+    check_array("frame", frame, 3, (*cfg.frame_hw, 3), kind="uint8")
+
+
+def init(cfg: DiPPeSTConfig, params, first_frame, start_px, goal_px, key) -> DiPPeSTState:
+    """first_frame [H, W, 3] uint8 (H, W = cfg.frame_hw); start_px, goal_px [2] frame pixels."""
+    _check_frame(cfg, first_frame)
+    h, w = cfg.frame_hw
+    for name, p in (("start_px", start_px), ("goal_px", goal_px)):
+        check_array(name, p, 1, (2,), kind="float")
+        if not isinstance(p, jax.core.Tracer):
+            a = np.asarray(p)
+            if a[0] < 0 or a[0] > w - 1 or a[1] < 0 or a[1] > h - 1:
+                raise ValueError(f"{name}: must lie inside the {w}x{h} frame, got {a.tolist()}")
+    key, k_plan = jax.random.split(key)
+    img = prepare_images(cfg.model, first_frame[None])[0]
+    grey = jnp.round(first_frame.astype(jnp.float32) @ LUMA)
+    cands = _candidates(cfg, params, img, start_px, goal_px, k_plan, cfg.global_horizon)
+    # the global plan keeps to the start pixel's intensity (tau), over the whole frame
+    start_int = grey[jnp.round(start_px[1]).astype(int), jnp.round(start_px[0]).astype(int)]
+    ok = jax.vmap(_intensity_ok, (None, None, 0, None, None))(
+        grey, jnp.ones(cfg.frame_hw, bool), cands, start_int, cfg.selection.tau
+    )
+    path, _, _ = _first_valid(cands, ok)
+    idx = jnp.linspace(0, path.shape[0] - 1, cfg.n_waypoints).round().astype(jnp.int32)
+    return DiPPeSTState(
+        waypoints=path[idx],
+        kept=jnp.ones(cfg.n_waypoints, bool),
+        goal=goal_px.astype(jnp.float32),
+        prev_pyr=build_pyramid(cfg.lk, to_gray(first_frame)),
+        prev_int=start_int,
+        last_path=_pad(path, cfg.t_max),
+        global_path=_pad(path, cfg.t_max),
+        key=key,
+    )
+
+
+def step(cfg: DiPPeSTConfig, params, state: DiPPeSTState, frame):
+    """frame [H, W, 3] uint8 -> (new state, LocalPlan)."""
+    _check_frame(cfg, frame)
+    sel = cfg.selection
+    key, k_plan = jax.random.split(state.key)
+    pyr = build_pyramid(cfg.lk, to_gray(frame))
+    pts = jnp.concatenate([state.waypoints, state.goal[None]])
+    q, ok_pts, _ = track(cfg.lk, state.prev_pyr, pyr, pts)  # eq. (2)
+    kept = state.kept & ok_pts[:-1]
+    goal = jnp.where(ok_pts[-1], q[-1], state.goal)
+    cur = cfg.current
+    wp = select_waypoint(sel, cur, q[:-1], kept, goal)
+    target = jnp.where(wp.ok, wp.point, goal)
+    mask = roi_mask(sel, cfg.frame_hw, cur, target)
+    st = roi_stats(sel, frame, mask, target, state.prev_int)
+    # px_d in network pixels, so ps and the buckets are in the units DiPPeR was trained in
+    nh, nw = cfg.model.layout.image_size
+    scale = jnp.array([(nw - 1) / (cfg.frame_hw[1] - 1), (nh - 1) / (cfg.frame_hw[0] - 1)])
+    px_d = jnp.linalg.norm((st.goal - cur) * scale)
+    ps = path_steps(sel, px_d, st.px_var)  # eq. (7)
+    horizon = horizon_bucket(ps, cfg.horizon_buckets)
+    buckets = sorted(cfg.horizon_buckets)
+    img = prepare_images(cfg.model, frame[None])[0]
+    grey = jnp.round(frame.astype(jnp.float32) @ LUMA)
+
+    def branch(t):
+        def run(_):
+            c = _candidates(cfg, params, img, cur, st.goal, k_plan, t)
+            ok = jax.vmap(_intensity_ok, (None, None, 0, None, None))(
+                grey, mask, c, st.px_int, sel.tau
+            )
+            path, valid, n = _first_valid(c, ok)
+            return _pad(path, cfg.t_max), valid, n
+
+        return run
+
+    b_idx = jnp.searchsorted(jnp.asarray(buckets), horizon)
+    path, valid, n_rep = jax.lax.switch(b_idx, [branch(t) for t in buckets], None)
+    if cfg.fallback == "keep":
+        fallback = state.last_path
+    else:
+        fallback = jnp.broadcast_to(cur, path.shape)
+    path = jnp.where(valid, path, fallback)
+    new = state.replace(
+        waypoints=q[:-1],
+        kept=kept,
+        goal=goal,
+        prev_pyr=pyr,
+        prev_int=jnp.where(valid, st.px_int, state.prev_int),
+        last_path=jnp.where(valid, path, state.last_path),
+        key=key,
+    )
+    plan = LocalPlan(
+        path=path,
+        goal=st.goal,
+        ps=ps,
+        horizon=horizon,
+        valid=valid,
+        n_replans=n_rep,
+        waypoint=target,
+    )
+    return new, plan
+
+
+def make_batched(cfg: DiPPeSTConfig):
+    """(init_fn, step_fn), jitted and vmapped over environments: init_fn(params, frames [E, H, W,
+    3], starts [E, 2], goals [E, 2], keys [E]); step_fn(params, states, frames [E, H, W, 3])."""
+    init_b = jax.jit(jax.vmap(partial(init, cfg), in_axes=(None, 0, 0, 0, 0)))
+    step_b = jax.jit(jax.vmap(partial(step, cfg), in_axes=(None, 0, 0)))
+    return init_b, step_b

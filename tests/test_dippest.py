@@ -1,0 +1,100 @@
+"""DiPPeST local planner mechanics with a tiny random DiPPeR (no trained weights needed)."""
+
+import cv2
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from dippest_jax.local.dippest import DiPPeSTConfig, init, make_batched, step
+from dippest_jax.local.lk import LKConfig
+from dippest_jax.local.selection import horizon_bucket
+
+H, W = 48, 64
+
+
+def scene(shift=0.0, seed=0):
+    """A textured floor (grey ~170) with a dark box; the camera moves ``shift`` px forwards."""
+    rng = np.random.default_rng(seed)
+    tex = cv2.GaussianBlur((rng.random((H + 20, W)) * 60 + 140).astype(np.float32), (0, 0), 1.5)
+    img = tex.copy()
+    cv2.rectangle(img, (26, 20), (38, 30), 30.0, -1)
+    m = np.float32([[1, 0, 0], [0, 1, shift - 10]])
+    out = cv2.warpAffine(img, m, (W, H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT101)
+    return np.repeat(np.clip(out, 0, 255).astype(np.uint8)[..., None], 3, axis=-1)
+
+
+@pytest.fixture(scope="module")
+def setup(tiny):
+    mcfg, params = tiny
+    cfg = DiPPeSTConfig(
+        model=mcfg,
+        lk=LKConfig(win_size=11, max_level=2),
+        n_waypoints=8,
+        horizon_buckets=(16, 32),
+        global_horizon=32,
+        steps=2,
+        replans=2,
+        frame_hw=(H, W),
+    )
+    return cfg, params
+
+
+def test_init_and_step_shapes_and_semantics(setup):
+    cfg, params = setup
+    f0 = scene()
+    st = init(
+        cfg,
+        params,
+        jnp.asarray(f0),
+        jnp.array([31.5, 47.0]),
+        jnp.array([32.0, 2.0]),
+        jax.random.key(0),
+    )
+    assert st.waypoints.shape == (8, 2) and st.last_path.shape == (cfg.t_max, 2)
+    st2, plan = step(cfg, params, st, jnp.asarray(scene(2.0)))
+    assert plan.path.shape == (cfg.t_max, 2)
+    assert int(plan.horizon) in cfg.horizon_buckets
+    assert 0 <= int(plan.n_replans) <= cfg.replans + 1
+    assert bool(plan.valid) == (int(plan.n_replans) <= cfg.replans)
+    if not bool(plan.valid):  # "keep": the previous valid path comes back
+        np.testing.assert_array_equal(np.asarray(plan.path), np.asarray(st.last_path))
+    # the local goal lies inside the frame and ps follows eq. (7) with the bucket above it
+    assert 0 <= float(plan.goal[0]) < W and 0 <= float(plan.goal[1]) < H
+    assert int(plan.horizon) == int(horizon_bucket(plan.ps, cfg.horizon_buckets))
+    # the camera moved 2 px forwards: kept waypoints move ~2 px down the frame
+    moved = np.asarray(st2.waypoints - st.waypoints)[np.asarray(st2.kept)]
+    if len(moved):
+        assert np.median(moved[:, 1]) == pytest.approx(2.0, abs=0.5)
+
+
+def test_batched_equals_single_environment(setup):
+    cfg, params = setup
+    frames0 = np.stack([scene(0, s) for s in range(3)])
+    frames1 = np.stack([scene(1.5, s) for s in range(3)])
+    starts = jnp.tile(jnp.array([31.5, 47.0]), (3, 1))
+    goals = jnp.array([[32.0, 2.0], [10.0, 5.0], [55.0, 4.0]])
+    keys = jax.random.split(jax.random.key(1), 3)
+    init_b, step_b = make_batched(cfg)
+    sb = init_b(params, jnp.asarray(frames0), starts, goals, keys)
+    sb2, pb = step_b(params, sb, jnp.asarray(frames1))
+    for e in range(3):
+        s = init(cfg, params, jnp.asarray(frames0[e]), starts[e], goals[e], keys[e])
+        s2, p = step(cfg, params, s, jnp.asarray(frames1[e]))
+        np.testing.assert_allclose(np.asarray(pb.path[e]), np.asarray(p.path), atol=1e-3)
+        assert int(pb.horizon[e]) == int(p.horizon)
+        assert bool(pb.valid[e]) == bool(p.valid)
+        np.testing.assert_allclose(
+            np.asarray(sb2.waypoints[e]), np.asarray(s2.waypoints), atol=1e-3
+        )
+
+
+def test_bad_input(setup):
+    cfg, params = setup
+    f0 = jnp.asarray(scene())
+    with pytest.raises(ValueError, match="frame: expected"):
+        init(cfg, params, f0[:10], jnp.array([1.0, 1.0]), jnp.array([2.0, 2.0]), jax.random.key(0))
+    with pytest.raises(ValueError, match="goal_px: must lie inside the 64x48 frame"):
+        init(cfg, params, f0, jnp.array([1.0, 1.0]), jnp.array([99.0, 2.0]), jax.random.key(0))
+    with pytest.raises(ValueError, match="fallback"):
+        DiPPeSTConfig(model=cfg.model, fallback="panic")
