@@ -105,6 +105,47 @@ def _cmd_convert(args) -> int:
     return 0
 
 
+def _cmd_local(args) -> int:
+    import jax
+
+    from dippest_jax.local.dippest import DiPPeSTConfig
+    from dippest_jax.local.footage import load_frames, run_on_frames
+    from dippest_jax.planner import load_planner
+
+    frames = load_frames(args.frames, args.max_frames)
+    planner = load_planner(args.checkpoint)
+    buckets = planner.horizon_buckets or (64, 128, 192, 256)
+    h, w = frames.shape[1:3]
+    cfg = DiPPeSTConfig(
+        model=planner.cfg,
+        horizon_buckets=tuple(buckets),
+        global_horizon=max(buckets),
+        steps=args.steps,
+        frame_hw=(h, w),
+        current_px=tuple(args.start),
+    )
+    last = [0.0]
+
+    def progress(i, n):
+        if i == n or i - last[0] >= max(1, n // 10):
+            last[0] = i
+            print(f"frame {i}/{n}", flush=True)
+
+    log = run_on_frames(
+        cfg,
+        planner.params,
+        frames,
+        args.start,
+        args.goal,
+        jax.random.key(args.seed),
+        args.out,
+        progress=progress,
+    )
+    ok = sum(r["valid"] for r in log)
+    print(f"{len(log)} local plans, {ok} valid -> {args.out}")
+    return 0
+
+
 def _cmd_train(args) -> int:
     from dippest_jax.training import TrainConfig, tiny_train_config, train
 
@@ -152,6 +193,17 @@ def build_parser() -> argparse.ArgumentParser:
     unpickle = "let torch unpickle objects (workspace payloads; trusted files only)"
     cv.add_argument("--allow-pickle", action="store_true", help=unpickle)
     cv.set_defaults(func=_cmd_convert)
+    lo = sub.add_parser("local", help="run DiPPeST on recorded frames and write an overlay video")
+    lo.add_argument("frames", help="a video file or a folder of images (all the same size)")
+    lo.add_argument("--start", type=_point, required=True, help="robot pixel 'x,y' in the frame")
+    lo.add_argument("--goal", type=_point, required=True, help="goal pixel 'x,y' in frame 0")
+    lo.add_argument("--out", default="out/local.mp4", help="overlay MP4 (default out/local.mp4)")
+    lo.add_argument("--checkpoint", help="checkpoint folder (default: the shipped checkpoint)")
+    lo.add_argument("--steps", type=int, default=10, help="DDIM steps (default 10)")
+    lo.add_argument("--max-frames", type=int, help="use only the first N frames")
+    lo.add_argument("--seed", type=int, default=0)
+    lo.set_defaults(func=_cmd_local)
+
     tr = sub.add_parser("train", help="train a DiPPeR checkpoint on generated maps")
     tr.add_argument("--config", help="TrainConfig JSON (see experiments/configs), or 'tiny'")
     tr.add_argument("--run-dir", default="out/run", help="run folder (resumes if it has state)")

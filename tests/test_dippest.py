@@ -98,3 +98,54 @@ def test_bad_input(setup):
         init(cfg, params, f0, jnp.array([1.0, 1.0]), jnp.array([99.0, 2.0]), jax.random.key(0))
     with pytest.raises(ValueError, match="fallback"):
         DiPPeSTConfig(model=cfg.model, fallback="panic")
+
+
+def test_cli_local_writes_video(tiny, tmp_path):
+    from dippest_jax import checkpoint
+    from dippest_jax.cli import main
+
+    cfg, params = tiny
+    checkpoint.save(tmp_path / "ck", cfg, params, metadata={"train_config": {"buckets": [16, 32]}})
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    for i in range(3):
+        cv2.imwrite(str(frames / f"{i:02d}.png"), scene(i * 1.0))
+    out = tmp_path / "local.mp4"
+    rc = main(
+        [
+            "local",
+            str(frames),
+            "--start",
+            "31.5,47",
+            "--goal",
+            "32,2",
+            "--out",
+            str(out),
+            "--checkpoint",
+            str(tmp_path / "ck"),
+            "--steps",
+            "2",
+        ]
+    )
+    assert rc == 0
+    cap = cv2.VideoCapture(str(out))
+    n = 0
+    while cap.read()[0]:
+        n += 1
+    assert n == 2  # one overlay frame per local plan
+    cv2.imwrite(str(frames / "99.png"), np.zeros((10, 10, 3), np.uint8))
+    assert (
+        main(
+            [
+                "local",
+                str(frames),
+                "--start",
+                "1,1",
+                "--goal",
+                "2,2",
+                "--checkpoint",
+                str(tmp_path / "ck"),
+            ]
+        )
+        == 2
+    )
