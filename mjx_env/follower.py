@@ -1,0 +1,53 @@
+"""Velocity-command path follower: pure pursuit on a floor-plane path, plus the paper's
+twist-command correction that keeps the global goal in view, and a stop at the goal (Sec. IV-C).
+One robot; vmap over environments."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax.numpy as jnp
+
+
+@dataclass(frozen=True)
+class FollowerConfig:
+    lookahead: float = 0.5  # m
+    vx_max: float = 0.8  # m/s
+    vx_min: float = -0.5
+    wz_max: float = 1.0  # rad/s
+    slow_turn: float = 1.0  # vx scaled by 1 / (1 + slow_turn * |curvature| * lookahead)
+    goal_fov: float = 0.6  # rad: beyond this bearing to the goal, the correction acts
+    goal_gain: float = 0.8  # rad/s per rad of bearing beyond goal_fov
+    stop_radius: float = 0.3  # m
+
+
+def follow(cfg: FollowerConfig, path_xy, path_ok, pos_xy, yaw, goal_xy):
+    """path_xy [T, 2] world (floor plane), path_ok [T] bool (deprojected points with valid depth),
+    pos_xy [2], yaw, goal_xy [2] -> twist [3] = (vx, vy, wz), within the limits.
+
+    Pure pursuit: the first valid path point at least ``lookahead`` away (else the farthest valid
+    one) at body-frame (x, y) gives curvature 2 y / d^2; wz = vx * curvature. Twist correction:
+    when the goal's bearing exceeds goal_fov, wz gains goal_gain * (bearing - goal_fov). Within
+    stop_radius of the goal, or with no valid path point, the command is zero (a safe stop).
+    """
+    c, s = jnp.cos(yaw), jnp.sin(yaw)
+    rel = path_xy - pos_xy
+    body = jnp.stack([c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1]], -1)
+    dist = jnp.linalg.norm(body, axis=-1)
+    far = path_ok & (dist >= cfg.lookahead)
+    idx = jnp.where(jnp.any(far), jnp.argmax(far), jnp.argmax(jnp.where(path_ok, dist, -1.0)))
+    tx, ty = body[idx, 0], body[idx, 1]
+    d2 = jnp.maximum(tx * tx + ty * ty, 1e-6)
+    curv = 2.0 * ty / d2
+    vx = cfg.vx_max / (1.0 + cfg.slow_turn * jnp.abs(curv) * cfg.lookahead)
+    vx = jnp.where(tx < 0, cfg.vx_min * 0.0, vx)  # target behind: turn in place
+    wz = jnp.where(tx < 0, jnp.sign(ty) * cfg.wz_max, vx * curv)
+    g = goal_xy - pos_xy
+    bearing = jnp.arctan2(-s * g[0] + c * g[1], c * g[0] + s * g[1])
+    excess = jnp.sign(bearing) * jnp.maximum(jnp.abs(bearing) - cfg.goal_fov, 0.0)
+    wz = wz + cfg.goal_gain * excess
+    vx = jnp.clip(vx, cfg.vx_min, cfg.vx_max)
+    wz = jnp.clip(wz, -cfg.wz_max, cfg.wz_max)
+    stop = (jnp.linalg.norm(g) < cfg.stop_radius) | ~jnp.any(path_ok)
+    twist = jnp.stack([vx, jnp.zeros_like(vx), wz])
+    return jnp.where(stop | ~jnp.all(jnp.isfinite(twist)), 0.0, twist)
