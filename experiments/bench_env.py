@@ -1,0 +1,87 @@
+"""Kinematic-world benchmark: env steps/s with and without the head camera, and camera frames/s.
+
+    python experiments/bench_env.py --envs 1024,4096,8192 --res 100x100,160x120,320x240 \
+        --out out/bench_env.json
+
+Times one jitted, vmapped call of ``step`` (and ``observe``) over all environments: compile
+separately, then the median of repeats, synchronised with ``jax.block_until_ready``. Scenes have
+``--obstacles`` primitive slots (static_medium density).
+"""
+
+import argparse
+import dataclasses
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+
+def timed(fn, *args, reps=10):
+    import jax
+
+    t0 = time.perf_counter()
+    out = jax.block_until_ready(fn(*args))
+    first = time.perf_counter() - t0
+    ts = []
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        ts.append(time.perf_counter() - t0)
+    return out, first, statistics.median(ts)
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("--envs", default="1024,4096,8192")
+    p.add_argument("--res", default="100x100,160x120,320x240")
+    p.add_argument("--obstacles", type=int, default=25)
+    p.add_argument("--reps", type=int, default=10)
+    p.add_argument("--out", default="out/bench_env.json")
+    args = p.parse_args(argv)
+
+    import jax
+    import jax.numpy as jnp
+
+    from mjx_env.camera import d435i
+    from mjx_env.kinematic import EnvConfig, make_batched
+    from mjx_env.scene import make_scene_config
+
+    dev = jax.devices()[0]
+    rows = []
+    scene = dataclasses.replace(make_scene_config("static_medium"), n_obstacles=args.obstacles)
+    for res in args.res.split(","):
+        w, h = (int(v) for v in res.split("x"))
+        cfg = EnvConfig(scene=scene, camera=d435i(w, h))
+        reset_b, step_b, obs_b = make_batched(cfg)
+        for n in (int(v) for v in args.envs.split(",")):
+            states = reset_b(jax.random.split(jax.random.key(0), n))
+            tw = jnp.tile(jnp.array([0.5, 0.0, 0.1]), (n, 1))
+            _, c_step, t_step = timed(step_b, states, tw, reps=args.reps)
+            _, c_obs, t_obs = timed(obs_b, states, reps=args.reps)
+            row = dict(
+                res=res,
+                envs=n,
+                step_ms=t_step * 1e3,
+                steps_per_s=n / t_step,
+                observe_ms=t_obs * 1e3,
+                frames_per_s=n / t_obs,
+                steps_per_s_with_camera=n / (t_step + t_obs),
+                compile_s=c_step + c_obs,
+                device=dev.device_kind,
+            )
+            rows.append(row)
+            print(
+                f"{dev.device_kind} {res} envs={n}: {row['steps_per_s']:.3g} steps/s, "
+                f"{row['frames_per_s']:.3g} frames/s, "
+                f"{row['steps_per_s_with_camera']:.3g} steps/s with camera",
+                flush=True,
+            )
+            Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+            Path(args.out).write_text(json.dumps({"jax": jax.__version__, "rows": rows}, indent=1))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,120 @@
+"""The ``kinematic`` locomotion mode: the base follows the commanded body twist exactly on the
+floor plane (exact SE(2) integration over each step). For planner-only studies, CPU tests and
+the largest batch sizes. Brax / Playground style: ``reset(cfg, key)`` and
+``step(cfg, state, twist)`` on one environment, vmapped by :func:`make_batched`.
+
+The trunk is a disc of ``robot_radius`` on the floor for contact with obstacles. Episode metrics
+accumulate in the state: collision (any contact), goal reached (within ``goal_tol``), time to
+goal, path length. A non-finite command marks the environment ``failed`` and leaves it where it
+was, without touching the other environments of a batch.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import partial
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+
+from mjx_env.camera import Intrinsics, camera_pose, d435i
+from mjx_env.render import render
+from mjx_env.scene import BOX, Scene, SceneConfig, random_scene
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    scene: SceneConfig = field(default_factory=SceneConfig)
+    camera: Intrinsics = field(default_factory=d435i)
+    camera_mount: tuple[float, float, float] = (0.28, 0.0, 0.05)
+    camera_pitch_deg: float = 10.0
+    base_height: float = 0.30
+    dt: float = 0.02
+    robot_radius: float = 0.25
+    goal_tol: float = 0.3
+    max_time: float = 60.0
+
+
+@flax.struct.dataclass
+class EnvState:
+    pose: jax.Array  # [3] (x, y, yaw)
+    scene: Scene
+    time: jax.Array
+    collided: jax.Array  # bool, sticky
+    reached: jax.Array  # bool, sticky
+    failed: jax.Array  # bool, sticky (non-finite command)
+    time_to_goal: jax.Array  # seconds, inf until reached
+    path_length: jax.Array  # metres travelled
+    done: jax.Array
+
+
+def integrate(pose, twist, dt):
+    """Exact SE(2) integration of a constant body twist (vx, vy, wz) over dt."""
+    x, y, yaw = pose
+    vx, vy, wz = twist
+    small = jnp.abs(wz) < 1e-6
+    wz_s = jnp.where(small, 1.0, wz)
+    # body-frame displacement of a constant-twist arc
+    s, c = jnp.sin(wz * dt), jnp.cos(wz * dt)
+    dx_b = jnp.where(small, vx * dt, (vx * s - vy * (1 - c)) / wz_s)
+    dy_b = jnp.where(small, vy * dt, (vx * (1 - c) + vy * s) / wz_s)
+    cy, sy = jnp.cos(yaw), jnp.sin(yaw)
+    return jnp.stack([x + cy * dx_b - sy * dy_b, y + sy * dx_b + cy * dy_b, yaw + wz * dt])
+
+
+def obstacle_clearance(scene: Scene, xy) -> jax.Array:
+    """Signed floor-plane distance from xy [2] to the nearest active obstacle footprint."""
+    d_rel = jnp.abs(xy - scene.pos[:, :2])
+    box = jnp.linalg.norm(jnp.maximum(d_rel - scene.size[:, :2], 0.0), axis=-1) + jnp.minimum(
+        jnp.max(d_rel - scene.size[:, :2], axis=-1), 0.0
+    )
+    round_ = jnp.linalg.norm(xy - scene.pos[:, :2], axis=-1) - scene.size[:, 0]
+    d = jnp.where(scene.kind == BOX, box, round_)
+    return jnp.min(jnp.where(scene.active, d, jnp.inf))
+
+
+def reset(cfg: EnvConfig, key, scene: Scene | None = None) -> EnvState:
+    scene = random_scene(cfg.scene, key) if scene is None else scene
+    f = jnp.array(False)
+    return EnvState(
+        scene.start, scene, jnp.zeros(()), f, f, f, jnp.array(jnp.inf), jnp.zeros(()), f
+    )
+
+
+def step(cfg: EnvConfig, state: EnvState, twist) -> EnvState:
+    twist = jnp.asarray(twist, jnp.float32)
+    bad = ~jnp.all(jnp.isfinite(twist))
+    frozen = state.done | bad
+    new_pose = integrate(state.pose, jnp.where(bad, 0.0, twist), cfg.dt)
+    pose = jnp.where(frozen, state.pose, new_pose)
+    t = state.time + jnp.where(frozen, 0.0, cfg.dt)
+    hit = obstacle_clearance(state.scene, pose[:2]) < cfg.robot_radius
+    at_goal = jnp.linalg.norm(pose[:2] - state.scene.goal) <= cfg.goal_tol
+    reached = state.reached | at_goal
+    return state.replace(
+        pose=pose,
+        time=t,
+        collided=state.collided | hit,
+        reached=reached,
+        failed=state.failed | bad,
+        time_to_goal=jnp.where(at_goal & ~state.reached, t, state.time_to_goal),
+        path_length=state.path_length + jnp.linalg.norm(pose[:2] - state.pose[:2]),
+        done=state.done | reached | bad | (t >= cfg.max_time),
+    )
+
+
+def observe(cfg: EnvConfig, state: EnvState):
+    """Head-camera (rgb [H, W, 3] uint8, depth [H, W] float32) of the current state."""
+    base = jnp.array([state.pose[0], state.pose[1], cfg.base_height])
+    pose = camera_pose(base, state.pose[2], cfg.camera_mount, cfg.camera_pitch_deg)
+    return render(cfg.camera, pose, state.scene, goal_radius=cfg.scene.goal_radius)
+
+
+def make_batched(cfg: EnvConfig):
+    """(reset_fn(keys [E]), step_fn(states, twists [E, 3]), observe_fn(states)): jit + vmap."""
+    return (
+        jax.jit(jax.vmap(partial(reset, cfg))),
+        jax.jit(jax.vmap(partial(step, cfg))),
+        jax.jit(jax.vmap(partial(observe, cfg))),
+    )

@@ -1,0 +1,126 @@
+"""Obstacle scenes as fixed-size arrays (static obstacle count, unused slots masked), randomised
+from a key so they vmap over environments.
+
+Primitives: boxes (axis-aligned in the floor plane, yaw 0), spheres, and vertical capsules
+(``mjx.ray`` does not intersect cylinders, so capsules stand in for posts). Sizes are
+half-extents for boxes, radius for spheres, (radius, half-height of the segment) for capsules.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+
+BOX, SPHERE, CAPSULE = 0, 1, 2
+
+
+@flax.struct.dataclass
+class Scene:
+    kind: jax.Array  # [K] int: BOX / SPHERE / CAPSULE
+    pos: jax.Array  # [K, 3] centre (world, z up)
+    size: jax.Array  # [K, 3] half extents (box) / (r, 0, 0) sphere / (r, half-len, 0) capsule
+    colour: jax.Array  # [K, 3] in [0, 1]
+    active: jax.Array  # [K] bool
+    floor_colour: jax.Array  # [3]
+    pads: jax.Array  # [P, 4] floor pads (x0, y0, x1, y1)
+    pad_colour: jax.Array  # [P, 3]
+    goal: jax.Array  # [2] goal on the floor (drawn as a marker disc)
+    start: jax.Array  # [3] (x, y, yaw)
+
+
+@dataclass(frozen=True)
+class SceneConfig:
+    n_obstacles: int = 25
+    density: float = 0.5  # fraction of the slots in use
+    arena: float = 6.0  # obstacles in [0, arena] x [-arena / 2, arena / 2]
+    min_passage: float = 0.0  # m of clearance kept around the start-goal segment (0 = none)
+    goal_distance: float = 5.0
+    n_pads: int = 3
+    goal_radius: float = 0.15
+
+
+PRESETS = {
+    "static_low": SceneConfig(density=0.2, min_passage=0.6),
+    "static_medium": SceneConfig(density=0.45, min_passage=0.5),
+    "static_high": SceneConfig(density=0.7, min_passage=0.4),
+}
+
+
+def make_scene_config(preset: str) -> SceneConfig:
+    if preset not in PRESETS:
+        raise ValueError(
+            f"preset: unknown scene preset {preset!r}; expected one of {sorted(PRESETS)}"
+        )
+    return PRESETS[preset]
+
+
+def _seg_dist(p, a, b):
+    """Distance of points p [..., 2] to the segment a-b."""
+    ab = b - a
+    t = jnp.clip(jnp.sum((p - a) * ab, -1) / jnp.maximum(jnp.sum(ab * ab), 1e-9), 0.0, 1.0)
+    return jnp.linalg.norm(p - (a + t[..., None] * ab), axis=-1)
+
+
+def footprint_radius(kind, size):
+    """Radius of each obstacle's floor footprint (boxes: the half-diagonal, conservative)."""
+    return jnp.where(kind == BOX, jnp.hypot(size[:, 0], size[:, 1]), size[:, 0])
+
+
+def random_scene(cfg: SceneConfig, key) -> Scene:
+    k = jax.random.split(key, 10)
+    n = cfg.n_obstacles
+    kind = jax.random.randint(k[0], (n,), 0, 3)
+    xy = jax.random.uniform(
+        k[1],
+        (n, 2),
+        minval=jnp.array([0.8, -cfg.arena / 2]),
+        maxval=jnp.array([cfg.arena, cfg.arena / 2]),
+    )
+    r = jax.random.uniform(k[2], (n,), minval=0.1, maxval=0.35)
+    hx = jax.random.uniform(k[3], (n, 2), minval=0.1, maxval=0.4)
+    h = jax.random.uniform(k[4], (n,), minval=0.2, maxval=0.5)
+    size = jnp.where(
+        (kind == BOX)[:, None],
+        jnp.stack([hx[:, 0], hx[:, 1], h], -1),
+        jnp.where(
+            (kind == CAPSULE)[:, None],
+            jnp.stack([r, h, 0 * r], -1),
+            jnp.stack([r, 0 * r, 0 * r], -1),
+        ),
+    )
+    z = jnp.where(kind == BOX, h, jnp.where(kind == CAPSULE, h + r, r))
+    start = jnp.array([0.0, 0.0, 0.0])
+    goal = jnp.array([cfg.goal_distance, 0.0]) + jax.random.uniform(
+        k[5], (2,), minval=-0.5, maxval=0.5
+    )
+    active = jax.random.uniform(k[6], (n,)) < cfg.density
+    # keep the start, the goal and (optionally) a passage along their segment free
+    clear = _seg_dist(xy, start[:2], goal) - footprint_radius(kind, size)
+    keep_free = jnp.minimum(
+        jnp.linalg.norm(xy - start[:2], axis=-1), jnp.linalg.norm(xy - goal, axis=-1)
+    ) - footprint_radius(kind, size)
+    active = active & (keep_free > 0.5) & (clear > cfg.min_passage / 2)
+    colour = jax.random.uniform(k[7], (n, 3), minval=0.05, maxval=0.6)
+    floor = jax.random.uniform(k[8], (3,), minval=0.6, maxval=0.9)
+    p0 = jax.random.uniform(
+        k[9], (cfg.n_pads, 2), minval=jnp.array([0.0, -3.0]), maxval=jnp.array([6.0, 3.0])
+    )
+    pads = jnp.concatenate([p0, p0 + 0.8], -1)
+    pad_colour = jnp.clip(
+        floor + jax.random.uniform(k[0], (cfg.n_pads, 3), minval=-0.15, maxval=0.15), 0, 1
+    )
+    return Scene(
+        kind,
+        jnp.concatenate([xy, z[:, None]], -1),
+        size,
+        colour,
+        active,
+        floor,
+        pads,
+        pad_colour,
+        goal,
+        start,
+    )

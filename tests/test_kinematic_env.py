@@ -1,0 +1,126 @@
+"""Kinematic world: exact twist following, contact metrics, camera rendering of a known scene."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjx_env.camera import camera_pose, d435i, project, world_to_cam
+from mjx_env.kinematic import EnvConfig, integrate, make_batched, observe, reset, step
+from mjx_env.scene import BOX, SPHERE, Scene, make_scene_config
+
+CFG = EnvConfig(camera=d435i(64, 48))
+
+
+def one_box_scene(x=2.0, y=0.0, half=(0.3, 0.3, 0.4), kind=BOX):
+    k = 2
+    return (
+        Scene(
+            kind=jnp.array([kind, SPHERE]),
+            pos=jnp.array([[x, y, half[2] if kind == BOX else half[0]], [0.0, 0.0, 0.0]]),
+            size=jnp.array([list(half), [0.1, 0, 0]]),
+            colour=jnp.array([[0.1, 0.8, 0.1], [0, 0, 0]]),
+            active=jnp.array([True, False]),
+            floor_colour=jnp.array([0.7, 0.7, 0.7]),
+            pads=jnp.zeros((1, 4)) - 100,
+            pad_colour=jnp.zeros((1, 3)),
+            goal=jnp.array([5.0, 0.0]),
+            start=jnp.zeros(3),
+        )
+        if k
+        else None
+    )
+
+
+def test_kinematic_follows_twist_exactly():
+    st = reset(CFG, jax.random.key(0), one_box_scene(x=50.0))
+    vx, wz = 0.5, 0.4
+    for _ in range(100):
+        st = step(CFG, st, jnp.array([vx, 0.0, wz]))
+    # a circle of radius vx / wz = 1.25 m: after t = 2 s the heading is 0.8 rad
+    t = 100 * CFG.dt
+    want = [vx / wz * np.sin(wz * t), vx / wz * (1 - np.cos(wz * t)), wz * t]
+    np.testing.assert_allclose(np.asarray(st.pose), want, atol=1e-5)
+    assert float(st.path_length) == pytest.approx(vx * t, rel=1e-4)
+    # integration composes: one 2 s step equals 100 small ones
+    np.testing.assert_allclose(
+        np.asarray(integrate(jnp.zeros(3), jnp.array([vx, 0.0, wz]), t)), want, atol=1e-5
+    )
+
+
+def test_collision_goal_and_nan_handling():
+    st = reset(CFG, jax.random.key(0), one_box_scene(x=1.0))
+    for _ in range(40):  # drive straight into the box: its face is at x = 0.7
+        st = step(CFG, st, jnp.array([1.0, 0.0, 0.0]))
+    assert bool(st.collided)
+    st = reset(CFG, jax.random.key(0), one_box_scene(x=50.0))
+    for _ in range(300):
+        st = step(CFG, st, jnp.array([1.0, 0.0, 0.0]))
+    assert bool(st.reached) and not bool(st.collided)
+    # goal at x = 5 with tolerance 0.3: first reached at x >= 4.7, i.e. t = 4.70 s (235 steps)
+    assert float(st.time_to_goal) == pytest.approx(4.7, abs=CFG.dt + 1e-6)
+    st = reset(CFG, jax.random.key(0), one_box_scene(x=50.0))
+    st = step(CFG, st, jnp.array([jnp.nan, 0.0, 0.0]))
+    assert bool(st.failed) and bool(st.done)
+    np.testing.assert_array_equal(np.asarray(st.pose), 0.0)
+
+
+def test_camera_sees_box_at_projected_pixel_with_right_depth():
+    cfg = EnvConfig(camera=d435i(96, 72), camera_mount=(0.0, 0.0, 0.0))
+    scene = one_box_scene(x=2.0, half=(0.3, 0.3, 0.4))
+    st = reset(cfg, jax.random.key(0), scene)
+    rgb, depth = observe(cfg, st)
+    pose = camera_pose(jnp.array([0.0, 0.0, cfg.base_height]), 0.0, (0.0, 0.0, 0.0), 10.0)
+    # the centre of the box's front face (x = 1.7, z = 0.3 = camera height)
+    face = jnp.array([1.7, 0.0, 0.3])
+    uv, z = project(cfg.camera, world_to_cam(pose, face))
+    u, v = (int(round(float(a))) for a in uv)
+    # the front face (normal -x) faces away from the light: ambient only, colour * 0.35 * 255
+    # = (0.1, 0.8, 0.1) * 89.25 -> (9, 71, 9)
+    np.testing.assert_array_equal(np.asarray(rgb[v, u]), [9, 71, 9])
+    # depth at that pixel: the hit lies on the face plane x = 1.7 -> camera z equals z there
+    assert float(depth[v, u]) == pytest.approx(float(z), rel=2e-2)
+    # a pixel near the bottom of the image sees the grey floor; the top row sees the sky (depth 0)
+    assert abs(int(rgb[-1, 2, 0]) - int(rgb[-1, 2, 1])) < 5 and float(depth[-1, 2]) > 0
+    assert float(depth[0, 0]) == 0.0
+    # floor depth matches geometry: the bottom-centre ray hits z = 0
+    r, t = pose
+    v_b = cfg.camera.height - 1
+    d_cam = jnp.array(
+        [
+            (cfg.camera.cx - cfg.camera.cx) / cfg.camera.fx,
+            (v_b - cfg.camera.cy) / cfg.camera.fy,
+            1.0,
+        ]
+    )
+    d_w = r @ d_cam
+    want = -t[2] / d_w[2]
+    assert float(depth[v_b, int(cfg.camera.cx)]) == pytest.approx(float(want), rel=2e-2)
+
+
+def test_batched_equals_single_and_presets():
+    cfg = EnvConfig(scene=make_scene_config("static_medium"), camera=d435i(32, 24))
+    reset_b, step_b, obs_b = make_batched(cfg)
+    keys = jax.random.split(jax.random.key(3), 3)
+    sb = reset_b(keys)
+    tw = jnp.array([[0.5, 0.0, 0.1], [0.3, 0.1, -0.2], [0.8, 0.0, 0.0]])
+    sb = step_b(sb, tw)
+    rgb_b, depth_b = obs_b(sb)
+    for e in range(3):
+        s = step(cfg, reset(cfg, keys[e]), tw[e])
+        np.testing.assert_allclose(np.asarray(sb.pose[e]), np.asarray(s.pose), atol=1e-6)
+        rgb, depth = observe(cfg, s)
+        np.testing.assert_array_equal(np.asarray(rgb_b[e]), np.asarray(rgb))
+    with pytest.raises(ValueError, match="unknown scene preset"):
+        make_scene_config("dense_jungle")
+
+
+def test_scene_keeps_start_and_goal_clear():
+    from mjx_env.kinematic import obstacle_clearance
+    from mjx_env.scene import random_scene
+
+    cfg = make_scene_config("static_high")
+    for i in range(5):
+        sc = random_scene(cfg, jax.random.key(i))
+        assert float(obstacle_clearance(sc, sc.start[:2])) > 0.5
+        assert float(obstacle_clearance(sc, sc.goal)) > 0.4
