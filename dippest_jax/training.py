@@ -244,9 +244,9 @@ def train(
 ):
     """Train (resuming from ``run_dir/state`` if present). Writes ``run_dir/train_config.json``,
     ``run_dir/loss.jsonl`` and, at the end, the EMA weights as a model checkpoint in
-    ``run_dir/model``. ``max_wall_s`` stops early (after a state checkpoint) once training has
-    run that long; the schedule still spans ``tc.steps``, so a later call resumes the same run.
-    Returns the final TrainState."""
+    ``run_dir/model``. Each bucket's step is compiled before the loop; ``max_wall_s`` stops early
+    (after a state checkpoint) once training (not compiling) has run that long; the schedule
+    still spans ``tc.steps``, so a later call resumes the same run. Returns the final state."""
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "train_config.json").write_text(json.dumps(tc.to_dict(), indent=2) + "\n")
@@ -269,13 +269,19 @@ def train(
         state = restore_state(run_dir, last, state)
     state = jax.device_put(state, repl)
     step_fn = make_train_step(tc, mesh)
+    # compile every bucket's step ahead of time, so max_wall_s and the logged wall times count
+    # training alone
+    t0 = time.perf_counter()
+    compiled = {t: step_fn.lower(state, d).compile() for t, d in buckets.items()}
+    t_compile = time.perf_counter() - t0
     log = (run_dir / "loss.jsonl").open("a")
     bar = _bar("train") if progress else None
     t_train = time.perf_counter()
     start_step = int(state.step)
     losses = []
     for s in range(start_step, tc.steps):
-        state, m = step_fn(state, buckets[bucket_for_step(tc, sizes, s)])
+        t = bucket_for_step(tc, sizes, s)
+        state, m = compiled[t](state, buckets[t])
         losses.append(m["loss"])
         if (s + 1) % tc.log_every == 0 or s + 1 == tc.steps:
             vals = [float(v) for v in jax.device_get(losses)]
@@ -303,6 +309,7 @@ def train(
         "train_config": tc.to_dict(),
         "steps": int(state.step),
         "train_wall_s": wall,
+        "compile_s": t_compile,
         "data_wall_s": t_data,
         "devices": [d.device_kind for d in jax.devices()],
         "jax": jax.__version__,

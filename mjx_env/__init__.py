@@ -1,15 +1,31 @@
-"""MJX Go1 world (in progress): camera model with deprojection, pure-pursuit path follower."""
+"""MJX Go1 world (in progress): camera model and deprojection, primitive scenes, a pure-JAX
+RGB-D ray caster, the kinematic locomotion mode, and a pure-pursuit path follower."""
 
 from mjx_env.camera import Intrinsics, cam_to_world, camera_pose, d435i, deproject, project
 from mjx_env.follower import FollowerConfig, follow
+from mjx_env.kinematic import EnvConfig, EnvState, make_batched, observe, reset, step
+from mjx_env.render import render
+from mjx_env.scene import PRESETS, Scene, SceneConfig, make_scene_config, random_scene
 
 __all__ = [
+    "PRESETS",
+    "EnvConfig",
+    "EnvState",
     "FollowerConfig",
     "Intrinsics",
+    "Scene",
+    "SceneConfig",
     "cam_to_world",
     "camera_pose",
     "d435i",
     "deproject",
     "follow",
+    "make_batched",
+    "make_scene_config",
+    "observe",
     "project",
+    "random_scene",
+    "render",
+    "reset",
+    "step",
 ]
