@@ -1,13 +1,15 @@
-"""MJX Go1 world (in progress): camera model and deprojection, primitive scenes, a pure-JAX
-RGB-D ray caster, the kinematic locomotion mode, and a pure-pursuit path follower."""
+"""MJX Go1 world (in progress): the Go1 model, camera model and deprojection, primitive scenes,
+a pure-JAX RGB-D ray caster, the kinematic locomotion mode, and a pure-pursuit path follower."""
 
 from mjx_env.camera import Intrinsics, cam_to_world, camera_pose, d435i, deproject, project
 from mjx_env.follower import FollowerConfig, follow
+from mjx_env.go1 import GO1_XML, load_go1_model
 from mjx_env.kinematic import EnvConfig, EnvState, make_batched, observe, reset, step
 from mjx_env.render import render
 from mjx_env.scene import PRESETS, Scene, SceneConfig, make_scene_config, random_scene
 
 __all__ = [
+    "GO1_XML",
     "PRESETS",
     "EnvConfig",
     "EnvState",
@@ -20,6 +22,7 @@ __all__ = [
     "d435i",
     "deproject",
     "follow",
+    "load_go1_model",
     "make_batched",
     "make_scene_config",
     "observe",
