@@ -1,4 +1,4 @@
-"""``dippest`` command line: plan a path on an image, convert a torch checkpoint."""
+"""``dippest`` command line: plan on a map image, run DiPPeST on footage, convert, train."""
 
 from __future__ import annotations
 
