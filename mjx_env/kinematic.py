@@ -5,8 +5,9 @@ the largest batch sizes. Brax / Playground style: ``reset(cfg, key)`` and
 
 The trunk is a disc of ``robot_radius`` on the floor for contact with obstacles. Episode metrics
 accumulate in the state: collision (any contact), goal reached (within ``goal_tol``), time to
-goal, path length. A non-finite command marks the environment ``failed`` and leaves it where it
-was, without touching the other environments of a batch.
+goal, path length. Dynamic obstacles move with their scene velocity (``scene_at``). A
+non-finite command marks the environment ``failed`` and leaves it where it was, without touching
+the other environments of a batch.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ import jax.numpy as jnp
 
 from mjx_env.camera import Intrinsics, camera_pose, d435i
 from mjx_env.render import render
-from mjx_env.scene import BOX, Scene, SceneConfig, random_scene
+from mjx_env.scene import BOX, Scene, SceneConfig, random_scene, scene_at
 
 
 @dataclass(frozen=True)
@@ -89,7 +90,7 @@ def step(cfg: EnvConfig, state: EnvState, twist) -> EnvState:
     new_pose = integrate(state.pose, jnp.where(bad, 0.0, twist), cfg.dt)
     pose = jnp.where(frozen, state.pose, new_pose)
     t = state.time + jnp.where(frozen, 0.0, cfg.dt)
-    hit = obstacle_clearance(state.scene, pose[:2]) < cfg.robot_radius
+    hit = obstacle_clearance(scene_at(state.scene, t), pose[:2]) < cfg.robot_radius
     at_goal = jnp.linalg.norm(pose[:2] - state.scene.goal) <= cfg.goal_tol
     reached = state.reached | at_goal
     return state.replace(
@@ -108,7 +109,8 @@ def observe(cfg: EnvConfig, state: EnvState):
     """Head-camera (rgb [H, W, 3] uint8, depth [H, W] float32) of the current state."""
     base = jnp.array([state.pose[0], state.pose[1], cfg.base_height])
     pose = camera_pose(base, state.pose[2], cfg.camera_mount, cfg.camera_pitch_deg)
-    return render(cfg.camera, pose, state.scene, goal_radius=cfg.scene.goal_radius)
+    scene = scene_at(state.scene, state.time)
+    return render(cfg.camera, pose, scene, goal_radius=cfg.scene.goal_radius)
 
 
 def make_batched(cfg: EnvConfig):

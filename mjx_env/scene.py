@@ -29,6 +29,7 @@ class Scene:
     pad_colour: jax.Array  # [P, 3]
     goal: jax.Array  # [2] goal on the floor (drawn as a marker disc)
     start: jax.Array  # [3] (x, y, yaw)
+    vel: jax.Array  # [K, 2] floor-plane velocity, m/s (0 for static obstacles)
 
 
 @dataclass(frozen=True)
@@ -40,12 +41,19 @@ class SceneConfig:
     goal_distance: float = 5.0
     n_pads: int = 3
     goal_radius: float = 0.15
+    dynamic_fraction: float = 0.0  # share of the active obstacles that move (robots crossing)
+    speed: tuple[float, float] = (0.2, 0.5)  # m/s, across the start-goal line (+-y)
 
 
 PRESETS = {
     "static_low": SceneConfig(density=0.2, min_passage=0.6),
     "static_medium": SceneConfig(density=0.45, min_passage=0.5),
     "static_high": SceneConfig(density=0.7, min_passage=0.4),
+    # dynamic: a third of the obstacles cross the start-goal line like walking robots; the start
+    # and goal are clear at t = 0 only
+    "dynamic_low": SceneConfig(density=0.2, min_passage=0.6, dynamic_fraction=0.34),
+    "dynamic_medium": SceneConfig(density=0.45, min_passage=0.5, dynamic_fraction=0.34),
+    "dynamic_high": SceneConfig(density=0.7, min_passage=0.4, dynamic_fraction=0.34),
 }
 
 
@@ -112,15 +120,16 @@ def random_scene(cfg: SceneConfig, key) -> Scene:
     pad_colour = jnp.clip(
         floor + jax.random.uniform(k[0], (cfg.n_pads, 3), minval=-0.15, maxval=0.15), 0, 1
     )
-    return Scene(
-        kind,
-        jnp.concatenate([xy, z[:, None]], -1),
-        size,
-        colour,
-        active,
-        floor,
-        pads,
-        pad_colour,
-        goal,
-        start,
-    )
+    kv = jax.random.split(k[6], 3)
+    moving = jax.random.uniform(kv[0], (n,)) < cfg.dynamic_fraction
+    speed = jax.random.uniform(kv[1], (n,), minval=cfg.speed[0], maxval=cfg.speed[1])
+    sign = jnp.where(jax.random.bernoulli(kv[2], 0.5, (n,)), 1.0, -1.0)
+    vel = jnp.where(moving[:, None], jnp.stack([0 * speed, sign * speed], -1), 0.0)
+    xyz = jnp.concatenate([xy, z[:, None]], -1)
+    return Scene(kind, xyz, size, colour, active, floor, pads, pad_colour, goal, start, vel)
+
+
+def scene_at(scene: Scene, t) -> Scene:
+    """The scene at time t: every obstacle moved by vel * t in the floor plane."""
+    xy = scene.pos[:, :2] + scene.vel * t
+    return scene.replace(pos=jnp.concatenate([xy, scene.pos[:, 2:]], -1))

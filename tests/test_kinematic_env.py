@@ -13,22 +13,19 @@ CFG = EnvConfig(camera=d435i(64, 48))
 
 
 def one_box_scene(x=2.0, y=0.0, half=(0.3, 0.3, 0.4), kind=BOX):
-    k = 2
-    return (
-        Scene(
-            kind=jnp.array([kind, SPHERE]),
-            pos=jnp.array([[x, y, half[2] if kind == BOX else half[0]], [0.0, 0.0, 0.0]]),
-            size=jnp.array([list(half), [0.1, 0, 0]]),
-            colour=jnp.array([[0.1, 0.8, 0.1], [0, 0, 0]]),
-            active=jnp.array([True, False]),
-            floor_colour=jnp.array([0.7, 0.7, 0.7]),
-            pads=jnp.zeros((1, 4)) - 100,
-            pad_colour=jnp.zeros((1, 3)),
-            goal=jnp.array([5.0, 0.0]),
-            start=jnp.zeros(3),
-        )
-        if k
-        else None
+    """One active obstacle (a box, or a sphere of radius half[0]) and one inactive slot."""
+    return Scene(
+        kind=jnp.array([kind, SPHERE]),
+        pos=jnp.array([[x, y, half[2] if kind == BOX else half[0]], [0.0, 0.0, 0.0]]),
+        size=jnp.array([list(half), [0.1, 0, 0]]),
+        colour=jnp.array([[0.1, 0.8, 0.1], [0, 0, 0]]),
+        active=jnp.array([True, False]),
+        floor_colour=jnp.array([0.7, 0.7, 0.7]),
+        pads=jnp.zeros((1, 4)) - 100,
+        pad_colour=jnp.zeros((1, 3)),
+        goal=jnp.array([5.0, 0.0]),
+        start=jnp.zeros(3),
+        vel=jnp.zeros((2, 2)),
     )
 
 
@@ -124,3 +121,23 @@ def test_scene_keeps_start_and_goal_clear():
         sc = random_scene(cfg, jax.random.key(i))
         assert float(obstacle_clearance(sc, sc.start[:2])) > 0.5
         assert float(obstacle_clearance(sc, sc.goal)) > 0.4
+
+
+def test_dynamic_obstacle_moves_and_hits_a_standing_robot():
+    # a sphere of radius 0.2 at (0, 1.5) walking at -0.5 m/s in y towards a robot at the origin:
+    # contact when 1.5 - 0.5 t - 0.2 < robot_radius 0.25, i.e. t > 2.1 s
+    sc = one_box_scene(x=0.0, y=1.5, half=(0.2, 0.0, 0.0), kind=SPHERE)
+    sc = sc.replace(vel=jnp.array([[0.0, -0.5], [0.0, 0.0]]))
+    st = reset(CFG, jax.random.key(0), sc)
+    hit_at = None
+    for i in range(150):
+        st = step(CFG, st, jnp.zeros(3))
+        if hit_at is None and bool(st.collided):
+            hit_at = (i + 1) * CFG.dt
+    assert hit_at == pytest.approx(2.1, abs=CFG.dt + 1e-6)
+    from mjx_env.scene import make_scene_config, random_scene
+
+    dyn = random_scene(make_scene_config("dynamic_high"), jax.random.key(1))
+    moving = np.asarray(jnp.linalg.norm(dyn.vel, axis=-1) > 0)
+    assert moving.any() and not moving.all()
+    assert np.all(np.asarray(dyn.vel[:, 0]) == 0)  # crossing the start-goal line (along y)
