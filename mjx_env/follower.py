@@ -25,8 +25,9 @@ def follow(cfg: FollowerConfig, path_xy, path_ok, pos_xy, yaw, goal_xy):
     """path_xy [T, 2] world (floor plane), path_ok [T] bool (deprojected points with valid depth),
     pos_xy [2], yaw, goal_xy [2] -> twist [3] = (vx, vy, wz), within the limits.
 
-    Pure pursuit: the first valid path point at least ``lookahead`` away (else the farthest valid
-    one) at body-frame (x, y) gives curvature 2 y / d^2; wz = vx * curvature. Twist correction:
+    Pure pursuit: the first valid path point after the closest one that is at least
+    ``lookahead`` away (else the last valid point) at body-frame (x, y) gives curvature
+    2 y / d^2; wz = vx * curvature. Twist correction:
     when the goal's bearing exceeds goal_fov, wz gains goal_gain * (bearing - goal_fov). Within
     stop_radius of the goal, or with no valid path point, the command is zero (a safe stop).
     """
@@ -34,8 +35,12 @@ def follow(cfg: FollowerConfig, path_xy, path_ok, pos_xy, yaw, goal_xy):
     rel = path_xy - pos_xy
     body = jnp.stack([c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1]], -1)
     dist = jnp.linalg.norm(body, axis=-1)
-    far = path_ok & (dist >= cfg.lookahead)
-    idx = jnp.where(jnp.any(far), jnp.argmax(far), jnp.argmax(jnp.where(path_ok, dist, -1.0)))
+    # search ahead of the closest valid point only, so points already passed are never targets
+    nearest = jnp.argmin(jnp.where(path_ok, dist, jnp.inf))
+    ahead = path_ok & (jnp.arange(path_xy.shape[0]) >= nearest)
+    far = ahead & (dist >= cfg.lookahead)
+    last = path_xy.shape[0] - 1 - jnp.argmax(ahead[::-1])  # the last valid point
+    idx = jnp.where(jnp.any(far), jnp.argmax(far), last)
     tx, ty = body[idx, 0], body[idx, 1]
     d2 = jnp.maximum(tx * tx + ty * ty, 1e-6)
     curv = 2.0 * ty / d2

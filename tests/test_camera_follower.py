@@ -103,3 +103,10 @@ def test_vmapped_equals_single():
     for e in range(4):
         one = follow(CFG, paths[e], ok[e], pos[e], yaw[e], goal[e])
         np.testing.assert_allclose(np.asarray(batched[e]), np.asarray(one), atol=1e-6)
+
+
+def test_points_already_passed_are_not_targets():
+    # robot halfway along a straight path: the start lies behind it, 1 m away (> lookahead)
+    path = jnp.stack([jnp.linspace(0, 4, 41), jnp.zeros(41)], -1)
+    tw = follow(CFG, path, jnp.ones(41, bool), jnp.array([1.0, 0.0]), 0.0, jnp.array([4.0, 0.0]))
+    np.testing.assert_allclose(np.asarray(tw), [CFG.vx_max, 0.0, 0.0], atol=1e-6)

@@ -141,3 +141,27 @@ def test_dynamic_obstacle_moves_and_hits_a_standing_robot():
     moving = np.asarray(jnp.linalg.norm(dyn.vel, axis=-1) > 0)
     assert moving.any() and not moving.all()
     assert np.all(np.asarray(dyn.vel[:, 0]) == 0)  # crossing the start-goal line (along y)
+
+
+def test_episode_video_side_by_side(tmp_path):
+    import cv2
+
+    from mjx_env.video import write_episode
+
+    cfg = EnvConfig(camera=d435i(32, 24))
+    st = reset(cfg, jax.random.key(0), one_box_scene(x=2.0))
+    states = [st]
+    for _ in range(2):
+        states.append(step(cfg, states[-1], jnp.array([1.0, 0.0, 0.0])))
+    path = jnp.linspace(jnp.zeros(2), jnp.array([5.0, 0.0]), 10)
+    frames = write_episode(cfg, states, tmp_path / "ep.mp4", path_xy=path, scale=2)
+    assert frames.shape == (3, 48, 128, 3)  # chase | head, each 32x24 at scale 2
+    # the path (green) is drawn in the head view's lower half
+    head = frames[0, :, 64:]
+    green = (head[..., 1] > 150) & (head[..., 0] < 100)
+    assert green[24:].any()
+    cap = cv2.VideoCapture(str(tmp_path / "ep.mp4"))
+    n = 0
+    while cap.read()[0]:
+        n += 1
+    assert n == 3
