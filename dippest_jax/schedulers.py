@@ -108,14 +108,15 @@ def make_ddim(
     clip_sample_range: float = 1.0,
     set_alpha_to_one: bool = True,
 ) -> SchedulerState:
-    state = _make(
+    """DDIM: the DDPM tables and timesteps; set_alpha_to_one fixes the value used before step 0."""
+    state = make_ddpm(
         num_train_timesteps,
         beta_schedule,
+        clip_sample,
+        num_inference_steps,
         beta_start,
         beta_end,
-        num_inference_steps,
-        clip_sample=clip_sample,
-        clip_sample_range=clip_sample_range,
+        clip_sample_range,
     )
     final = 1.0 if set_alpha_to_one else float(state.alphas_cumprod[0])
     return state.replace(final_alpha_cumprod=final)

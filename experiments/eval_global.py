@@ -40,11 +40,12 @@ def contact_sheet(problems, paths, valid, n_each=8):
     from dippest_jax.data import to_rgb
     from dippest_jax.viz import ORANGE, RED, overlay_paths
 
-    tiles = []
-    for want in (True, False):
-        idx = np.flatnonzero(valid == want)[:n_each]
-        for i in idx:
-            t = overlay_paths(
+    size = problems["free"].shape[1] * 3
+    blank = np.full((size, size, 3), 255, np.uint8)
+    rows = []
+    for want in (True, False):  # top row successes, bottom row failures
+        tiles = [
+            overlay_paths(
                 to_rgb(problems["free"][i]),
                 [paths[i]],
                 problems["start"][i],
@@ -52,11 +53,9 @@ def contact_sheet(problems, paths, valid, n_each=8):
                 colors=[RED if want else ORANGE],
                 scale=3,
             )
-            tiles.append(t)
-        tiles += [np.full_like(tiles[0], 255)] * (n_each - len(idx)) if tiles else []
-    if not tiles:
-        return None
-    rows = [np.concatenate(tiles[r * n_each : (r + 1) * n_each], 1) for r in range(2)]
+            for i in np.flatnonzero(valid == want)[:n_each]
+        ]
+        rows.append(np.concatenate(tiles + [blank] * (n_each - len(tiles)), 1))
     sheet = np.concatenate(rows, 0)
     cv2.putText(sheet, "top: successes   bottom: failures", (5, 15), 0, 0.5, (0, 0, 255), 1)
     return sheet

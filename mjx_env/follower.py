@@ -45,7 +45,7 @@ def follow(cfg: FollowerConfig, path_xy, path_ok, pos_xy, yaw, goal_xy):
     d2 = jnp.maximum(tx * tx + ty * ty, 1e-6)
     curv = 2.0 * ty / d2
     vx = cfg.vx_max / (1.0 + cfg.slow_turn * jnp.abs(curv) * cfg.lookahead)
-    vx = jnp.where(tx < 0, cfg.vx_min * 0.0, vx)  # target behind: turn in place
+    vx = jnp.where(tx < 0, 0.0, vx)  # target behind: turn in place
     wz = jnp.where(tx < 0, jnp.sign(ty) * cfg.wz_max, vx * curv)
     g = goal_xy - pos_xy
     bearing = jnp.arctan2(-s * g[0] + c * g[1], c * g[0] + s * g[1])

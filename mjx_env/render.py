@@ -96,19 +96,15 @@ def render(intr: Intrinsics, pose, scene: Scene, max_depth: float = 10.0, goal_r
         p = origin + t * d
         n_obj = _normal(scene.kind[i], p, scene.pos[i], scene.size[i])
         shade_o = scene.colour[i] * (0.35 + 0.65 * jnp.maximum(n_obj @ LIGHT, 0.0))
-        on_pad = jnp.any(
+        in_pad = (
             (p[0] >= scene.pads[:, 0])
             & (p[0] <= scene.pads[:, 2])
             & (p[1] >= scene.pads[:, 1])
             & (p[1] <= scene.pads[:, 3])
         )
-        pad_i = jnp.argmax(
-            (p[0] >= scene.pads[:, 0])
-            & (p[0] <= scene.pads[:, 2])
-            & (p[1] >= scene.pads[:, 1])
-            & (p[1] <= scene.pads[:, 3])
+        floor_c = jnp.where(
+            jnp.any(in_pad), scene.pad_colour[jnp.argmax(in_pad)], scene.floor_colour
         )
-        floor_c = jnp.where(on_pad, scene.pad_colour[pad_i], scene.floor_colour)
         floor_c = jnp.where(
             jnp.linalg.norm(p[:2] - scene.goal) <= goal_radius, GOAL_COLOUR, floor_c
         )

@@ -78,7 +78,7 @@ def footprint_radius(kind, size):
 
 
 def random_scene(cfg: SceneConfig, key) -> Scene:
-    k = jax.random.split(key, 10)
+    k = jax.random.split(key, 12)
     n = cfg.n_obstacles
     kind = jax.random.randint(k[0], (n,), 0, 3)
     xy = jax.random.uniform(
@@ -118,9 +118,9 @@ def random_scene(cfg: SceneConfig, key) -> Scene:
     )
     pads = jnp.concatenate([p0, p0 + 0.8], -1)
     pad_colour = jnp.clip(
-        floor + jax.random.uniform(k[0], (cfg.n_pads, 3), minval=-0.15, maxval=0.15), 0, 1
+        floor + jax.random.uniform(k[10], (cfg.n_pads, 3), minval=-0.15, maxval=0.15), 0, 1
     )
-    kv = jax.random.split(k[6], 3)
+    kv = jax.random.split(k[11], 3)
     moving = jax.random.uniform(kv[0], (n,)) < cfg.dynamic_fraction
     speed = jax.random.uniform(kv[1], (n,), minval=cfg.speed[0], maxval=cfg.speed[1])
     sign = jnp.where(jax.random.bernoulli(kv[2], 0.5, (n,)), 1.0, -1.0)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -232,11 +233,10 @@ class TorchSampler:
     def __init__(self, model, cfg, sched, kind: str, horizon: int, device, unet_fn=None):
         self.model, self.cfg, self.kind, self.horizon = model, cfg, kind, horizon
         self.device = device
-        ac = torch.tensor(np_array(sched.alphas_cumprod), device=device)
-        self.ts = [int(t) for t in np_array(sched.timesteps)]
+        self.ac = torch.tensor(np.asarray(sched.alphas_cumprod), device=device)
+        self.ts = [int(t) for t in np.asarray(sched.timesteps)]
         self.ratio = sched.step_ratio
-        self.ac = ac
-        self.final = float(sched.final_alpha_cumprod)
+        self.final = torch.tensor(float(sched.final_alpha_cumprod), device=device)
         self.unet = model["noise_pred_net"] if unet_fn is None else unet_fn
 
     @torch.no_grad()
@@ -249,7 +249,7 @@ class TorchSampler:
             eps = self.unet(x, k, cond).float()
             a_t = self.ac[t]
             prev = t - self.ratio
-            a_prev = self.ac[prev] if prev >= 0 else torch.tensor(self.final, device=self.device)
+            a_prev = self.ac[prev] if prev >= 0 else self.final
             x0 = ((x - (1 - a_t).sqrt() * eps) / a_t.sqrt()).clamp(-1, 1)
             if self.kind == "ddim":
                 x = a_prev.sqrt() * x0 + (1 - a_prev).sqrt() * eps
@@ -263,9 +263,3 @@ class TorchSampler:
                         x.shape, device=self.device, generator=generator
                     )
         return x
-
-
-def np_array(x):
-    import numpy as np
-
-    return np.asarray(x)

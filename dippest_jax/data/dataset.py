@@ -36,7 +36,7 @@ def _paths(free, dist, starts, max_steps, max_points):
     return jax.vmap(one)(free, dist, starts)
 
 
-def _draw(seed: int, index: int, families, min_dist):
+def _draw(seed: int, index: int, families):
     rng = np.random.default_rng([seed, index])
     fam = int(rng.integers(len(families)))
     free = make_map(families[fam], rng)
@@ -66,7 +66,7 @@ def make_problems(
     }
     have, index = 0, 0
     while have < n:
-        draws = [_draw(seed, index + i, families, min_dist) for i in range(chunk)]
+        draws = [_draw(seed, index + i, families) for i in range(chunk)]
         free = np.stack([d[1] for d in draws])
         goals = np.stack([d[2] for d in draws])
         dist = np.asarray(_fields(jnp.asarray(free), jnp.asarray(goals), max_len))
