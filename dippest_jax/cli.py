@@ -157,6 +157,8 @@ def _cmd_train(args) -> int:
         tc = TrainConfig()
     if args.steps:
         tc = dataclasses.replace(tc, steps=args.steps)
+    if args.init_from:
+        tc = dataclasses.replace(tc, init_from=args.init_from)
     state = train(tc, args.run_dir, max_wall_s=args.max_wall_s)
     print(f"trained to step {int(state.step)}; model checkpoint in {Path(args.run_dir) / 'model'}")
     return 0
@@ -209,6 +211,10 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--run-dir", default="out/run", help="run folder (resumes if it has state)")
     tr.add_argument("--steps", type=int, help="override the config's step count")
     tr.add_argument("--max-wall-s", type=float, help="stop (resumably) after this many seconds")
+    tr.add_argument(
+        "--init-from",
+        help="warm start from this model checkpoint folder's weights (fresh optimiser)",
+    )
     tr.set_defaults(func=_cmd_train)
     return p
 

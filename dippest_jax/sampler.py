@@ -27,7 +27,14 @@ import jax
 import jax.numpy as jnp
 
 from dippest_jax._checks import check_array, check_batch, check_range
-from dippest_jax.model import ModelConfig, global_cond, predict_noise_from_cond
+from dippest_jax.model import (
+    ModelConfig,
+    film_table,
+    global_cond,
+    predict_noise_from_cond,
+    predict_noise_from_film,
+)
+from dippest_jax.model.networks import CONV_IMPLS
 from dippest_jax.schedulers import SchedulerState, ddim_step, ddpm_step, make_scheduler
 
 HORIZON_MULTIPLE = 8
@@ -45,6 +52,11 @@ class SamplerConfig:
     beta_schedule: str = "squaredcos_cap_v2"
     clip_sample: bool = True
     unroll: int = 1  # lax.scan unroll factor over denoising steps (a speed knob, same result)
+    # Speed knobs with the same result up to float rounding: compute the step embedding and
+    # every block's FiLM vector for all steps before the loop (they do not depend on x_t), and
+    # how 1-D convolutions are computed ("xla": cuDNN; "matmul": stacked taps x one GEMM).
+    hoist_film: bool = True
+    conv_impl: str = "xla"
 
     def replace(self, **changes) -> SamplerConfig:
         return dataclasses.replace(self, **changes)
@@ -74,17 +86,31 @@ def check_sampler_config(model_cfg: ModelConfig, scfg: SamplerConfig) -> None:
         raise ValueError(f"num_samples: expected an int >= 1, got {scfg.num_samples!r}")
     if scfg.eta < 0:
         raise ValueError(f"eta: expected >= 0, got {scfg.eta}")
+    if scfg.conv_impl not in CONV_IMPLS:
+        raise ValueError(f"conv_impl: expected one of {CONV_IMPLS}, got {scfg.conv_impl!r}")
 
 
-def _denoise_one(model_cfg, scfg, sched, params, cond, start, goal, key):
-    """cond [D], start/goal [2], key -> path [T, 2] in the network frame."""
+def _step_film(model_cfg, scfg, sched, params, cond):
+    """cond [D] -> {block: [S, n]}, the FiLM vectors of every denoising step (or None)."""
+    if not scfg.hoist_film:
+        return None
+    ts = sched.timesteps
+    return film_table(model_cfg, params, ts, jnp.broadcast_to(cond, (ts.shape[0], cond.shape[0])))
+
+
+def _denoise_one(model_cfg, scfg, sched, params, cond, film, start, goal, key):
+    """cond [D], film (from ``_step_film``), start/goal [2], key -> path [T, 2] (network frame)."""
     pin = (lambda x: x.at[0].set(start).at[-1].set(goal)) if scfg.inpaint else (lambda x: x)
     k_init, k_steps = jax.random.split(key)
     x = pin(jax.random.normal(k_init, (scfg.horizon, 2), jnp.float32))
 
     def step(x, inp):
-        t, k_noise = inp
-        eps = predict_noise_from_cond(model_cfg, params, x[None], t[None], cond[None])[0]
+        t, k_noise, f = inp
+        if f is None:
+            eps = predict_noise_from_cond(model_cfg, params, x[None], t[None], cond[None])[0]
+        else:
+            f = {name: v[None] for name, v in f.items()}
+            eps = predict_noise_from_film(model_cfg, params, x[None], f, scfg.conv_impl)[0]
         if scfg.scheduler == "ddpm":
             x = ddpm_step(sched, eps, t, x, jax.random.normal(k_noise, x.shape))
         elif scfg.eta > 0:
@@ -93,7 +119,7 @@ def _denoise_one(model_cfg, scfg, sched, params, cond, start, goal, key):
             x = ddim_step(sched, eps, t, x)
         return pin(x), None
 
-    steps = (sched.timesteps, jax.random.split(k_steps, sched.timesteps.shape[0]))
+    steps = (sched.timesteps, jax.random.split(k_steps, sched.timesteps.shape[0]), film)
     x, _ = jax.lax.scan(step, x, steps, unroll=scfg.unroll)
     return x
 
@@ -108,12 +134,24 @@ def sample(model_cfg: ModelConfig, scfg: SamplerConfig, params, images, starts, 
     check_sampler_config(model_cfg, scfg)
     check_array("keys", keys, 1)
     check_batch(("images", "starts", "goals", "keys"), images, starts, goals, keys)
-    sched = make_sampler_scheduler(scfg)
     cond = global_cond(model_cfg, params, images, starts, goals)
+    return sample_from_cond(model_cfg, scfg, params, cond, starts, goals, keys)
+
+
+def sample_from_cond(
+    model_cfg: ModelConfig, scfg: SamplerConfig, params, cond, starts, goals, keys
+):
+    """:func:`sample` with the conditioning given: cond [B, global_cond_dim] (from
+    ``model.global_cond``), starts/goals [B, 2] network frame (used for inpainting), keys [B] ->
+    paths [B, num_samples, T, 2]. For callers that encode an image once and plan several times."""
+    check_sampler_config(model_cfg, scfg)
+    check_batch(("cond", "starts", "goals", "keys"), cond, starts, goals, keys)
+    sched = make_sampler_scheduler(scfg)
 
     def one_problem(cond, start, goal, key):
         keys_s = jax.random.split(key, scfg.num_samples)
-        fn = partial(_denoise_one, model_cfg, scfg, sched, params, cond, start, goal)
+        film = _step_film(model_cfg, scfg, sched, params, cond)
+        fn = partial(_denoise_one, model_cfg, scfg, sched, params, cond, film, start, goal)
         return jax.vmap(fn)(keys_s)
 
     return jax.vmap(one_problem)(cond, starts, goals, keys)

@@ -60,6 +60,9 @@ class TrainConfig:
     num_train_timesteps: int = 100
     log_every: int = 100
     ckpt_every: int = 1000
+    # warm start: a model checkpoint folder whose (EMA) weights initialise params and EMA; the
+    # optimiser, its schedule and the step count start afresh (a fine-tuning run)
+    init_from: str | None = None
 
     def model_config(self) -> ModelConfig:
         kw = {k: tuple(v) if isinstance(v, list) else v for k, v in self.model.items()}
@@ -117,7 +120,10 @@ def make_optimizer(tc: TrainConfig) -> optax.GradientTransformation:
 def init_state(tc: TrainConfig) -> TrainState:
     cfg = tc.model_config()
     key = jax.random.key(tc.seed)
-    params = init_params(cfg, jax.random.fold_in(key, 0))
+    if tc.init_from:
+        params = _warm_start_params(tc, cfg)
+    else:
+        params = init_params(cfg, jax.random.fold_in(key, 0))
     return TrainState(
         step=jnp.zeros((), jnp.int32),
         params=params,
@@ -125,6 +131,18 @@ def init_state(tc: TrainConfig) -> TrainState:
         opt_state=make_optimizer(tc).init(params),
         key=jax.random.key_data(jax.random.fold_in(key, 1)),
     )
+
+
+def _warm_start_params(tc: TrainConfig, cfg: ModelConfig) -> dict:
+    src_cfg, params = checkpoint.load(tc.init_from)
+    mine = cfg.replace(compute_dtype="float32").to_dict()
+    theirs = src_cfg.replace(compute_dtype="float32").to_dict()
+    if mine != theirs:
+        raise ValueError(
+            f"init_from: checkpoint {tc.init_from} has model config {theirs}, "
+            f"but this TrainConfig's model is {mine}"
+        )
+    return params
 
 
 def bucket_data(problems: dict, buckets) -> dict[int, dict[str, np.ndarray]]:
@@ -312,6 +330,7 @@ def train(
         "compile_s": t_compile,
         "data_wall_s": t_data,
         "devices": [d.device_kind for d in jax.devices()],
+        "init_from_steps": _source_steps(tc.init_from),
         "jax": jax.__version__,
     }
     checkpoint.save(
@@ -322,6 +341,15 @@ def train(
         metadata=meta,
     )
     return state
+
+
+def _source_steps(path) -> int | None:
+    """Total training steps behind a warm-start checkpoint (its own and its sources')."""
+    if not path:
+        return None
+    _, side = checkpoint.load_config(path)
+    meta = side.get("metadata", {})
+    return int(meta.get("steps", 0)) + int(meta.get("init_from_steps") or 0)
 
 
 def _bar(label: str):

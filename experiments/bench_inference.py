@@ -68,6 +68,9 @@ def cases(args):
             add("small", s, "float32", b)
     for b in (1, 1024):
         add("small", "ddim10", "bfloat16", b)
+    if args.cases:
+        want = [tuple(c.split(":")) for c in args.cases.split(",")]
+        return [(c, s, d, int(b)) for c, s, d, b in want]
     return [c for c in out if c[0] in args.configs and c[3] in args.batches]
 
 
@@ -125,16 +128,28 @@ def run_jax(args) -> dict:
             params_by_cfg[cname] = M.init_params(cfg, jax.random.key(0))
         params = params_by_cfg[cname]
         kind, steps = SCHEDULERS[sname]
-        fn = make_sample_fn(
-            cfg, SamplerConfig(kind, steps=steps, horizon=HORIZON, unroll=args.unroll)
+        scfg = SamplerConfig(
+            kind,
+            steps=steps,
+            horizon=HORIZON,
+            unroll=args.unroll,
+            hoist_film=not args.no_hoist_film,
+            conv_impl=args.conv_impl,
         )
+        fn = make_sample_fn(cfg, scfg)
         img, s, g = (jnp.asarray(x) for x in _problem(np, b))
         keys = jax.random.split(jax.random.key(0), b)
         t0 = time.perf_counter()
-        compiled = fn.jitted.lower(params, img, s, g, keys).compile()
-        t_compile = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        jax.block_until_ready(compiled(params, img, s, g, keys))
+        try:
+            compiled = fn.jitted.lower(params, img, s, g, keys).compile()
+            t_compile = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            jax.block_until_ready(compiled(params, img, s, g, keys))
+        except Exception as e:  # e.g. out of device memory at the largest batch: record, go on
+            msg = f"{type(e).__name__}: {str(e).splitlines()[0][:200]}"
+            print(f"jax {cname} {sname} {dtype} B={b}: failed ({msg})", flush=True)
+            info.setdefault("failed", []).append(dict(case=[cname, sname, dtype, b], error=msg))
+            continue
         t_first = time.perf_counter() - t0
         reps = repeats_for(t_first)
         times = []
@@ -155,6 +170,7 @@ def run_jax(args) -> dict:
             dtype=dtype,
             batch=b,
             framework="jax",
+            variant=_variant(args),
             compile_s=t_compile,
             median_ms=med * 1e3,
             plans_per_s=b / med,
@@ -170,6 +186,18 @@ def run_jax(args) -> dict:
         )
         _write(args.out, info, rows)
     return {"info": info, "rows": rows}
+
+
+def _variant(args) -> str:
+    """The sampler's speed knobs of this run ("" = the defaults)."""
+    v = []
+    if args.no_hoist_film:
+        v.append("film-in-loop")
+    if args.conv_impl != "xla":
+        v.append(f"conv-{args.conv_impl}")
+    if args.unroll != 1:
+        v.append(f"unroll-{args.unroll}")
+    return "+".join(v)
 
 
 def _jax_flops(cfg, params, b, jnp, jax, M):
@@ -250,23 +278,32 @@ def run_torch(args) -> dict:
                 if dtype == "bfloat16"
                 else torch.autocast("cuda", enabled=False)
             )
-            with ctx:
-                t0 = time.perf_counter()
-                sampler(img, s, g)
-                sync()
-                t_first = time.perf_counter() - t0
-                sampler(img, s, g)  # warm-up
-                sync()
-                t0 = time.perf_counter()
-                sampler(img, s, g)
-                sync()
-                one = time.perf_counter() - t0
-                times = []
-                for _ in range(repeats_for(one)):
+            try:
+                with ctx:
                     t0 = time.perf_counter()
                     sampler(img, s, g)
                     sync()
-                    times.append(time.perf_counter() - t0)
+                    t_first = time.perf_counter() - t0
+                    sampler(img, s, g)  # warm-up
+                    sync()
+                    t0 = time.perf_counter()
+                    sampler(img, s, g)
+                    sync()
+                    one = time.perf_counter() - t0
+                    times = []
+                    for _ in range(repeats_for(one)):
+                        t0 = time.perf_counter()
+                        sampler(img, s, g)
+                        sync()
+                        times.append(time.perf_counter() - t0)
+            except Exception as e:  # e.g. out of memory at the largest batch: record, go on
+                msg = f"{type(e).__name__}: {str(e).splitlines()[0][:200]}"
+                print(f"torch-{mode} {cname} {sname} {dtype} B={b}: failed ({msg})", flush=True)
+                info.setdefault("failed", []).append(
+                    dict(case=[cname, sname, dtype, b, mode], error=msg)
+                )
+                torch.cuda.empty_cache() if dev.type == "cuda" else None
+                continue
             med = statistics.median(times)
             row = dict(
                 config=cname,
@@ -313,7 +350,7 @@ def report(paths, md_path=None) -> str:
     peak = jx.get("bf16_matmul_tflops", float("nan")) * 1e12
     flops = {}
     for r in rows:
-        if r["framework"] != "jax":
+        if r["framework"] != "jax" or r.get("variant"):
             continue
         key = (r["config"], r["scheduler"])
         if key not in flops:
@@ -331,6 +368,32 @@ def report(paths, md_path=None) -> str:
             f"| {f(e and e['median_ms'] / r['median_ms'], '{:.1f}x')} "
             f"| {f(c and c['median_ms'] / r['median_ms'], '{:.1f}x')} |"
         )
+    variants = [r for r in rows if r["framework"] == "jax" and r.get("variant")]
+    if variants:
+        lines += [
+            "",
+            "Sampler speed knobs (same result; `--no-hoist-film`, `--conv-impl`, `--unroll`), "
+            "against the default (FiLM hoisted out of the loop, cuDNN convolutions):",
+            "",
+            "| config | scheduler | dtype | batch | variant | ms | default ms |",
+            "|---|---|---|---:|---|---:|---:|",
+        ]
+        for r in variants:
+            k = (r["config"], r["scheduler"], r["dtype"], r["batch"])
+            d = next(
+                (
+                    q
+                    for q in rows
+                    if q["framework"] == "jax"
+                    and not q.get("variant")
+                    and (q["config"], q["scheduler"], q["dtype"], q["batch"]) == k
+                ),
+                None,
+            )
+            dm = f"{d['median_ms']:.2f}" if d else "-"
+            lines.append(
+                f"| {' | '.join(map(str, k))} | {r['variant']} | {r['median_ms']:.2f} | {dm} |"
+            )
     text = "\n".join(lines) + "\n"
     if md_path:
         Path(md_path).write_text(text)
@@ -346,6 +409,19 @@ def main(argv=None):
     p.add_argument("--torch-modes", default="eager,compile")
     p.add_argument("--budget", type=float, default=400.0, help="seconds before no new case starts")
     p.add_argument("--unroll", type=int, default=1, help="lax.scan unroll over steps (JAX)")
+    p.add_argument(
+        "--conv-impl", default="xla", choices=("xla", "matmul"), help="1-D convs in the U-Net (JAX)"
+    )
+    p.add_argument(
+        "--no-hoist-film",
+        action="store_true",
+        help="evaluate the step embedding and FiLM layers inside the loop (JAX; the old way)",
+    )
+    p.add_argument(
+        "--cases",
+        default="",
+        help="only these 'config:scheduler:dtype:batch' cases, comma-separated (default: all)",
+    )
     p.add_argument("--report", nargs="+", help="merge JSON files into a markdown table")
     p.add_argument("--md", help="write the report table here")
     args = p.parse_args(argv)

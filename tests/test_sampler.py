@@ -96,3 +96,19 @@ def test_bad_inputs_are_caught_outside_jit(tiny, rng):
         fn(params, img[0], s, g, keys)
     with pytest.raises(ValueError, match="batch sizes differ"):
         fn(params, img, s, g, keys[:1])
+
+
+@pytest.mark.parametrize("scheduler", ["ddim", "ddpm"])
+def test_speed_knobs_keep_the_result(tiny, rng, scheduler):
+    """Hoisting FiLM out of the loop and computing convolutions as GEMMs change no output."""
+    cfg, params = tiny
+    img, s, g = _inputs(rng, 2)
+    keys = jax.random.split(jax.random.key(5), 2)
+    base = SamplerConfig(scheduler, steps=4, horizon=16, num_samples=2, hoist_film=False)
+    ref = np.asarray(sample(cfg, base, params, img, s, g, keys))
+    for hoist, impl in [(True, "xla"), (True, "matmul"), (False, "matmul")]:
+        scfg = base.replace(hoist_film=hoist, conv_impl=impl)
+        out = np.asarray(sample(cfg, scfg, params, img, s, g, keys))
+        np.testing.assert_allclose(out, ref, rtol=1e-4, atol=1e-4, err_msg=f"{hoist} {impl}")
+    with pytest.raises(ValueError, match="conv_impl"):
+        make_sample_fn(cfg, base.replace(conv_impl="fft"))

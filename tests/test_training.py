@@ -87,3 +87,27 @@ def test_data_parallel_on_two_cpu_devices_matches_one(tmp_path):
         out[n] = json.loads(r.stdout.strip().splitlines()[-1])
     assert out[1]["devices"] == 1 and out[2]["devices"] == 2
     assert out[2]["sum"] == pytest.approx(out[1]["sum"], rel=1e-5)
+
+
+def test_warm_start_loads_weights_and_checks_the_model(tmp_path):
+    from dippest_jax import checkpoint
+    from dippest_jax.model import init_params
+    from dippest_jax.training import init_state
+
+    tc = tiny_train_config()
+    cfg = tc.model_config()
+    src = init_params(cfg, jax.random.key(42))
+    checkpoint.save(tmp_path / "src", cfg, src, metadata={"steps": 7})
+    state = init_state(dataclasses.replace(tc, init_from=str(tmp_path / "src")))
+    assert int(state.step) == 0
+    for a, b, c in zip(
+        jax.tree.leaves(src),
+        jax.tree.leaves(state.params),
+        jax.tree.leaves(state.ema_params),
+        strict=True,
+    ):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(c))
+    other = dataclasses.replace(tc, model={**tc.model, "down_dims": (16, 64)})
+    with pytest.raises(ValueError, match="init_from"):
+        init_state(dataclasses.replace(other, init_from=str(tmp_path / "src")))

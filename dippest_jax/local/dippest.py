@@ -10,7 +10,8 @@ Static buckets: ps is mapped to the smallest of ``horizon_buckets`` >= ps (in ne
 One environment runs only its own bucket (``lax.switch``); under ``jax.vmap`` the switch
 becomes a select, so every bucket is computed for every environment and each environment keeps
 its own: results equal single-environment planning exactly, at the cost of the sum of the
-buckets. Paths are returned padded to the largest bucket by repeating their last point.
+buckets' sampling (the frame is encoded once, outside the switch). Paths are returned padded
+to the largest bucket by repeating their last point.
 
 Replanning: the R + 1 candidates (``replans``) are drawn in parallel with independent noise and
 the first valid one is kept, which is the sequential "replan with fresh noise up to R times"
@@ -43,9 +44,15 @@ from dippest_jax.local.selection import (
     roi_stats,
     select_waypoint,
 )
-from dippest_jax.model import ModelConfig, net_to_pixels, pixels_to_net
+from dippest_jax.model import (
+    ModelConfig,
+    encode_image,
+    make_global_cond,
+    net_to_pixels,
+    pixels_to_net,
+)
 from dippest_jax.planner import prepare_images
-from dippest_jax.sampler import SamplerConfig, sample
+from dippest_jax.sampler import SamplerConfig, sample_from_cond
 from dippest_jax.validity import densify
 
 
@@ -119,13 +126,19 @@ def _intensity_ok(grey, mask, path, px_int, tau):
     return jnp.all(inside & mask[y, x] & (jnp.abs(grey[y, x] - px_int) <= tau))
 
 
-def _candidates(cfg: DiPPeSTConfig, params, img, start_px, goal_px, key, horizon: int):
-    """R + 1 DiPPeR samples [R + 1, horizon, 2] in frame pixels from start to goal."""
+def _candidates(cfg: DiPPeSTConfig, params, feat, start_px, goal_px, key, horizon: int):
+    """R + 1 DiPPeR samples [R + 1, horizon, 2] in frame pixels from start to goal; feat [F] is
+    the frame's image feature (encoded once per frame, shared by every bucket)."""
     scfg = SamplerConfig(cfg.scheduler, cfg.steps, horizon, cfg.replans + 1, inpaint=True)
     s = pixels_to_net(cfg.model, start_px[None], cfg.frame_hw)
     g = pixels_to_net(cfg.model, goal_px[None], cfg.frame_hw)
-    out = sample(cfg.model, scfg, params, img[None], s, g, key[None])[0]
+    cond = make_global_cond(cfg.model, feat[None], s, g)
+    out = sample_from_cond(cfg.model, scfg, params, cond, s, g, key[None])[0]
     return net_to_pixels(cfg.model, out, cfg.frame_hw)
+
+
+def _feature(cfg: DiPPeSTConfig, params, frame):
+    return encode_image(cfg.model, params, prepare_images(cfg.model, frame[None]))[0]
 
 
 def _first_valid(cands, ok):
@@ -148,9 +161,9 @@ def init(cfg: DiPPeSTConfig, params, first_frame, start_px, goal_px, key) -> DiP
             if a[0] < 0 or a[0] > w - 1 or a[1] < 0 or a[1] > h - 1:
                 raise ValueError(f"{name}: must lie inside the {w}x{h} frame, got {a.tolist()}")
     key, k_plan = jax.random.split(key)
-    img = prepare_images(cfg.model, first_frame[None])[0]
+    feat = _feature(cfg, params, first_frame)
     grey = jnp.round(first_frame.astype(jnp.float32) @ LUMA)
-    cands = _candidates(cfg, params, img, start_px, goal_px, k_plan, cfg.global_horizon)
+    cands = _candidates(cfg, params, feat, start_px, goal_px, k_plan, cfg.global_horizon)
     # the global plan keeps to the start pixel's intensity (tau), over the whole frame
     start_int = grey[jnp.round(start_px[1]).astype(int), jnp.round(start_px[0]).astype(int)]
     ok = jax.vmap(_intensity_ok, (None, None, 0, None, None))(
@@ -192,12 +205,12 @@ def step(cfg: DiPPeSTConfig, params, state: DiPPeSTState, frame):
     ps = path_steps(sel, px_d, st.px_var)  # eq. (7)
     horizon = horizon_bucket(ps, cfg.horizon_buckets)
     buckets = sorted(cfg.horizon_buckets)
-    img = prepare_images(cfg.model, frame[None])[0]
+    feat = _feature(cfg, params, frame)
     grey = jnp.round(frame.astype(jnp.float32) @ LUMA)
 
     def branch(t):
         def run(_):
-            c = _candidates(cfg, params, img, cur, st.goal, k_plan, t)
+            c = _candidates(cfg, params, feat, cur, st.goal, k_plan, t)
             ok = jax.vmap(_intensity_ok, (None, None, 0, None, None))(
                 grey, mask, c, st.px_int, sel.tau
             )

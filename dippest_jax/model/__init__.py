@@ -2,6 +2,7 @@
 
 from dippest_jax.model.api import (
     encode_image,
+    film_table,
     global_cond,
     init_params,
     make_global_cond,
@@ -9,6 +10,7 @@ from dippest_jax.model.api import (
     pixels_to_net,
     predict_noise,
     predict_noise_from_cond,
+    predict_noise_from_film,
 )
 from dippest_jax.model.config import (
     EncoderConfig,
@@ -27,6 +29,7 @@ __all__ = [
     "UNetConfig",
     "default_config",
     "encode_image",
+    "film_table",
     "global_cond",
     "init_params",
     "make_config",
@@ -35,5 +38,6 @@ __all__ = [
     "pixels_to_net",
     "predict_noise",
     "predict_noise_from_cond",
+    "predict_noise_from_film",
     "tiny_config",
 ]

@@ -11,7 +11,14 @@ import jax.numpy as jnp
 
 from dippest_jax._checks import check_array, check_batch, check_range, is_concrete
 from dippest_jax.model.config import ModelConfig, cond_dim
-from dippest_jax.model.networks import ConditionalUnet1D, ResNetEncoder
+from dippest_jax.model.networks import (
+    CONV_IMPLS,
+    ConditionalUnet1D,
+    ResNetEncoder,
+    mish,
+    sinusoidal_embedding,
+    unet_block_names,
+)
 
 
 def _dtype(cfg: ModelConfig):
@@ -24,10 +31,12 @@ def _encoder(cfg: ModelConfig) -> ResNetEncoder:
     return ResNetEncoder(cfg.encoder, _dtype(cfg))
 
 
-def _unet(cfg: ModelConfig) -> ConditionalUnet1D:
+def _unet(cfg: ModelConfig, conv_impl: str = "xla") -> ConditionalUnet1D:
     if cfg.unet is None:
         raise ValueError("cfg.unet: this model has no noise-prediction network")
-    return ConditionalUnet1D(cfg.unet, _dtype(cfg))
+    if conv_impl not in CONV_IMPLS:
+        raise ValueError(f"conv_impl: expected one of {CONV_IMPLS}, got {conv_impl!r}")
+    return ConditionalUnet1D(cfg.unet, _dtype(cfg), conv_impl)
 
 
 def init_params(cfg: ModelConfig, key: jax.Array) -> dict:
@@ -92,6 +101,39 @@ def predict_noise_from_cond(cfg: ModelConfig, params: dict, x_t, k, global_cond)
     return _unet(cfg).apply({"params": params["unet"]}, x_t, k, global_cond)
 
 
+def film_table(cfg: ModelConfig, params: dict, k, global_cond) -> dict:
+    """Every conditional block's FiLM vector ``Dense(mish(concat(step_mlp(k), global_cond)))``.
+
+    k [B] int, global_cond [B, D] -> {block name: [B, n]} (n = 2 * features with scale+bias FiLM,
+    else features). These depend only on the diffusion step and the conditioning, not on x_t, so
+    the sampler computes them for all of its (known) steps at once, before the denoising loop,
+    and passes them to :func:`predict_noise_from_film`; the result equals
+    :func:`predict_noise_from_cond` up to float rounding.
+    """
+    u = cfg.unet
+    if u is None:
+        raise ValueError("cfg.unet: this model has no noise-prediction network")
+    p = params["unet"]
+    dt = _dtype(cfg)
+
+    def dense(q, x):
+        return x.astype(dt) @ q["kernel"].astype(dt) + q["bias"].astype(dt)
+
+    emb = sinusoidal_embedding(k, u.step_embed_dim)
+    emb = dense(p["step_fc2"], mish(dense(p["step_fc1"], emb)))
+    cond = mish(jnp.concatenate([emb, global_cond.astype(emb.dtype)], axis=-1))
+    return {name: dense(p[name]["cond"], cond) for name in unet_block_names(u)}
+
+
+def predict_noise_from_film(
+    cfg: ModelConfig, params: dict, x_t, film: dict, conv_impl: str = "xla"
+) -> jax.Array:
+    """x_t [B, T, 2] network frame, film from :func:`film_table` -> eps [B, T, 2] (unchecked: the
+    sampler's inner loop; use :func:`predict_noise_from_cond` for checked calls)."""
+    unet = _unet(cfg, conv_impl)
+    return unet.apply({"params": params["unet"]}, x_t, None, None, film)
+
+
 def predict_noise(cfg: ModelConfig, params: dict, image, start, goal, x_t, k) -> jax.Array:
     """image [B, H, W, 3] float32 in [0, 1]; start/goal [B, 2] and x_t [B, T, 2] in the network
     frame ([-1, 1] for the default layout); k [B] int -> eps [B, T, 2]."""
@@ -129,6 +171,7 @@ def net_to_pixels(cfg: ModelConfig, n, size_hw=None) -> jax.Array:
 __all__ = [
     "cond_dim",
     "encode_image",
+    "film_table",
     "global_cond",
     "init_params",
     "make_global_cond",
@@ -136,4 +179,5 @@ __all__ = [
     "pixels_to_net",
     "predict_noise",
     "predict_noise_from_cond",
+    "predict_noise_from_film",
 ]

@@ -101,6 +101,48 @@ def sinusoidal_embedding(k, dim: int):
     return jnp.concatenate([jnp.sin(ang), jnp.cos(ang)], axis=-1)
 
 
+CONV_IMPLS = ("xla", "matmul")
+
+
+class Conv1D(nn.Module):
+    """1-D convolution over [B, L, C] with ``nn.Conv``'s parameters (``kernel`` [K, C_in, C_out],
+    ``bias``) and symmetric zero padding.
+
+    ``impl`` only changes how it is computed, not the result (up to float rounding): "xla" is
+    one ``lax.conv_general_dilated`` (cuDNN on GPU); "matmul" stacks the K shifted views and
+    does one [B * L_out, K * C_in] x [K * C_in, C_out] product, which XLA fuses with its
+    neighbours and which avoids the layout transposes around cuDNN calls at small batch.
+    """
+
+    features: int
+    kernel_size: int
+    stride: int = 1
+    padding: int = 0
+    dtype: jnp.dtype = jnp.float32
+    impl: str = "xla"
+
+    @nn.compact
+    def __call__(self, x):
+        k, s, p = self.kernel_size, self.stride, self.padding
+        c_in = x.shape[-1]
+        w = self.param("kernel", nn.initializers.lecun_normal(), (k, c_in, self.features))
+        b = self.param("bias", nn.initializers.zeros, (self.features,))
+        x, w = x.astype(self.dtype), w.astype(self.dtype)
+        if self.impl == "xla":
+            y = jax.lax.conv_general_dilated(
+                x, w, (s,), ((p, p),), dimension_numbers=("NWC", "WIO", "NWC")
+            )
+        elif self.impl == "matmul":
+            xp = jnp.pad(x, ((0, 0), (p, p), (0, 0)))
+            n_out = (x.shape[1] + 2 * p - k) // s + 1
+            taps = [xp[:, j : j + s * (n_out - 1) + 1 : s] for j in range(k)]
+            cols = jnp.concatenate(taps, axis=-1) if k > 1 else taps[0]
+            y = cols @ w.reshape(k * c_in, self.features)
+        else:
+            raise ValueError(f"conv_impl: expected one of {CONV_IMPLS}, got {self.impl!r}")
+        return y + b.astype(self.dtype)
+
+
 class Conv1dBlock(nn.Module):
     """Conv1d -> GroupNorm -> Mish."""
 
@@ -108,41 +150,48 @@ class Conv1dBlock(nn.Module):
     kernel_size: int
     n_groups: int
     dtype: jnp.dtype = jnp.float32
+    conv_impl: str = "xla"
 
     @nn.compact
     def __call__(self, x):
         p = self.kernel_size // 2
-        x = nn.Conv(
-            self.features, (self.kernel_size,), padding=((p, p),), dtype=self.dtype, name="conv"
-        )(x)
+        x = Conv1D(self.features, self.kernel_size, 1, p, self.dtype, self.conv_impl, name="conv")(
+            x
+        )
         return mish(_gn(self.n_groups, self.dtype, "norm")(x))
 
 
 class CondResBlock1D(nn.Module):
-    """Two Conv1dBlocks with FiLM of ``cond`` between them and a 1x1 residual projection."""
+    """Two Conv1dBlocks with FiLM of ``cond`` between them and a 1x1 residual projection.
+
+    ``film`` [B, n] (optional) is this block's precomputed ``Dense(mish(cond))``: the sampler
+    computes it for every denoising step before its loop (see ``model.film_table``).
+    """
 
     features: int
     kernel_size: int
     n_groups: int
     predict_scale: bool
     dtype: jnp.dtype = jnp.float32
+    conv_impl: str = "xla"
 
     @nn.compact
-    def __call__(self, x, cond):
-        out = Conv1dBlock(
-            self.features, self.kernel_size, self.n_groups, self.dtype, name="block0"
-        )(x)
+    def __call__(self, x, cond, film=None):
+        blk = lambda name: Conv1dBlock(
+            self.features, self.kernel_size, self.n_groups, self.dtype, self.conv_impl, name=name
+        )
+        out = blk("block0")(x)
         n = self.features * (2 if self.predict_scale else 1)
-        emb = nn.Dense(n, dtype=self.dtype, name="cond")(mish(cond))[:, None, :]
+        if film is None:
+            film = nn.Dense(n, dtype=self.dtype, name="cond")(mish(cond))
+        emb = film.astype(self.dtype)[:, None, :]
         if self.predict_scale:
             out = emb[..., : self.features] * out + emb[..., self.features :]
         else:
             out = out + emb
-        out = Conv1dBlock(
-            self.features, self.kernel_size, self.n_groups, self.dtype, name="block1"
-        )(out)
+        out = blk("block1")(out)
         if x.shape[-1] != self.features:
-            x = nn.Conv(self.features, (1,), dtype=self.dtype, name="residual")(x)
+            x = Conv1D(self.features, 1, dtype=self.dtype, impl="matmul", name="residual")(x)
         return out + x
 
 
@@ -177,45 +226,74 @@ class ConvTranspose1d(nn.Module):
         return y + b.astype(self.dtype)
 
 
+def unet_block_names(cfg: UNetConfig) -> list[str]:
+    """Names of the conditional residual blocks of ``ConditionalUnet1D``, in call order."""
+    n = len(cfg.down_dims)
+    names = [f"down{i}_res{j}" for i in range(n) for j in range(2)]
+    names += [f"mid{j}" for j in range(2)]
+    return names + [f"up{i}_res{j}" for i in range(n - 1) for j in range(2)]
+
+
 class ConditionalUnet1D(nn.Module):
-    """x_t [B, T, input_dim], k [B] int, global_cond [B, D] -> eps [B, T, input_dim]."""
+    """x_t [B, T, input_dim], k [B] int, global_cond [B, D] -> eps [B, T, input_dim].
+
+    With ``film`` (a dict block name -> [B, n], from ``model.film_table``) the step embedding and
+    the blocks' FiLM layers are not evaluated: ``k`` and ``global_cond`` are then ignored.
+    """
 
     cfg: UNetConfig
     dtype: jnp.dtype = jnp.float32
+    conv_impl: str = "xla"
 
     @nn.compact
-    def __call__(self, x, k, global_cond):
+    def __call__(self, x, k, global_cond, film=None):
         c = self.cfg
-        d = c.step_embed_dim
-        emb = sinusoidal_embedding(k, d)
-        emb = nn.Dense(4 * d, dtype=self.dtype, name="step_fc1")(emb)
-        emb = nn.Dense(d, dtype=self.dtype, name="step_fc2")(mish(emb))
-        cond = jnp.concatenate([emb, global_cond.astype(emb.dtype)], axis=-1)
+        if film is None:
+            d = c.step_embed_dim
+            emb = sinusoidal_embedding(k, d)
+            emb = nn.Dense(4 * d, dtype=self.dtype, name="step_fc1")(emb)
+            emb = nn.Dense(d, dtype=self.dtype, name="step_fc2")(mish(emb))
+            cond = jnp.concatenate([emb, global_cond.astype(emb.dtype)], axis=-1)
+            film = {}
+        else:
+            cond = None
 
-        block = lambda f, name: CondResBlock1D(
-            f, c.kernel_size, c.n_groups, c.cond_predict_scale, self.dtype, name=name
-        )
+        def block(f, name, x):
+            mod = CondResBlock1D(
+                f,
+                c.kernel_size,
+                c.n_groups,
+                c.cond_predict_scale,
+                self.dtype,
+                self.conv_impl,
+                name=name,
+            )
+            return mod(x, cond, film.get(name))
+
         x = x.astype(self.dtype)
         skips = []
         n = len(c.down_dims)
         for i, f in enumerate(c.down_dims):
-            x = block(f, f"down{i}_res0")(x, cond)
-            x = block(f, f"down{i}_res1")(x, cond)
+            x = block(f, f"down{i}_res0", x)
+            x = block(f, f"down{i}_res1", x)
             skips.append(x)
             if i < n - 1:
-                x = nn.Conv(
-                    f, (3,), (2,), padding=((1, 1),), dtype=self.dtype, name=f"down{i}_downsample"
-                )(x)
+                x = Conv1D(f, 3, 2, 1, self.dtype, self.conv_impl, name=f"down{i}_downsample")(x)
         for j in range(2):
-            x = block(c.down_dims[-1], f"mid{j}")(x, cond)
+            x = block(c.down_dims[-1], f"mid{j}", x)
         # Diffusion Policy's up path: one level fewer than down; the first skip is never used.
         for i, f in enumerate(reversed(c.down_dims[:-1])):
             x = jnp.concatenate([x, skips.pop()], axis=-1)
-            x = block(f, f"up{i}_res0")(x, cond)
-            x = block(f, f"up{i}_res1")(x, cond)
+            x = block(f, f"up{i}_res0", x)
+            x = block(f, f"up{i}_res1", x)
             x = ConvTranspose1d(f, dtype=self.dtype, name=f"up{i}_upsample")(x)
-        x = Conv1dBlock(c.down_dims[0], c.kernel_size, c.n_groups, self.dtype, name="final_block")(
-            x
-        )
-        x = nn.Conv(c.input_dim, (1,), dtype=self.dtype, name="final_conv")(x)
+        x = Conv1dBlock(
+            c.down_dims[0],
+            c.kernel_size,
+            c.n_groups,
+            self.dtype,
+            self.conv_impl,
+            name="final_block",
+        )(x)
+        x = Conv1D(c.input_dim, 1, dtype=self.dtype, impl="matmul", name="final_conv")(x)
         return x.astype(jnp.float32)

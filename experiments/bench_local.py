@@ -1,0 +1,157 @@
+"""DiPPeST local-planner benchmark: one full frame (LK tracking + waypoint selection + ROI + local
+goal + DiPPeR sampling of R + 1 candidates + validity) for 1 and for many environments.
+
+    python experiments/bench_local.py --envs 1,64,1024,4096 --schedulers ddim10,ddpm100 \
+        --out out/bench_local.json
+
+Uses the shipped checkpoint (``--checkpoint``, default ``checkpoints/dipper_bw``) and the default
+``DiPPeSTConfig`` (100x100 frames, horizon buckets (32, 64, 128), R = 3, so 4 candidates per
+frame). Frames: colourised held-out maps from the project's generator, the next frame shifted
+one pixel (a robot moving forwards). One environment runs ``jax.jit(step)`` (only its own
+bucket is sampled); a batch runs ``make_batched`` (vmapped, every bucket sampled, see
+``dippest_jax.local.dippest``). Times: compile separately, then the median of repeats of one
+synchronised call. The paper's anchor is 0.42 s per frame on an RTX 3090.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+PAPER_S_PER_FRAME = 0.42
+SCHEDULERS = {"ddim10": ("ddim", 10), "ddpm100": ("ddpm", 100), "ddim5": ("ddim", 5)}
+TARGETS_MS = {("ddpm100", 1): 10.0, ("ddim10", 1): 2.0, ("ddim10", 1024): 100.0}
+
+
+def frames(n: int, seed: int = 1000000):
+    """(first, next) frames [n, 100, 100, 3] uint8 and goal pixels [n, 2] (held-out maps,
+    colourised; at most 256 distinct maps, repeated)."""
+    import jax
+    import numpy as np
+
+    from dippest_jax.data.colour import colourise
+    from dippest_jax.data.dataset import make_problems
+
+    m = min(n, 256)
+    probs = make_problems(seed, m)
+    keys = jax.random.split(jax.random.key(seed), m)
+    imgs = np.asarray(jax.vmap(colourise)(probs["free"], keys))
+    imgs = (imgs * 255).round().astype(np.uint8)
+    idx = np.arange(n) % m
+    first = imgs[idx]
+    nxt = np.roll(first, 1, axis=1)  # the scene moves one pixel towards the robot
+    return first, nxt, probs["goal"][idx]
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("--envs", default="1,64,1024,4096")
+    p.add_argument("--schedulers", default="ddim10,ddpm100")
+    p.add_argument("--checkpoint", default=None, help="default: the shipped checkpoint")
+    p.add_argument("--reps", type=int, default=20, help="at most this many timed repeats")
+    p.add_argument("--budget", type=float, default=300.0, help="seconds before no new case starts")
+    p.add_argument("--out", default="out/bench_local.json")
+    args = p.parse_args(argv)
+    os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
+
+    import jax
+    import jax.numpy as jnp
+
+    from dippest_jax.local.dippest import DiPPeSTConfig, init, make_batched, step
+    from dippest_jax.planner import load_planner
+
+    planner = load_planner(args.checkpoint)
+    mcfg, params = planner.cfg, planner.params
+    dev = jax.devices()[0]
+    info = dict(device=dev.device_kind, jax=jax.__version__, checkpoint=str(planner.source))
+    rows = []
+    t_start = time.perf_counter()
+    envs = [int(v) for v in args.envs.split(",")]
+    first_all, next_all, goals_all = frames(max(envs))
+    for sname in args.schedulers.split(","):
+        kind, steps = SCHEDULERS[sname]
+        cfg = DiPPeSTConfig(model=mcfg, scheduler=kind, steps=steps)
+        init_b, step_b = make_batched(cfg)
+        step_1 = jax.jit(lambda prm, st, fr, cfg=cfg: step(cfg, prm, st, fr))
+        init_1 = jax.jit(lambda prm, fr, s, g, k, cfg=cfg: init(cfg, prm, fr, s, g, k))
+        for n in envs:
+            if time.perf_counter() - t_start > args.budget:
+                print("budget reached; stopping", flush=True)
+                break
+            f0, f1 = jnp.asarray(first_all[:n]), jnp.asarray(next_all[:n])
+            goals = jnp.asarray(goals_all[:n])
+            starts = jnp.broadcast_to(cfg.current, goals.shape)
+            keys = jax.random.split(jax.random.key(0), n)
+            if n == 1:
+                st = init_1(params, f0[0], starts[0], goals[0], keys[0])
+                fn, a = step_1, (params, st, f1[0])
+            else:
+                st = init_b(params, f0, starts, goals, keys)
+                fn, a = step_b, (params, st, f1)
+            jax.block_until_ready(st)
+            t0 = time.perf_counter()
+            compiled = fn.lower(*a).compile()
+            t_compile = time.perf_counter() - t0
+            jax.block_until_ready(compiled(*a))
+            t0 = time.perf_counter()
+            jax.block_until_ready(compiled(*a))
+            one = time.perf_counter() - t0
+            ts = []
+            for _ in range(int(min(args.reps, max(3, 3.0 / max(one, 1e-4))))):
+                t0 = time.perf_counter()
+                jax.block_until_ready(compiled(*a))
+                ts.append(time.perf_counter() - t0)
+            med = statistics.median(ts)
+            target = TARGETS_MS.get((sname, n))
+            row = dict(
+                scheduler=sname,
+                envs=n,
+                ms_per_frame=med * 1e3,
+                env_frames_per_s=n / med,
+                compile_s=t_compile,
+                speedup_vs_paper_per_env=PAPER_S_PER_FRAME * n / med,
+                target_ms=target,
+                reps=len(ts),
+            )
+            rows.append(row)
+            print(
+                f"{dev.device_kind} {sname:7s} envs={n:5d}: {med * 1e3:9.2f} ms/frame "
+                f"{n / med:10.0f} env-frames/s  compile {t_compile:5.1f} s"
+                + (f"  target {target:.0f} ms" if target else ""),
+                flush=True,
+            )
+            Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+            Path(args.out).write_text(json.dumps({"info": info, "rows": rows}, indent=1))
+    print()
+    print(report(info, rows))
+
+
+def report(info, rows) -> str:
+    lines = [
+        f"Card: {info['device']}; jax {info['jax']}; checkpoint {info['checkpoint']}. "
+        f"One DiPPeST frame, R + 1 = 4 candidates; paper anchor {PAPER_S_PER_FRAME} s/frame.",
+        "",
+        "| scheduler | envs | ms / frame | env-frames / s | compile s | x paper | target |",
+        "|---|---:|---:|---:|---:|---:|---|",
+    ]
+    for r in rows:
+        t = r["target_ms"]
+        ok = t is not None and r["ms_per_frame"] <= t
+        verdict = "-" if t is None else f"<= {t:.0f} ms: {'met' if ok else 'missed'}"
+        lines.append(
+            f"| {r['scheduler']} | {r['envs']} | {r['ms_per_frame']:.2f} | "
+            f"{r['env_frames_per_s']:.0f} | {r['compile_s']:.1f} | "
+            f"{r['speedup_vs_paper_per_env']:.0f}x | {verdict} |"
+        )
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,149 @@
+"""Where does a batch-1 planning call spend its time? A kernel-level profile of one call.
+
+    python experiments/profile_inference.py --config dipper --scheduler ddpm100 --batch 1 \
+        --out out/profile.json
+
+Traces ``--calls`` warm planning calls with ``jax.profiler`` (Perfetto trace), then reads the
+device events back: kernels per call and per denoising step, GPU busy time against wall time
+(the difference is launch gaps: time the GPU sits idle between kernels), and the kernels that
+take the most time. Prints a table and writes JSON. Used for the gap analysis in
+docs/benchmarks.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import gzip
+import json
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from experiments.bench_inference import CONFIGS, HORIZON, SCHEDULERS, _problem  # noqa: E402
+
+
+def _device_events(trace_dir: Path) -> tuple[list[dict], list[str]]:
+    files = sorted(trace_dir.rglob("*.trace.json.gz")) or sorted(trace_dir.rglob("*.json.gz"))
+    if not files:
+        return [], []
+    data = json.loads(gzip.open(files[-1]).read())
+    events = data["traceEvents"] if isinstance(data, dict) else data
+    names = {
+        e["pid"]: e.get("args", {}).get("name", "")
+        for e in events
+        if e.get("ph") == "M" and e.get("name") == "process_name"
+    }
+    dev_pids = {p for p, n in names.items() if "GPU" in n or "gpu" in n or "TPU" in n}
+    kern = [e for e in events if e.get("ph") == "X" and e.get("pid") in dev_pids]
+    return kern, sorted(set(names.values()))
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("--config", default="dipper", choices=sorted(CONFIGS))
+    p.add_argument("--scheduler", default="ddpm100", choices=sorted(SCHEDULERS))
+    p.add_argument("--dtype", default="float32", choices=("float32", "bfloat16"))
+    p.add_argument("--batch", type=int, default=1)
+    p.add_argument("--calls", type=int, default=3)
+    p.add_argument("--conv-impl", default="xla", choices=("xla", "matmul"))
+    p.add_argument("--no-hoist-film", action="store_true")
+    p.add_argument("--top", type=int, default=15)
+    p.add_argument("--out", default="out/profile_inference.json")
+    args = p.parse_args(argv)
+    os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
+
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from dippest_jax import model as M
+    from dippest_jax.sampler import SamplerConfig, make_sample_fn
+
+    cfg = M.make_config(**CONFIGS[args.config], compute_dtype=args.dtype)
+    params = M.init_params(cfg, jax.random.key(0))
+    kind, steps = SCHEDULERS[args.scheduler]
+    scfg = SamplerConfig(
+        kind,
+        steps=steps,
+        horizon=HORIZON,
+        hoist_film=not args.no_hoist_film,
+        conv_impl=args.conv_impl,
+    )
+    fn = make_sample_fn(cfg, scfg)
+    img, s, g = (jnp.asarray(x) for x in _problem(np, args.batch))
+    keys = jax.random.split(jax.random.key(0), args.batch)
+    for _ in range(3):
+        jax.block_until_ready(fn(params, img, s, g, keys))
+    with tempfile.TemporaryDirectory() as td:
+        walls = []
+        with jax.profiler.trace(td, create_perfetto_trace=True):
+            for _ in range(args.calls):
+                t0 = time.perf_counter()
+                jax.block_until_ready(fn(params, img, s, g, keys))
+                walls.append(time.perf_counter() - t0)
+        kern, procs = _device_events(Path(td))
+    wall_ms = 1e3 * sum(walls) / len(walls)
+    out = {
+        "device": jax.devices()[0].device_kind,
+        "jax": jax.__version__,
+        "config": args.config,
+        "scheduler": args.scheduler,
+        "dtype": args.dtype,
+        "batch": args.batch,
+        "variant": {"hoist_film": not args.no_hoist_film, "conv_impl": args.conv_impl},
+        "wall_ms_per_call": wall_ms,
+        "trace_processes": procs,
+    }
+    if not kern:
+        print(f"no device events in the trace (processes: {procs}); wall {wall_ms:.2f} ms/call")
+    else:
+        # one stream may hold overlapping events (e.g. a graph and its kernels): count busy time
+        # as the union of intervals.
+        iv = sorted((e["ts"], e["ts"] + e.get("dur", 0)) for e in kern)
+        busy, cur_s, cur_e = 0.0, iv[0][0], iv[0][1]
+        for a, b in iv[1:]:
+            if a > cur_e:
+                busy += cur_e - cur_s
+                cur_s, cur_e = a, b
+            else:
+                cur_e = max(cur_e, b)
+        busy += cur_e - cur_s
+        n_calls = args.calls
+        per_name = collections.defaultdict(lambda: [0, 0.0])
+        for e in kern:
+            per_name[e["name"]][0] += 1
+            per_name[e["name"]][1] += e.get("dur", 0)
+        top = sorted(per_name.items(), key=lambda kv: -kv[1][1])[: args.top]
+        durs = np.array([e.get("dur", 0) for e in kern])
+        out.update(
+            kernels_per_call=len(kern) / n_calls,
+            kernels_per_step=len(kern) / n_calls / steps,
+            gpu_busy_ms_per_call=busy / 1e3 / n_calls,
+            gpu_busy_fraction=busy / 1e3 / n_calls / wall_ms,
+            median_kernel_us=float(np.median(durs)),
+            top_kernels=[
+                dict(name=n[:120], count=c / n_calls, total_ms=t / 1e3 / n_calls)
+                for n, (c, t) in top
+            ],
+        )
+        print(
+            f"{out['device']}: {args.config} {args.scheduler} {args.dtype} B={args.batch}: "
+            f"wall {wall_ms:.2f} ms/call, GPU busy {out['gpu_busy_ms_per_call']:.2f} ms "
+            f"({100 * out['gpu_busy_fraction']:.0f} %), {out['kernels_per_call']:.0f} kernels/call "
+            f"({out['kernels_per_step']:.1f} per step), "
+            f"median kernel {out['median_kernel_us']:.1f} us"
+        )
+        print(f"{'kernel':80s} {'per call':>9s} {'ms/call':>9s}")
+        for k in out["top_kernels"]:
+            print(f"{k['name'][:80]:80s} {k['count']:9.1f} {k['total_ms']:9.3f}")
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(out, indent=1))
+
+
+if __name__ == "__main__":
+    main()
