@@ -57,8 +57,12 @@ def test_init_and_step_shapes_and_semantics(setup):
     assert int(plan.horizon) in cfg.horizon_buckets
     assert 0 <= int(plan.n_replans) <= cfg.replans + 1
     assert bool(plan.valid) == (int(plan.n_replans) <= cfg.replans)
-    if not bool(plan.valid):  # "keep": the previous valid path comes back
-        np.testing.assert_array_equal(np.asarray(plan.path), np.asarray(st.last_path))
+    if not bool(plan.valid):  # "keep": the previous valid path comes back, moved with the image
+        kept = np.asarray(st2.kept)
+        flow = np.median(np.asarray(st2.waypoints - st.waypoints)[kept], 0) if kept.any() else 0
+        np.testing.assert_allclose(
+            np.asarray(plan.path), np.asarray(st.last_path) + flow, atol=1e-4
+        )
     # the local goal lies inside the frame and ps follows eq. (7) with the bucket above it
     assert 0 <= float(plan.goal[0]) < W and 0 <= float(plan.goal[1]) < H
     assert int(plan.horizon) == int(horizon_bucket(plan.ps, cfg.horizon_buckets))

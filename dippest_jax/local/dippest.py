@@ -16,8 +16,9 @@ to the largest bucket by repeating their last point.
 Replanning: the R + 1 candidates (``replans``) are drawn in parallel with independent noise and
 the first valid one is kept, which is the sequential "replan with fresh noise up to R times"
 with the draws made up front; ``n_replans`` is its index. When none is valid the fallback is
-``"keep"`` (return the previous valid path, ``valid=False``) or ``"stop"`` (a path that stays at
-the current position).
+``"keep"`` (return the previous valid path, ``valid=False``, moved by the median LK displacement
+of the tracked waypoints so that it stays on the same ground as the camera moves) or ``"stop"``
+(a path that stays at the current position).
 
 Recovery for what the world does: waypoints lost by the tracker are dropped; when all are lost
 the tracked goal is the waypoint; a lost goal keeps its last position.
@@ -221,8 +222,14 @@ def step(cfg: DiPPeSTConfig, params, state: DiPPeSTState, frame):
 
     b_idx = jnp.searchsorted(jnp.asarray(buckets), horizon)
     path, valid, n_rep = jax.lax.switch(b_idx, [branch(t) for t in buckets], None)
+    # the previous path, moved with the image: the median LK displacement of the waypoints kept
+    # in both frames (zero when none is), so a kept path stays on the ground it was planned on
+    moved = state.kept & ok_pts[:-1]
+    disp = jnp.where(moved[:, None], q[:-1] - state.waypoints, jnp.nan)
+    flow = jnp.where(jnp.any(moved), jnp.nanmedian(disp, axis=0), 0.0)
+    last_path = state.last_path + flow
     if cfg.fallback == "keep":
-        fallback = state.last_path
+        fallback = last_path
     else:
         fallback = jnp.broadcast_to(cur, path.shape)
     path = jnp.where(valid, path, fallback)
@@ -232,7 +239,7 @@ def step(cfg: DiPPeSTConfig, params, state: DiPPeSTState, frame):
         goal=goal,
         prev_pyr=pyr,
         prev_int=jnp.where(valid, st.px_int, state.prev_int),
-        last_path=jnp.where(valid, path, state.last_path),
+        last_path=jnp.where(valid, path, last_path),
         key=key,
     )
     plan = LocalPlan(
