@@ -159,7 +159,22 @@ def _cmd_train(args) -> int:
         tc = dataclasses.replace(tc, steps=args.steps)
     if args.init_from:
         tc = dataclasses.replace(tc, init_from=args.init_from)
-    state = train(tc, args.run_dir, max_wall_s=args.max_wall_s)
+    problems = None
+    if args.problems_cache:
+        import numpy as np
+
+        from dippest_jax.data import make_problems
+
+        cache = Path(args.problems_cache)
+        key = f"seed{tc.data_seed}_n{tc.n_train}"
+        if cache.is_file() and np.load(cache)["key"].item() == key:
+            with np.load(cache) as z:
+                problems = {k: z[k] for k in z.files if k != "key"}
+        else:
+            problems = make_problems(tc.data_seed, tc.n_train)
+            cache.parent.mkdir(parents=True, exist_ok=True)
+            np.savez(cache, key=np.array(key), **problems)
+    state = train(tc, args.run_dir, problems=problems, max_wall_s=args.max_wall_s)
     print(f"trained to step {int(state.step)}; model checkpoint in {Path(args.run_dir) / 'model'}")
     return 0
 
@@ -211,6 +226,10 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--run-dir", default="out/run", help="run folder (resumes if it has state)")
     tr.add_argument("--steps", type=int, help="override the config's step count")
     tr.add_argument("--max-wall-s", type=float, help="stop (resumably) after this many seconds")
+    tr.add_argument(
+        "--problems-cache",
+        help="an .npz file: reuse the generated training problems from it (or write it)",
+    )
     tr.add_argument(
         "--init-from",
         help="warm start from this model checkpoint folder's weights (fresh optimiser)",
