@@ -1,4 +1,5 @@
-"""``dippest`` command line: plan on a map image, run DiPPeST on footage, convert, train."""
+"""``dippest`` command line: plan on a map image, run DiPPeST on footage, render an episode
+video, convert, train."""
 
 from __future__ import annotations
 
@@ -179,6 +180,32 @@ def _cmd_train(args) -> int:
     return 0
 
 
+def _cmd_video(args) -> int:
+    import jax
+
+    from mjx_env.registry import make_env
+    from mjx_env.video import straight_line_episode, write_episode
+
+    try:
+        w, h = (int(v) for v in args.res.lower().split("x"))
+    except ValueError:
+        print(f"dippest video: --res: expected WxH like 96x72, got {args.res!r}", file=sys.stderr)
+        return 2
+    try:
+        cfg = make_env(args.env, view=args.view, resolution=(w, h))
+        states, path = straight_line_episode(cfg, jax.random.key(args.seed), args.seconds, args.fps)
+    except ValueError as e:
+        print(f"dippest video: {e}", file=sys.stderr)
+        return 2
+    write_episode(cfg, states, args.out, path_xy=path, fps=args.fps)
+    last = states[-1]
+    print(
+        f"{len(states)} frames -> {args.out}; reached={bool(last.reached)} "
+        f"collided={bool(last.collided)} path {float(last.path_length):.2f} m"
+    )
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="dippest", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
@@ -220,6 +247,24 @@ def build_parser() -> argparse.ArgumentParser:
     lo.add_argument("--max-frames", type=int, help="use only the first N frames")
     lo.add_argument("--seed", type=int, default=0)
     lo.set_defaults(func=_cmd_local)
+
+    vi = sub.add_parser(
+        "video",
+        help="render a kinematic episode (chase view beside the head camera) to MP4",
+        description="The follower tracks the straight start-goal line (no planner): a visual "
+        "check of the world, the camera and the follower. Third-person chase view on the left, "
+        "the robot's camera on the right, the path in green.",
+    )
+    vi.add_argument("--env", default="kinematic_static_medium", help="a name in ENV_NAMES")
+    vi.add_argument(
+        "--view", default="robot_eye", help="camera view: robot_eye, human_eye or top_down"
+    )
+    vi.add_argument("--res", default="96x72", help="camera WxH (default 96x72)")
+    vi.add_argument("--seconds", type=float, default=8.0)
+    vi.add_argument("--fps", type=int, default=10)
+    vi.add_argument("--seed", type=int, default=0)
+    vi.add_argument("--out", default="out/episode.mp4", help="MP4 (default out/episode.mp4)")
+    vi.set_defaults(func=_cmd_video)
 
     tr = sub.add_parser("train", help="train a DiPPeR checkpoint on generated maps")
     tr.add_argument("--config", help="TrainConfig JSON (see experiments/configs), or 'tiny'")

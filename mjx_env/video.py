@@ -94,3 +94,32 @@ def write_episode(
         writer.write(cv2.cvtColor(f, cv2.COLOR_RGB2BGR))
     writer.release()
     return np.stack(frames)
+
+
+def straight_line_episode(cfg: EnvConfig, key, seconds: float = 8.0, fps: int = 10, n_path=40):
+    """A kinematic episode in which the pure-pursuit follower tracks the straight start-goal line
+    (no planner): a visual check of the world, the camera and the follower.
+    -> (states, one per frame; path_xy [n_path, 2])."""
+    from mjx_env.follower import FollowerConfig, follow
+    from mjx_env.kinematic import reset, step
+
+    if seconds <= 0 or fps <= 0:
+        raise ValueError(f"seconds, fps: expected > 0, got {seconds}, {fps}")
+    fcfg = FollowerConfig()
+    state = reset(cfg, key)
+    path = jnp.linspace(state.scene.start[:2], state.scene.goal, n_path)
+    ok = jnp.ones(n_path, bool)
+    sub = max(1, int(round(1.0 / (fps * cfg.dt))))
+
+    @jax.jit
+    def advance(st):
+        def one(s, _):
+            tw = follow(fcfg, path, ok, s.pose[:2], s.pose[2], s.scene.goal)
+            return step(cfg, s, tw), None
+
+        return jax.lax.scan(one, st, None, length=sub)[0]
+
+    states = [state]
+    for _ in range(int(seconds * fps)):
+        states.append(advance(states[-1]))
+    return states, path

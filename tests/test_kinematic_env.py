@@ -165,3 +165,50 @@ def test_episode_video_side_by_side(tmp_path):
     while cap.read()[0]:
         n += 1
     assert n == 3
+
+
+def test_camera_views_and_named_environments():
+    from mjx_env.camera import camera_pose, project, world_to_cam
+    from mjx_env.registry import CAMERA_VIEWS, ENV_NAMES, make_env
+
+    assert "kinematic_dynamic_high" in ENV_NAMES
+    cfg = make_env("kinematic_static_low", view="top_down", resolution=(64, 48))
+    assert cfg.camera.width == 64 and cfg.camera_pitch_deg == 90.0
+    # top-down: the floor point under the camera is the image centre, at depth = camera height
+    mount, _ = CAMERA_VIEWS["top_down"]
+    base = jnp.array([1.0, 2.0, cfg.base_height])
+    pose = camera_pose(base, 0.0, cfg.camera_mount, cfg.camera_pitch_deg)
+    below = jnp.array([[1.0 + mount[0], 2.0, 0.0]])
+    uv, z = project(cfg.camera, world_to_cam(pose, below))
+    np.testing.assert_allclose(np.asarray(uv[0]), [cfg.camera.cx, cfg.camera.cy], atol=1e-4)
+    assert float(z[0]) == pytest.approx(cfg.base_height + mount[2], abs=1e-5)
+    # a point ahead of the robot appears higher up in the image (smaller row)
+    ahead = jnp.array([[1.0 + mount[0] + 0.5, 2.0, 0.0]])
+    assert float(project(cfg.camera, world_to_cam(pose, ahead))[0][0, 1]) < cfg.camera.cy
+    # human eye is higher than robot eye
+    hu = make_env("kinematic_static_low", view="human_eye")
+    assert hu.camera_mount[2] > make_env("kinematic_static_low").camera_mount[2]
+    with pytest.raises(ValueError, match="name: unknown environment"):
+        make_env("kinematic_lava")
+    with pytest.raises(ValueError, match="view: expected one of"):
+        make_env("kinematic_static_low", view="fisheye")
+
+
+def test_cli_video_writes_an_episode(tmp_path):
+    import cv2
+
+    from dippest_jax.cli import main
+
+    out = tmp_path / "ep.mp4"
+    rc = main(["video", "--res", "32x24", "--seconds", "0.4", "--fps", "5", "--out", str(out)])
+    assert rc == 0
+    cap = cv2.VideoCapture(str(out))
+    n = 0
+    while True:
+        ok, f = cap.read()
+        if not ok:
+            break
+        n += 1
+        assert f.shape[1] == 2 * 3 * 32  # chase view and head camera side by side, scaled 3x
+    assert n == 3
+    assert main(["video", "--env", "kinematic_lava", "--out", str(out)]) == 2
