@@ -39,6 +39,9 @@ def main(argv=None):
     p.add_argument("--res", default="100x100,160x120,320x240")
     p.add_argument("--obstacles", type=int, default=25)
     p.add_argument("--reps", type=int, default=10)
+    p.add_argument(
+        "--chunk-pixels", type=float, default=1.024e7, help="pixels rendered at once (memory)"
+    )
     p.add_argument("--out", default="out/bench_env.json")
     args = p.parse_args(argv)
 
@@ -55,7 +58,9 @@ def main(argv=None):
     for res in args.res.split(","):
         w, h = (int(v) for v in res.split("x"))
         cfg = EnvConfig(scene=scene, camera=d435i(w, h))
-        reset_b, step_b, obs_b = make_batched(cfg)
+        # environments rendered at once: ~1e7 pixels (1024 envs at 100x100), to bound memory
+        chunk = max(1, int(args.chunk_pixels) // (w * h))
+        reset_b, step_b, obs_b = make_batched(cfg, render_chunk=chunk)
         for n in (int(v) for v in args.envs.split(",")):
             states = reset_b(jax.random.split(jax.random.key(0), n))
             tw = jnp.tile(jnp.array([0.5, 0.0, 0.1]), (n, 1))
@@ -70,6 +75,7 @@ def main(argv=None):
                 frames_per_s=n / t_obs,
                 steps_per_s_with_camera=n / (t_step + t_obs),
                 compile_s=c_step + c_obs,
+                render_chunk=chunk,
                 device=dev.device_kind,
             )
             rows.append(row)

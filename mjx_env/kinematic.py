@@ -113,10 +113,22 @@ def observe(cfg: EnvConfig, state: EnvState):
     return render(cfg.camera, pose, scene, goal_radius=cfg.scene.goal_radius)
 
 
-def make_batched(cfg: EnvConfig):
-    """(reset_fn(keys [E]), step_fn(states, twists [E, 3]), observe_fn(states)): jit + vmap."""
+def make_batched(cfg: EnvConfig, render_chunk: int | None = 1024):
+    """(reset_fn(keys [E]), step_fn(states, twists [E, 3]), observe_fn(states)): jit + vmap.
+
+    ``observe_fn`` renders ``render_chunk`` environments at a time (``lax.map`` over chunks,
+    vmapped inside each), which bounds the ray caster's working memory (about 6 MB per
+    environment at 100x100 with 25 primitives: 8192 environments at once needed 49 GB); None
+    renders all at once. The result is the same either way (depth up to float rounding)."""
+    obs = partial(observe, cfg)
+    if render_chunk is None:
+        observe_b = jax.vmap(obs)
+    else:
+        if not isinstance(render_chunk, int) or render_chunk < 1:
+            raise ValueError(f"render_chunk: expected a positive int or None, got {render_chunk!r}")
+        observe_b = lambda states: jax.lax.map(obs, states, batch_size=render_chunk)
     return (
         jax.jit(jax.vmap(partial(reset, cfg))),
         jax.jit(jax.vmap(partial(step, cfg))),
-        jax.jit(jax.vmap(partial(observe, cfg))),
+        jax.jit(observe_b),
     )

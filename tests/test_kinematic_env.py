@@ -108,6 +108,12 @@ def test_batched_equals_single_and_presets():
         np.testing.assert_allclose(np.asarray(sb.pose[e]), np.asarray(s.pose), atol=1e-6)
         rgb, depth = observe(cfg, s)
         np.testing.assert_array_equal(np.asarray(rgb_b[e]), np.asarray(rgb))
+    # rendering in chunks of 2 (a full chunk and a remainder) gives the same frames
+    rgb_c, depth_c = make_batched(cfg, render_chunk=2)[2](sb)
+    np.testing.assert_array_equal(np.asarray(rgb_c), np.asarray(rgb_b))
+    np.testing.assert_allclose(np.asarray(depth_c), np.asarray(depth_b), rtol=1e-5)
+    with pytest.raises(ValueError, match="render_chunk"):
+        make_batched(cfg, render_chunk=0)
     with pytest.raises(ValueError, match="unknown scene preset"):
         make_scene_config("dense_jungle")
 

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The rows that bench_all.sh's budget cut off on the first H100 run (2026-12-13), ~4.5 minutes:
+# The DiPPeST frame and kinematic-world tables of docs/benchmarks.md (~8 minutes):
 #   bash experiments/device/bench_rest.sh OUTDIR
 set -u
 out=${1:?usage: bench_rest.sh OUTDIR}
@@ -11,12 +11,9 @@ part() {
   local limit=$1; shift; echo "== $* (limit ${limit}s)"; timeout "$limit" "$@"; echo "== rc $?"
   tar czf "$out/results.tgz" -C "$res" .
 }
-part 110 python experiments/bench_local.py --envs 1024,4096 --schedulers ddim10 --reps 5 \
-  --budget 60 --out $res/bench_local_big.json
-part 70 python experiments/bench_local.py --envs 1,64 --schedulers ddpm100 --reps 5 \
-  --budget 30 --out $res/bench_local_ddpm.json
-part 50 python experiments/profile_inference.py --calls 2 --out $res/profile_ddpm100_b1.json
-part 45 python experiments/bench_inference.py --framework torch --cases dipper:ddim10:float32:1024 \
-  --budget 30 --out $res/bench_inference_torch_ddim1024.json
-part 30 python experiments/bench_env.py --envs 1024 --res 160x120,320x240 --reps 5 \
-  --out $res/bench_env_res.json
+part 200 python experiments/bench_local.py --envs 1,64,1024,4096 --schedulers ddim10 --reps 5 \
+  --budget 160 --out $res/bench_local_ddim10.json
+part 150 python experiments/bench_local.py --envs 1,64,1024 --schedulers ddpm100 --reps 3 \
+  --budget 100 --out $res/bench_local_ddpm100.json
+part 90 python experiments/bench_env.py --envs 1024,4096,8192 --res 100x100,160x120,320x240 \
+  --reps 5 --out $res/bench_env.json
