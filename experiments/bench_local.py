@@ -58,7 +58,12 @@ def main(argv=None):
     p.add_argument("--reps", type=int, default=20, help="at most this many timed repeats")
     p.add_argument("--budget", type=float, default=300.0, help="seconds before no new case starts")
     p.add_argument("--out", default="out/bench_local.json")
+    p.add_argument("--report", nargs="+", help="print the table of these JSON files and stop")
     args = p.parse_args(argv)
+    if args.report:
+        runs = [json.loads(Path(f).read_text()) for f in args.report]
+        print(report(runs[0]["info"], [r for run in runs for r in run["rows"]]))
+        return
     os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
 
     import jax
@@ -70,7 +75,10 @@ def main(argv=None):
     planner = load_planner(args.checkpoint)
     mcfg, params = planner.cfg, planner.params
     dev = jax.devices()[0]
-    info = dict(device=dev.device_kind, jax=jax.__version__, checkpoint=str(planner.source))
+    src = Path(planner.source).resolve()
+    root = Path(__file__).resolve().parents[1]
+    src = src.relative_to(root) if src.is_relative_to(root) else src
+    info = dict(device=dev.device_kind, jax=jax.__version__, checkpoint=str(src))
     rows = []
     t_start = time.perf_counter()
     envs = [int(v) for v in args.envs.split(",")]
