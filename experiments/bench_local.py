@@ -57,6 +57,12 @@ def main(argv=None):
     p.add_argument("--checkpoint", default=None, help="default: the shipped checkpoint")
     p.add_argument("--reps", type=int, default=20, help="at most this many timed repeats")
     p.add_argument("--budget", type=float, default=300.0, help="seconds before no new case starts")
+    p.add_argument(
+        "--batch-horizon",
+        default="own",
+        choices=("own", "max"),
+        help="batched step: each env its own bucket (every bucket computed) or the batch's max",
+    )
     p.add_argument("--out", default="out/bench_local.json")
     p.add_argument("--report", nargs="+", help="print the table of these JSON files and stop")
     args = p.parse_args(argv)
@@ -85,7 +91,9 @@ def main(argv=None):
     first_all, next_all, goals_all = frames(max(envs))
     for sname in args.schedulers.split(","):
         kind, steps = SCHEDULERS[sname]
-        cfg = DiPPeSTConfig(model=mcfg, scheduler=kind, steps=steps)
+        cfg = DiPPeSTConfig(
+            model=mcfg, scheduler=kind, steps=steps, batch_horizon=args.batch_horizon
+        )
         init_b, step_b = make_batched(cfg)
         step_1 = jax.jit(lambda prm, st, fr, cfg=cfg: step(cfg, prm, st, fr))
         init_1 = jax.jit(lambda prm, fr, s, g, k, cfg=cfg: init(cfg, prm, fr, s, g, k))
@@ -120,6 +128,7 @@ def main(argv=None):
             target = TARGETS_MS.get((sname, n))
             row = dict(
                 scheduler=sname,
+                batch_horizon=args.batch_horizon,
                 envs=n,
                 ms_per_frame=med * 1e3,
                 env_frames_per_s=n / med,
@@ -146,15 +155,17 @@ def report(info, rows) -> str:
         f"Card: {info['device']}; jax {info['jax']}; checkpoint {info['checkpoint']}. "
         f"One DiPPeST frame, R + 1 = 4 candidates; paper anchor {PAPER_S_PER_FRAME} s/frame.",
         "",
-        "| scheduler | envs | ms / frame | env-frames / s | compile s | x paper | target |",
-        "|---|---:|---:|---:|---:|---:|---|",
+        "| scheduler | batch horizon | envs | ms / frame | env-frames / s | compile s | x paper "
+        "| target |",
+        "|---|---|---:|---:|---:|---:|---:|---|",
     ]
     for r in rows:
         t = r["target_ms"]
         ok = t is not None and r["ms_per_frame"] <= t
         verdict = "-" if t is None else f"<= {t:.0f} ms: {'met' if ok else 'missed'}"
         lines.append(
-            f"| {r['scheduler']} | {r['envs']} | {r['ms_per_frame']:.2f} | "
+            f"| {r['scheduler']} | {r.get('batch_horizon', 'own')} | {r['envs']} | "
+            f"{r['ms_per_frame']:.2f} | "
             f"{r['env_frames_per_s']:.0f} | {r['compile_s']:.1f} | "
             f"{r['speedup_vs_paper_per_env']:.0f}x | {verdict} |"
         )

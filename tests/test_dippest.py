@@ -93,6 +93,38 @@ def test_batched_equals_single_environment(setup):
         )
 
 
+def test_batch_horizon_max_equals_single_with_that_bucket(setup):
+    import dataclasses
+
+    cfg, params = setup
+    # buckets that split this batch's ps values (about 43, 54 and 81)
+    cfg = dataclasses.replace(cfg, horizon_buckets=(48, 64))
+    cfg_max = dataclasses.replace(cfg, batch_horizon="max")
+    frames0 = np.stack([scene(0, s) for s in range(3)])
+    frames1 = np.stack([scene(1.5, s) for s in range(3)])
+    starts = jnp.tile(jnp.array([31.5, 47.0]), (3, 1))
+    goals = jnp.array([[32.0, 40.0], [10.0, 5.0], [55.0, 4.0]])  # a near and two far goals
+    keys = jax.random.split(jax.random.key(1), 3)
+    init_b, step_b = make_batched(cfg_max)
+    sb = init_b(params, jnp.asarray(frames0), starts, goals, keys)
+    sb2, pb = step_b(params, sb, jnp.asarray(frames1))
+    h = int(pb.horizon[0])
+    assert (np.asarray(pb.horizon) == h).all() and h in cfg.horizon_buckets
+    own = [int(horizon_bucket(p, cfg.horizon_buckets)) for p in np.asarray(pb.ps)]
+    assert max(own) == h and min(own) < h  # one environment plans above its own bucket
+    one = dataclasses.replace(cfg, horizon_buckets=(h,))
+    for e in range(3):
+        s = jax.tree.map(lambda a, e=e: a[e], sb)
+        s2, p = step(one, params, s, jnp.asarray(frames1[e]))
+        np.testing.assert_allclose(np.asarray(pb.path[e]), np.asarray(p.path), atol=1e-3)
+        assert bool(pb.valid[e]) == bool(p.valid)
+        np.testing.assert_allclose(
+            np.asarray(sb2.last_path[e]), np.asarray(s2.last_path), atol=1e-3
+        )
+    with pytest.raises(ValueError, match="batch_horizon"):
+        DiPPeSTConfig(model=cfg.model, batch_horizon="min")
+
+
 def test_bad_input(setup):
     cfg, params = setup
     f0 = jnp.asarray(scene())

@@ -10,7 +10,10 @@ Static buckets: ps is mapped to the smallest of ``horizon_buckets`` >= ps (in ne
 One environment runs only its own bucket (``lax.switch``); under ``jax.vmap`` the switch
 becomes a select, so every bucket is computed for every environment and each environment keeps
 its own: results equal single-environment planning exactly, at the cost of the sum of the
-buckets' sampling (the frame is encoded once, outside the switch). Paths are returned padded
+buckets' sampling (the frame is encoded once, outside the switch). ``batch_horizon="max"``
+trades that equality for speed: the batched step samples every environment at the batch's
+largest bucket (one bucket computed, chosen at run time by a scalar ``lax.switch``), which
+equals single-environment planning with that bucket as the only one. Paths are returned padded
 to the largest bucket by repeating their last point.
 
 Replanning: the R + 1 candidates (``replans``) are drawn in parallel with independent noise and
@@ -71,10 +74,13 @@ class DiPPeSTConfig:
     fallback: str = "keep"  # or "stop"
     current_px: tuple[float, float] | None = None  # default: bottom-centre of the frame
     frame_hw: tuple[int, int] = (100, 100)
+    batch_horizon: str = "own"  # batched step: "own" bucket per env, or the batch's "max"
 
     def __post_init__(self):
         if self.fallback not in ("keep", "stop"):
             raise ValueError(f"fallback: expected 'keep' or 'stop', got {self.fallback!r}")
+        if self.batch_horizon not in ("own", "max"):
+            raise ValueError(f"batch_horizon: expected 'own' or 'max', got {self.batch_horizon!r}")
         if not self.horizon_buckets or any(b % 8 for b in self.horizon_buckets):
             raise ValueError(
                 f"horizon_buckets: expected multiples of 8, got {self.horizon_buckets}"
@@ -184,9 +190,28 @@ def init(cfg: DiPPeSTConfig, params, first_frame, start_px, goal_px, key) -> DiP
     )
 
 
-def step(cfg: DiPPeSTConfig, params, state: DiPPeSTState, frame):
-    """frame [H, W, 3] uint8 -> (new state, LocalPlan)."""
-    _check_frame(cfg, frame)
+@flax.struct.dataclass
+class _Frame:
+    """Per-frame quantities ``step`` computes before sampling (internal)."""
+
+    key: jax.Array
+    k_plan: jax.Array
+    pyr: Pyramid
+    q: jax.Array
+    ok_pts: jax.Array
+    kept: jax.Array
+    goal: jax.Array
+    target: jax.Array
+    mask: jax.Array
+    local_goal: jax.Array
+    px_int: jax.Array
+    ps: jax.Array
+    horizon: jax.Array
+    feat: jax.Array
+    grey: jax.Array
+
+
+def _prepare(cfg: DiPPeSTConfig, params, state: DiPPeSTState, frame) -> _Frame:
     sel = cfg.selection
     key, k_plan = jax.random.split(state.key)
     pyr = build_pyramid(cfg.lk, to_gray(frame))
@@ -204,59 +229,107 @@ def step(cfg: DiPPeSTConfig, params, state: DiPPeSTState, frame):
     scale = jnp.array([(nw - 1) / (cfg.frame_hw[1] - 1), (nh - 1) / (cfg.frame_hw[0] - 1)])
     px_d = jnp.linalg.norm((st.goal - cur) * scale)
     ps = path_steps(sel, px_d, st.px_var)  # eq. (7)
-    horizon = horizon_bucket(ps, cfg.horizon_buckets)
-    buckets = sorted(cfg.horizon_buckets)
-    feat = _feature(cfg, params, frame)
-    grey = jnp.round(frame.astype(jnp.float32) @ LUMA)
+    return _Frame(
+        key=key,
+        k_plan=k_plan,
+        pyr=pyr,
+        q=q,
+        ok_pts=ok_pts,
+        kept=kept,
+        goal=goal,
+        target=target,
+        mask=mask,
+        local_goal=st.goal,
+        px_int=st.px_int,
+        ps=ps,
+        horizon=horizon_bucket(ps, cfg.horizon_buckets),
+        feat=_feature(cfg, params, frame),
+        grey=jnp.round(frame.astype(jnp.float32) @ LUMA),
+    )
 
-    def branch(t):
-        def run(_):
-            c = _candidates(cfg, params, feat, cur, st.goal, k_plan, t)
-            ok = jax.vmap(_intensity_ok, (None, None, 0, None, None))(
-                grey, mask, c, st.px_int, sel.tau
-            )
-            path, valid, n = _first_valid(c, ok)
-            return _pad(path, cfg.t_max), valid, n
 
-        return run
+def _sample_local(cfg: DiPPeSTConfig, params, f: _Frame, t: int):
+    """R + 1 candidates at horizon t, the first valid one -> (path [t_max, 2], valid, n)."""
+    c = _candidates(cfg, params, f.feat, cfg.current, f.local_goal, f.k_plan, t)
+    ok = jax.vmap(_intensity_ok, (None, None, 0, None, None))(
+        f.grey, f.mask, c, f.px_int, cfg.selection.tau
+    )
+    path, valid, n = _first_valid(c, ok)
+    return _pad(path, cfg.t_max), valid, n
 
-    b_idx = jnp.searchsorted(jnp.asarray(buckets), horizon)
-    path, valid, n_rep = jax.lax.switch(b_idx, [branch(t) for t in buckets], None)
+
+def _finish(cfg: DiPPeSTConfig, state: DiPPeSTState, f: _Frame, path, valid, n_rep, horizon):
     # the previous path, moved with the image: the median LK displacement of the waypoints kept
     # in both frames (zero when none is), so a kept path stays on the ground it was planned on
-    moved = state.kept & ok_pts[:-1]
-    disp = jnp.where(moved[:, None], q[:-1] - state.waypoints, jnp.nan)
+    moved = state.kept & f.ok_pts[:-1]
+    disp = jnp.where(moved[:, None], f.q[:-1] - state.waypoints, jnp.nan)
     flow = jnp.where(jnp.any(moved), jnp.nanmedian(disp, axis=0), 0.0)
     last_path = state.last_path + flow
     if cfg.fallback == "keep":
         fallback = last_path
     else:
-        fallback = jnp.broadcast_to(cur, path.shape)
+        fallback = jnp.broadcast_to(cfg.current, path.shape)
     path = jnp.where(valid, path, fallback)
     new = state.replace(
-        waypoints=q[:-1],
-        kept=kept,
-        goal=goal,
-        prev_pyr=pyr,
-        prev_int=jnp.where(valid, st.px_int, state.prev_int),
+        waypoints=f.q[:-1],
+        kept=f.kept,
+        goal=f.goal,
+        prev_pyr=f.pyr,
+        prev_int=jnp.where(valid, f.px_int, state.prev_int),
         last_path=jnp.where(valid, path, last_path),
-        key=key,
+        key=f.key,
     )
     plan = LocalPlan(
         path=path,
-        goal=st.goal,
-        ps=ps,
+        goal=f.local_goal,
+        ps=f.ps,
         horizon=horizon,
         valid=valid,
         n_replans=n_rep,
-        waypoint=target,
+        waypoint=f.target,
     )
     return new, plan
 
 
+def step(cfg: DiPPeSTConfig, params, state: DiPPeSTState, frame):
+    """frame [H, W, 3] uint8 -> (new state, LocalPlan)."""
+    _check_frame(cfg, frame)
+    f = _prepare(cfg, params, state, frame)
+    buckets = sorted(cfg.horizon_buckets)
+    b_idx = jnp.searchsorted(jnp.asarray(buckets), f.horizon)
+    branches = [lambda _, t=t: _sample_local(cfg, params, f, t) for t in buckets]
+    path, valid, n_rep = jax.lax.switch(b_idx, branches, None)
+    return _finish(cfg, state, f, path, valid, n_rep, f.horizon)
+
+
+def _step_batch_max(cfg: DiPPeSTConfig, params, states: DiPPeSTState, frames):
+    """The batched step of ``batch_horizon="max"``: every environment samples at the batch's
+    largest bucket, so exactly one bucket is computed (a scalar ``lax.switch``)."""
+    f = jax.vmap(partial(_prepare, cfg), in_axes=(None, 0, 0))(params, states, frames)
+    buckets = sorted(cfg.horizon_buckets)
+    h = jnp.max(f.horizon)
+    b_idx = jnp.searchsorted(jnp.asarray(buckets), h)
+    sample_b = lambda t: jax.vmap(lambda fe: _sample_local(cfg, params, fe, t))(f)
+    branches = [lambda _, t=t: sample_b(t) for t in buckets]
+    path, valid, n_rep = jax.lax.switch(b_idx, branches, None)
+    hb = jnp.broadcast_to(h, f.horizon.shape)
+    return jax.vmap(partial(_finish, cfg))(states, f, path, valid, n_rep, hb)
+
+
 def make_batched(cfg: DiPPeSTConfig):
     """(init_fn, step_fn), jitted and vmapped over environments: init_fn(params, frames [E, H, W,
-    3], starts [E, 2], goals [E, 2], keys [E]); step_fn(params, states, frames [E, H, W, 3])."""
+    3], starts [E, 2], goals [E, 2], keys [E]); step_fn(params, states, frames [E, H, W, 3]).
+
+    ``cfg.batch_horizon``: "own" (each environment its own bucket; equals single-environment
+    ``step`` exactly, every bucket is computed) or "max" (the batch's largest bucket for all;
+    one bucket is computed; equals single-environment ``step`` with that one bucket)."""
     init_b = jax.jit(jax.vmap(partial(init, cfg), in_axes=(None, 0, 0, 0, 0)))
+    if cfg.batch_horizon == "max":
+
+        def step_max(params, states, frames):
+            check_array("frames", frames, 4, (None, *cfg.frame_hw, 3), kind="uint8")
+            return _step_batch_max(cfg, params, states, frames)
+
+        return init_b, jax.jit(step_max)
     step_b = jax.jit(jax.vmap(partial(step, cfg), in_axes=(None, 0, 0)))
     return init_b, step_b

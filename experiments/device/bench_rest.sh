@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The DiPPeST frame and kinematic-world tables of docs/benchmarks.md (~8 minutes):
+# The DiPPeST frame and kinematic-world tables of docs/benchmarks.md (~9.5 minutes):
 #   bash experiments/device/bench_rest.sh OUTDIR
 set -u
 out=${1:?usage: bench_rest.sh OUTDIR}
@@ -13,7 +13,9 @@ part() {
 }
 part 200 python experiments/bench_local.py --envs 1,64,1024,4096 --schedulers ddim10 --reps 5 \
   --budget 160 --out $res/bench_local_ddim10.json
-part 150 python experiments/bench_local.py --envs 1,64,1024 --schedulers ddpm100 --reps 3 \
-  --budget 100 --out $res/bench_local_ddpm100.json
+part 100 python experiments/bench_local.py --envs 64,1024,4096 --schedulers ddim10 --reps 5 \
+  --batch-horizon max --budget 70 --out $res/bench_local_ddim10_max.json
+part 120 python experiments/bench_local.py --envs 1,64,1024 --schedulers ddpm100 --reps 3 \
+  --budget 80 --out $res/bench_local_ddpm100.json
 part 90 python experiments/bench_env.py --envs 1024,4096,8192 --res 100x100,160x120,320x240 \
   --reps 5 --out $res/bench_env.json
