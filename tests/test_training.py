@@ -21,7 +21,7 @@ def problems():
 
 
 def test_resume_equals_uninterrupted(problems, tmp_path):
-    tc = tiny_train_config(steps=4, ckpt_every=2, log_every=1, buckets=(256,))
+    tc = tiny_train_config(steps=4, ckpt_every=2, log_every=1, buckets=(64,))
     full = train(tc, tmp_path / "a", problems, progress=False)
     # interrupted (max_wall_s=0 stops after step 1, with a state checkpoint), then resumed
     train(tc, tmp_path / "b", problems, progress=False, max_wall_s=0.0)
@@ -37,7 +37,7 @@ def test_resume_equals_uninterrupted(problems, tmp_path):
     assert [r["step"] for r in losses] == [1, 2, 3, 4]
     assert all(np.isfinite(r["loss"]) for r in losses)
     meta = json.loads((tmp_path / "a" / "model" / "config.json").read_text())["metadata"]
-    assert meta["steps"] == 4 and meta["train_config"]["buckets"] == [256]
+    assert meta["steps"] == 4 and meta["train_config"]["buckets"] == [64]
 
 
 def test_buckets_are_nested(problems):
@@ -59,16 +59,18 @@ def test_config_json_roundtrip():
 SHARD_SCRIPT = """
 import json, sys
 import jax, numpy as np
-from dippest_jax.data import make_problems
 from dippest_jax.training import tiny_train_config, train
-tc = tiny_train_config(steps=2, buckets=(256,), batch_size=8)
-st = train(tc, sys.argv[1], make_problems(0, 32, chunk=32), progress=False)
+tc = tiny_train_config(steps=2, buckets=(64,), batch_size=8)
+with np.load(sys.argv[2]) as z:
+    problems = {k: z[k] for k in z.files}
+st = train(tc, sys.argv[1], problems, progress=False)
 total = sum(np.abs(np.asarray(x)).sum() for x in jax.tree.leaves(st.params))
 print(json.dumps({"devices": jax.device_count(), "sum": float(total)}))
 """
 
 
-def test_data_parallel_on_two_cpu_devices_matches_one(tmp_path):
+def test_data_parallel_on_two_cpu_devices_matches_one(problems, tmp_path):
+    np.savez(tmp_path / "problems.npz", **{k: v[:32] for k, v in problems.items()})
     out = {}
     for n in (1, 2):
         env = {
@@ -78,7 +80,13 @@ def test_data_parallel_on_two_cpu_devices_matches_one(tmp_path):
             "PYTHONPATH": str(ROOT),
         }
         r = subprocess.run(
-            [sys.executable, "-c", SHARD_SCRIPT, str(tmp_path / f"r{n}")],
+            [
+                sys.executable,
+                "-c",
+                SHARD_SCRIPT,
+                str(tmp_path / f"r{n}"),
+                str(tmp_path / "problems.npz"),
+            ],
             capture_output=True,
             text=True,
             env=env,

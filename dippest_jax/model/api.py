@@ -6,6 +6,8 @@ no such part). All functions take batched inputs; the sampler vmaps over problem
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 
@@ -40,7 +42,17 @@ def _unet(cfg: ModelConfig, conv_impl: str = "xla") -> ConditionalUnet1D:
 
 
 def init_params(cfg: ModelConfig, key: jax.Array) -> dict:
-    """Random float32 parameters for every part of ``cfg``."""
+    """Random float32 parameters for every part of ``cfg`` (one jitted call: Flax's eager
+    ``init`` runs op by op, which takes tens of seconds on a CPU for the ResNet)."""
+    return _jitted_init(cfg)(key)
+
+
+@functools.lru_cache(maxsize=32)
+def _jitted_init(cfg: ModelConfig):
+    return jax.jit(functools.partial(_init_params, cfg))
+
+
+def _init_params(cfg: ModelConfig, key: jax.Array) -> dict:
     k_enc, k_unet = jax.random.split(key)
     h, w = cfg.layout.image_size
     params = {}
