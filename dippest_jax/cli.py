@@ -168,10 +168,11 @@ def _cmd_train(args) -> int:
 
         cache = Path(args.problems_cache)
         key = f"seed{tc.data_seed}_n{tc.n_train}"
-        if cache.is_file() and np.load(cache)["key"].item() == key:
+        if cache.is_file():
             with np.load(cache) as z:
-                problems = {k: z[k] for k in z.files if k != "key"}
-        else:
+                if z["key"].item() == key:
+                    problems = {k: z[k] for k in z.files if k != "key"}
+        if problems is None:
             problems = make_problems(tc.data_seed, tc.n_train)
             cache.parent.mkdir(parents=True, exist_ok=True)
             np.savez(cache, key=np.array(key), **problems)

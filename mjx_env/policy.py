@@ -1,5 +1,6 @@
 """The ``policy`` locomotion mode: a velocity-tracking ("joystick") Go1 task on flat ground in MJX,
-for training a policy with Brax PPO (``experiments/train_go1_policy.py``).
+for training a policy with Brax PPO (``experiments/train_go1_policy.py``). Needs brax
+(``pip install -e ".[policy]"``).
 
 The policy sees a 48-d observation and outputs 12 joint-position offsets (scaled by
 ``action_scale``) around the standing pose; the PD position actuators of ``assets/go1.xml`` turn
@@ -30,6 +31,9 @@ from dataclasses import dataclass
 import jax
 import jax.numpy as jnp
 import numpy as np
+from brax.envs.base import Env, State
+from brax.math import inv_rotate
+from mujoco import mjx
 
 from mjx_env.go1 import LEGS, STAND_JOINTS, load_go1_model
 
@@ -57,29 +61,11 @@ class JoystickConfig:
     fall_cos_tilt: float = 0.5
 
 
-def _rot_inv(q, v):
-    """v (world) -> the body frame of the unit quaternion q = (w, x, y, z)."""
-    w, x, y, z = q
-    r = jnp.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
-    return r.T @ v
-
-
-class Go1Joystick:
-    """A Brax ``Env``-compatible Go1 velocity-tracking task (``reset(rng)``, ``step(state, a)``).
-
-    Subclasses ``brax.envs.base.Env`` when brax is installed (it is needed only for training);
-    the physics is MJX.
-    """
+class Go1Joystick(Env):
+    """The Go1 velocity-tracking task as a Brax ``Env`` (``reset(rng)``, ``step(state, a)``);
+    the physics is MJX."""
 
     def __init__(self, cfg: JoystickConfig | None = None):
-        from mujoco import mjx
-
         self.cfg = cfg or JoystickConfig()
         self.mj_model = load_go1_model()
         self.sys = mjx.put_model(self.mj_model)
@@ -121,9 +107,6 @@ class Go1Joystick:
         return jnp.array([vx, 0.0, yaw])
 
     def reset(self, rng, command=None):
-        from brax.envs.base import State
-        from mujoco import mjx
-
         k_cmd, k_q = jax.random.split(rng)
         qpos = self.init_q.at[7:].add(jax.random.uniform(k_q, (12,), minval=-0.05, maxval=0.05))
         data = mjx.make_data(self.sys).replace(qpos=qpos, ctrl=self.default_joints)
@@ -137,12 +120,10 @@ class Go1Joystick:
             "rng": rng,
         }
         metrics = {name: jnp.zeros(()) for name in _REWARD_NAMES}
-        obs = self._obs(data, info)
+        obs = self._obs(data, info, *self._kinematics(data))
         return State(data, obs, jnp.zeros(()), jnp.zeros(()), metrics, info)
 
     def step(self, state, action):
-        from mujoco import mjx
-
         c = self.cfg
         action = jnp.clip(jnp.nan_to_num(action), -1.0, 1.0)
         target = jnp.clip(self.default_joints + c.action_scale * action, self.lower, self.upper)
@@ -152,7 +133,8 @@ class Go1Joystick:
         contact = self._foot_contact(data)
         first = contact & ~info["last_contact"]
         air = info["air_time"] + c.ctrl_dt
-        terms = self._reward_terms(data, action, info, first, air)
+        kin = self._kinematics(data)
+        terms = self._reward_terms(data, kin, action, info, first, air)
         info["air_time"] = jnp.where(contact, 0.0, air)
         info["last_contact"] = contact
         fell = self._fell(data)
@@ -163,7 +145,7 @@ class Go1Joystick:
         reward = c.ctrl_dt * sum(weights[k] * terms[k] for k in _REWARD_NAMES)
         reward = jnp.where(bad, -1.0, jnp.nan_to_num(reward))
         info["last_act"] = action
-        obs = jnp.where(bad, 0.0, self._obs(data, info))
+        obs = jnp.where(bad, 0.0, self._obs(data, info, *kin))
         return state.replace(
             pipeline_state=data,
             obs=obs,
@@ -176,12 +158,15 @@ class Go1Joystick:
     # -- pieces ---------------------------------------------------------------------------
     def body_velocity(self, data):
         """(linear velocity [3] in the body frame, angular velocity [3] in the body frame)."""
-        q = data.qpos[3:7]
-        return _rot_inv(q, data.qvel[:3]), data.qvel[3:6]  # MJX free-joint angvel: body frame
+        # the free joint's angular velocity is already in the body frame
+        return inv_rotate(data.qvel[:3], data.qpos[3:7]), data.qvel[3:6]
 
-    def _obs(self, data, info):
+    def _kinematics(self, data):
+        """(body-frame linear velocity, angular velocity, gravity direction) of the trunk."""
         v, w = self.body_velocity(data)
-        g = _rot_inv(data.qpos[3:7], jnp.array([0.0, 0.0, -1.0]))
+        return v, w, inv_rotate(jnp.array([0.0, 0.0, -1.0]), data.qpos[3:7])
+
+    def _obs(self, data, info, v, w, g):
         return jnp.concatenate(
             [
                 v,
@@ -196,23 +181,19 @@ class Go1Joystick:
 
     def _foot_contact(self, data):
         c = data._impl.contact if hasattr(data, "_impl") else data.contact
-        dist, g1, g2 = c.dist, c.geom1, c.geom2
-        hit = []
-        for f in self.feet:
-            pair = ((g1 == f) & (g2 == self.floor)) | ((g2 == f) & (g1 == self.floor))
-            hit.append(jnp.any(pair & (dist < 1e-3)))
-        return jnp.stack(hit)
+        g1, g2, close = c.geom1[:, None], c.geom2[:, None], (c.dist < 1e-3)[:, None]
+        pair = ((g1 == self.feet) & (g2 == self.floor)) | ((g2 == self.feet) & (g1 == self.floor))
+        return jnp.any(pair & close, axis=0)  # [4]: each foot touching the floor
 
     def _fell(self, data):
         q = data.qpos[3:7]
         up_z = 1 - 2 * (q[1] ** 2 + q[2] ** 2)
         return (up_z < self.cfg.fall_cos_tilt) | (data.qpos[2] < self.cfg.fall_height)
 
-    def _reward_terms(self, data, action, info, first_contact, air_time):
+    def _reward_terms(self, data, kin, action, info, first_contact, air_time):
         c = self.cfg
-        v, w = self.body_velocity(data)
+        v, w, g = kin
         cmd = info["command"]
-        g = _rot_inv(data.qpos[3:7], jnp.array([0.0, 0.0, -1.0]))
         moving = jnp.linalg.norm(cmd) > 0.05
         return {
             "tracking_lin_vel": jnp.exp(-jnp.sum((cmd[:2] - v[:2]) ** 2) / c.tracking_sigma),
@@ -240,9 +221,5 @@ _REWARD_NAMES = (
 )
 
 
-def make_env(cfg: JoystickConfig | None = None):
-    """A Go1Joystick that is also a ``brax.envs.base.Env`` (for ``brax.training``)."""
-    from brax.envs.base import Env
-
-    cls = type("Go1JoystickBrax", (Go1Joystick, Env), {})
-    return cls(cfg)
+def make_env(cfg: JoystickConfig | None = None) -> Go1Joystick:
+    return Go1Joystick(cfg)

@@ -291,14 +291,18 @@ def _finish(cfg: DiPPeSTConfig, state: DiPPeSTState, f: _Frame, path, valid, n_r
     return new, plan
 
 
+def _by_bucket(cfg: DiPPeSTConfig, horizon, sample):
+    """``sample(t)`` for the static bucket t equal to ``horizon`` (one ``lax.switch``)."""
+    buckets = sorted(cfg.horizon_buckets)
+    b_idx = jnp.searchsorted(jnp.asarray(buckets), horizon)
+    return jax.lax.switch(b_idx, [lambda _, t=t: sample(t) for t in buckets], None)
+
+
 def step(cfg: DiPPeSTConfig, params, state: DiPPeSTState, frame):
     """frame [H, W, 3] uint8 -> (new state, LocalPlan)."""
     _check_frame(cfg, frame)
     f = _prepare(cfg, params, state, frame)
-    buckets = sorted(cfg.horizon_buckets)
-    b_idx = jnp.searchsorted(jnp.asarray(buckets), f.horizon)
-    branches = [lambda _, t=t: _sample_local(cfg, params, f, t) for t in buckets]
-    path, valid, n_rep = jax.lax.switch(b_idx, branches, None)
+    path, valid, n_rep = _by_bucket(cfg, f.horizon, lambda t: _sample_local(cfg, params, f, t))
     return _finish(cfg, state, f, path, valid, n_rep, f.horizon)
 
 
@@ -306,12 +310,9 @@ def _step_batch_max(cfg: DiPPeSTConfig, params, states: DiPPeSTState, frames):
     """The batched step of ``batch_horizon="max"``: every environment samples at the batch's
     largest bucket, so exactly one bucket is computed (a scalar ``lax.switch``)."""
     f = jax.vmap(partial(_prepare, cfg), in_axes=(None, 0, 0))(params, states, frames)
-    buckets = sorted(cfg.horizon_buckets)
     h = jnp.max(f.horizon)
-    b_idx = jnp.searchsorted(jnp.asarray(buckets), h)
     sample_b = lambda t: jax.vmap(lambda fe: _sample_local(cfg, params, fe, t))(f)
-    branches = [lambda _, t=t: sample_b(t) for t in buckets]
-    path, valid, n_rep = jax.lax.switch(b_idx, branches, None)
+    path, valid, n_rep = _by_bucket(cfg, h, sample_b)
     hb = jnp.broadcast_to(h, f.horizon.shape)
     return jax.vmap(partial(_finish, cfg))(states, f, path, valid, n_rep, hb)
 

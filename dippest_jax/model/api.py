@@ -13,14 +13,7 @@ import jax.numpy as jnp
 
 from dippest_jax._checks import check_array, check_batch, check_range, is_concrete
 from dippest_jax.model.config import ModelConfig, cond_dim
-from dippest_jax.model.networks import (
-    CONV_IMPLS,
-    ConditionalUnet1D,
-    ResNetEncoder,
-    mish,
-    sinusoidal_embedding,
-    unet_block_names,
-)
+from dippest_jax.model.networks import CONV_IMPLS, ConditionalUnet1D, ResNetEncoder
 
 
 def _dtype(cfg: ModelConfig):
@@ -122,19 +115,7 @@ def film_table(cfg: ModelConfig, params: dict, k, global_cond) -> dict:
     and passes them to :func:`predict_noise_from_film`; the result equals
     :func:`predict_noise_from_cond` up to float rounding.
     """
-    u = cfg.unet
-    if u is None:
-        raise ValueError("cfg.unet: this model has no noise-prediction network")
-    p = params["unet"]
-    dt = _dtype(cfg)
-
-    def dense(q, x):
-        return x.astype(dt) @ q["kernel"].astype(dt) + q["bias"].astype(dt)
-
-    emb = sinusoidal_embedding(k, u.step_embed_dim)
-    emb = dense(p["step_fc2"], mish(dense(p["step_fc1"], emb)))
-    cond = mish(jnp.concatenate([emb, global_cond.astype(emb.dtype)], axis=-1))
-    return {name: dense(p[name]["cond"], cond) for name in unet_block_names(u)}
+    return _unet(cfg).apply({"params": params["unet"]}, None, k, global_cond, film_only=True)
 
 
 def predict_noise_from_film(

@@ -176,14 +176,16 @@ class CondResBlock1D(nn.Module):
     conv_impl: str = "xla"
 
     @nn.compact
-    def __call__(self, x, cond, film=None):
+    def __call__(self, x, cond, film=None, film_only: bool = False):
+        n = self.features * (2 if self.predict_scale else 1)
+        if film is None:
+            film = nn.Dense(n, dtype=self.dtype, name="cond")(mish(cond))
+        if film_only:  # just this block's FiLM vector (x unused)
+            return film
         blk = lambda name: Conv1dBlock(
             self.features, self.kernel_size, self.n_groups, self.dtype, self.conv_impl, name=name
         )
         out = blk("block0")(x)
-        n = self.features * (2 if self.predict_scale else 1)
-        if film is None:
-            film = nn.Dense(n, dtype=self.dtype, name="cond")(mish(cond))
         emb = film.astype(self.dtype)[:, None, :]
         if self.predict_scale:
             out = emb[..., : self.features] * out + emb[..., self.features :]
@@ -226,19 +228,21 @@ class ConvTranspose1d(nn.Module):
         return y + b.astype(self.dtype)
 
 
-def unet_block_names(cfg: UNetConfig) -> list[str]:
-    """Names of the conditional residual blocks of ``ConditionalUnet1D``, in call order."""
-    n = len(cfg.down_dims)
-    names = [f"down{i}_res{j}" for i in range(n) for j in range(2)]
-    names += [f"mid{j}" for j in range(2)]
-    return names + [f"up{i}_res{j}" for i in range(n - 1) for j in range(2)]
+def unet_blocks(cfg: UNetConfig) -> list[tuple[str, int]]:
+    """(name, features) of the conditional residual blocks of ``ConditionalUnet1D``, in call
+    order."""
+    d = cfg.down_dims
+    blocks = [(f"down{i}_res{j}", f) for i, f in enumerate(d) for j in range(2)]
+    blocks += [(f"mid{j}", d[-1]) for j in range(2)]
+    return blocks + [(f"up{i}_res{j}", f) for i, f in enumerate(reversed(d[:-1])) for j in range(2)]
 
 
 class ConditionalUnet1D(nn.Module):
     """x_t [B, T, input_dim], k [B] int, global_cond [B, D] -> eps [B, T, input_dim].
 
     With ``film`` (a dict block name -> [B, n], from ``model.film_table``) the step embedding and
-    the blocks' FiLM layers are not evaluated: ``k`` and ``global_cond`` are then ignored.
+    the blocks' FiLM layers are not evaluated: ``k`` and ``global_cond`` are then ignored. With
+    ``film_only=True`` it returns that dict for ``k`` and ``global_cond`` instead (x unused).
     """
 
     cfg: UNetConfig
@@ -246,7 +250,7 @@ class ConditionalUnet1D(nn.Module):
     conv_impl: str = "xla"
 
     @nn.compact
-    def __call__(self, x, k, global_cond, film=None):
+    def __call__(self, x, k, global_cond, film=None, film_only: bool = False):
         c = self.cfg
         if film is None:
             d = c.step_embed_dim
@@ -258,7 +262,7 @@ class ConditionalUnet1D(nn.Module):
         else:
             cond = None
 
-        def block(f, name, x):
+        def block(f, name, x, film_only=False):
             mod = CondResBlock1D(
                 f,
                 c.kernel_size,
@@ -268,7 +272,10 @@ class ConditionalUnet1D(nn.Module):
                 self.conv_impl,
                 name=name,
             )
-            return mod(x, cond, film.get(name))
+            return mod(x, cond, film.get(name), film_only)
+
+        if film_only:
+            return {name: block(f, name, None, True) for name, f in unet_blocks(c)}
 
         x = x.astype(self.dtype)
         skips = []

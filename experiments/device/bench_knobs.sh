@@ -1,16 +1,7 @@
 #!/usr/bin/env bash
 # The sampler's speed knobs and the kernel-level profile at batch 1 (~5 minutes):
 #   bash experiments/device/bench_knobs.sh OUTDIR
-set -u
-out=${1:?usage: bench_knobs.sh OUTDIR}
-res=/tmp/bench_results
-mkdir -p "$res"
-export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false PYTHONPATH=$PWD:${PYTHONPATH:-}
-nvidia-smi --query-gpu=name --format=csv,noheader
-part() {
-  local limit=$1; shift; echo "== $* (limit ${limit}s)"; timeout "$limit" "$@"; echo "== rc $?"
-  tar czf "$out/results.tgz" -C "$res" .
-}
+source "$(dirname "$0")/_bench_common.sh"
 B=experiments/bench_inference.py
 C=dipper:ddpm100:float32:1,dipper:ddim10:float32:1
 part 60 python $B --framework jax --cases $C --out $res/bench_inference_jax_default.json

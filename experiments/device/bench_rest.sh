@@ -1,16 +1,7 @@
 #!/usr/bin/env bash
 # The DiPPeST frame and kinematic-world tables of docs/benchmarks.md (~9.5 minutes):
 #   bash experiments/device/bench_rest.sh OUTDIR
-set -u
-out=${1:?usage: bench_rest.sh OUTDIR}
-res=/tmp/bench_results
-mkdir -p "$res"
-export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false PYTHONPATH=$PWD:${PYTHONPATH:-}
-nvidia-smi --query-gpu=name --format=csv,noheader
-part() {
-  local limit=$1; shift; echo "== $* (limit ${limit}s)"; timeout "$limit" "$@"; echo "== rc $?"
-  tar czf "$out/results.tgz" -C "$res" .
-}
+source "$(dirname "$0")/_bench_common.sh"
 part 200 python experiments/bench_local.py --envs 1,64,1024,4096 --schedulers ddim10 --reps 5 \
   --budget 160 --out $res/bench_local_ddim10.json
 part 100 python experiments/bench_local.py --envs 64,1024,4096 --schedulers ddim10 --reps 5 \
