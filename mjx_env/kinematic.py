@@ -118,8 +118,9 @@ def make_batched(cfg: EnvConfig, render_chunk: int | None = 1024):
 
     ``observe_fn`` renders ``render_chunk`` environments at a time (``lax.map`` over chunks,
     vmapped inside each), which bounds the ray caster's working memory (about 6 MB per
-    environment at 100x100 with 25 primitives: 8192 environments at once needed 49 GB); None
-    renders all at once. The result is the same either way (depth up to float rounding)."""
+    environment at 100x100 with 25 primitives: 8192 environments at once asked for 48.7 GiB on
+    an H100); None renders all at once. The result is the same either way (depth up to float
+    rounding)."""
     obs = partial(observe, cfg)
     if render_chunk is None:
         observe_b = jax.vmap(obs)
