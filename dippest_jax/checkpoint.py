@@ -22,7 +22,28 @@ from dippest_jax.model import ModelConfig, init_params
 FORMAT = "dippest-jax/1"
 CONFIG_FILE = "config.json"
 PARAMS_FILE = "params.msgpack"
-WEIGHT_DTYPES = ("float32", "float16", "bfloat16")
+WEIGHT_DTYPES = ("float32", "float16", "bfloat16", "int8")
+_Q, _S = "__int8__", "__scale__"  # an int8-stored kernel: {_Q: int8 array, _S: float32 scales}
+
+
+def _quantize(x) -> dict | np.ndarray:
+    """int8 storage of one array: kernels (ndim >= 2) symmetric per output channel (the last
+    axis, flax's layout), scale = max |w| / 127 over the other axes; vectors (biases, norm
+    affines) stay float16."""
+    x = np.asarray(x, np.float32)
+    if x.ndim < 2:
+        return x.astype(np.float16)
+    amax = np.max(np.abs(x.reshape(-1, x.shape[-1])), axis=0)
+    scale = np.where(amax > 0, amax / 127.0, 1.0).astype(np.float32)
+    return {_Q: np.clip(np.round(x / scale), -127, 127).astype(np.int8), _S: scale}
+
+
+def _dequantize(tree):
+    if isinstance(tree, dict):
+        if set(tree) == {_Q, _S}:
+            return np.asarray(tree[_Q], np.float32) * np.asarray(tree[_S], np.float32)
+        return {k: _dequantize(v) for k, v in tree.items()}
+    return tree
 
 
 def save(
@@ -34,7 +55,9 @@ def save(
 ) -> Path:
     """Write ``directory/config.json`` and ``directory/params.msgpack``; returns the folder.
 
-    ``weights_dtype="float16"`` halves the file; :func:`load` upcasts to float32.
+    ``weights_dtype="float16"`` halves the file; ``"int8"`` quarters it (kernels quantised per
+    output channel, vectors in float16: see ``docs/eval_global.md`` for what that costs in
+    planning success); :func:`load` restores float32.
     ``metadata`` (JSON-serialisable: training record, source file, ...) is kept in the sidecar.
     """
     if weights_dtype not in WEIGHT_DTYPES:
@@ -42,7 +65,10 @@ def save(
     _check_tree("params", params, template(cfg))
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
-    cast = jax.tree.map(lambda x: np.asarray(jnp.asarray(x, weights_dtype)), params)
+    if weights_dtype == "int8":
+        cast = jax.tree.map(_quantize, params)
+    else:
+        cast = jax.tree.map(lambda x: np.asarray(jnp.asarray(x, weights_dtype)), params)
     (d / PARAMS_FILE).write_bytes(flax.serialization.msgpack_serialize(cast))
     sidecar = {
         "format": FORMAT,
@@ -88,6 +114,7 @@ def load(directory) -> tuple[ModelConfig, dict]:
         raise ValueError(
             f"checkpoint: {f} is truncated or corrupt ({type(e).__name__}: {e})"
         ) from e
+    raw = _dequantize(raw)
     _check_tree(str(f), raw, template(cfg))
     params = jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), raw)
     return cfg, params

@@ -192,6 +192,13 @@ def _cmd_video(args) -> int:
     except ValueError:
         print(f"dippest video: --res: expected WxH like 96x72, got {args.res!r}", file=sys.stderr)
         return 2
+    if args.env.startswith("policy_"):
+        print(
+            "dippest video: --env: only kinematic_* worlds are rendered so far (the policy mode "
+            "needs a trained policy; see mjx_env.legged)",
+            file=sys.stderr,
+        )
+        return 2
     try:
         cfg = make_env(args.env, view=args.view, resolution=(w, h))
         states, path = straight_line_episode(cfg, jax.random.key(args.seed), args.seconds, args.fps)

@@ -120,6 +120,7 @@ class Planner:
         horizon: int | str | None = None,
         inpaint: bool = True,
         free_masks=None,
+        mesh=None,
     ) -> PlanResult:
         """images [B, H, W, 3] uint8 (any H, W >= 2); starts, goals [B, 2] pixel coordinates of
         those images (x = column, y = row); key: one PRNG key (split into B per-problem keys
@@ -129,7 +130,9 @@ class Planner:
         (default: luminance > 0.5 of the image). With num_samples > 1 the shortest valid
         sample is returned. inpaint (default True: better on held-out maps, see
         docs/eval_global.md) pins the endpoints while sampling. Returns a :class:`PlanResult`
-        in the same pixel coordinates."""
+        in the same pixel coordinates. mesh: a :func:`dippest_jax.parallel.env_mesh`; the batch
+        (a multiple of its devices) is split over them and the weights replicated, with the
+        same result as without (see :mod:`dippest_jax.parallel`)."""
         check_array("images", images, 4, (None, None, None, 3), kind="uint8")
         b, h, w, _ = images.shape
         if h < 2 or w < 2:
@@ -160,9 +163,18 @@ class Planner:
             inpaint=inpaint,
         )
         check_sampler_config(self.cfg, scfg)
-        fn = self._cache.get(scfg)
+        if mesh is not None:
+            from dippest_jax.parallel import check_divisible, shard_envs
+
+            check_divisible(mesh, "images", b)
+        fn = self._cache.get((scfg, mesh))
         if fn is None:
-            fn = self._cache[scfg] = jax.jit(partial(_plan, self.cfg, scfg))
+            body = partial(_plan, self.cfg, scfg)
+            if mesh is None:
+                fn = jax.jit(body)
+            else:
+                fn = shard_envs(body, mesh, (False, True, True, True, True, True))
+            self._cache[(scfg, mesh)] = fn
         if getattr(key, "ndim", None) == 1:
             check_array("key", key, 1, (b,))
             keys = key

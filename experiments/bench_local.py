@@ -63,6 +63,12 @@ def main(argv=None):
         choices=("own", "max"),
         help="batched step: each env its own bucket (every bucket computed) or the batch's max",
     )
+    p.add_argument(
+        "--dtype",
+        default="float32",
+        choices=("float32", "bfloat16"),
+        help="network compute dtype (weights stay float32)",
+    )
     p.add_argument("--out", default="out/bench_local.json")
     p.add_argument("--report", nargs="+", help="print the table of these JSON files and stop")
     args = p.parse_args(argv)
@@ -92,7 +98,10 @@ def main(argv=None):
     for sname in args.schedulers.split(","):
         kind, steps = SCHEDULERS[sname]
         cfg = DiPPeSTConfig(
-            model=mcfg, scheduler=kind, steps=steps, batch_horizon=args.batch_horizon
+            model=mcfg.replace(compute_dtype=args.dtype),
+            scheduler=kind,
+            steps=steps,
+            batch_horizon=args.batch_horizon,
         )
         init_b, step_b = make_batched(cfg)
         step_1 = jax.jit(lambda prm, st, fr, cfg=cfg: step(cfg, prm, st, fr))
@@ -115,6 +124,10 @@ def main(argv=None):
             t0 = time.perf_counter()
             compiled = fn.lower(*a).compile()
             t_compile = time.perf_counter() - t0
+            try:  # the compiled program's scratch memory (what XLA planned, per call)
+                temp_gib = compiled.memory_analysis().temp_size_in_bytes / 2**30
+            except Exception:  # not every backend reports it
+                temp_gib = None
             jax.block_until_ready(compiled(*a))
             t0 = time.perf_counter()
             jax.block_until_ready(compiled(*a))
@@ -129,6 +142,8 @@ def main(argv=None):
             row = dict(
                 scheduler=sname,
                 batch_horizon=args.batch_horizon,
+                dtype=args.dtype,
+                temp_gib=temp_gib,
                 envs=n,
                 ms_per_frame=med * 1e3,
                 env_frames_per_s=n / med,
@@ -163,8 +178,11 @@ def report(info, rows) -> str:
         t = r["target_ms"]
         ok = t is not None and r["ms_per_frame"] <= t
         verdict = "-" if t is None else f"<= {t:.0f} ms: {'met' if ok else 'missed'}"
+        dt = r.get("dtype", "float32")
+        sched = r["scheduler"] if dt == "float32" else f"{r['scheduler']} {dt}"
         lines.append(
-            f"| {r['scheduler']} | {r.get('batch_horizon', 'own')} | {r['envs']} | "
+            f"| {sched}"
+            f" | {r.get('batch_horizon', 'own')} | {r['envs']} | "
             f"{r['ms_per_frame']:.2f} | "
             f"{r['env_frames_per_s']:.0f} | {r['compile_s']:.1f} | "
             f"{r['speedup_vs_paper_per_env']:.0f}x | {verdict} |"

@@ -35,24 +35,12 @@ def main(argv=None):
 
     import jax
     import jax.numpy as jnp
-    from brax.io import model as brax_model
-    from brax.training.acme import running_statistics
-    from brax.training.agents.ppo import networks as ppo_networks
 
-    from mjx_env.policy import ACTION_SIZE, OBS_SIZE, JoystickConfig, make_env
+    from mjx_env.legged import load_policy
+    from mjx_env.policy import JoystickConfig, make_env
 
     pdir = Path(args.policy)
-    rec = json.loads((pdir / "config.json").read_text())
-    hidden = tuple(rec["ppo"]["hidden"])
-    params = brax_model.load_params(str(pdir / "params.pkl"))
-    nets = ppo_networks.make_ppo_networks(
-        OBS_SIZE,
-        ACTION_SIZE,
-        preprocess_observations_fn=running_statistics.normalize,
-        policy_hidden_layer_sizes=hidden,
-        value_hidden_layer_sizes=hidden,
-    )
-    policy = ppo_networks.make_inference_fn(nets)(params, deterministic=True)
+    policy, _ = load_policy(pdir)
     env = make_env(JoystickConfig())
     n_steps = int(round(args.seconds / env.dt))
     settle = int(round(args.settle_s / env.dt))

@@ -1,5 +1,7 @@
 """MJX Go1 world (in progress): the Go1 model, camera model and deprojection, primitive scenes,
-a pure-JAX RGB-D ray caster, the kinematic locomotion mode, and a pure-pursuit path follower."""
+a pure-JAX RGB-D ray caster, the kinematic locomotion mode (``mjx_env.kinematic``), the policy
+locomotion mode behind the same twist interface (``mjx_env.legged``, needs brax), and a
+pure-pursuit path follower."""
 
 from mjx_env.camera import Intrinsics, cam_to_world, camera_pose, d435i, deproject, project
 from mjx_env.follower import FollowerConfig, follow

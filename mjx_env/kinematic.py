@@ -20,6 +20,7 @@ import jax
 import jax.numpy as jnp
 
 from mjx_env.camera import Intrinsics, camera_pose, d435i
+from mjx_env.follower import FollowerConfig, follow
 from mjx_env.render import render
 from mjx_env.scene import BOX, Scene, SceneConfig, random_scene, scene_at
 
@@ -113,14 +114,16 @@ def observe(cfg: EnvConfig, state: EnvState):
     return render(cfg.camera, pose, scene, goal_radius=cfg.scene.goal_radius)
 
 
-def make_batched(cfg: EnvConfig, render_chunk: int | None = 1024):
+def make_batched(cfg: EnvConfig, render_chunk: int | None = 1024, mesh=None):
     """(reset_fn(keys [E]), step_fn(states, twists [E, 3]), observe_fn(states)): jit + vmap.
 
     ``observe_fn`` renders ``render_chunk`` environments at a time (``lax.map`` over chunks,
     vmapped inside each), which bounds the ray caster's working memory (about 6 MB per
     environment at 100x100 with 25 primitives: 8192 environments at once asked for 48.7 GiB on
     an H100); None renders all at once. The result is the same either way (depth up to float
-    rounding)."""
+    rounding). ``mesh`` (a :func:`dippest_jax.parallel.env_mesh`): the environments (a multiple
+    of its devices) are split over its devices, each running the same vmapped code on its
+    slice (chunked renders per device)."""
     obs = partial(observe, cfg)
     if render_chunk is None:
         observe_b = jax.vmap(obs)
@@ -128,8 +131,52 @@ def make_batched(cfg: EnvConfig, render_chunk: int | None = 1024):
         if not isinstance(render_chunk, int) or render_chunk < 1:
             raise ValueError(f"render_chunk: expected a positive int or None, got {render_chunk!r}")
         observe_b = lambda states: jax.lax.map(obs, states, batch_size=render_chunk)
-    return (
-        jax.jit(jax.vmap(partial(reset, cfg))),
-        jax.jit(jax.vmap(partial(step, cfg))),
-        jax.jit(observe_b),
-    )
+    fns = (jax.vmap(partial(reset, cfg)), jax.vmap(partial(step, cfg)), observe_b)
+    if mesh is None:
+        return tuple(jax.jit(f) for f in fns)
+    from dippest_jax.parallel import shard_envs
+
+    return tuple(shard_envs(f, mesh, (True,) * n) for f, n in zip(fns, (1, 2, 1), strict=True))
+
+
+@dataclass(frozen=True)
+class RolloutConfig:
+    """The closed loop of :func:`make_rollout`: render the head camera, steer with pure pursuit
+    along the straight line to the goal, and stop and turn in place while the depth at the
+    centre of the image's lower half is below ``stop_depth`` (a reactive guard, so the camera is
+    in the loop)."""
+
+    n_steps: int = 50
+    stop_depth: float = 0.6  # m
+    path_points: int = 16
+    follower: FollowerConfig = field(default_factory=FollowerConfig)
+
+
+def closed_loop_step(cfg: EnvConfig, rc: RolloutConfig, state: EnvState) -> EnvState:
+    """One closed-loop step of one environment (see :class:`RolloutConfig`)."""
+    _, depth = observe(cfg, state)
+    h, w = depth.shape
+    centre = depth[h // 2 :, w // 3 : w - w // 3]
+    blocked = jnp.min(centre) < rc.stop_depth
+    line = jnp.linspace(0.0, 1.0, rc.path_points)[:, None]
+    path = state.pose[:2] + line * (state.scene.goal - state.pose[:2])
+    ok = jnp.ones(rc.path_points, bool)
+    twist = follow(rc.follower, path, ok, state.pose[:2], state.pose[2], state.scene.goal)
+    twist = jnp.where(blocked, jnp.array([0.0, 0.0, rc.follower.wz_max]), twist)
+    return step(cfg, state, twist)
+
+
+def make_rollout(cfg: EnvConfig, rc: RolloutConfig = RolloutConfig(), mesh=None):
+    """rollout_fn(states [E]) -> states after ``rc.n_steps`` closed-loop steps (``lax.scan``),
+    jitted and vmapped (and split over ``mesh``'s devices when given)."""
+
+    def one(state):
+        body = lambda s, _: (closed_loop_step(cfg, rc, s), None)
+        return jax.lax.scan(body, state, None, length=rc.n_steps)[0]
+
+    fn = jax.vmap(one)
+    if mesh is None:
+        return jax.jit(fn)
+    from dippest_jax.parallel import shard_envs
+
+    return shard_envs(fn, mesh, (True,))

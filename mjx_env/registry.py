@@ -3,8 +3,10 @@
 ``make_env("kinematic_static_medium", view="robot_eye", resolution=(100, 100))`` returns the
 :class:`~mjx_env.kinematic.EnvConfig` of that world; ``reset`` / ``step`` / ``observe`` (or
 ``make_batched``) of :mod:`mjx_env.kinematic` run it. Names are ``<mode>_<scene preset>``; the
-presets are the paper's settings (static / dynamic x low / medium / high density). Only the
-``kinematic`` locomotion mode exists so far.
+presets are the paper's settings (static / dynamic x low / medium / high density). The
+``policy_<preset>`` names give the same world for the ``policy`` locomotion mode: run it with
+``mjx_env.legged.make_world(cfg, mjx_env.legged.load_policy(DIR)[0])`` and
+:mod:`mjx_env.legged`'s ``reset`` / ``step`` / ``observe`` (same twist interface).
 
 Camera views (the paper's point-of-view study): the mount is in the body frame (x forward, y
 left, z up) relative to a base at ``EnvConfig.base_height`` (0.30 m), the pitch is downwards.
@@ -24,7 +26,7 @@ CAMERA_VIEWS = {
     "human_eye": ((-0.20, 0.0, 1.35), 30.0),  # ~1.65 m above the floor, behind the robot
     "top_down": ((1.20, 0.0, 2.70), 90.0),  # 3 m above the floor, looking straight down
 }
-MODES = ("kinematic",)
+MODES = ("kinematic", "policy")
 ENV_NAMES = tuple(f"{m}_{p}" for m in MODES for p in PRESETS)
 
 

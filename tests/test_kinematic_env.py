@@ -177,7 +177,7 @@ def test_camera_views_and_named_environments():
     from mjx_env.camera import camera_pose, project, world_to_cam
     from mjx_env.registry import CAMERA_VIEWS, ENV_NAMES, make_env
 
-    assert "kinematic_dynamic_high" in ENV_NAMES
+    assert "kinematic_dynamic_high" in ENV_NAMES and "policy_static_low" in ENV_NAMES
     cfg = make_env("kinematic_static_low", view="top_down", resolution=(64, 48))
     assert cfg.camera.width == 64 and cfg.camera_pitch_deg == 90.0
     # top-down: the floor point under the camera is the image centre, at depth = camera height

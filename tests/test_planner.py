@@ -120,6 +120,25 @@ def test_checkpoint_roundtrip_and_errors(tiny, tmp_path):
         checkpoint.load(tmp_path / "ck2")
 
 
+def test_int8_checkpoint_is_per_channel_and_a_quarter_of_float32(tiny, tmp_path):
+    cfg, params = tiny
+    checkpoint.save(tmp_path / "f32", cfg, params)
+    checkpoint.save(tmp_path / "i8", cfg, params, weights_dtype="int8")
+    size = lambda d: (tmp_path / d / "params.msgpack").stat().st_size
+    assert size("i8") < 0.3 * size("f32")
+    _, back = checkpoint.load(tmp_path / "i8")
+    for (path, a), b in zip(
+        jax.tree_util.tree_leaves_with_path(params), jax.tree.leaves(back), strict=True
+    ):
+        a, b = np.asarray(a), np.asarray(b)
+        assert b.dtype == np.float32 and b.shape == a.shape
+        if a.ndim >= 2:  # within half a quantisation step of its output channel
+            step = np.abs(a.reshape(-1, a.shape[-1])).max(0) / 127
+            assert np.all(np.abs(a - b) <= step / 2 + 1e-7), path
+        else:
+            assert np.allclose(a, b, rtol=1e-3, atol=1e-4), path
+
+
 def test_cli_plan_writes_overlay_and_json(tiny, tmp_path):
     cfg, params = tiny
     checkpoint.save(tmp_path / "ck", cfg, params)
@@ -157,3 +176,12 @@ def test_cli_help_runs():
     )
     for cmd in ("plan", "convert", "train"):
         assert cmd in r.stdout
+
+
+def test_default_plan_on_the_bundled_example_is_valid(tmp_path):
+    """README's first command: the shipped checkpoint plans a valid path on the example map."""
+    js = tmp_path / "plan.json"
+    assert main(["plan", "--out", str(tmp_path / "plan.png"), "--json", str(js)]) == 0
+    rec = json.loads(js.read_text())
+    assert rec["valid"], rec
+    assert (tmp_path / "plan.png").stat().st_size > 0

@@ -1,0 +1,176 @@
+"""Multi-device scaling: planning throughput and closed-loop env steps/s on 1, 2, 4, 8 devices.
+
+    python experiments/bench_scaling.py --devices 1,2,4,8 --batches 4096,16384 \
+        --out out/bench_scaling.json
+    python experiments/bench_scaling.py --report out/bench_scaling.json
+
+Strong scaling: the global batch is fixed and split over the first n devices of one
+``dippest_jax.parallel.env_mesh`` (``Planner.plan(mesh=...)``, ``make_rollout(mesh=...)``).
+Planning: one ``Planner.plan`` call (shipped checkpoint, 100x100 held-out maps, horizon 64,
+1 sample) for DDIM-10 and DDPM-100, in plans/s. Closed loop: ``--rollout-steps`` steps of
+``mjx_env.kinematic.closed_loop_step`` (head-camera render at ``--res``, pure pursuit, kinematic
+step) in one jitted scan, in env steps/s. Efficiency = throughput(n) / (n x throughput(1)).
+Compile time is excluded (first call), then the median of ``--reps`` synchronised calls.
+Devices that are not there are skipped; batches that do not divide by n are skipped. On several
+hosts, start one process per host with ``DIPPEST_COORDINATOR=host:port``,
+``DIPPEST_NUM_PROCESSES`` and ``DIPPEST_PROCESS_ID`` set (``dippest_jax.parallel``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from functools import partial
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+
+def _timed(fn, reps):
+    import jax
+
+    t0 = time.perf_counter()
+    jax.block_until_ready(fn())
+    first = time.perf_counter() - t0
+    ts = []
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn())
+        ts.append(time.perf_counter() - t0)
+    return first, statistics.median(ts)
+
+
+def report(rows, info) -> str:
+    base = {(r["kind"], r["case"], r["batch"]): r["per_s"] for r in rows if r["devices"] == 1}
+    out = [
+        f"Devices: {info['devices']}; jax {info['jax']}. Strong scaling (fixed global batch).",
+        "",
+        "| workload | case | global batch | devices | ms / call | per s | compile s | efficiency |",
+        "|---|---|---:|---:|---:|---:|---:|---:|",
+    ]
+    for r in rows:
+        b1 = base.get((r["kind"], r["case"], r["batch"]))
+        eff = f"{r['per_s'] / (r['devices'] * b1):.0%}" if b1 else "-"
+        unit = "plans" if r["kind"] == "plan" else "env steps"
+        out.append(
+            f"| {r['kind']} | {r['case']} | {r['batch']} | {r['devices']} | {r['ms']:.2f} | "
+            f"{r['per_s']:.0f} {unit} | {r['compile_s']:.1f} | {eff} |"
+        )
+    return "\n".join(out)
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("--devices", default="1,2,4,8", help="device counts to run")
+    p.add_argument("--batches", default="4096", help="global batch sizes")
+    p.add_argument("--schedulers", default="ddim10,ddpm100")
+    p.add_argument("--checkpoint", default=None, help="default: the shipped checkpoint")
+    p.add_argument("--rollout-steps", type=int, default=20)
+    p.add_argument("--res", default="100x100")
+    p.add_argument("--reps", type=int, default=5)
+    p.add_argument("--skip-plan", action="store_true")
+    p.add_argument("--skip-rollout", action="store_true")
+    p.add_argument("--out", default="out/bench_scaling.json")
+    p.add_argument("--report", nargs="+", default=None, help="print the table of JSON files")
+    args = p.parse_args(argv)
+    if args.report:
+        for f in args.report:
+            d = json.loads(Path(f).read_text())
+            print(report(d["rows"], d["info"]))
+        return 0
+
+    import jax
+    import numpy as np
+
+    from dippest_jax.data import make_problems, to_rgb
+    from dippest_jax.parallel import env_mesh, initialize_distributed, shard_batch
+    from dippest_jax.planner import load_planner
+    from mjx_env.camera import d435i
+    from mjx_env.kinematic import EnvConfig, RolloutConfig, make_batched, make_rollout
+    from mjx_env.scene import make_scene_config
+
+    initialize_distributed()  # several hosts: $DIPPEST_COORDINATOR etc. (no-op on one)
+    avail = len(jax.devices())
+    counts = [n for n in (int(v) for v in args.devices.split(",")) if n <= avail]
+    batches = [int(v) for v in args.batches.split(",")]
+    info = {
+        "devices": f"{avail} x {jax.devices()[0].device_kind}",
+        "jax": jax.__version__,
+        "device_counts": counts,
+    }
+    print(info["devices"], flush=True)
+    rows = []
+    if not args.skip_plan:
+        planner = load_planner(args.checkpoint)
+        probs = make_problems(10**6, min(max(batches), 512))
+        for b in batches:
+            idx = np.arange(b) % len(probs["free"])
+            images = np.stack([to_rgb(probs["free"][i]) for i in idx])
+            starts, goals = probs["start"][idx], probs["goal"][idx]
+            for case in args.schedulers.split(","):
+                sch, steps = ("ddim", int(case[4:])) if case.startswith("ddim") else ("ddpm", 100)
+                for n in counts:
+                    if b % n:
+                        continue
+                    call = partial(
+                        planner.plan,
+                        images,
+                        starts,
+                        goals,
+                        jax.random.key(0),
+                        scheduler=sch,
+                        steps=steps,
+                        horizon=64,
+                        inpaint=True,
+                        mesh=env_mesh(n),
+                    )
+                    first, med = _timed(lambda call=call: call().paths, args.reps)
+                    rows.append(
+                        dict(
+                            kind="plan",
+                            case=case,
+                            batch=b,
+                            devices=n,
+                            ms=med * 1e3,
+                            per_s=b / med,
+                            compile_s=first - med,
+                        )
+                    )
+                    print(json.dumps(rows[-1]), flush=True)
+    if not args.skip_rollout:
+        w, h = (int(v) for v in args.res.split("x"))
+        ecfg = EnvConfig(scene=make_scene_config("static_medium"), camera=d435i(w, h))
+        rc = RolloutConfig(n_steps=args.rollout_steps)
+        for b in batches:
+            for n in counts:
+                if b % n:
+                    continue
+                mesh = env_mesh(n)
+                reset, _, _ = make_batched(ecfg, mesh=mesh)
+                states = reset(shard_batch(mesh, jax.random.split(jax.random.key(1), b)))
+                roll = make_rollout(ecfg, rc, mesh=mesh)
+                first, med = _timed(lambda roll=roll, states=states: roll(states).pose, args.reps)
+                rows.append(
+                    dict(
+                        kind="rollout",
+                        case=f"closed loop {args.res}",
+                        batch=b,
+                        devices=n,
+                        ms=med * 1e3,
+                        per_s=b * rc.n_steps / med,
+                        compile_s=first - med,
+                    )
+                )
+                print(json.dumps(rows[-1]), flush=True)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps({"info": info, "rows": rows}, indent=1) + "\n")
+    print("\n" + report(rows, info))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
