@@ -128,15 +128,7 @@ def _pose(ts: TaskState):
 def reset(world: World, key, scene: Scene | None = None) -> LeggedState:
     k_scene, k_task, key = jax.random.split(key, 3)
     scene = random_scene(world.env.scene, k_scene) if scene is None else scene
-    ts = world.task.reset(k_task, command=jnp.zeros(3))
-    x, y, yaw = scene.start
-    qpos = ts.pipeline_state.qpos
-    qpos = qpos.at[0:2].set(jnp.stack([x, y]))
-    qpos = qpos.at[3:7].set(jnp.stack([jnp.cos(yaw / 2), 0.0, 0.0, jnp.sin(yaw / 2)]))
-    from mujoco import mjx
-
-    data = mjx.forward(world.task.sys, ts.pipeline_state.replace(qpos=qpos))
-    ts = ts.replace(pipeline_state=data)
+    ts = world.task.reset(k_task, command=jnp.zeros(3), base_pose=scene.start)
     f = jnp.array(False)
     return LeggedState(
         ts, _pose(ts), scene, jnp.zeros(()), f, f, f, f, jnp.array(jnp.inf), jnp.zeros(()), f, key

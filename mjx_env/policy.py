@@ -106,9 +106,15 @@ class Go1Joystick(Env):
         yaw = jax.random.uniform(k2, (), minval=c.yaw_range[0], maxval=c.yaw_range[1])
         return jnp.array([vx, 0.0, yaw])
 
-    def reset(self, rng, command=None):
+    def reset(self, rng, command=None, base_pose=None):
+        """``base_pose`` (x, y, yaw) places the trunk on the floor plane (default: the origin,
+        facing +x)."""
         k_cmd, k_q = jax.random.split(rng)
         qpos = self.init_q.at[7:].add(jax.random.uniform(k_q, (12,), minval=-0.05, maxval=0.05))
+        if base_pose is not None:
+            x, y, yaw = jnp.asarray(base_pose, jnp.float32)
+            half = jnp.stack([jnp.cos(yaw / 2), 0.0 * yaw, 0.0 * yaw, jnp.sin(yaw / 2)])
+            qpos = qpos.at[0:2].set(jnp.stack([x, y])).at[3:7].set(half)
         data = mjx.make_data(self.sys).replace(qpos=qpos, ctrl=self.default_joints)
         data = mjx.forward(self.sys, data)
         cmd = self.sample_command(k_cmd) if command is None else jnp.asarray(command, jnp.float32)
