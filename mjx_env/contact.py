@@ -39,10 +39,8 @@ def robot_spheres(mj_model, n_axis: int = 5):
             z = np.linspace(-size[1], size[1], n_axis)
             pts, r = np.stack([0 * z, 0 * z, z], -1), size[0]
         elif t == _BOX:
-            ax = int(np.argmax(size))
-            r = float(np.min(size))
-            lo = np.argmin(size)
-            mid = [a for a in range(3) if a not in (ax, lo)][0]
+            lo, mid, ax = np.argsort(size)  # smallest, middle, longest half-extent
+            r = float(size[lo])
             along = np.linspace(-(size[ax] - r), size[ax] - r, n_axis)
             pts = []
             for m in (-(size[mid] - r), size[mid] - r):

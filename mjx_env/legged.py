@@ -37,11 +37,9 @@ from brax.envs.base import State as TaskState
 from mjx_env.camera import camera_pose
 from mjx_env.contact import robot_clearance, robot_spheres
 from mjx_env.kinematic import EnvConfig
-from mjx_env.policy import ACTION_SIZE, OBS_SIZE, Go1Joystick, JoystickConfig
+from mjx_env.policy import ACTION_SIZE, OBS_COMMAND, OBS_SIZE, Go1Joystick, JoystickConfig
 from mjx_env.render import render
 from mjx_env.scene import Scene, random_scene, scene_at
-
-_CMD = slice(9, 12)  # the command's place in the task observation
 
 
 @dataclass(frozen=True)
@@ -147,7 +145,7 @@ def step(world: World, state: LeggedState, twist) -> LeggedState:
     cmd = jnp.where(bad_cmd, 0.0, cmd)
     key, k_act = jax.random.split(state.key)
     ts = state.task
-    ts = ts.replace(obs=ts.obs.at[_CMD].set(cmd), info={**ts.info, "command": cmd})
+    ts = ts.replace(obs=ts.obs.at[OBS_COMMAND].set(cmd), info={**ts.info, "command": cmd})
     action, _ = world.policy(ts.obs, k_act)
     nxt = world.task.step(ts, action)
     q = nxt.pipeline_state.qpos

@@ -38,6 +38,7 @@ from mujoco import mjx
 from mjx_env.go1 import LEGS, STAND_JOINTS, load_go1_model
 
 OBS_SIZE = 48
+OBS_COMMAND = slice(9, 12)  # where the command (vx, vy, yaw rate) sits in the observation
 ACTION_SIZE = 12
 
 
