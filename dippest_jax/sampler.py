@@ -98,10 +98,22 @@ def _step_film(model_cfg, scfg, sched, params, cond):
     return film_table(model_cfg, params, ts, jnp.broadcast_to(cond, (ts.shape[0], cond.shape[0])))
 
 
+def _loop_params(model_cfg: ModelConfig, params: dict) -> dict:
+    """The weights the hoisted loop reads: with a compute dtype other than float32, the U-Net's
+    kernels cast to it once, before the loop (its convolutions cast them anyway, so the result
+    is the same, but each step then reads half the bytes). Norm scales and biases are left."""
+    dt = jnp.dtype(model_cfg.compute_dtype)
+    if dt == jnp.float32:
+        return params
+    cast = lambda a: a.astype(dt) if a.ndim >= 2 and a.dtype == jnp.float32 else a
+    return {**params, "unet": jax.tree.map(cast, params["unet"])}
+
+
 def _denoise_one(model_cfg, scfg, sched, params, cond, film, start, goal, key):
     """cond [D], film (from ``_step_film``), start/goal [2], key -> path [T, 2] (network frame)."""
     pin = (lambda x: x.at[0].set(start).at[-1].set(goal)) if scfg.inpaint else (lambda x: x)
     k_init, k_steps = jax.random.split(key)
+    loop_params = params if film is None else _loop_params(model_cfg, params)
     x = pin(jax.random.normal(k_init, (scfg.horizon, 2), jnp.float32))
 
     def step(x, inp):
@@ -110,7 +122,7 @@ def _denoise_one(model_cfg, scfg, sched, params, cond, film, start, goal, key):
             eps = predict_noise_from_cond(model_cfg, params, x[None], t[None], cond[None])[0]
         else:
             f = {name: v[None] for name, v in f.items()}
-            eps = predict_noise_from_film(model_cfg, params, x[None], f, scfg.conv_impl)[0]
+            eps = predict_noise_from_film(model_cfg, loop_params, x[None], f, scfg.conv_impl)[0]
         if scfg.scheduler == "ddpm":
             x = ddpm_step(sched, eps, t, x, jax.random.normal(k_noise, x.shape))
         elif scfg.eta > 0:

@@ -197,6 +197,8 @@ def _variant(args) -> str:
         v.append(f"conv-{args.conv_impl}")
     if args.unroll != 1:
         v.append(f"unroll-{args.unroll}")
+    if os.environ.get("XLA_FLAGS"):
+        v.append(f"XLA_FLAGS='{os.environ['XLA_FLAGS']}'")
     return "+".join(v)
 
 

@@ -39,8 +39,19 @@ def _device_events(trace_dir: Path) -> tuple[list[dict], list[str]]:
         if e.get("ph") == "M" and e.get("name") == "process_name"
     }
     dev_pids = {p for p, n in names.items() if "GPU" in n or "gpu" in n or "TPU" in n}
+    threads = {
+        (e["pid"], e["tid"]): e.get("args", {}).get("name", "")
+        for e in events
+        if e.get("ph") == "M" and e.get("name") == "thread_name" and e.get("pid") in dev_pids
+    }
     kern = [e for e in events if e.get("ph") == "X" and e.get("pid") in dev_pids]
-    return kern, sorted(set(names.values()))
+    # a device may also carry op-level lines ("XLA Ops", "XLA Modules") over the same time as
+    # its kernels: keep the CUDA streams' events only, where the trace names them
+    streams = {k for k, n in threads.items() if "Stream" in n}
+    if streams:
+        kern = [e for e in kern if (e["pid"], e["tid"]) in streams]
+    lines = sorted({f"{names.get(p, p)} / {n}" for (p, _), n in threads.items()})
+    return kern, sorted(set(names.values())) + lines
 
 
 def main(argv=None):

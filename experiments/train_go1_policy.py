@@ -4,8 +4,12 @@
     python experiments/train_go1_policy.py --preset tiny --out /tmp/go1_tiny     # CPU smoke run
 
 Writes ``OUT/params.pkl`` (Brax's ``model.save_params``: observation normaliser, policy and
-value networks), ``OUT/config.json`` (task config, PPO settings, wall time, devices) and
-``OUT/progress.jsonl`` (one line per evaluation: steps, eval reward, wall seconds). The task and
+value networks), ``OUT/config.json`` (task config, PPO settings, steps done, wall time, devices)
+and ``OUT/progress.jsonl`` (one line per evaluation: steps, eval reward, wall seconds). The
+weights and the record are rewritten at every evaluation, so a run cut short keeps its latest
+policy; ``--max-wall-s`` ends a run cleanly at the first evaluation past that wall time, and
+``--init-from DIR`` starts from an earlier run's weights (its step count and wall time are
+added to the record). The task and
 its reward terms are documented in ``mjx_env/policy.py``. Evaluate with
 ``experiments/eval_go1_policy.py``.
 """
@@ -32,8 +36,8 @@ PRESETS = {
         num_minibatches=32,
         unroll_length=20,
         num_updates_per_batch=4,
-        num_evals=10,
-        num_eval_envs=1024,
+        num_evals=12,
+        num_eval_envs=256,
         learning_rate=3e-4,
         entropy_cost=1e-2,
         discounting=0.97,
@@ -80,7 +84,17 @@ def _jax_compat():
         jax.device_put_replicated = device_put_replicated
 
 
-def train(preset: dict, out: Path, seed: int = 0) -> dict:
+class _WallLimit(Exception):
+    """Raised from Brax's per-evaluation callback to end a run at ``--max-wall-s``."""
+
+
+def train(
+    preset: dict,
+    out: Path,
+    seed: int = 0,
+    max_wall_s: float | None = None,
+    init_from: Path | None = None,
+) -> dict:
     _jax_compat()
     import jax
     from brax.io import model as brax_model
@@ -92,10 +106,50 @@ def train(preset: dict, out: Path, seed: int = 0) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     p = dict(preset)
     hidden = tuple(p.pop("hidden"))
+    prior = {"steps": 0, "wall_s": 0.0, "runs": []}
+    restore = None
+    if init_from is not None:
+        rec0 = json.loads((Path(init_from) / "config.json").read_text())
+        if tuple(rec0["ppo"]["hidden"]) != hidden:
+            raise ValueError(
+                f"init_from: {init_from} has hidden layers {rec0['ppo']['hidden']}, "
+                f"this preset {list(hidden)}"
+            )
+        restore = brax_model.load_params(str(Path(init_from) / "params.pkl"))
+        prior = {
+            "steps": rec0.get("steps_total", rec0.get("steps", 0)),
+            "wall_s": rec0.get("wall_s_total", rec0.get("wall_s", 0.0)),
+            "runs": rec0.get("runs", []),
+        }
     env = make_env(JoystickConfig())
     eval_env = make_env(JoystickConfig())
     log = (out / "progress.jsonl").open("w")
     t0 = time.perf_counter()
+    done = {"steps": 0}
+
+    def record(steps: int) -> dict:
+        wall = time.perf_counter() - t0
+        run = {"steps": steps, "wall_s": wall, "init_from": str(init_from) if init_from else None}
+        return {
+            "task": dataclasses.asdict(JoystickConfig()),
+            "ppo": {**p, "hidden": list(hidden)},
+            "seed": seed,
+            "steps": steps,
+            "wall_s": wall,
+            "steps_total": prior["steps"] + steps,
+            "wall_s_total": prior["wall_s"] + wall,
+            "runs": [*prior["runs"], run],
+            "devices": [d.device_kind for d in jax.devices()],
+            "jax": jax.__version__,
+        }
+
+    def save(steps, make_policy, params):
+        del make_policy
+        done["steps"] = int(steps)
+        brax_model.save_params(str(out / "params.pkl"), params)
+        (out / "config.json").write_text(json.dumps(record(int(steps)), indent=1) + "\n")
+        if max_wall_s is not None and steps > 0 and time.perf_counter() - t0 > max_wall_s:
+            raise _WallLimit
 
     def progress(steps, metrics):
         rec = {
@@ -114,29 +168,25 @@ def train(preset: dict, out: Path, seed: int = 0) -> dict:
     factory = lambda *a, **k: ppo_networks.make_ppo_networks(
         *a, **k, policy_hidden_layer_sizes=hidden, value_hidden_layer_sizes=hidden
     )
-    make_policy, params, _ = ppo.train(
-        environment=env,
-        eval_env=eval_env,
-        normalize_observations=True,
-        action_repeat=1,
-        seed=seed,
-        network_factory=factory,
-        progress_fn=progress,
-        **p,
-    )
-    log.close()
-    wall = time.perf_counter() - t0
-    brax_model.save_params(str(out / "params.pkl"), params)
-    record = {
-        "task": dataclasses.asdict(JoystickConfig()),
-        "ppo": {**p, "hidden": list(hidden)},
-        "seed": seed,
-        "wall_s": wall,
-        "devices": [d.device_kind for d in jax.devices()],
-        "jax": jax.__version__,
-    }
-    (out / "config.json").write_text(json.dumps(record, indent=1) + "\n")
-    return record
+    try:
+        _, params, _ = ppo.train(
+            environment=env,
+            eval_env=eval_env,
+            normalize_observations=True,
+            action_repeat=1,
+            seed=seed,
+            network_factory=factory,
+            progress_fn=progress,
+            policy_params_fn=save,
+            restore_params=restore,
+            **p,
+        )
+        save(p["num_timesteps"], None, params)
+    except _WallLimit:
+        print(f"--max-wall-s {max_wall_s:.0f} reached after {done['steps']:,d} steps", flush=True)
+    finally:
+        log.close()
+    return json.loads((out / "config.json").read_text())
 
 
 def main(argv=None):
@@ -145,12 +195,20 @@ def main(argv=None):
     ap.add_argument("--num-timesteps", type=int, help="override the preset's env steps")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default="out/go1_policy")
+    ap.add_argument(
+        "--max-wall-s", type=float, help="end at the first evaluation past this many seconds"
+    )
+    ap.add_argument("--init-from", help="start from this earlier run's folder (same preset)")
     args = ap.parse_args(argv)
     preset = dict(PRESETS[args.preset])
     if args.num_timesteps:
         preset["num_timesteps"] = args.num_timesteps
-    rec = train(preset, Path(args.out), args.seed)
-    print(f"trained in {rec['wall_s']:.0f} s -> {args.out}")
+    init = Path(args.init_from) if args.init_from else None
+    rec = train(preset, Path(args.out), args.seed, args.max_wall_s, init)
+    print(
+        f"trained {rec['steps']:,d} steps in {rec['wall_s']:.0f} s "
+        f"({rec['steps_total']:,d} in all) -> {args.out}"
+    )
 
 
 if __name__ == "__main__":

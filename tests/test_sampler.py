@@ -112,3 +112,24 @@ def test_speed_knobs_keep_the_result(tiny, rng, scheduler):
         np.testing.assert_allclose(out, ref, rtol=1e-4, atol=1e-4, err_msg=f"{hoist} {impl}")
     with pytest.raises(ValueError, match="conv_impl"):
         make_sample_fn(cfg, base.replace(conv_impl="fft"))
+
+
+def test_bfloat16_loop_reads_precast_kernels_with_the_same_result(tiny, rng, monkeypatch):
+    """In bf16 the loop's kernels are cast once before it; the layers would cast them anyway."""
+    import dataclasses
+
+    import dippest_jax.sampler as S
+
+    cfg, params = tiny
+    cfg = dataclasses.replace(cfg, compute_dtype="bfloat16")
+    cast = S._loop_params(cfg, params)
+    kernels = [a for a in jax.tree.leaves(cast["unet"]) if a.ndim >= 2]
+    assert kernels and all(a.dtype == jnp.bfloat16 for a in kernels)
+    assert all(a.dtype == jnp.float32 for a in jax.tree.leaves(cast["unet"]) if a.ndim == 1)
+    img, s, g = _inputs(rng, 2)
+    keys = jax.random.split(jax.random.key(2), 2)
+    scfg = SamplerConfig("ddim", steps=3, horizon=16)
+    out = np.asarray(sample(cfg, scfg, params, img, s, g, keys))
+    monkeypatch.setattr(S, "_loop_params", lambda c, p: p)
+    ref = np.asarray(sample(cfg, scfg, params, img, s, g, keys))
+    np.testing.assert_array_equal(out, ref)
