@@ -54,9 +54,11 @@ class SamplerConfig:
     unroll: int = 1  # lax.scan unroll factor over denoising steps (a speed knob, same result)
     # Speed knobs with the same result up to float rounding: compute the step embedding and
     # every block's FiLM vector for all steps before the loop (they do not depend on x_t), and
-    # how 1-D convolutions are computed ("xla": cuDNN; "matmul": stacked taps x one GEMM).
+    # how 1-D convolutions are computed ("xla": XLA's convolution, cuDNN on GPU; "matmul":
+    # stacked taps x one GEMM; "auto": "matmul" on GPU, where it measured faster at every batch
+    # size tried (docs/benchmarks.md), "xla" elsewhere).
     hoist_film: bool = True
-    conv_impl: str = "xla"
+    conv_impl: str = "auto"
 
     def replace(self, **changes) -> SamplerConfig:
         return dataclasses.replace(self, **changes)
@@ -86,8 +88,17 @@ def check_sampler_config(model_cfg: ModelConfig, scfg: SamplerConfig) -> None:
         raise ValueError(f"num_samples: expected an int >= 1, got {scfg.num_samples!r}")
     if scfg.eta < 0:
         raise ValueError(f"eta: expected >= 0, got {scfg.eta}")
-    if scfg.conv_impl not in CONV_IMPLS:
-        raise ValueError(f"conv_impl: expected one of {CONV_IMPLS}, got {scfg.conv_impl!r}")
+    if scfg.conv_impl not in ("auto", *CONV_IMPLS):
+        raise ValueError(
+            f"conv_impl: expected 'auto' or one of {CONV_IMPLS}, got {scfg.conv_impl!r}"
+        )
+
+
+def resolve_conv_impl(conv_impl: str) -> str:
+    """ "auto" -> "matmul" when the default backend is a GPU, else "xla"; others unchanged."""
+    if conv_impl != "auto":
+        return conv_impl
+    return "matmul" if jax.default_backend() == "gpu" else "xla"
 
 
 def _step_film(model_cfg, scfg, sched, params, cond):
@@ -122,7 +133,8 @@ def _denoise_one(model_cfg, scfg, sched, params, cond, film, start, goal, key):
             eps = predict_noise_from_cond(model_cfg, params, x[None], t[None], cond[None])[0]
         else:
             f = {name: v[None] for name, v in f.items()}
-            eps = predict_noise_from_film(model_cfg, loop_params, x[None], f, scfg.conv_impl)[0]
+            impl = resolve_conv_impl(scfg.conv_impl)
+            eps = predict_noise_from_film(model_cfg, loop_params, x[None], f, impl)[0]
         if scfg.scheduler == "ddpm":
             x = ddpm_step(sched, eps, t, x, jax.random.normal(k_noise, x.shape))
         elif scfg.eta > 0:

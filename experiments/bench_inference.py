@@ -100,6 +100,7 @@ def run_jax(args) -> dict:
         "jax": jax.__version__,
         "device": dev.device_kind,
         "platform": dev.platform,
+        "conv_default": _conv("auto"),
         "python": platform.python_version(),
     }
     # measured bf16 matmul peak
@@ -188,13 +189,19 @@ def run_jax(args) -> dict:
     return {"info": info, "rows": rows}
 
 
+def _conv(impl: str) -> str:
+    from dippest_jax.sampler import resolve_conv_impl
+
+    return resolve_conv_impl(impl)
+
+
 def _variant(args) -> str:
     """The sampler's speed knobs of this run ("" = the defaults)."""
     v = []
     if args.no_hoist_film:
         v.append("film-in-loop")
-    if args.conv_impl != "xla":
-        v.append(f"conv-{args.conv_impl}")
+    if _conv(args.conv_impl) != _conv("auto"):
+        v.append(f"conv-{_conv(args.conv_impl)}")
     if args.unroll != 1:
         v.append(f"unroll-{args.unroll}")
     if os.environ.get("XLA_FLAGS"):
@@ -333,73 +340,99 @@ def _write(path, info, rows):
     Path(path).write_text(json.dumps({"info": info, "rows": rows}, indent=1))
 
 
-def report(paths, md_path=None) -> str:
+def _knobs(row: dict, info: dict) -> tuple[str, str]:
+    """(convolutions, other knobs) of a JAX row. A run records the convolutions its default meant
+    (``info["conv_default"]``; runs from before ``conv_impl="auto"`` existed meant "xla"); its
+    ``variant`` names the knobs that differed from the defaults."""
+    toks = [t for t in row.get("variant", "").split("+") if t]
+    conv = info.get("conv_default", "xla")
+    for t in toks:
+        if t.startswith("conv-"):
+            conv = t[len("conv-") :]
+    return conv, "+".join(t for t in toks if not t.startswith("conv-"))
+
+
+def report(paths, md_path=None, default_conv="matmul") -> str:
+    """Merge runs (later files win for the same case) into the markdown tables of
+    docs/benchmarks.md: the main table at ``default_conv`` (the sampler's GPU default), with
+    XLA's cuDNN convolutions as a column, torch alongside; then the other knobs."""
     runs = [json.loads(Path(p).read_text()) for p in paths]
-    rows = [r for run in runs for r in run["rows"]]
-    infos = {run["info"]["framework"]: run["info"] for run in runs}
-    idx = {(r["config"], r["scheduler"], r["dtype"], r["batch"], r["framework"]): r for r in rows}
-    jx = infos.get("jax", {})
+    main_rows, knob_rows, torch_rows = {}, [], {}
+    infos = {}
+    for run in runs:
+        info = run["info"]
+        infos.setdefault(info["framework"], []).append(info)
+        for r in run["rows"]:
+            k = (r["config"], r["scheduler"], r["dtype"], r["batch"])
+            if r["framework"] != "jax":
+                torch_rows[(*k, r["framework"])] = r
+                continue
+            conv, other = _knobs(r, info)
+            if other:
+                knob_rows.append((k, conv, other, r))
+            else:
+                main_rows[(k, conv)] = r
+    devices = sorted({i.get("device", "?") for fw in infos.values() for i in fw})
+    versions = sorted({f"jax {i['jax']}" for i in infos.get("jax", []) if "jax" in i})
+    versions += sorted({f"torch {i['torch']}" for i in infos.get("torch", []) if "torch" in i})
+    peaks = [i["bf16_matmul_tflops"] for i in infos.get("jax", []) if "bf16_matmul_tflops" in i]
+    peak = statistics.median(peaks) * 1e12 if peaks else float("nan")
     lines = [
-        f"Card: {jx.get('device', '?')}; jax {jx.get('jax', '?')}"
-        + (f", torch {infos['torch']['torch']}" if "torch" in infos else "")
-        + f"; measured bf16 matmul peak {jx.get('bf16_matmul_tflops', float('nan')):.0f} TFLOP/s. "
-        f"T = {HORIZON}. Latency = median of repeats of one full planning call.",
+        f"Card(s): {', '.join(devices)}; {', '.join(versions)}; measured bf16 matmul peak "
+        f"{peak / 1e12:.0f} TFLOP/s (median of {len(peaks)} runs). T = {HORIZON}. Latency = "
+        "median of repeats of one full planning call. JAX columns: the sampler's default "
+        f"convolutions on GPU ({default_conv}) and XLA's cuDNN convolutions (xla); ratios use "
+        f"the {default_conv} row where measured, else the xla row (marked *).",
         "",
-        "| config | scheduler | dtype | batch | JAX ms | JAX plans/s | JAX compile s | GFLOP/plan "
-        "| MFU | torch eager ms | torch.compile ms | JAX vs eager | JAX vs compile |",
-        "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        f"| config | scheduler | dtype | batch | JAX ms ({default_conv}) | JAX ms (xla) "
+        "| JAX plans/s | JAX compile s | GFLOP/plan | MFU | torch eager ms | torch.compile ms "
+        "| JAX vs eager | JAX vs compile |",
+        "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
-    peak = jx.get("bf16_matmul_tflops", float("nan")) * 1e12
     flops = {}
-    for r in rows:
-        if r["framework"] != "jax" or r.get("variant"):
-            continue
-        key = (r["config"], r["scheduler"])
-        if key not in flops:
-            flops[key] = flops_per_plan(*key)
-        r["gflops_per_plan"] = flops[key] / 1e9
-        r["mfu"] = flops[key] * r["plans_per_s"] / peak
-        k = (r["config"], r["scheduler"], r["dtype"], r["batch"])
-        e = idx.get((*k, "torch-eager"))
-        c = idx.get((*k, "torch-compile"))
-        f = lambda x, fmt="{:.2f}": fmt.format(x) if x is not None else "-"
+    f = lambda x, fmt="{:.2f}": fmt.format(x) if x is not None else "-"
+    cases_seen = sorted({k for k, _ in main_rows}, key=lambda k: _case_order(k))
+    for k in cases_seen:
+        d, x = main_rows.get((k, default_conv)), main_rows.get((k, "xla"))
+        r, mark = (d, "") if d else (x, "*")
+        if (k[0], k[1]) not in flops:
+            flops[(k[0], k[1])] = flops_per_plan(k[0], k[1])
+        fl = flops[(k[0], k[1])]
+        mfu = fl * r["plans_per_s"] / peak
+        e = torch_rows.get((*k, "torch-eager"))
+        c = torch_rows.get((*k, "torch-compile"))
         lines.append(
-            f"| {k[0]} | {k[1]} | {k[2]} | {k[3]} | {r['median_ms']:.2f} | {r['plans_per_s']:.0f} "
-            f"| {r['compile_s']:.1f} | {r['gflops_per_plan']:.2f} | {r['mfu']:.3f} "
+            f"| {k[0]} | {k[1]} | {k[2]} | {k[3]} | {f(d and d['median_ms'])} "
+            f"| {f(x and x['median_ms'])} | {r['plans_per_s']:.0f}{mark} "
+            f"| {r['compile_s']:.1f}{mark} | {fl / 1e9:.2f} | {mfu:.3f}{mark} "
             f"| {f(e and e['median_ms'])} | {f(c and c['median_ms'])} "
-            f"| {f(e and e['median_ms'] / r['median_ms'], '{:.1f}x')} "
-            f"| {f(c and c['median_ms'] / r['median_ms'], '{:.1f}x')} |"
+            f"| {f(e and e['median_ms'] / r['median_ms'], '{:.1f}x')}{mark if e else ''} "
+            f"| {f(c and c['median_ms'] / r['median_ms'], '{:.1f}x')}{mark if c else ''} |"
         )
-    variants = [r for r in rows if r["framework"] == "jax" and r.get("variant")]
-    if variants:
+    if knob_rows:
         lines += [
             "",
-            "Sampler speed knobs (same result; `--no-hoist-film`, `--conv-impl`, `--unroll`), "
-            "against the default (FiLM hoisted out of the loop, cuDNN convolutions):",
+            "Other sampler knobs (same result; `--no-hoist-film`, `--unroll`, XLA flags), "
+            "against the same convolutions with the defaults:",
             "",
-            "| config | scheduler | dtype | batch | variant | ms | default ms |",
-            "|---|---|---|---:|---|---:|---:|",
+            "| config | scheduler | dtype | batch | convolutions | variant | ms | default ms |",
+            "|---|---|---|---:|---|---|---:|---:|",
         ]
-        for r in variants:
-            k = (r["config"], r["scheduler"], r["dtype"], r["batch"])
-            d = next(
-                (
-                    q
-                    for q in rows
-                    if q["framework"] == "jax"
-                    and not q.get("variant")
-                    and (q["config"], q["scheduler"], q["dtype"], q["batch"]) == k
-                ),
-                None,
-            )
-            dm = f"{d['median_ms']:.2f}" if d else "-"
+        for k, conv, other, r in knob_rows:
+            d = main_rows.get((k, conv))
             lines.append(
-                f"| {' | '.join(map(str, k))} | {r['variant']} | {r['median_ms']:.2f} | {dm} |"
+                f"| {' | '.join(map(str, k))} | {conv} | {other} | {r['median_ms']:.2f} "
+                f"| {f(d and d['median_ms'])} |"
             )
     text = "\n".join(lines) + "\n"
     if md_path:
         Path(md_path).write_text(text)
     return text
+
+
+def _case_order(k):
+    c, s, d, b = k
+    return (c != "dipper", d != "float32", list(SCHEDULERS).index(s), b)
 
 
 def main(argv=None):
@@ -412,7 +445,10 @@ def main(argv=None):
     p.add_argument("--budget", type=float, default=400.0, help="seconds before no new case starts")
     p.add_argument("--unroll", type=int, default=1, help="lax.scan unroll over steps (JAX)")
     p.add_argument(
-        "--conv-impl", default="xla", choices=("xla", "matmul"), help="1-D convs in the U-Net (JAX)"
+        "--conv-impl",
+        default="auto",
+        choices=("auto", "xla", "matmul"),
+        help="1-D convs in the U-Net (JAX; auto = the sampler's default)",
     )
     p.add_argument(
         "--no-hoist-film",
@@ -426,12 +462,18 @@ def main(argv=None):
     )
     p.add_argument("--report", nargs="+", help="merge JSON files into a markdown table")
     p.add_argument("--md", help="write the report table here")
+    p.add_argument(
+        "--report-default-conv",
+        default="matmul",
+        choices=("xla", "matmul"),
+        help="the convolutions of the report's main JAX column (the sampler's GPU default)",
+    )
     args = p.parse_args(argv)
     args.configs = args.configs.split(",")
     args.batches = [int(b) for b in args.batches.split(",")]
     args.torch_modes = args.torch_modes.split(",")
     if args.report:
-        print(report(args.report, args.md))
+        print(report(args.report, args.md, args.report_default_conv))
         return
     if args.framework is None:
         p.error("--framework or --report is required")

@@ -61,7 +61,7 @@ def main(argv=None):
     p.add_argument("--dtype", default="float32", choices=("float32", "bfloat16"))
     p.add_argument("--batch", type=int, default=1)
     p.add_argument("--calls", type=int, default=3)
-    p.add_argument("--conv-impl", default="xla", choices=("xla", "matmul"))
+    p.add_argument("--conv-impl", default="auto", choices=("auto", "xla", "matmul"))
     p.add_argument("--no-hoist-film", action="store_true")
     p.add_argument("--top", type=int, default=15)
     p.add_argument("--out", default="out/profile_inference.json")

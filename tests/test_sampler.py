@@ -133,3 +133,19 @@ def test_bfloat16_loop_reads_precast_kernels_with_the_same_result(tiny, rng, mon
     monkeypatch.setattr(S, "_loop_params", lambda c, p: p)
     ref = np.asarray(sample(cfg, scfg, params, img, s, g, keys))
     np.testing.assert_array_equal(out, ref)
+
+
+def test_conv_impl_auto_resolves_per_backend(tiny, rng):
+    from dippest_jax.sampler import resolve_conv_impl
+
+    assert SamplerConfig().conv_impl == "auto"
+    want = "matmul" if jax.default_backend() == "gpu" else "xla"
+    assert resolve_conv_impl("auto") == want
+    assert resolve_conv_impl("xla") == "xla" and resolve_conv_impl("matmul") == "matmul"
+    cfg, params = tiny
+    img, s, g = _inputs(rng, 1)
+    keys = jax.random.split(jax.random.key(3), 1)
+    base = SamplerConfig("ddim", steps=2, horizon=16)
+    auto = sample(cfg, base, params, img, s, g, keys)
+    explicit = sample(cfg, base.replace(conv_impl=want), params, img, s, g, keys)
+    np.testing.assert_array_equal(np.asarray(auto), np.asarray(explicit))
