@@ -56,6 +56,16 @@ def test_config_json_roundtrip():
         TrainConfig.from_dict({"stepz": 3})
 
 
+@pytest.mark.parametrize("path", sorted((ROOT / "experiments" / "configs").glob("*.json")))
+def test_shipped_training_configs_load(path):
+    """Every config a device script may run parses and describes a valid model."""
+    tc = TrainConfig.from_dict(json.loads(path.read_text()))
+    tc.model_config()
+    assert tc.data_seed != tc.val_seed
+    if tc.init_from and not tc.init_from.startswith("/tmp/"):
+        assert (ROOT / tc.init_from / "config.json").is_file(), tc.init_from
+
+
 SHARD_SCRIPT = """
 import json, sys
 import jax, numpy as np

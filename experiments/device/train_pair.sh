@@ -2,17 +2,24 @@
 # One device call (<= 9.5 min): fine-tune the b/w checkpoint, then the colour-augmented one from
 # it (a wall of 0 skips a run; both share one persistent compilation cache), then, if the call's time allows, the quick
 # held-out evaluation of both.
-#   bash experiments/device/train_pair.sh BW_WALL_S COLOUR_WALL_S OUTDIR [CALL_BUDGET_S]
-# OUTDIR gets dipper_bw_stage2.tgz and dipper_colour_stage2.tgz (config.json, params.msgpack,
-# loss.jsonl of each) and, when the evaluation ran, eval.tgz (eval.json, eval.md, contact sheet).
+#   [STAGE=stage3] bash experiments/device/train_pair.sh BW_WALL_S COLOUR_WALL_S OUTDIR [CALL_BUDGET_S]
+# STAGE (default stage2) picks experiments/configs/dipper_{bw,colour}_$STAGE.json. OUTDIR gets
+# dipper_bw_$STAGE.tgz and dipper_colour_$STAGE.tgz (config.json, params.msgpack, loss.jsonl of
+# each) and, when the evaluation ran, eval.tgz (eval.json, eval.md, contact sheet).
+# stage3 (not run yet): 25,000 b/w steps on fresh problems (data_seed 1) from checkpoints/dipper_bw,
+# ~6 min at the H100's 69 steps/s plus ~1.5 min of compiling, so one call each:
+#   STAGE=stage3 bash experiments/device/train_pair.sh 400 0 OUTDIR 0
+# then the colour run from that (it reads /tmp/run_dipper_bw_stage3/model: same machine, or
+# carry the b/w result and point the config's init_from at it).
 set -u
 bw_wall=${1:?bw wall s}; colour_wall=${2:?colour wall s}; out=${3:?outdir}; budget=${4:-570}
 export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false PYTHONPATH=$PWD:${PYTHONPATH:-}
 export JAX_COMPILATION_CACHE_DIR=/tmp/jax_cache
 nvidia-smi --query-gpu=name --format=csv,noheader
-for name in dipper_bw_stage2 dipper_colour_stage2; do
+stage=${STAGE:-stage2}
+for name in dipper_bw_$stage dipper_colour_$stage; do
   run=/tmp/run_$name
-  wall=$bw_wall; [ $name = dipper_colour_stage2 ] && wall=$colour_wall
+  wall=$bw_wall; [ $name = dipper_colour_$stage ] && wall=$colour_wall
   [ "$wall" = 0 ] && continue   # a wall of 0 skips that run
   echo "== $name (max wall ${wall}s, call at ${SECONDS}s)"
   python -m dippest_jax.cli train --config experiments/configs/$name.json --run-dir $run \
@@ -26,7 +33,7 @@ left=$((budget - SECONDS))
 echo "== eval (${left}s left of the call's ${budget}s)"
 if [ $left -gt 60 ]; then
   timeout $left python experiments/eval_global.py --n 300 --quick --horizon max --out /tmp/eval_pair \
-    --checkpoint /tmp/run_dipper_bw_stage2/model /tmp/run_dipper_colour_stage2/model \
+    --checkpoint /tmp/run_dipper_bw_$stage/model /tmp/run_dipper_colour_$stage/model \
     && tar czf "$out/eval.tgz" -C /tmp/eval_pair .
 fi
 echo "== done at ${SECONDS}s"
