@@ -59,6 +59,11 @@ class SamplerConfig:
     # size tried (docs/benchmarks.md), "xla" elsewhere).
     hoist_film: bool = True
     conv_impl: str = "auto"
+    # Two more such knobs, off by default until measured on a GPU: the U-Net's transposed
+    # convolutions (upsampling) as one GEMM each ("matmul"), and one-pass GroupNorm variance
+    # (one reduction instead of two per norm). Both apply to the hoisted loop only.
+    upsample_impl: str = "xla"
+    fast_norm: bool = False
 
     def replace(self, **changes) -> SamplerConfig:
         return dataclasses.replace(self, **changes)
@@ -88,6 +93,8 @@ def check_sampler_config(model_cfg: ModelConfig, scfg: SamplerConfig) -> None:
         raise ValueError(f"num_samples: expected an int >= 1, got {scfg.num_samples!r}")
     if scfg.eta < 0:
         raise ValueError(f"eta: expected >= 0, got {scfg.eta}")
+    if scfg.upsample_impl not in CONV_IMPLS:
+        raise ValueError(f"upsample_impl: expected one of {CONV_IMPLS}, got {scfg.upsample_impl!r}")
     if scfg.conv_impl not in ("auto", *CONV_IMPLS):
         raise ValueError(
             f"conv_impl: expected 'auto' or one of {CONV_IMPLS}, got {scfg.conv_impl!r}"
@@ -134,7 +141,9 @@ def _denoise_one(model_cfg, scfg, sched, params, cond, film, start, goal, key):
         else:
             f = {name: v[None] for name, v in f.items()}
             impl = resolve_conv_impl(scfg.conv_impl)
-            eps = predict_noise_from_film(model_cfg, loop_params, x[None], f, impl)[0]
+            eps = predict_noise_from_film(
+                model_cfg, loop_params, x[None], f, impl, scfg.upsample_impl, scfg.fast_norm
+            )[0]
         if scfg.scheduler == "ddpm":
             x = ddpm_step(sched, eps, t, x, jax.random.normal(k_noise, x.shape))
         elif scfg.eta > 0:

@@ -136,6 +136,8 @@ def run_jax(args) -> dict:
             unroll=args.unroll,
             hoist_film=not args.no_hoist_film,
             conv_impl=args.conv_impl,
+            upsample_impl=args.upsample_impl,
+            fast_norm=args.fast_norm,
         )
         fn = make_sample_fn(cfg, scfg)
         img, s, g = (jnp.asarray(x) for x in _problem(np, b))
@@ -202,6 +204,10 @@ def _variant(args) -> str:
         v.append("film-in-loop")
     if _conv(args.conv_impl) != _conv("auto"):
         v.append(f"conv-{_conv(args.conv_impl)}")
+    if args.upsample_impl != "xla":
+        v.append(f"upsample-{args.upsample_impl}")
+    if args.fast_norm:
+        v.append("fast-norm")
     if args.unroll != 1:
         v.append(f"unroll-{args.unroll}")
     if os.environ.get("XLA_FLAGS"):
@@ -412,7 +418,8 @@ def report(paths, md_path=None, default_conv="matmul") -> str:
     if knob_rows:
         lines += [
             "",
-            "Other sampler knobs (same result; `--no-hoist-film`, `--unroll`, XLA flags), "
+            "Other sampler knobs (same result up to rounding; `--no-hoist-film`, "
+            "`--upsample-impl`, `--fast-norm`, `--unroll`, XLA flags), "
             "against the same convolutions with the defaults:",
             "",
             "| config | scheduler | dtype | batch | convolutions | variant | ms | default ms |",
@@ -449,6 +456,15 @@ def main(argv=None):
         default="auto",
         choices=("auto", "xla", "matmul"),
         help="1-D convs in the U-Net (JAX; auto = the sampler's default)",
+    )
+    p.add_argument(
+        "--upsample-impl",
+        default="xla",
+        choices=("xla", "matmul"),
+        help="the U-Net's transposed convolutions (JAX)",
+    )
+    p.add_argument(
+        "--fast-norm", action="store_true", help="one-pass GroupNorm variance in the loop (JAX)"
     )
     p.add_argument(
         "--no-hoist-film",

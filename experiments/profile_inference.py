@@ -62,6 +62,8 @@ def main(argv=None):
     p.add_argument("--batch", type=int, default=1)
     p.add_argument("--calls", type=int, default=3)
     p.add_argument("--conv-impl", default="auto", choices=("auto", "xla", "matmul"))
+    p.add_argument("--upsample-impl", default="xla", choices=("xla", "matmul"))
+    p.add_argument("--fast-norm", action="store_true")
     p.add_argument("--no-hoist-film", action="store_true")
     p.add_argument("--top", type=int, default=15)
     p.add_argument("--out", default="out/profile_inference.json")
@@ -84,6 +86,8 @@ def main(argv=None):
         horizon=HORIZON,
         hoist_film=not args.no_hoist_film,
         conv_impl=args.conv_impl,
+        upsample_impl=args.upsample_impl,
+        fast_norm=args.fast_norm,
     )
     fn = make_sample_fn(cfg, scfg)
     img, s, g = (jnp.asarray(x) for x in _problem(np, args.batch))
@@ -106,7 +110,12 @@ def main(argv=None):
         "scheduler": args.scheduler,
         "dtype": args.dtype,
         "batch": args.batch,
-        "variant": {"hoist_film": not args.no_hoist_film, "conv_impl": args.conv_impl},
+        "variant": {
+            "hoist_film": not args.no_hoist_film,
+            "conv_impl": args.conv_impl,
+            "upsample_impl": args.upsample_impl,
+            "fast_norm": args.fast_norm,
+        },
         "wall_ms_per_call": wall_ms,
         "trace_processes": procs,
     }

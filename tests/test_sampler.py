@@ -106,12 +106,33 @@ def test_speed_knobs_keep_the_result(tiny, rng, scheduler):
     keys = jax.random.split(jax.random.key(5), 2)
     base = SamplerConfig(scheduler, steps=4, horizon=16, num_samples=2, hoist_film=False)
     ref = np.asarray(sample(cfg, base, params, img, s, g, keys))
-    for hoist, impl in [(True, "xla"), (True, "matmul"), (False, "matmul")]:
-        scfg = base.replace(hoist_film=hoist, conv_impl=impl)
-        out = np.asarray(sample(cfg, scfg, params, img, s, g, keys))
-        np.testing.assert_allclose(out, ref, rtol=1e-4, atol=1e-4, err_msg=f"{hoist} {impl}")
+    knobs = [
+        dict(hoist_film=True, conv_impl="xla"),
+        dict(hoist_film=True, conv_impl="matmul"),
+        dict(hoist_film=False, conv_impl="matmul"),
+        dict(hoist_film=True, conv_impl="matmul", upsample_impl="matmul"),
+        dict(hoist_film=True, conv_impl="xla", fast_norm=True),
+    ]
+    for k in knobs:
+        out = np.asarray(sample(cfg, base.replace(**k), params, img, s, g, keys))
+        np.testing.assert_allclose(out, ref, rtol=1e-4, atol=1e-4, err_msg=str(k))
     with pytest.raises(ValueError, match="conv_impl"):
         make_sample_fn(cfg, base.replace(conv_impl="fft"))
+    with pytest.raises(ValueError, match="upsample_impl"):
+        make_sample_fn(cfg, base.replace(upsample_impl="fft"))
+
+
+def test_gemm_upsample_equals_the_transposed_convolution(rng):
+    """torch ConvTranspose1d(k=4, s=2, p=1) as one GEMM equals XLA's dilated convolution."""
+    from dippest_jax.model.networks import ConvTranspose1d
+
+    x = jnp.asarray(rng.normal(size=(2, 8, 6)).astype(np.float32))
+    mod = ConvTranspose1d(5)
+    p = mod.init(jax.random.key(1), x)
+    ref = np.asarray(mod.apply(p, x))
+    out = np.asarray(ConvTranspose1d(5, impl="matmul").apply(p, x))
+    assert out.shape == (2, 16, 5)
+    np.testing.assert_allclose(out, ref, rtol=1e-5, atol=1e-5)
 
 
 def test_bfloat16_loop_reads_precast_kernels_with_the_same_result(tiny, rng, monkeypatch):

@@ -26,12 +26,15 @@ def _encoder(cfg: ModelConfig) -> ResNetEncoder:
     return ResNetEncoder(cfg.encoder, _dtype(cfg))
 
 
-def _unet(cfg: ModelConfig, conv_impl: str = "xla") -> ConditionalUnet1D:
+def _unet(
+    cfg: ModelConfig, conv_impl: str = "xla", upsample_impl: str = "xla", fast_norm: bool = False
+) -> ConditionalUnet1D:
     if cfg.unet is None:
         raise ValueError("cfg.unet: this model has no noise-prediction network")
-    if conv_impl not in CONV_IMPLS:
-        raise ValueError(f"conv_impl: expected one of {CONV_IMPLS}, got {conv_impl!r}")
-    return ConditionalUnet1D(cfg.unet, _dtype(cfg), conv_impl)
+    for name, v in (("conv_impl", conv_impl), ("upsample_impl", upsample_impl)):
+        if v not in CONV_IMPLS:
+            raise ValueError(f"{name}: expected one of {CONV_IMPLS}, got {v!r}")
+    return ConditionalUnet1D(cfg.unet, _dtype(cfg), conv_impl, upsample_impl, bool(fast_norm))
 
 
 def init_params(cfg: ModelConfig, key: jax.Array) -> dict:
@@ -119,11 +122,18 @@ def film_table(cfg: ModelConfig, params: dict, k, global_cond) -> dict:
 
 
 def predict_noise_from_film(
-    cfg: ModelConfig, params: dict, x_t, film: dict, conv_impl: str = "xla"
+    cfg: ModelConfig,
+    params: dict,
+    x_t,
+    film: dict,
+    conv_impl: str = "xla",
+    upsample_impl: str = "xla",
+    fast_norm: bool = False,
 ) -> jax.Array:
     """x_t [B, T, 2] network frame, film from :func:`film_table` -> eps [B, T, 2] (unchecked: the
-    sampler's inner loop; use :func:`predict_noise_from_cond` for checked calls)."""
-    unet = _unet(cfg, conv_impl)
+    sampler's inner loop; use :func:`predict_noise_from_cond` for checked calls). The keyword
+    knobs change how, not what, is computed (see ``SamplerConfig``)."""
+    unet = _unet(cfg, conv_impl, upsample_impl, fast_norm)
     return unet.apply({"params": params["unet"]}, x_t, None, None, film)
 
 

@@ -22,9 +22,11 @@ def mish(x):
     return x * jnp.tanh(jax.nn.softplus(x))
 
 
-def _gn(groups: int, dtype, name: str) -> nn.GroupNorm:
+def _gn(groups: int, dtype, name: str, fast: bool = False) -> nn.GroupNorm:
+    """torch's GroupNorm. ``fast``: one-pass variance (E[x^2] - E[x]^2; one reduction instead of
+    two, the same up to float rounding for activations of moderate mean), a speed knob."""
     return nn.GroupNorm(
-        num_groups=groups, epsilon=GN_EPS, dtype=dtype, use_fast_variance=False, name=name
+        num_groups=groups, epsilon=GN_EPS, dtype=dtype, use_fast_variance=fast, name=name
     )
 
 
@@ -151,6 +153,7 @@ class Conv1dBlock(nn.Module):
     n_groups: int
     dtype: jnp.dtype = jnp.float32
     conv_impl: str = "xla"
+    fast_norm: bool = False
 
     @nn.compact
     def __call__(self, x):
@@ -158,7 +161,7 @@ class Conv1dBlock(nn.Module):
         x = Conv1D(self.features, self.kernel_size, 1, p, self.dtype, self.conv_impl, name="conv")(
             x
         )
-        return mish(_gn(self.n_groups, self.dtype, "norm")(x))
+        return mish(_gn(self.n_groups, self.dtype, "norm", self.fast_norm)(x))
 
 
 class CondResBlock1D(nn.Module):
@@ -174,6 +177,7 @@ class CondResBlock1D(nn.Module):
     predict_scale: bool
     dtype: jnp.dtype = jnp.float32
     conv_impl: str = "xla"
+    fast_norm: bool = False
 
     @nn.compact
     def __call__(self, x, cond, film=None, film_only: bool = False):
@@ -183,7 +187,13 @@ class CondResBlock1D(nn.Module):
         if film_only:  # just this block's FiLM vector (x unused)
             return film
         blk = lambda name: Conv1dBlock(
-            self.features, self.kernel_size, self.n_groups, self.dtype, self.conv_impl, name=name
+            self.features,
+            self.kernel_size,
+            self.n_groups,
+            self.dtype,
+            self.conv_impl,
+            self.fast_norm,
+            name=name,
         )
         out = blk("block0")(x)
         emb = film.astype(self.dtype)[:, None, :]
@@ -208,6 +218,7 @@ class ConvTranspose1d(nn.Module):
     stride: int = 2
     padding: int = 1
     dtype: jnp.dtype = jnp.float32
+    impl: str = "xla"
 
     @nn.compact
     def __call__(self, x):
@@ -216,16 +227,42 @@ class ConvTranspose1d(nn.Module):
             "kernel", nn.initializers.lecun_normal(), (k, x.shape[-1], self.features), jnp.float32
         )
         b = self.param("bias", nn.initializers.zeros, (self.features,), jnp.float32)
-        pad = k - 1 - self.padding
-        y = jax.lax.conv_general_dilated(
-            x.astype(self.dtype),
-            w[::-1].astype(self.dtype),
-            window_strides=(1,),
-            padding=((pad, pad),),
-            lhs_dilation=(self.stride,),
-            dimension_numbers=("NWC", "WIO", "NWC"),
-        )
+        x, w = x.astype(self.dtype), w.astype(self.dtype)
+        if self.impl == "matmul" and (k, self.stride, self.padding) == (4, 2, 1):
+            y = _upsample_gemm(x, w)
+        elif self.impl in CONV_IMPLS:
+            pad = k - 1 - self.padding
+            y = jax.lax.conv_general_dilated(
+                x,
+                w[::-1],
+                window_strides=(1,),
+                padding=((pad, pad),),
+                lhs_dilation=(self.stride,),
+                dimension_numbers=("NWC", "WIO", "NWC"),
+            )
+        else:
+            raise ValueError(f"upsample_impl: expected one of {CONV_IMPLS}, got {self.impl!r}")
         return y + b.astype(self.dtype)
+
+
+def _upsample_gemm(x, w):
+    """torch ConvTranspose1d(k=4, stride=2, padding=1) as one GEMM. Output n = 2m - 1 + j takes
+    x[m] w[j], so y[2i] = x[i] w1 + x[i-1] w3 and y[2i+1] = x[i+1] w0 + x[i] w2: stack
+    (x[i-1], x[i], x[i+1]) and multiply by [[w3, 0], [w1, w2], [0, w0]] -> (y[2i], y[2i+1])."""
+    bsz, n, c = x.shape
+    xp = jnp.pad(x, ((0, 0), (1, 1), (0, 0)))
+    cols = jnp.concatenate([xp[:, :-2], x, xp[:, 2:]], axis=-1)  # [B, L, 3C]
+    z = jnp.zeros_like(w[0])
+    wm = jnp.concatenate(
+        [
+            jnp.concatenate([w[3], z], 1),
+            jnp.concatenate([w[1], w[2]], 1),
+            jnp.concatenate([z, w[0]], 1),
+        ],
+        axis=0,
+    )  # [3C, 2F]
+    y = cols @ wm  # [B, L, 2F]: (even, odd) outputs of each input position
+    return y.reshape(bsz, 2 * n, w.shape[-1])
 
 
 def unet_blocks(cfg: UNetConfig) -> list[tuple[str, int]]:
@@ -248,6 +285,8 @@ class ConditionalUnet1D(nn.Module):
     cfg: UNetConfig
     dtype: jnp.dtype = jnp.float32
     conv_impl: str = "xla"
+    upsample_impl: str = "xla"
+    fast_norm: bool = False
 
     @nn.compact
     def __call__(self, x, k, global_cond, film=None, film_only: bool = False):
@@ -270,6 +309,7 @@ class ConditionalUnet1D(nn.Module):
                 c.cond_predict_scale,
                 self.dtype,
                 self.conv_impl,
+                self.fast_norm,
                 name=name,
             )
             return mod(x, cond, film.get(name), film_only)
@@ -293,13 +333,16 @@ class ConditionalUnet1D(nn.Module):
             x = jnp.concatenate([x, skips.pop()], axis=-1)
             x = block(f, f"up{i}_res0", x)
             x = block(f, f"up{i}_res1", x)
-            x = ConvTranspose1d(f, dtype=self.dtype, name=f"up{i}_upsample")(x)
+            x = ConvTranspose1d(
+                f, dtype=self.dtype, impl=self.upsample_impl, name=f"up{i}_upsample"
+            )(x)
         x = Conv1dBlock(
             c.down_dims[0],
             c.kernel_size,
             c.n_groups,
             self.dtype,
             self.conv_impl,
+            self.fast_norm,
             name="final_block",
         )(x)
         x = Conv1D(c.input_dim, 1, dtype=self.dtype, impl="matmul", name="final_conv")(x)
