@@ -128,10 +128,11 @@ def _loop_params(model_cfg: ModelConfig, params: dict) -> dict:
 
 
 def _denoise_one(model_cfg, scfg, sched, params, cond, film, start, goal, key):
-    """cond [D], film (from ``_step_film``), start/goal [2], key -> path [T, 2] (network frame)."""
+    """cond [D], film (from ``_step_film``), start/goal [2], key -> path [T, 2] (network frame).
+    ``params`` are the loop's weights (``_loop_params`` when FiLM is hoisted)."""
     pin = (lambda x: x.at[0].set(start).at[-1].set(goal)) if scfg.inpaint else (lambda x: x)
     k_init, k_steps = jax.random.split(key)
-    loop_params = params if film is None else _loop_params(model_cfg, params)
+    impl = resolve_conv_impl(scfg.conv_impl)
     x = pin(jax.random.normal(k_init, (scfg.horizon, 2), jnp.float32))
 
     def step(x, inp):
@@ -140,9 +141,8 @@ def _denoise_one(model_cfg, scfg, sched, params, cond, film, start, goal, key):
             eps = predict_noise_from_cond(model_cfg, params, x[None], t[None], cond[None])[0]
         else:
             f = {name: v[None] for name, v in f.items()}
-            impl = resolve_conv_impl(scfg.conv_impl)
             eps = predict_noise_from_film(
-                model_cfg, loop_params, x[None], f, impl, scfg.upsample_impl, scfg.fast_norm
+                model_cfg, params, x[None], f, impl, scfg.upsample_impl, scfg.fast_norm
             )[0]
         if scfg.scheduler == "ddpm":
             x = ddpm_step(sched, eps, t, x, jax.random.normal(k_noise, x.shape))
@@ -180,11 +180,12 @@ def sample_from_cond(
     check_sampler_config(model_cfg, scfg)
     check_batch(("cond", "starts", "goals", "keys"), cond, starts, goals, keys)
     sched = make_sampler_scheduler(scfg)
+    loop_params = _loop_params(model_cfg, params) if scfg.hoist_film else params
 
     def one_problem(cond, start, goal, key):
         keys_s = jax.random.split(key, scfg.num_samples)
         film = _step_film(model_cfg, scfg, sched, params, cond)
-        fn = partial(_denoise_one, model_cfg, scfg, sched, params, cond, film, start, goal)
+        fn = partial(_denoise_one, model_cfg, scfg, sched, loop_params, cond, film, start, goal)
         return jax.vmap(fn)(keys_s)
 
     return jax.vmap(one_problem)(cond, starts, goals, keys)

@@ -168,8 +168,8 @@ def train(
     factory = lambda *a, **k: ppo_networks.make_ppo_networks(
         *a, **k, policy_hidden_layer_sizes=hidden, value_hidden_layer_sizes=hidden
     )
-    try:
-        _, params, _ = ppo.train(
+    try:  # save() runs after every evaluation, the last one included, so nothing is left
+        ppo.train(
             environment=env,
             eval_env=eval_env,
             normalize_observations=True,
@@ -181,7 +181,6 @@ def train(
             restore_params=restore,
             **p,
         )
-        save(p["num_timesteps"], None, params)
     except _WallLimit:
         print(f"--max-wall-s {max_wall_s:.0f} reached after {done['steps']:,d} steps", flush=True)
     finally:

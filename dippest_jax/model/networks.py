@@ -228,6 +228,7 @@ class ConvTranspose1d(nn.Module):
         )
         b = self.param("bias", nn.initializers.zeros, (self.features,), jnp.float32)
         x, w = x.astype(self.dtype), w.astype(self.dtype)
+        # "matmul" covers the U-Net's (4, 2, 1) upsampling; other shapes use the convolution
         if self.impl == "matmul" and (k, self.stride, self.padding) == (4, 2, 1):
             y = _upsample_gemm(x, w)
         elif self.impl in CONV_IMPLS:
@@ -246,23 +247,14 @@ class ConvTranspose1d(nn.Module):
 
 
 def _upsample_gemm(x, w):
-    """torch ConvTranspose1d(k=4, stride=2, padding=1) as one GEMM. Output n = 2m - 1 + j takes
-    x[m] w[j], so y[2i] = x[i] w1 + x[i-1] w3 and y[2i+1] = x[i+1] w0 + x[i] w2: stack
-    (x[i-1], x[i], x[i+1]) and multiply by [[w3, 0], [w1, w2], [0, w0]] -> (y[2i], y[2i+1])."""
-    bsz, n, c = x.shape
+    """torch ConvTranspose1d(k=4, stride=2, padding=1) as GEMMs over stacked neighbours. Output
+    n = 2m - 1 + j takes x[m] w[j], so y[2i] = x[i-1] w3 + x[i] w1 and y[2i+1] = x[i] w2 +
+    x[i+1] w0; the taps are strided slices of the kernel (no copy of it is built)."""
     xp = jnp.pad(x, ((0, 0), (1, 1), (0, 0)))
-    cols = jnp.concatenate([xp[:, :-2], x, xp[:, 2:]], axis=-1)  # [B, L, 3C]
-    z = jnp.zeros_like(w[0])
-    wm = jnp.concatenate(
-        [
-            jnp.concatenate([w[3], z], 1),
-            jnp.concatenate([w[1], w[2]], 1),
-            jnp.concatenate([z, w[0]], 1),
-        ],
-        axis=0,
-    )  # [3C, 2F]
-    y = cols @ wm  # [B, L, 2F]: (even, odd) outputs of each input position
-    return y.reshape(bsz, 2 * n, w.shape[-1])
+    prev, nxt = xp[:, :-2], xp[:, 2:]
+    even = jnp.einsum("blkc,kcf->blf", jnp.stack([prev, x], 2), w[3::-2])  # taps (w3, w1)
+    odd = jnp.einsum("blkc,kcf->blf", jnp.stack([x, nxt], 2), w[2::-2])  # taps (w2, w0)
+    return jnp.stack([even, odd], 2).reshape(x.shape[0], 2 * x.shape[1], w.shape[-1])
 
 
 def unet_blocks(cfg: UNetConfig) -> list[tuple[str, int]]:
