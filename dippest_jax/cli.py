@@ -192,16 +192,30 @@ def _cmd_video(args) -> int:
     except ValueError:
         print(f"dippest video: --res: expected WxH like 96x72, got {args.res!r}", file=sys.stderr)
         return 2
-    if args.env.startswith("policy_"):
-        print(
-            "dippest video: --env: only kinematic_* worlds are rendered so far (the policy mode "
-            "needs a trained policy; see mjx_env.legged)",
-            file=sys.stderr,
-        )
-        return 2
     try:
         cfg = make_env(args.env, view=args.view, resolution=(w, h))
-        states, path = straight_line_episode(cfg, jax.random.key(args.seed), args.seconds, args.fps)
+    except ValueError as e:
+        print(f"dippest video: {e}", file=sys.stderr)
+        return 2
+    policy = None
+    if args.env.startswith("policy_"):
+        try:
+            from mjx_env.legged import load_policy
+        except ImportError as e:
+            print(
+                f'dippest video: the policy mode needs brax (pip install -e ".[policy]"): {e}',
+                file=sys.stderr,
+            )
+            return 2
+        try:
+            policy, _ = load_policy(args.policy)
+        except FileNotFoundError as e:
+            print(f"dippest video: --policy: {e}", file=sys.stderr)
+            return 2
+    try:
+        states, path = straight_line_episode(
+            cfg, jax.random.key(args.seed), args.seconds, args.fps, policy=policy
+        )
     except ValueError as e:
         print(f"dippest video: {e}", file=sys.stderr)
         return 2
@@ -258,16 +272,20 @@ def build_parser() -> argparse.ArgumentParser:
 
     vi = sub.add_parser(
         "video",
-        help="render a kinematic episode (chase view beside the head camera) to MP4",
+        help="render an episode (chase view beside the head camera) to MP4",
         description="The follower tracks the straight start-goal line (no planner): a visual "
         "check of the world, the camera and the follower. Third-person chase view on the left, "
-        "the robot's camera on the right, the path in green.",
+        "the robot's camera on the right, the path in green. kinematic_* worlds move the base "
+        "exactly; policy_* worlds walk the trained Go1 policy in MJX (needs brax).",
     )
     vi.add_argument("--env", default="kinematic_static_medium", help="a name in ENV_NAMES")
     vi.add_argument(
         "--view", default="robot_eye", help="camera view: robot_eye, human_eye or top_down"
     )
     vi.add_argument("--res", default="96x72", help="camera WxH (default 96x72)")
+    vi.add_argument(
+        "--policy", help="policy folder for policy_* worlds (default: checkpoints/go1_policy)"
+    )
     vi.add_argument("--seconds", type=float, default=8.0)
     vi.add_argument("--fps", type=int, default=10)
     vi.add_argument("--seed", type=int, default=0)

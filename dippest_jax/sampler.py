@@ -55,8 +55,9 @@ class SamplerConfig:
     # Speed knobs with the same result up to float rounding: compute the step embedding and
     # every block's FiLM vector for all steps before the loop (they do not depend on x_t), and
     # how 1-D convolutions are computed ("xla": XLA's convolution, cuDNN on GPU; "matmul":
-    # stacked taps x one GEMM; "auto": "matmul" on GPU, where it measured faster at every batch
-    # size tried (docs/benchmarks.md), "xla" elsewhere).
+    # stacked taps x one GEMM; "auto": "matmul" on GPU for calls of up to AUTO_MATMUL_MAX_ROWS
+    # path points (batch x num_samples x horizon), where it measured faster, "xla" above that
+    # and on other backends; see resolve_conv_impl).
     hoist_film: bool = True
     conv_impl: str = "auto"
     # Two more such knobs, off by default until measured on a GPU: the U-Net's transposed
@@ -101,11 +102,25 @@ def check_sampler_config(model_cfg: ModelConfig, scfg: SamplerConfig) -> None:
         )
 
 
-def resolve_conv_impl(conv_impl: str) -> str:
-    """ "auto" -> "matmul" when the default backend is a GPU, else "xla"; others unchanged."""
+# "auto" picks GEMM convolutions on GPU up to this many path points per U-Net call. Measured on
+# H100s (docs/benchmarks.md): GEMM convolutions were faster at 64 points (paper-size network,
+# batch 1: 46.5 vs 67.0 ms DDPM-100), ~512 (the DiPPeST frame of one environment, 4 candidates:
+# 4.0 vs 9.0 ms DDIM-10) and level at 65,536 (batch 1024 x T 64: 140.4 vs 145.2 ms); cuDNN's
+# were faster at 524,288 (1,024 environments x 4 candidates x 128 points, the width-32 network:
+# 116.4 vs 205.8 ms), where stacking the taps of narrow layers costs more memory traffic than
+# the GEMM saves. The threshold sits between the last two measured points.
+AUTO_MATMUL_MAX_ROWS = 131_072
+
+
+def resolve_conv_impl(conv_impl: str, rows: int | None = None) -> str:
+    """ "auto" -> "matmul" when the default backend is a GPU and the call has at most
+    ``AUTO_MATMUL_MAX_ROWS`` path points (``rows`` = batch x num_samples x horizon; None: not
+    known, counted as small), else "xla"; "xla" / "matmul" are returned unchanged."""
     if conv_impl != "auto":
         return conv_impl
-    return "matmul" if jax.default_backend() == "gpu" else "xla"
+    if jax.default_backend() != "gpu":
+        return "xla"
+    return "matmul" if rows is None or rows <= AUTO_MATMUL_MAX_ROWS else "xla"
 
 
 def _step_film(model_cfg, scfg, sched, params, cond):
@@ -179,6 +194,8 @@ def sample_from_cond(
     paths [B, num_samples, T, 2]. For callers that encode an image once and plan several times."""
     check_sampler_config(model_cfg, scfg)
     check_batch(("cond", "starts", "goals", "keys"), cond, starts, goals, keys)
+    rows = cond.shape[0] * scfg.num_samples * scfg.horizon  # under an outer vmap: per call
+    scfg = scfg.replace(conv_impl=resolve_conv_impl(scfg.conv_impl, rows))
     sched = make_sampler_scheduler(scfg)
     loop_params = _loop_params(model_cfg, params) if scfg.hoist_film else params
 

@@ -174,6 +174,7 @@ def run_jax(args) -> dict:
             batch=b,
             framework="jax",
             variant=_variant(args),
+            conv_impl=_conv(args.conv_impl, b * HORIZON),
             compile_s=t_compile,
             median_ms=med * 1e3,
             plans_per_s=b / med,
@@ -191,10 +192,10 @@ def run_jax(args) -> dict:
     return {"info": info, "rows": rows}
 
 
-def _conv(impl: str) -> str:
+def _conv(impl: str, rows: int | None = None) -> str:
     from dippest_jax.sampler import resolve_conv_impl
 
-    return resolve_conv_impl(impl)
+    return resolve_conv_impl(impl, rows)
 
 
 def _variant(args) -> str:
@@ -202,8 +203,8 @@ def _variant(args) -> str:
     v = []
     if args.no_hoist_film:
         v.append("film-in-loop")
-    if _conv(args.conv_impl) != _conv("auto"):
-        v.append(f"conv-{_conv(args.conv_impl)}")
+    if args.conv_impl != "auto":
+        v.append(f"conv-{args.conv_impl}")
     if args.upsample_impl != "xla":
         v.append(f"upsample-{args.upsample_impl}")
     if args.fast_norm:
@@ -347,21 +348,32 @@ def _write(path, info, rows):
 
 
 def _knobs(row: dict, info: dict) -> tuple[str, str]:
-    """(convolutions, other knobs) of a JAX row. A run records the convolutions its default meant
-    (``info["conv_default"]``; runs from before ``conv_impl="auto"`` existed meant "xla"); its
-    ``variant`` names the knobs that differed from the defaults."""
+    """(convolutions, other knobs) of a JAX row. Rows since the size-aware "auto" record the
+    convolutions they ran (``conv_impl``); older runs record the convolutions their default meant
+    (``info["conv_default"]``; runs from before ``conv_impl="auto"`` existed meant "xla") and a
+    ``conv-`` token when another was asked for. ``variant`` names the knobs that differed from
+    the defaults."""
     toks = [t for t in row.get("variant", "").split("+") if t]
     conv = info.get("conv_default", "xla")
     for t in toks:
         if t.startswith("conv-"):
             conv = t[len("conv-") :]
+    conv = row.get("conv_impl", conv)
     return conv, "+".join(t for t in toks if not t.startswith("conv-"))
 
 
-def report(paths, md_path=None, default_conv="matmul") -> str:
+def _gpu_default_conv(batch: int) -> str:
+    """The convolutions ``conv_impl="auto"`` picks on a GPU for a benchmark case."""
+    from dippest_jax.sampler import AUTO_MATMUL_MAX_ROWS
+
+    return "matmul" if batch * HORIZON <= AUTO_MATMUL_MAX_ROWS else "xla"
+
+
+def report(paths, md_path=None, default_conv="auto") -> str:
     """Merge runs (later files win for the same case) into the markdown tables of
-    docs/benchmarks.md: the main table at ``default_conv`` (the sampler's GPU default), with
-    XLA's cuDNN convolutions as a column, torch alongside; then the other knobs."""
+    docs/benchmarks.md: JAX with GEMM (matmul) and with XLA's cuDNN (xla) convolutions as two
+    columns, torch alongside, ratios against ``default_conv`` ("auto": what the sampler picks
+    on a GPU for the case's batch); then the other knobs."""
     runs = [json.loads(Path(p).read_text()) for p in paths]
     main_rows, knob_rows, torch_rows = {}, [], {}
     infos = {}
@@ -386,11 +398,16 @@ def report(paths, md_path=None, default_conv="matmul") -> str:
     lines = [
         f"Card(s): {', '.join(devices)}; {', '.join(versions)}; measured bf16 matmul peak "
         f"{peak / 1e12:.0f} TFLOP/s (median of {len(peaks)} runs). T = {HORIZON}. Latency = "
-        "median of repeats of one full planning call. JAX columns: the sampler's default "
-        f"convolutions on GPU ({default_conv}) and XLA's cuDNN convolutions (xla); ratios use "
-        f"the {default_conv} row where measured, else the xla row (marked *).",
+        "median of repeats of one full planning call. JAX columns: GEMM convolutions (matmul) "
+        "and XLA's cuDNN convolutions (xla); plans/s, compile, MFU and the ratios use the "
+        + (
+            "convolutions the sampler's default (conv_impl='auto') picks on a GPU for that batch"
+            if default_conv == "auto"
+            else f"{default_conv} row"
+        )
+        + " where measured, else the other (marked *).",
         "",
-        f"| config | scheduler | dtype | batch | JAX ms ({default_conv}) | JAX ms (xla) "
+        "| config | scheduler | dtype | batch | JAX ms (matmul) | JAX ms (xla) "
         "| JAX plans/s | JAX compile s | GFLOP/plan | MFU | torch eager ms | torch.compile ms "
         "| JAX vs eager | JAX vs compile |",
         "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
@@ -399,8 +416,10 @@ def report(paths, md_path=None, default_conv="matmul") -> str:
     f = lambda x, fmt="{:.2f}": fmt.format(x) if x is not None else "-"
     cases_seen = sorted({k for k, _ in main_rows}, key=lambda k: _case_order(k))
     for k in cases_seen:
-        d, x = main_rows.get((k, default_conv)), main_rows.get((k, "xla"))
-        r, mark = (d, "") if d else (x, "*")
+        m, x = main_rows.get((k, "matmul")), main_rows.get((k, "xla"))
+        want = _gpu_default_conv(k[3]) if default_conv == "auto" else default_conv
+        pick, other = (m, x) if want == "matmul" else (x, m)
+        r, mark = (pick, "") if pick else (other, "*")
         if (k[0], k[1]) not in flops:
             flops[(k[0], k[1])] = flops_per_plan(k[0], k[1])
         fl = flops[(k[0], k[1])]
@@ -408,7 +427,7 @@ def report(paths, md_path=None, default_conv="matmul") -> str:
         e = torch_rows.get((*k, "torch-eager"))
         c = torch_rows.get((*k, "torch-compile"))
         lines.append(
-            f"| {k[0]} | {k[1]} | {k[2]} | {k[3]} | {f(d and d['median_ms'])} "
+            f"| {k[0]} | {k[1]} | {k[2]} | {k[3]} | {f(m and m['median_ms'])} "
             f"| {f(x and x['median_ms'])} | {r['plans_per_s']:.0f}{mark} "
             f"| {r['compile_s']:.1f}{mark} | {fl / 1e9:.2f} | {mfu:.3f}{mark} "
             f"| {f(e and e['median_ms'])} | {f(c and c['median_ms'])} "
@@ -480,9 +499,9 @@ def main(argv=None):
     p.add_argument("--md", help="write the report table here")
     p.add_argument(
         "--report-default-conv",
-        default="matmul",
-        choices=("xla", "matmul"),
-        help="the convolutions of the report's main JAX column (the sampler's GPU default)",
+        default="auto",
+        choices=("auto", "xla", "matmul"),
+        help="the convolutions the report's ratios use (auto: the sampler's GPU pick per batch)",
     )
     args = p.parse_args(argv)
     args.configs = args.configs.split(",")

@@ -69,6 +69,12 @@ def main(argv=None):
         choices=("float32", "bfloat16"),
         help="network compute dtype (weights stay float32)",
     )
+    p.add_argument(
+        "--conv-impl",
+        default="auto",
+        choices=("auto", "xla", "matmul"),
+        help="the sampler's 1-D convolutions (auto: matmul on GPU, xla elsewhere)",
+    )
     p.add_argument("--out", default="out/bench_local.json")
     p.add_argument("--report", nargs="+", help="print the table of these JSON files and stop")
     args = p.parse_args(argv)
@@ -81,7 +87,7 @@ def main(argv=None):
     import jax
     import jax.numpy as jnp
 
-    from dippest_jax.local.dippest import DiPPeSTConfig, init, make_batched, step
+    from dippest_jax.local.dippest import DiPPeSTConfig, batch_conv_impl, init, make_batched, step
     from dippest_jax.planner import load_planner
 
     planner = load_planner(args.checkpoint)
@@ -102,6 +108,7 @@ def main(argv=None):
             scheduler=kind,
             steps=steps,
             batch_horizon=args.batch_horizon,
+            conv_impl=args.conv_impl,
         )
         init_b, step_b = make_batched(cfg)
         step_1 = jax.jit(lambda prm, st, fr, cfg=cfg: step(cfg, prm, st, fr))
@@ -143,6 +150,7 @@ def main(argv=None):
                 scheduler=sname,
                 batch_horizon=args.batch_horizon,
                 dtype=args.dtype,
+                conv_impl=batch_conv_impl(cfg, n, max(cfg.horizon_buckets)),
                 temp_gib=temp_gib,
                 envs=n,
                 ms_per_frame=med * 1e3,
@@ -170,9 +178,9 @@ def report(info, rows) -> str:
         f"Card: {info['device']}; jax {info['jax']}; checkpoint {info['checkpoint']}. "
         f"One DiPPeST frame, R + 1 = 4 candidates; paper anchor {PAPER_S_PER_FRAME} s/frame.",
         "",
-        "| scheduler | batch horizon | envs | ms / frame | env-frames / s | compile s | x paper "
-        "| target |",
-        "|---|---|---:|---:|---:|---:|---:|---|",
+        "| scheduler | convolutions | batch horizon | envs | ms / frame | env-frames / s "
+        "| compile s | x paper | target |",
+        "|---|---|---|---:|---:|---:|---:|---:|---|",
     ]
     for r in rows:
         t = r["target_ms"]
@@ -181,7 +189,7 @@ def report(info, rows) -> str:
         dt = r.get("dtype", "float32")
         sched = r["scheduler"] if dt == "float32" else f"{r['scheduler']} {dt}"
         lines.append(
-            f"| {sched}"
+            f"| {sched} | {r.get('conv_impl', 'xla')}"  # rows before the GEMM default: xla
             f" | {r.get('batch_horizon', 'own')} | {r['envs']} | "
             f"{r['ms_per_frame']:.2f} | "
             f"{r['env_frames_per_s']:.0f} | {r['compile_s']:.1f} | "

@@ -18,8 +18,8 @@ computed from MJX's geom poses against the scene's primitives, so that scenes st
 per environment without a per-environment MJX model (obstacles do not push back).
 
 A policy is ``policy(obs [48], key) -> (action [12], extras)``: :func:`load_policy` reads one
-written by ``experiments/train_go1_policy.py``; :func:`random_policy` makes an untrained one for
-tests. Needs brax (``pip install -e ".[policy]"``).
+written by ``experiments/train_go1_policy.py`` (default: the shipped ``checkpoints/go1_policy``);
+:func:`random_policy` makes an untrained one for tests. Needs brax (``pip install -e ".[policy]"``).
 """
 
 from __future__ import annotations
@@ -40,6 +40,8 @@ from mjx_env.kinematic import EnvConfig
 from mjx_env.policy import ACTION_SIZE, OBS_COMMAND, OBS_SIZE, Go1Joystick, JoystickConfig
 from mjx_env.render import render
 from mjx_env.scene import Scene, random_scene, scene_at
+
+DEFAULT_POLICY = Path(__file__).resolve().parents[1] / "checkpoints" / "go1_policy"
 
 
 @dataclass(frozen=True)
@@ -88,12 +90,13 @@ def _networks(hidden):
     )
 
 
-def load_policy(path):
+def load_policy(path=None):
     """(deterministic policy, training record) from a folder of
-    ``experiments/train_go1_policy.py`` (``params.pkl`` and ``config.json``)."""
+    ``experiments/train_go1_policy.py`` (``params.pkl`` and ``config.json``); None = the shipped
+    ``checkpoints/go1_policy``."""
     from brax.io import model as brax_model
 
-    d = Path(path)
+    d = DEFAULT_POLICY if path is None else Path(path)
     for f in ("config.json", "params.pkl"):
         if not (d / f).is_file():
             raise FileNotFoundError(f"policy: {d / f} is missing")
@@ -184,10 +187,20 @@ def observe(world: World, state: LeggedState):
     return render(world.env.camera, pose, scene, goal_radius=world.env.scene.goal_radius)
 
 
-def make_batched(world: World):
-    """(reset_fn(keys [E]), step_fn(states, twists [E, 3]), observe_fn(states)): jit + vmap."""
+def make_batched(world: World, render_chunk: int | None = 1024):
+    """(reset_fn(keys [E]), step_fn(states, twists [E, 3]), observe_fn(states)): jit + vmap.
+
+    ``observe_fn`` renders ``render_chunk`` environments at a time, as
+    :func:`mjx_env.kinematic.make_batched` does (None: all at once)."""
+    obs = partial(observe, world)
+    if render_chunk is None:
+        observe_b = jax.vmap(obs)
+    else:
+        if not isinstance(render_chunk, int) or render_chunk < 1:
+            raise ValueError(f"render_chunk: expected a positive int or None, got {render_chunk!r}")
+        observe_b = lambda states: jax.lax.map(obs, states, batch_size=render_chunk)
     return (
         jax.jit(jax.vmap(partial(reset, world))),
         jax.jit(jax.vmap(partial(step, world))),
-        jax.jit(jax.vmap(partial(observe, world))),
+        jax.jit(observe_b),
     )

@@ -96,17 +96,32 @@ def write_episode(
     return np.stack(frames)
 
 
-def straight_line_episode(cfg: EnvConfig, key, seconds: float = 8.0, fps: int = 10, n_path=40):
-    """A kinematic episode in which the pure-pursuit follower tracks the straight start-goal line
-    (no planner): a visual check of the world, the camera and the follower.
+def straight_line_episode(
+    cfg: EnvConfig, key, seconds: float = 8.0, fps: int = 10, n_path=40, policy=None
+):
+    """An episode in which the pure-pursuit follower tracks the straight start-goal line (no
+    planner): a visual check of the world, the camera and the follower. ``policy`` None: the
+    kinematic mode; a policy (:func:`mjx_env.legged.load_policy`): the ``policy`` mode, the
+    follower's twist walked by the trained Go1 in MJX (the chase view draws its trunk pose).
     -> (states, one per frame; path_xy [n_path, 2])."""
     from mjx_env.follower import FollowerConfig, follow
-    from mjx_env.kinematic import reset, step
 
     if seconds <= 0 or fps <= 0:
         raise ValueError(f"seconds, fps: expected > 0, got {seconds}, {fps}")
+    if policy is None:
+        from mjx_env.kinematic import reset as reset_w
+        from mjx_env.kinematic import step as step_w
+
+        reset = lambda k: reset_w(cfg, k)
+        step = lambda s, tw: step_w(cfg, s, tw)
+    else:
+        from mjx_env import legged
+
+        world = legged.make_world(cfg, policy)
+        reset = lambda k: legged.reset(world, k)
+        step = lambda s, tw: legged.step(world, s, tw)
     fcfg = FollowerConfig()
-    state = reset(cfg, key)
+    state = jax.jit(reset)(key)
     path = jnp.linspace(state.scene.start[:2], state.scene.goal, n_path)
     ok = jnp.ones(n_path, bool)
     sub = max(1, int(round(1.0 / (fps * cfg.dt))))
@@ -115,7 +130,7 @@ def straight_line_episode(cfg: EnvConfig, key, seconds: float = 8.0, fps: int = 
     def advance(st):
         def one(s, _):
             tw = follow(fcfg, path, ok, s.pose[:2], s.pose[2], s.scene.goal)
-            return step(cfg, s, tw), None
+            return step(s, tw), None
 
         return jax.lax.scan(one, st, None, length=sub)[0]
 

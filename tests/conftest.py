@@ -34,3 +34,13 @@ def random_problem(rng, b, t=16, size=100):
     x = rng.normal(size=(b, t, 2)).astype(np.float32)
     k = rng.integers(0, 100, size=(b,)).astype(np.int32)
     return img, start, goal, x, k
+
+
+@pytest.fixture(scope="module")
+def fast_compile():
+    """XLA with most optimisations off, for modules whose time is one large MJX compile (the
+    programs compute the same thing; on CPU the compile is ~15-25 % shorter)."""
+    prev = jax.config.read("jax_disable_most_optimizations")
+    jax.config.update("jax_disable_most_optimizations", True)
+    yield
+    jax.config.update("jax_disable_most_optimizations", prev)

@@ -1,7 +1,10 @@
-"""The policy locomotion mode behind the twist interface (mjx_env.legged), with an untrained
-policy: placement at the scene start, one control step per env dt, metrics, failure isolation."""
+"""The policy locomotion mode behind the twist interface (mjx_env.legged), with the shipped
+policy (checkpoints/go1_policy): placement at the scene start, one control step per env dt,
+metrics, failure isolation, and the robot walking the commanded twist. The batched functions are
+compiled once for the module (the MJX compile dominates)."""
 
 import dataclasses
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -12,15 +15,24 @@ from mjx_env.camera import d435i
 from mjx_env.kinematic import EnvConfig
 from mjx_env.scene import make_scene_config
 
+pytestmark = pytest.mark.usefixtures("fast_compile")
+
+SHIPPED = Path(__file__).resolve().parents[1] / "checkpoints" / "go1_policy"
+
 
 @pytest.fixture(scope="module")
 def world():
     cfg = EnvConfig(scene=make_scene_config("static_medium"), camera=d435i(24, 16))
-    return legged.make_world(cfg, legged.random_policy(jax.random.key(0)))
+    return legged.make_world(cfg, legged.load_policy(SHIPPED)[0])
 
 
-def test_reset_places_the_go1_at_the_start_and_steps_advance_time(world):
-    reset, step, observe = legged.make_batched(world)
+@pytest.fixture(scope="module")
+def batched(world):
+    return legged.make_batched(world)
+
+
+def test_reset_places_the_go1_at_the_start_and_steps_advance_time(world, batched):
+    reset, step, observe = batched
     s = reset(jax.random.split(jax.random.key(1), 2))
     np.testing.assert_allclose(np.asarray(s.pose), np.asarray(s.scene.start), atol=1e-5)
     z = np.asarray(s.task.pipeline_state.qpos)[:, 2]
@@ -59,3 +71,24 @@ def test_control_step_must_match_the_env_dt():
 def test_load_policy_names_the_missing_file(tmp_path):
     with pytest.raises(FileNotFoundError, match="config.json is missing"):
         legged.load_policy(tmp_path)
+
+
+def test_shipped_policy_walks_the_commanded_twist(world, batched):
+    """2 s at vx = 0.8 m/s (env 0) and at a yaw rate of 0.8 rad/s (env 1), from the scene
+    start: env 0 covers about 1.6 m along its start heading, env 1 turns about 1.6 rad, neither
+    falls (the GPU evaluation's errors are 0.017 m/s and 0.044 rad/s, checkpoint README)."""
+    reset, step, _ = batched
+    s = reset(jax.random.split(jax.random.key(2), 2))
+    s = s.replace(scene=s.scene.replace(active=np.zeros(s.scene.active.shape, bool)))
+    start = np.asarray(s.pose)
+    twist = np.array([[0.8, 0.0, 0.0], [0.0, 0.0, 0.8]], np.float32)
+    for _ in range(int(round(2.0 / world.env.dt))):
+        s = step(s, twist)
+    end = np.asarray(s.pose)
+    assert not np.any(np.asarray(s.fell)) and not np.any(np.asarray(s.failed))
+    heading = np.array([np.cos(start[0, 2]), np.sin(start[0, 2])])
+    forward = float((end[0, :2] - start[0, :2]) @ heading)
+    assert 1.2 < forward < 2.0, forward
+    turned = float(np.angle(np.exp(1j * (end[1, 2] - start[1, 2]))))
+    assert 1.2 < turned < 2.0, turned
+    assert float(np.linalg.norm(end[1, :2] - start[1, :2])) < 0.3

@@ -170,3 +170,24 @@ def test_conv_impl_auto_resolves_per_backend(tiny, rng):
     auto = sample(cfg, base, params, img, s, g, keys)
     explicit = sample(cfg, base.replace(conv_impl=want), params, img, s, g, keys)
     np.testing.assert_array_equal(np.asarray(auto), np.asarray(explicit))
+
+
+def test_conv_impl_auto_on_gpu_depends_on_the_call_size(monkeypatch):
+    import dippest_jax.sampler as S
+    from dippest_jax.local.dippest import DiPPeSTConfig, batch_conv_impl
+    from dippest_jax.model import make_config
+    from dippest_jax.sampler import AUTO_MATMUL_MAX_ROWS, resolve_conv_impl
+
+    monkeypatch.setattr(S.jax, "default_backend", lambda: "gpu")
+    assert resolve_conv_impl("auto") == "matmul"
+    assert resolve_conv_impl("auto", 64) == "matmul"
+    assert resolve_conv_impl("auto", AUTO_MATMUL_MAX_ROWS) == "matmul"
+    assert resolve_conv_impl("auto", AUTO_MATMUL_MAX_ROWS + 1) == "xla"
+    assert resolve_conv_impl("matmul", 10**9) == "matmul"
+    # DiPPeST's batched functions count the whole batch: 4 candidates of 128 points per env
+    dcfg = DiPPeSTConfig(model=make_config())
+    assert batch_conv_impl(dcfg, 1, 128) == "matmul"
+    assert batch_conv_impl(dcfg, 1024, 128) == "xla"
+    assert batch_conv_impl(DiPPeSTConfig(dcfg.model, conv_impl="matmul"), 1024, 128) == "matmul"
+    monkeypatch.setattr(S.jax, "default_backend", lambda: "cpu")
+    assert resolve_conv_impl("auto", 64) == "xla"

@@ -81,15 +81,15 @@ print(json.dumps({"devices": jax.device_count(), "sum": float(total)}))
 
 def test_data_parallel_on_two_cpu_devices_matches_one(problems, tmp_path):
     np.savez(tmp_path / "problems.npz", **{k: v[:32] for k, v in problems.items()})
-    out = {}
-    for n in (1, 2):
+    procs = {}
+    for n in (1, 2):  # both at once: each is mostly one compile thread
         env = {
             **os.environ,
             "XLA_FLAGS": f"--xla_force_host_platform_device_count={n}",
             "JAX_PLATFORMS": "cpu",
             "PYTHONPATH": str(ROOT),
         }
-        r = subprocess.run(
+        procs[n] = subprocess.Popen(
             [
                 sys.executable,
                 "-c",
@@ -97,12 +97,16 @@ def test_data_parallel_on_two_cpu_devices_matches_one(problems, tmp_path):
                 str(tmp_path / f"r{n}"),
                 str(tmp_path / "problems.npz"),
             ],
-            capture_output=True,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
             text=True,
             env=env,
-            check=True,
         )
-        out[n] = json.loads(r.stdout.strip().splitlines()[-1])
+    out = {}
+    for n, proc in procs.items():
+        stdout, stderr = proc.communicate(timeout=600)
+        assert proc.returncode == 0, stderr[-2000:]
+        out[n] = json.loads(stdout.strip().splitlines()[-1])
     assert out[1]["devices"] == 1 and out[2]["devices"] == 2
     assert out[2]["sum"] == pytest.approx(out[1]["sum"], rel=1e-5)
 

@@ -29,6 +29,7 @@ the tracked goal is the waypoint; a lost goal keeps its last position.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from functools import partial
 
@@ -56,7 +57,7 @@ from dippest_jax.model import (
     pixels_to_net,
 )
 from dippest_jax.planner import prepare_images
-from dippest_jax.sampler import SamplerConfig, sample_from_cond
+from dippest_jax.sampler import CONV_IMPLS, SamplerConfig, resolve_conv_impl, sample_from_cond
 from dippest_jax.validity import densify
 
 
@@ -75,12 +76,17 @@ class DiPPeSTConfig:
     current_px: tuple[float, float] | None = None  # default: bottom-centre of the frame
     frame_hw: tuple[int, int] = (100, 100)
     batch_horizon: str = "own"  # batched step: "own" bucket per env, or the batch's "max"
+    conv_impl: str = "auto"  # the sampler's 1-D convolutions (SamplerConfig.conv_impl)
 
     def __post_init__(self):
         if self.fallback not in ("keep", "stop"):
             raise ValueError(f"fallback: expected 'keep' or 'stop', got {self.fallback!r}")
         if self.batch_horizon not in ("own", "max"):
             raise ValueError(f"batch_horizon: expected 'own' or 'max', got {self.batch_horizon!r}")
+        if self.conv_impl not in ("auto", *CONV_IMPLS):
+            raise ValueError(
+                f"conv_impl: expected 'auto' or one of {CONV_IMPLS}, got {self.conv_impl!r}"
+            )
         if not self.horizon_buckets or any(b % 8 for b in self.horizon_buckets):
             raise ValueError(
                 f"horizon_buckets: expected multiples of 8, got {self.horizon_buckets}"
@@ -136,7 +142,9 @@ def _intensity_ok(grey, mask, path, px_int, tau):
 def _candidates(cfg: DiPPeSTConfig, params, feat, start_px, goal_px, key, horizon: int):
     """R + 1 DiPPeR samples [R + 1, horizon, 2] in frame pixels from start to goal; feat [F] is
     the frame's image feature (encoded once per frame, shared by every bucket)."""
-    scfg = SamplerConfig(cfg.scheduler, cfg.steps, horizon, cfg.replans + 1, inpaint=True)
+    scfg = SamplerConfig(
+        cfg.scheduler, cfg.steps, horizon, cfg.replans + 1, inpaint=True, conv_impl=cfg.conv_impl
+    )
     s = pixels_to_net(cfg.model, start_px[None], cfg.frame_hw)
     g = pixels_to_net(cfg.model, goal_px[None], cfg.frame_hw)
     cond = make_global_cond(cfg.model, feat[None], s, g)
@@ -323,14 +331,38 @@ def make_batched(cfg: DiPPeSTConfig):
 
     ``cfg.batch_horizon``: "own" (each environment its own bucket; equals single-environment
     ``step`` exactly, every bucket is computed) or "max" (the batch's largest bucket for all;
-    one bucket is computed; equals single-environment ``step`` with that one bucket)."""
-    init_b = jax.jit(jax.vmap(partial(init, cfg), in_axes=(None, 0, 0, 0, 0)))
+    one bucket is computed; equals single-environment ``step`` with that one bucket).
+
+    ``cfg.conv_impl`` "auto" is resolved per batch size when the functions are traced
+    (:func:`batch_conv_impl`): the sampler inside the vmap sees one environment only."""
+
+    def init_all(params, frames, starts, goals, keys):
+        c = _for_batch(cfg, frames.shape[0], cfg.global_horizon)
+        return jax.vmap(partial(init, c), in_axes=(None, 0, 0, 0, 0))(
+            params, frames, starts, goals, keys
+        )
+
     if cfg.batch_horizon == "max":
 
         def step_max(params, states, frames):
             check_array("frames", frames, 4, (None, *cfg.frame_hw, 3), kind="uint8")
-            return _step_batch_max(cfg, params, states, frames)
+            c = _for_batch(cfg, frames.shape[0], max(cfg.horizon_buckets))
+            return _step_batch_max(c, params, states, frames)
 
-        return init_b, jax.jit(step_max)
-    step_b = jax.jit(jax.vmap(partial(step, cfg), in_axes=(None, 0, 0)))
-    return init_b, step_b
+        return jax.jit(init_all), jax.jit(step_max)
+
+    def step_own(params, states, frames):
+        c = _for_batch(cfg, frames.shape[0], max(cfg.horizon_buckets))
+        return jax.vmap(partial(step, c), in_axes=(None, 0, 0))(params, states, frames)
+
+    return jax.jit(init_all), jax.jit(step_own)
+
+
+def batch_conv_impl(cfg: DiPPeSTConfig, n_envs: int, horizon: int) -> str:
+    """The sampler's convolutions for ``n_envs`` environments sampling R + 1 candidates of
+    ``horizon`` points each (``sampler.resolve_conv_impl`` on the whole batch's path points)."""
+    return resolve_conv_impl(cfg.conv_impl, n_envs * (cfg.replans + 1) * horizon)
+
+
+def _for_batch(cfg: DiPPeSTConfig, n_envs: int, horizon: int) -> DiPPeSTConfig:
+    return dataclasses.replace(cfg, conv_impl=batch_conv_impl(cfg, n_envs, horizon))
