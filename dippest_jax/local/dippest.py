@@ -76,7 +76,10 @@ class DiPPeSTConfig:
     current_px: tuple[float, float] | None = None  # default: bottom-centre of the frame
     frame_hw: tuple[int, int] = (100, 100)
     batch_horizon: str = "own"  # batched step: "own" bucket per env, or the batch's "max"
-    conv_impl: str = "auto"  # the sampler's 1-D convolutions (SamplerConfig.conv_impl)
+    # the sampler's 1-D convolutions (SamplerConfig.conv_impl). make_batched resolves "auto" for
+    # the whole batch; a caller vmapping ``step`` itself over many environments should pick
+    # "xla" here (inside its vmap the sampler sees one environment and would pick "matmul")
+    conv_impl: str = "auto"
 
     def __post_init__(self):
         if self.fallback not in ("keep", "stop"):
