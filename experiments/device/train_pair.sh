@@ -6,9 +6,10 @@
 # STAGE (default stage2) picks experiments/configs/dipper_{bw,colour}_$STAGE.json. OUTDIR gets
 # dipper_bw_$STAGE.tgz and dipper_colour_$STAGE.tgz (config.json, params.msgpack, loss.jsonl of
 # each) and, when the evaluation ran, eval.tgz (eval.json, eval.md, contact sheet).
-# stage3 (not run yet): 25,000 b/w steps on fresh problems (data_seed 1) from checkpoints/dipper_bw,
-# ~6 min at the H100's 69 steps/s plus ~1.5 min of compiling, so one call each:
-#   STAGE=stage3 bash experiments/device/train_pair.sh 400 0 OUTDIR 0
+# stage3 (not run yet): 20,000 b/w steps on fresh problems (data_seed 1) from checkpoints/dipper_bw,
+# ~290 s at the H100's 69 steps/s, plus ~100 s of generating the 40,000 problems and ~80 s of
+# compiling (max_wall_s counts training only), so one call each, ~8 minutes:
+#   STAGE=stage3 bash experiments/device/train_pair.sh 300 0 OUTDIR 0
 # then the colour run from that (it reads /tmp/run_dipper_bw_stage3/model: same machine, or
 # carry the b/w result and point the config's init_from at it).
 set -u
