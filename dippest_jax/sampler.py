@@ -112,13 +112,13 @@ def check_sampler_config(model_cfg: ModelConfig, scfg: SamplerConfig) -> None:
 AUTO_MATMUL_MAX_ROWS = 131_072
 
 
-def resolve_conv_impl(conv_impl: str, rows: int | None = None) -> str:
-    """ "auto" -> "matmul" when the default backend is a GPU and the call has at most
-    ``AUTO_MATMUL_MAX_ROWS`` path points (``rows`` = batch x num_samples x horizon; None: not
-    known, counted as small), else "xla"; "xla" / "matmul" are returned unchanged."""
+def resolve_conv_impl(conv_impl: str, rows: int | None = None, backend: str | None = None) -> str:
+    """ "auto" -> "matmul" when the backend (None: the default one) is a GPU and the call has at
+    most ``AUTO_MATMUL_MAX_ROWS`` path points (``rows`` = batch x num_samples x horizon; None:
+    not known, counted as small), else "xla"; "xla" / "matmul" are returned unchanged."""
     if conv_impl != "auto":
         return conv_impl
-    if jax.default_backend() != "gpu":
+    if (backend or jax.default_backend()) != "gpu":
         return "xla"
     return "matmul" if rows is None or rows <= AUTO_MATMUL_MAX_ROWS else "xla"
 
@@ -147,7 +147,7 @@ def _denoise_one(model_cfg, scfg, sched, params, cond, film, start, goal, key):
     ``params`` are the loop's weights (``_loop_params`` when FiLM is hoisted)."""
     pin = (lambda x: x.at[0].set(start).at[-1].set(goal)) if scfg.inpaint else (lambda x: x)
     k_init, k_steps = jax.random.split(key)
-    impl = resolve_conv_impl(scfg.conv_impl)
+    impl = scfg.conv_impl  # resolved for the whole call in sample_from_cond
     x = pin(jax.random.normal(k_init, (scfg.horizon, 2), jnp.float32))
 
     def step(x, inp):

@@ -100,7 +100,6 @@ def run_jax(args) -> dict:
         "jax": jax.__version__,
         "device": dev.device_kind,
         "platform": dev.platform,
-        "conv_default": _conv("auto"),
         "python": platform.python_version(),
     }
     # measured bf16 matmul peak
@@ -364,9 +363,9 @@ def _knobs(row: dict, info: dict) -> tuple[str, str]:
 
 def _gpu_default_conv(batch: int) -> str:
     """The convolutions ``conv_impl="auto"`` picks on a GPU for a benchmark case."""
-    from dippest_jax.sampler import AUTO_MATMUL_MAX_ROWS
+    from dippest_jax.sampler import resolve_conv_impl
 
-    return "matmul" if batch * HORIZON <= AUTO_MATMUL_MAX_ROWS else "xla"
+    return resolve_conv_impl("auto", batch * HORIZON, backend="gpu")
 
 
 def report(paths, md_path=None, default_conv="auto") -> str:

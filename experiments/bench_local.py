@@ -73,7 +73,7 @@ def main(argv=None):
         "--conv-impl",
         default="auto",
         choices=("auto", "xla", "matmul"),
-        help="the sampler's 1-D convolutions (auto: matmul on GPU, xla elsewhere)",
+        help="the sampler's 1-D convolutions (auto: the sampler's pick for the batch's size)",
     )
     p.add_argument("--out", default="out/bench_local.json")
     p.add_argument("--report", nargs="+", help="print the table of these JSON files and stop")

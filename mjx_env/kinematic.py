@@ -114,6 +114,16 @@ def observe(cfg: EnvConfig, state: EnvState):
     return render(cfg.camera, pose, scene, goal_radius=cfg.scene.goal_radius)
 
 
+def chunked_vmap(fn, chunk: int | None):
+    """``fn`` over a batch, ``chunk`` elements at a time (``lax.map`` over chunks, vmapped inside
+    each), to bound working memory; None: ``jax.vmap`` over the whole batch."""
+    if chunk is None:
+        return jax.vmap(fn)
+    if not isinstance(chunk, int) or chunk < 1:
+        raise ValueError(f"render_chunk: expected a positive int or None, got {chunk!r}")
+    return lambda xs: jax.lax.map(fn, xs, batch_size=chunk)
+
+
 def make_batched(cfg: EnvConfig, render_chunk: int | None = 1024, mesh=None):
     """(reset_fn(keys [E]), step_fn(states, twists [E, 3]), observe_fn(states)): jit + vmap.
 
@@ -124,13 +134,7 @@ def make_batched(cfg: EnvConfig, render_chunk: int | None = 1024, mesh=None):
     rounding). ``mesh`` (a :func:`dippest_jax.parallel.env_mesh`): the environments (a multiple
     of its devices) are split over its devices, each running the same vmapped code on its
     slice (chunked renders per device)."""
-    obs = partial(observe, cfg)
-    if render_chunk is None:
-        observe_b = jax.vmap(obs)
-    else:
-        if not isinstance(render_chunk, int) or render_chunk < 1:
-            raise ValueError(f"render_chunk: expected a positive int or None, got {render_chunk!r}")
-        observe_b = lambda states: jax.lax.map(obs, states, batch_size=render_chunk)
+    observe_b = chunked_vmap(partial(observe, cfg), render_chunk)
     fns = (jax.vmap(partial(reset, cfg)), jax.vmap(partial(step, cfg)), observe_b)
     if mesh is None:
         return tuple(jax.jit(f) for f in fns)

@@ -36,7 +36,7 @@ from brax.envs.base import State as TaskState
 
 from mjx_env.camera import camera_pose
 from mjx_env.contact import robot_clearance, robot_spheres
-from mjx_env.kinematic import EnvConfig
+from mjx_env.kinematic import EnvConfig, chunked_vmap
 from mjx_env.policy import ACTION_SIZE, OBS_COMMAND, OBS_SIZE, Go1Joystick, JoystickConfig
 from mjx_env.render import render
 from mjx_env.scene import Scene, random_scene, scene_at
@@ -192,15 +192,8 @@ def make_batched(world: World, render_chunk: int | None = 1024):
 
     ``observe_fn`` renders ``render_chunk`` environments at a time, as
     :func:`mjx_env.kinematic.make_batched` does (None: all at once)."""
-    obs = partial(observe, world)
-    if render_chunk is None:
-        observe_b = jax.vmap(obs)
-    else:
-        if not isinstance(render_chunk, int) or render_chunk < 1:
-            raise ValueError(f"render_chunk: expected a positive int or None, got {render_chunk!r}")
-        observe_b = lambda states: jax.lax.map(obs, states, batch_size=render_chunk)
     return (
         jax.jit(jax.vmap(partial(reset, world))),
         jax.jit(jax.vmap(partial(step, world))),
-        jax.jit(observe_b),
+        jax.jit(chunked_vmap(partial(observe, world), render_chunk)),
     )
