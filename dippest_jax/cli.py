@@ -150,6 +150,7 @@ def _cmd_local(args) -> int:
 def _cmd_train(args) -> int:
     from dippest_jax.training import TrainConfig, tiny_train_config, train
 
+    t0 = time.perf_counter()
     if args.config == "tiny":
         tc = tiny_train_config()
     elif args.config:
@@ -176,7 +177,10 @@ def _cmd_train(args) -> int:
             problems = make_problems(tc.data_seed, tc.n_train)
             cache.parent.mkdir(parents=True, exist_ok=True)
             np.savez(cache, key=np.array(key), **problems)
-    state = train(tc, args.run_dir, problems=problems, max_wall_s=args.max_wall_s)
+    total = None if args.max_total_s is None else args.max_total_s - (time.perf_counter() - t0)
+    state = train(
+        tc, args.run_dir, problems=problems, max_wall_s=args.max_wall_s, max_total_s=total
+    )
     print(f"trained to step {int(state.step)}; model checkpoint in {Path(args.run_dir) / 'model'}")
     return 0
 
@@ -296,7 +300,14 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--config", help="TrainConfig JSON (see experiments/configs), or 'tiny'")
     tr.add_argument("--run-dir", default="out/run", help="run folder (resumes if it has state)")
     tr.add_argument("--steps", type=int, help="override the config's step count")
-    tr.add_argument("--max-wall-s", type=float, help="stop (resumably) after this many seconds")
+    tr.add_argument(
+        "--max-wall-s", type=float, help="stop (resumably) after this many seconds of training"
+    )
+    tr.add_argument(
+        "--max-total-s",
+        type=float,
+        help="stop (resumably) once the command has run this long, data and compiling included",
+    )
     tr.add_argument(
         "--problems-cache",
         help="an .npz file: reuse the generated training problems from it (or write it)",

@@ -103,7 +103,7 @@ def _plan(cfg: ModelConfig, scfg: SamplerConfig, params, images_u8, free, starts
 @dataclass
 class Planner:
     cfg: ModelConfig
-    params: dict
+    params: dict = field(repr=False)  # a weight tree: too long to print
     source: str = "<memory>"
     horizon_buckets: tuple[int, ...] = ()  # training horizons, from the checkpoint's record
     _cache: dict = field(default_factory=dict, repr=False)

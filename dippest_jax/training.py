@@ -259,12 +259,16 @@ def train(
     problems: dict | None = None,
     progress: bool = True,
     max_wall_s: float | None = None,
+    max_total_s: float | None = None,
 ):
     """Train (resuming from ``run_dir/state`` if present). Writes ``run_dir/train_config.json``,
     ``run_dir/loss.jsonl`` and, at the end, the EMA weights as a model checkpoint in
     ``run_dir/model``. Each bucket's step is compiled before the loop; ``max_wall_s`` stops early
     (after a state checkpoint) once training (not compiling) has run that long; the schedule
-    still spans ``tc.steps``, so a later call resumes the same run. Returns the final state."""
+    still spans ``tc.steps``, so a later call resumes the same run. ``max_total_s`` does the same
+    once this call as a whole (data, compiling and training) has run that long, for callers with
+    a hard time limit. Returns the final state."""
+    t_call = time.perf_counter()
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "train_config.json").write_text(json.dumps(tc.to_dict(), indent=2) + "\n")
@@ -314,12 +318,15 @@ def train(
             log.flush()
             if bar:
                 bar(s + 1 - start_step, tc.steps - start_step, f"loss {rec['loss']:.4f}")
-        out_of_time = max_wall_s is not None and time.perf_counter() - t_train > max_wall_s
+        now = time.perf_counter()
+        out_of_time = (max_wall_s is not None and now - t_train > max_wall_s) or (
+            max_total_s is not None and now - t_call > max_total_s
+        )
         if (s + 1) % tc.ckpt_every == 0 or s + 1 == tc.steps or out_of_time:
             save_state(run_dir, state)
         if out_of_time:
             if bar:
-                print(f"\nstopping at step {s + 1}: max_wall_s={max_wall_s} reached", flush=True)
+                print(f"\nstopping at step {s + 1}: out of time", flush=True)
             break
     log.close()
     wall = time.perf_counter() - t_train

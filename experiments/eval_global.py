@@ -3,11 +3,12 @@
     python experiments/eval_global.py --checkpoint checkpoints/dipper_bw --n 1000 --out out/eval
 
 Held-out problems come from ``make_problems(seed=--seed)``, a seed never used for training
-(training uses seed 0), with the planner's default horizon unless --horizon. Runs DDPM-100
-and DDIM-5/10/20, with and without endpoint inpainting,
-num_samples 1 and 8 (``--quick``: DDIM-10 only), and the colourised maps (floor/obstacle
-contrast 25-30 %, three colour pads). Writes ``eval.json``, ``eval.md`` and a contact sheet
-``contact_sheet.png`` of successes and failures (DDIM-10, 1 sample).
+(training uses seeds 0 and 1), with the planner's default horizon unless --horizon. Runs DDPM-100
+and DDIM-5/10/20, with and without endpoint inpainting, num_samples 1 and 8 (``--quick``:
+DDIM-10 only), and the colourised maps (floor/obstacle contrast 25-30 %, three colour pads).
+Writes ``eval.json`` (summaries, and each problem's validity and length ratio for paired
+comparisons), ``eval.md`` and a contact sheet ``contact_sheet.png`` of successes and failures
+(DDIM-10, 1 sample).
 """
 
 from __future__ import annotations
@@ -32,6 +33,16 @@ def settings(quick: bool):
             for ns in (1, 8):
                 out.append((sch, st, inpaint, ns))
     return out
+
+
+def per_problem(r) -> dict:
+    """Each problem's validity and length ratio (None where invalid), for paired comparisons."""
+    return {
+        "valid": [bool(v) for v in r["valid"]],
+        "ratio": [
+            round(float(x), 4) if v else None for v, x in zip(r["valid"], r["ratio"], strict=True)
+        ],
+    }
 
 
 def contact_sheet(problems, paths, valid, n_each=8):
@@ -105,6 +116,7 @@ def main(argv=None):
                     num_samples=ns,
                     summary=r["summary"],
                     wall_s=r["wall_s"],
+                    **per_problem(r),
                 )
             )
             a = r["summary"]["all"]
@@ -137,6 +149,7 @@ def main(argv=None):
                     num_samples=ns,
                     summary=r["summary"],
                     wall_s=r["wall_s"],
+                    **per_problem(r),
                 )
             )
             a = r["summary"]["all"]

@@ -74,3 +74,36 @@ def test_init_is_seeded():
     a = M.init_params(cfg, jax.random.key(5))
     b = M.init_params(cfg, jax.random.key(5))
     jax.tree.map(lambda u, v: np.testing.assert_array_equal(np.asarray(u), np.asarray(v)), a, b)
+
+
+def test_flatten_pool_keeps_where_and_round_trips(tmp_path):
+    from dippest_jax import checkpoint
+
+    kw = dict(width=16, blocks=(1, 1, 1, 1), down_dims=(16, 32), kernel_size=3, step_embed_dim=16)
+    cfg = M.make_config(**kw, pool="flatten", pool_dim=24)
+    assert cfg.encoder.out_dim == 24 and cfg.unet.global_cond_dim == 28
+    params = M.init_params(cfg, jax.random.key(0))
+    # 100 px -> 4 x 4 x (8 * 16) channels before the projection
+    assert params["encoder"]["pool_proj"]["kernel"].shape == (4 * 4 * 128, 24)
+    # the same square in two places: average pooling hardly tells them apart, flatten does
+    a = np.ones((1, 100, 100, 3), np.float32)
+    b = a.copy()
+    a[:, 10:30, 10:30] = 0.0
+    b[:, 70:90, 70:90] = 0.0
+    feats = {}
+    for pool, c in (("flatten", cfg), ("avg", M.make_config(**kw))):
+        p = params if pool == "flatten" else M.init_params(c, jax.random.key(0))
+        fa, fb = (np.asarray(M.encode_image(c, p, jnp.asarray(x)))[0] for x in (a, b))
+        feats[pool] = np.linalg.norm(fa - fb) / np.linalg.norm(fa)
+    assert feats["flatten"] > 3 * feats["avg"]
+    checkpoint.save(tmp_path / "flat", cfg, params)
+    cfg2, params2 = checkpoint.load(tmp_path / "flat")
+    assert cfg2 == cfg
+    np.testing.assert_array_equal(
+        np.asarray(params2["encoder"]["pool_proj"]["kernel"]),
+        np.asarray(params["encoder"]["pool_proj"]["kernel"]),
+    )
+    with pytest.raises(ValueError, match="encoder.pool"):
+        M.make_config(**kw, pool="max")
+    with pytest.raises(ValueError, match="encoder.pool_dim"):
+        M.make_config(**kw, pool_dim=8)

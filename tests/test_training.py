@@ -23,8 +23,11 @@ def problems():
 def test_resume_equals_uninterrupted(problems, tmp_path):
     tc = tiny_train_config(steps=4, ckpt_every=2, log_every=1, buckets=(64,))
     full = train(tc, tmp_path / "a", problems, progress=False)
-    # interrupted (max_wall_s=0 stops after step 1, with a state checkpoint), then resumed
-    train(tc, tmp_path / "b", problems, progress=False, max_wall_s=0.0)
+    # interrupted twice (max_total_s=0, then max_wall_s=0: each stops after one more step, with
+    # a state checkpoint), then resumed
+    one = train(tc, tmp_path / "b", problems, progress=False, max_total_s=0.0)
+    two = train(tc, tmp_path / "b", problems, progress=False, max_wall_s=0.0)
+    assert (int(one.step), int(two.step)) == (1, 2)
     resumed = train(tc, tmp_path / "b", problems, progress=False)
     assert int(full.step) == int(resumed.step) == 4
     for u, v in zip(jax.tree.leaves(full.params), jax.tree.leaves(resumed.params), strict=True):

@@ -14,6 +14,7 @@ COND_PARTS = ("image", "start", "goal")
 COORD_ORDERS = ("xy", "yx")
 COORD_NORMS = ("pm1", "01")
 DTYPES = ("float32", "bfloat16", "float16")
+POOLS = ("avg", "flatten")
 
 
 @dataclass(frozen=True)
@@ -22,14 +23,24 @@ class EncoderConfig:
 
     ``width`` is the stem width (64 = torchvision ResNet-18); the output feature has
     ``8 * width`` channels (512 for ResNet-18) after global average pooling.
+
+    ``pool`` says how the last feature map becomes the feature vector: ``"avg"`` (the paper's
+    and Diffusion Policy's global average pooling, which keeps what the map holds but not where)
+    or ``"flatten"`` (this library's extension: the map is flattened, so the position of every
+    feature survives, and projected by one Dense layer to ``pool_dim`` features; 0 = ``8 *
+    width``). Converted torch checkpoints are always ``"avg"``.
     """
 
     width: int = 64
     blocks: tuple[int, ...] = (2, 2, 2, 2)
     group_size: int = 16  # GroupNorm(num_groups = C // group_size)
+    pool: str = "avg"
+    pool_dim: int = 0
 
     @property
     def out_dim(self) -> int:
+        if self.pool == "flatten" and self.pool_dim:
+            return self.pool_dim
         return self.width * 2 ** (len(self.blocks) - 1)
 
 
@@ -136,6 +147,13 @@ def validate_config(cfg: ModelConfig) -> None:
         raise ValueError(f"compute_dtype: expected one of {DTYPES}, got {cfg.compute_dtype!r}")
     if cfg.encoder is not None:
         e = cfg.encoder
+        if e.pool not in POOLS:
+            raise ValueError(f"encoder.pool: expected one of {POOLS}, got {e.pool!r}")
+        if e.pool_dim < 0 or (e.pool_dim and e.pool != "flatten"):
+            raise ValueError(
+                f"encoder.pool_dim: expected 0, or a size > 0 with pool='flatten', got "
+                f"{e.pool_dim} with pool={e.pool!r}"
+            )
         for c in (e.width * 2**i for i in range(len(e.blocks))):
             if c % e.group_size:
                 raise ValueError(
@@ -171,10 +189,12 @@ def make_config(
     blocks: tuple[int, ...] = (2, 2, 2, 2),
     layout: LayoutConfig | None = None,
     compute_dtype: str = "float32",
+    pool: str = "avg",
+    pool_dim: int = 0,
 ) -> ModelConfig:
     """A full model config with ``global_cond_dim`` derived from the encoder and layout."""
     layout = layout or LayoutConfig()
-    enc = EncoderConfig(width=width, blocks=tuple(blocks))
+    enc = EncoderConfig(width=width, blocks=tuple(blocks), pool=pool, pool_dim=pool_dim)
     unet = UNetConfig(
         global_cond_dim=cond_dim(enc, layout),
         down_dims=tuple(down_dims),

@@ -66,7 +66,7 @@ class BasicBlock(nn.Module):
 
 
 class ResNetEncoder(nn.Module):
-    """image [B, H, W, 3] float in [0, 1] -> feature [B, 8 * width]."""
+    """image [B, H, W, 3] float in [0, 1] -> feature [B, cfg.out_dim] (``EncoderConfig.pool``)."""
 
     cfg: EncoderConfig
     dtype: jnp.dtype = jnp.float32
@@ -92,7 +92,10 @@ class ResNetEncoder(nn.Module):
                 x = BasicBlock(
                     c.width * 2**i, stride, c.group_size, self.dtype, name=f"layer{i + 1}_{j}"
                 )(x)
-        return jnp.mean(x.astype(jnp.float32), axis=(1, 2))
+        x = x.astype(jnp.float32)
+        if c.pool == "flatten":
+            return nn.Dense(c.out_dim, name="pool_proj")(x.reshape(x.shape[0], -1))
+        return jnp.mean(x, axis=(1, 2))
 
 
 def sinusoidal_embedding(k, dim: int):

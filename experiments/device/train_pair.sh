@@ -6,14 +6,21 @@
 # STAGE (default stage2) picks experiments/configs/dipper_{bw,colour}_$STAGE.json. OUTDIR gets
 # dipper_bw_$STAGE.tgz and dipper_colour_$STAGE.tgz (config.json, params.msgpack, loss.jsonl of
 # each) and, when the evaluation ran, eval.tgz (eval.json, eval.md, contact sheet).
-# stage3 (not run yet): 20,000 b/w steps on fresh problems (data_seed 1) from checkpoints/dipper_bw,
-# ~290 s at the H100's 69 steps/s, plus ~100 s of generating the 40,000 problems and ~80 s of
-# compiling (max_wall_s counts training only), so one call each, ~8 minutes:
-#   STAGE=stage3 bash experiments/device/train_pair.sh 300 0 OUTDIR 0
-# then the colour run from that (it reads /tmp/run_dipper_bw_stage3/model: same machine, or
-# carry the b/w result and point the config's init_from at it).
+# stage3: 28,000 b/w steps on fresh problems (data_seed 1) from checkpoints/dipper_bw, ~410 s at
+# the H100's 68 steps/s, plus ~30 s of generating the 40,000 problems and ~80 s of compiling
+# (max_wall_s counts training only), so one call of ~9 minutes:
+#   STAGE=stage3 bash experiments/device/train_pair.sh 430 0 OUTDIR 0
+# then the colour run from that (5,000 steps; it reads /tmp/run_dipper_bw_stage3/model: the same
+# machine, or carry the b/w result and point the config's init_from at it):
+#   STAGE=stage3 bash experiments/device/train_pair.sh 0 100 OUTDIR 0
+# STAGE=flat: the b/w run alone is experiments/configs/dipper_bw_flat.json, the pool="flatten"
+# encoder from scratch, 12,000 steps as the first checkpoint had (~3.5 min of training):
+#   STAGE=flat bash experiments/device/train_pair.sh 400 0 OUTDIR 0
+# Whatever the walls, each run also stops (resumably, weights saved) CALL_LIMIT_S (default 585)
+# minus 25 s into the call, so the call ends inside the device's 600 s limit with its results.
 set -u
 bw_wall=${1:?bw wall s}; colour_wall=${2:?colour wall s}; out=${3:?outdir}; budget=${4:-570}
+limit=${CALL_LIMIT_S:-585}
 export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false PYTHONPATH=$PWD:${PYTHONPATH:-}
 export JAX_COMPILATION_CACHE_DIR=/tmp/jax_cache
 nvidia-smi --query-gpu=name --format=csv,noheader
@@ -24,7 +31,8 @@ for name in dipper_bw_$stage dipper_colour_$stage; do
   [ "$wall" = 0 ] && continue   # a wall of 0 skips that run
   echo "== $name (max wall ${wall}s, call at ${SECONDS}s)"
   python -m dippest_jax.cli train --config experiments/configs/$name.json --run-dir $run \
-    --max-wall-s "$wall" --problems-cache /tmp/problems.npz > "$out/$name.log" 2>&1
+    --max-wall-s "$wall" --max-total-s $((limit - SECONDS - 25)) \
+    --problems-cache /tmp/problems.npz > "$out/$name.log" 2>&1
   echo "== rc $? at ${SECONDS}s"; tr '\r' '\n' < "$out/$name.log" | grep -v '^train ' | tail -n 5
   tail -n 2 $run/loss.jsonl
   cp $run/loss.jsonl $run/model/
