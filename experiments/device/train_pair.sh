@@ -6,15 +6,16 @@
 # STAGE (default stage2) picks experiments/configs/dipper_{bw,colour}_$STAGE.json. OUTDIR gets
 # dipper_bw_$STAGE.tgz and dipper_colour_$STAGE.tgz (config.json, params.msgpack, loss.jsonl of
 # each) and, when the evaluation ran, eval.tgz (eval.json, eval.md, contact sheet).
-# stage3: 28,000 b/w steps on fresh problems (data_seed 1) from checkpoints/dipper_bw, ~410 s at
-# the H100's 68 steps/s, plus ~30 s of generating the 40,000 problems and ~80 s of compiling
-# (max_wall_s counts training only), so one call of ~9 minutes:
-#   STAGE=stage3 bash experiments/device/train_pair.sh 430 0 OUTDIR 0
+# stage3: 28,000 b/w steps on fresh problems (data_seed 1) from checkpoints/dipper_bw. Session 6
+# on an H100 measured ~45 s of data and start-up, 121 s of compiling (max_wall_s counts training
+# only) and 59 steps/s, so the call stopped at step 23,948 (CALL_LIMIT_S below):
+#   STAGE=stage3 CALL_LIMIT_S=585 bash experiments/device/train_pair.sh 430 0 OUTDIR 0
 # then the colour run from that (5,000 steps; it reads /tmp/run_dipper_bw_stage3/model: the same
 # machine, or carry the b/w result and point the config's init_from at it):
 #   STAGE=stage3 bash experiments/device/train_pair.sh 0 100 OUTDIR 0
 # STAGE=flat: the b/w run alone is experiments/configs/dipper_bw_flat.json, the pool="flatten"
-# encoder from scratch, 12,000 steps as the first checkpoint had (~3.5 min of training):
+# encoder from scratch, the first checkpoint's 12,000-step schedule (~3.5 min of training at
+# 59 steps/s, plus ~3 min of data and compiling):
 #   STAGE=flat bash experiments/device/train_pair.sh 400 0 OUTDIR 0
 # Whatever the walls, each run also stops (resumably, weights saved) CALL_LIMIT_S (default 585)
 # minus 25 s into the call, so the call ends inside the device's 600 s limit with its results.
