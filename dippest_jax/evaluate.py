@@ -3,7 +3,9 @@
 Success (per problem) = every segment of the returned path stays in free pixels (dense
 sampling), its first point is within 2 px of the start and its last within 3 px of the goal
 (:func:`dippest_jax.validity.score_path`). Length ratio = returned length / optimal octile length,
-over successes. Results are broken down by map family and optimal length (< 50, 50-100, > 100).
+over successes. Results are broken down by map family, optimal length (< 50, 50-100, > 100) and
+whether the straight segment from start to goal is free ("line:free": a planner that ignored the
+map would solve these) or blocked ("line:blocked": the path must detour around obstacles).
 """
 
 from __future__ import annotations
@@ -62,6 +64,22 @@ def evaluate(planner, problems: dict, images=None, batch: int = 256, seed: int =
     }
 
 
+def straight_line_free(free: np.ndarray, starts: np.ndarray, goals: np.ndarray) -> np.ndarray:
+    """free [N, H, W] bool, starts/goals [N, 2] pixels -> [N] bool: the straight segment from
+    start to goal stays in free pixels (sampled every 1/8 px, each point rounded to its pixel,
+    as :func:`dippest_jax.validity.free_points` samples paths)."""
+    n, h, w = free.shape
+    out = np.zeros(n, bool)
+    for i in range(n):
+        a, b = np.asarray(starts[i], float), np.asarray(goals[i], float)
+        t = np.linspace(0.0, 1.0, int(np.ceil(8 * np.hypot(*(b - a)))) + 2)[:, None]
+        p = np.round(a * (1 - t) + b * t).astype(int)
+        inside = (p[:, 0] >= 0) & (p[:, 0] < w) & (p[:, 1] >= 0) & (p[:, 1] < h)
+        x, y = np.clip(p[:, 0], 0, w - 1), np.clip(p[:, 1], 0, h - 1)
+        out[i] = bool(np.all(inside & free[i][y, x]))
+    return out
+
+
 def summarize(valid, ratio, problems) -> dict:
     def stats(sel):
         ok = valid & sel
@@ -76,4 +94,7 @@ def summarize(valid, ratio, problems) -> dict:
         out[f"family:{fam}"] = stats(problems["family"] == i)
     for name, lo, hi in LENGTH_BINS:
         out[f"length:{name}"] = stats((problems["length"] >= lo) & (problems["length"] < hi))
+    line = straight_line_free(problems["free"], problems["start"], problems["goal"])
+    out["line:free"] = stats(line)
+    out["line:blocked"] = stats(~line)
     return out

@@ -75,12 +75,22 @@ def main(argv=None):
         choices=("auto", "xla", "matmul"),
         help="the sampler's 1-D convolutions (auto: the sampler's pick for the batch's size)",
     )
+    p.add_argument(
+        "--breakdown",
+        action="store_true",
+        help="1 env: also time the frame's parts alone (LK tracking with its pyramid, image "
+        "encoder, everything before sampling)",
+    )
     p.add_argument("--out", default="out/bench_local.json")
     p.add_argument("--report", nargs="+", help="print the table of these JSON files and stop")
     args = p.parse_args(argv)
     if args.report:
         runs = [json.loads(Path(f).read_text()) for f in args.report]
         print(report(runs[0]["info"], [r for run in runs for r in run["rows"]]))
+        parts = [r for run in runs for r in run.get("parts", [])]
+        if parts:
+            print()
+            print(parts_report(parts))
         return
     os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
 
@@ -97,7 +107,7 @@ def main(argv=None):
     root = Path(__file__).resolve().parents[1]
     src = src.relative_to(root) if src.is_relative_to(root) else src
     info = dict(device=dev.device_kind, jax=jax.__version__, checkpoint=str(src))
-    rows = []
+    rows, parts = [], []
     t_start = time.perf_counter()
     envs = [int(v) for v in args.envs.split(",")]
     first_all, next_all, goals_all = frames(max(envs))
@@ -135,16 +145,7 @@ def main(argv=None):
                 temp_gib = compiled.memory_analysis().temp_size_in_bytes / 2**30
             except Exception:  # not every backend reports it
                 temp_gib = None
-            jax.block_until_ready(compiled(*a))
-            t0 = time.perf_counter()
-            jax.block_until_ready(compiled(*a))
-            one = time.perf_counter() - t0
-            ts = []
-            for _ in range(int(min(args.reps, max(3, 3.0 / max(one, 1e-4))))):
-                t0 = time.perf_counter()
-                jax.block_until_ready(compiled(*a))
-                ts.append(time.perf_counter() - t0)
-            med = statistics.median(ts)
+            med, ts = _median_time(compiled, a, args.reps)
             target = TARGETS_MS.get((sname, n))
             row = dict(
                 scheduler=sname,
@@ -167,10 +168,74 @@ def main(argv=None):
                 + (f"  target {target:.0f} ms" if target else ""),
                 flush=True,
             )
+            if args.breakdown and n == 1:
+                for part, ms in _breakdown(cfg, params, a[1], a[2], args.reps).items():
+                    parts.append(
+                        dict(
+                            scheduler=sname, dtype=args.dtype, part=part, ms=ms, frame_ms=med * 1e3
+                        )
+                    )
+                    print(f"  {part}: {ms:.3f} ms of {med * 1e3:.3f}", flush=True)
             Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-            Path(args.out).write_text(json.dumps({"info": info, "rows": rows}, indent=1))
+            out = {"info": info, "rows": rows, **({"parts": parts} if parts else {})}
+            Path(args.out).write_text(json.dumps(out, indent=1))
     print()
     print(report(info, rows))
+    if parts:
+        print()
+        print(parts_report(parts))
+
+
+def _breakdown(cfg, params, st, fr, reps: int) -> dict:
+    """The one-environment frame's parts, each jitted and timed alone -> {part: ms}."""
+    import jax
+    import jax.numpy as jnp
+
+    from dippest_jax.local import dippest as dp
+    from dippest_jax.local.lk import build_pyramid, to_gray, track
+
+    pts = jnp.concatenate([st.waypoints, st.goal[None]])
+    fns = {
+        "LK tracking + pyramid": lambda st, fr: track(
+            cfg.lk, st.prev_pyr, build_pyramid(cfg.lk, to_gray(fr)), pts
+        ),
+        "image encoder": lambda st, fr: dp._feature(cfg, params, fr),
+        "all before sampling": lambda st, fr: dp._prepare(cfg, params, st, fr),
+    }
+    out = {}
+    for part, f in fns.items():
+        c = jax.jit(f).lower(st, fr).compile()
+        out[part] = _median_time(c, (st, fr), reps)[0] * 1e3
+    return out
+
+
+def _median_time(compiled, a, reps: int):
+    """(median seconds, all timings) of synchronised calls after one warm-up call."""
+    import jax
+
+    jax.block_until_ready(compiled(*a))
+    t0 = time.perf_counter()
+    jax.block_until_ready(compiled(*a))
+    one = time.perf_counter() - t0
+    ts = []
+    for _ in range(int(min(reps, max(3, 3.0 / max(one, 1e-4))))):
+        t0 = time.perf_counter()
+        jax.block_until_ready(compiled(*a))
+        ts.append(time.perf_counter() - t0)
+    return statistics.median(ts), ts
+
+
+def parts_report(parts) -> str:
+    """The one-environment frame's parts, each jitted and timed alone (``--breakdown``)."""
+    lines = [
+        "| scheduler | part (jitted alone) | ms | of the frame's ms |",
+        "|---|---|---:|---:|",
+    ]
+    for r in parts:
+        dt = r.get("dtype", "float32")
+        sched = r["scheduler"] if dt == "float32" else f"{r['scheduler']} {dt}"
+        lines.append(f"| {sched} | {r['part']} | {r['ms']:.3f} | {r['frame_ms']:.3f} |")
+    return "\n".join(lines)
 
 
 def report(info, rows) -> str:

@@ -6,9 +6,11 @@ Held-out problems come from ``make_problems(seed=--seed)``, a seed never used fo
 (training uses seeds 0 and 1), with the planner's default horizon unless --horizon. Runs DDPM-100
 and DDIM-5/10/20, with and without endpoint inpainting, num_samples 1 and 8 (``--quick``:
 DDIM-10 only), and the colourised maps (floor/obstacle contrast 25-30 %, three colour pads).
-Writes ``eval.json`` (summaries, and each problem's validity and length ratio for paired
-comparisons), ``eval.md`` and a contact sheet ``contact_sheet.png`` of successes and failures
-(DDIM-10, 1 sample).
+Summaries are broken down by map family, optimal length and whether the straight start-goal
+segment is free (``line:free`` / ``line:blocked``, see ``dippest_jax.evaluate``). Writes
+``eval.json`` (summaries, and each problem's validity and length ratio for paired comparisons),
+``eval.md`` and a contact sheet ``contact_sheet.png`` of successes and failures (DDIM-10,
+1 sample).
 """
 
 from __future__ import annotations

@@ -14,3 +14,16 @@ def test_knobs_of_old_and_new_runs():
     # rows since the size-aware default record what they ran
     assert _knobs({"variant": "", "conv_impl": "xla"}, new_run) == ("xla", "")
     assert _knobs({"variant": "conv-matmul", "conv_impl": "matmul"}, new_run) == ("matmul", "")
+
+
+def test_bench_local_parts_table():
+    from experiments.bench_local import parts_report
+
+    parts = [
+        dict(scheduler="ddim10", dtype="float32", part="image encoder", ms=0.5, frame_ms=4.0),
+        dict(scheduler="ddim10", dtype="bfloat16", part="LK tracking + pyramid", ms=1.25,
+             frame_ms=3.5),
+    ]  # fmt: skip
+    lines = parts_report(parts).splitlines()
+    assert lines[2] == "| ddim10 | image encoder | 0.500 | 4.000 |"
+    assert lines[3] == "| ddim10 bfloat16 | LK tracking + pyramid | 1.250 | 3.500 |"

@@ -1,4 +1,6 @@
-"""The global evaluation's paired table: each later checkpoint against the first."""
+"""The global evaluation's report: the paired table of checkpoints, the straight-line split."""
+
+import numpy as np
 
 from experiments.eval_global import paired_table
 
@@ -24,3 +26,37 @@ def test_paired_table_counts_and_ratios():
     # both solved: first (1.2, 1.0), other (1.1, 1.2): medians 1.1 / 1.15, one of two shorter
     assert cells[8] == "1.100 / 1.150" and cells[10] == "50 %"
     assert paired_table([first]) == []
+
+
+def test_straight_line_split():
+    from dippest_jax.evaluate import straight_line_free, summarize
+
+    free = np.ones((3, 20, 20), bool)
+    free[1, :, 10] = False  # a wall across the middle column
+    free[2, 5, 5] = False  # one pixel exactly on the diagonal from (0, 0) to (10, 10)
+    starts = np.array([[2.0, 3.0], [2.0, 3.0], [0.0, 0.0]])
+    goals = np.array([[17.0, 15.0], [17.0, 15.0], [10.0, 10.0]])
+    assert straight_line_free(free, starts, goals).tolist() == [True, False, False]
+    # the same segment beside the pixel is free
+    assert straight_line_free(free[2:], np.array([[0.0, 2.0]]), np.array([[10.0, 12.0]]))[0]
+    problems = dict(
+        free=free, start=starts, goal=goals, family=np.zeros(3, int), length=np.full(3, 20.0)
+    )
+    s = summarize(np.array([True, True, False]), np.array([1.0, 1.5, 2.0]), problems)
+    assert s["line:free"] == {"n": 1, "success": 1.0, "length_ratio": 1.0}
+    assert s["line:blocked"]["n"] == 2 and s["line:blocked"]["success"] == 0.5
+    assert s["line:blocked"]["length_ratio"] == 1.5
+
+
+def test_encoder_probe_pieces():
+    from experiments.probe_encoder import fit_probe, occupancy_grid, predict_ridge, r2
+
+    free = np.ones((1, 4, 4), bool)
+    free[0, :2, :2] = False  # top-left block all obstacle
+    free[0, 3, 3] = False  # one of four pixels of the bottom-right block
+    assert occupancy_grid(free, 2).tolist() == [[1.0, 0.0, 0.0, 0.25]]
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(300, 5)).astype(np.float32)
+    y = x @ rng.normal(size=(5, 3)) + 0.5  # exactly linear: the probe recovers it
+    model, _ = fit_probe(x[:200], y[:200], x[200:250], y[200:250])
+    assert r2(y[250:], predict_ridge(model, x[250:]), y[:200].mean(0)) > 0.999
