@@ -76,6 +76,12 @@ def main(argv=None):
         help="the sampler's 1-D convolutions (auto: the sampler's pick for the batch's size)",
     )
     p.add_argument(
+        "--lk-loop",
+        default="while",
+        choices=("while", "fixed"),
+        help="LKConfig.loop: how the tracker's Newton iterations run (same result)",
+    )
+    p.add_argument(
         "--breakdown",
         action="store_true",
         help="1 env: also time the frame's parts alone (LK tracking with its pyramid, image "
@@ -98,6 +104,7 @@ def main(argv=None):
     import jax.numpy as jnp
 
     from dippest_jax.local.dippest import DiPPeSTConfig, batch_conv_impl, init, make_batched, step
+    from dippest_jax.local.lk import LKConfig
     from dippest_jax.planner import load_planner
 
     planner = load_planner(args.checkpoint)
@@ -115,6 +122,7 @@ def main(argv=None):
         kind, steps = SCHEDULERS[sname]
         cfg = DiPPeSTConfig(
             model=mcfg.replace(compute_dtype=args.dtype),
+            lk=LKConfig(loop=args.lk_loop),
             scheduler=kind,
             steps=steps,
             batch_horizon=args.batch_horizon,
@@ -149,6 +157,7 @@ def main(argv=None):
             target = TARGETS_MS.get((sname, n))
             row = dict(
                 scheduler=sname,
+                lk_loop=args.lk_loop,
                 batch_horizon=args.batch_horizon,
                 dtype=args.dtype,
                 conv_impl=batch_conv_impl(cfg, n, max(cfg.horizon_buckets)),
@@ -172,7 +181,12 @@ def main(argv=None):
                 for part, ms in _breakdown(cfg, params, a[1], a[2], args.reps).items():
                     parts.append(
                         dict(
-                            scheduler=sname, dtype=args.dtype, part=part, ms=ms, frame_ms=med * 1e3
+                            scheduler=sname,
+                            dtype=args.dtype,
+                            lk_loop=args.lk_loop,
+                            part=part,
+                            ms=ms,
+                            frame_ms=med * 1e3,
                         )
                     )
                     print(f"  {part}: {ms:.3f} ms of {med * 1e3:.3f}", flush=True)
@@ -228,13 +242,16 @@ def _median_time(compiled, a, reps: int):
 def parts_report(parts) -> str:
     """The one-environment frame's parts, each jitted and timed alone (``--breakdown``)."""
     lines = [
-        "| scheduler | part (jitted alone) | ms | of the frame's ms |",
-        "|---|---|---:|---:|",
+        "| scheduler | LK loop | part (jitted alone) | ms | of the frame's ms |",
+        "|---|---|---|---:|---:|",
     ]
     for r in parts:
         dt = r.get("dtype", "float32")
         sched = r["scheduler"] if dt == "float32" else f"{r['scheduler']} {dt}"
-        lines.append(f"| {sched} | {r['part']} | {r['ms']:.3f} | {r['frame_ms']:.3f} |")
+        lines.append(
+            f"| {sched} | {r.get('lk_loop', 'while')} | {r['part']} | {r['ms']:.3f} | "
+            f"{r['frame_ms']:.3f} |"
+        )
     return "\n".join(lines)
 
 
@@ -253,6 +270,8 @@ def report(info, rows) -> str:
         verdict = "-" if t is None else f"<= {t:.0f} ms: {'met' if ok else 'missed'}"
         dt = r.get("dtype", "float32")
         sched = r["scheduler"] if dt == "float32" else f"{r['scheduler']} {dt}"
+        if r.get("lk_loop", "while") != "while":
+            sched += f", LK loop {r['lk_loop']}"
         lines.append(
             f"| {sched} | {r.get('conv_impl', 'xla')}"  # rows before the GEMM default: xla
             f" | {r.get('batch_horizon', 'own')} | {r['envs']} | "

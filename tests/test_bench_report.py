@@ -21,9 +21,9 @@ def test_bench_local_parts_table():
 
     parts = [
         dict(scheduler="ddim10", dtype="float32", part="image encoder", ms=0.5, frame_ms=4.0),
-        dict(scheduler="ddim10", dtype="bfloat16", part="LK tracking + pyramid", ms=1.25,
-             frame_ms=3.5),
+        dict(scheduler="ddim10", dtype="bfloat16", lk_loop="fixed", part="LK tracking + pyramid",
+             ms=1.25, frame_ms=3.5),
     ]  # fmt: skip
     lines = parts_report(parts).splitlines()
-    assert lines[2] == "| ddim10 | image encoder | 0.500 | 4.000 |"
-    assert lines[3] == "| ddim10 bfloat16 | LK tracking + pyramid | 1.250 | 3.500 |"
+    assert lines[2] == "| ddim10 | while | image encoder | 0.500 | 4.000 |"
+    assert lines[3] == "| ddim10 bfloat16 | fixed | LK tracking + pyramid | 1.250 | 3.500 |"

@@ -124,3 +124,18 @@ def test_jit_and_vmap_over_environments():
     for e in range(2):
         qe, ke, _ = track_frames(CFG, frames[e], frames[::-1][e], pts[e])
         np.testing.assert_allclose(np.asarray(q[e]), np.asarray(qe), atol=1e-4)
+
+
+def test_fixed_trip_loop_equals_while_loop():
+    base = textured(3)
+    h, w = base.shape
+    nxt = cv2.warpAffine(base, motions(w, h)["rotate"], (w, h), flags=cv2.INTER_CUBIC)
+    pts = cv2.goodFeaturesToTrack(base, 40, 0.01, 6).reshape(-1, 2).astype(np.float32)
+    pts = np.concatenate([pts, [[w - 2.0, h / 2], [5.0, 5.0]]]).astype(np.float32)  # edge cases
+    a, b = jnp.asarray(base, jnp.float32), jnp.asarray(nxt, jnp.float32)
+    res_while = track_frames(CFG, a, b, pts)
+    res_fixed = track_frames(LKConfig(loop="fixed"), a, b, pts)
+    for x, y in zip(res_while, res_fixed, strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    with pytest.raises(ValueError, match="loop"):
+        LKConfig(loop="unrolled")

@@ -20,6 +20,7 @@ import jax
 import jax.numpy as jnp
 
 _FLT_SCALE = 1.0 / (1 << 20)  # OpenCV's scale of the gradient matrix (raw Scharr units)
+LK_LOOPS = ("while", "fixed")
 
 
 @dataclass(frozen=True)
@@ -30,6 +31,15 @@ class LKConfig:
     epsilon: float = 0.01
     min_eig_threshold: float = 1e-4
     max_error: float | None = None  # mark points lost whose window error exceeds this
+    # How each level's Newton iterations run; the same result either way. "while": a while loop
+    # that stops once every point being tracked has converged (fewest iterations; on a GPU each
+    # iteration's stop test is a device-to-host copy); "fixed": always max_iters iterations, a
+    # point's state frozen once it has converged (a loop of known trip count, no stop tests).
+    loop: str = "while"
+
+    def __post_init__(self):
+        if self.loop not in LK_LOOPS:
+            raise ValueError(f"loop: expected one of {LK_LOOPS}, got {self.loop!r}")
 
     @property
     def pad(self) -> int:
@@ -151,7 +161,16 @@ def track_point(cfg: LKConfig, prev: Pyramid, nxt: Pyramid, point: jax.Array):
             return (c[0] < cfg.max_iters) & ~c[3]
 
         init = (jnp.int32(0), guess, jnp.zeros(2), bad, jnp.array(False))
-        _, q, _, _, lost = jax.lax.while_loop(cond, body, init)
+        if cfg.loop == "while":
+            _, q, _, _, lost = jax.lax.while_loop(cond, body, init)
+        else:  # the same iterations, each point's state frozen once its loop would have ended
+
+            def frozen(_, c, body=body, cond=cond):
+                nxt = body(c)
+                go = cond(c)
+                return jax.tree.map(lambda a, b: jnp.where(go, b, a), c, nxt)
+
+            _, q, _, _, lost = jax.lax.fori_loop(0, cfg.max_iters, frozen, init)
         q = jnp.where(bad, guess, q)
         if lvl == 0:
             kept = ~(bad | lost)
