@@ -1,6 +1,7 @@
 """The global evaluation's report: the paired table of checkpoints, the straight-line split."""
 
 import numpy as np
+import pytest
 
 from experiments.eval_global import paired_table
 
@@ -60,3 +61,35 @@ def test_encoder_probe_pieces():
     y = x @ rng.normal(size=(5, 3)) + 0.5  # exactly linear: the probe recovers it
     model, _ = fit_probe(x[:200], y[:200], x[200:250], y[200:250])
     assert r2(y[250:], predict_ridge(model, x[250:]), y[:200].mean(0)) > 0.999
+
+
+def test_map_ablation_pieces():
+    from experiments.ablate_map import displacement, report, variant_images
+
+    free = np.ones((3, 4, 4), bool)
+    free[0, 1, 1] = False
+    free[1, 2, 2] = False
+    img, seed = variant_images(free, "blank")
+    assert seed == 0 and img.shape == (3, 4, 4, 3) and img.dtype == np.uint8 and (img == 255).all()
+    img, seed = variant_images(free, "other map")  # problem i gets problem i+1's map
+    assert seed == 0 and img[0, 2, 2].tolist() == [0, 0, 0] and img[2, 1, 1].tolist() == [0, 0, 0]
+    img, seed = variant_images(free, "map, other noise")
+    assert seed == 1 and img[0, 1, 1].tolist() == [0, 0, 0] and (img[0, 2, 2] == 255).all()
+    with pytest.raises(ValueError, match="variant"):
+        variant_images(free, "noise")
+    a = np.zeros((2, 3, 2))
+    b = a.copy()
+    b[0, :, 0] = 3.0  # every point of path 0 moved 3 px; path 1 not at all
+    b[1, 2] = (3.0, 4.0)  # one point of three moved 5 px
+    np.testing.assert_allclose(displacement(a, b), [3.0, 5.0 / 3])
+    with pytest.raises(ValueError, match="paths"):
+        displacement(a, b[:, :2])
+    row = dict(
+        variant="blank", num_samples=1, success=0.5, success_line_free=1.0,
+        success_line_blocked=0.25, length_ratio=1.2, displacement_px=1.5,
+        displacement_px_line_blocked=2.0, displacement_px_p90=4.0,
+    )  # fmt: skip
+    eight = {k: v for k, v in row.items() if not k.startswith("displacement")} | {"num_samples": 8}
+    lines = report([row, eight])
+    assert lines[2] == "| blank | 1 | 50.0 % | 100.0 % | 25.0 % | 1.20 | 1.50 | 2.00 | 4.00 |"
+    assert lines[3].endswith("| - | - | - |")
