@@ -38,7 +38,9 @@ key = jax.random.key(7)
 ref = planner.plan(images, starts, goals, key, **kw)
 out = planner.plan(images, starts, goals, key, mesh=mesh, **kw)
 assert len(out.paths.sharding.device_set) == 4
-np.testing.assert_allclose(np.asarray(out.samples), np.asarray(ref.samples), atol=1e-4)
+# pixels; per-device batches of 2 against one of 8 block the CPU's matmuls differently, and the
+# untrained net's 3 steps amplify that rounding to ~1e-4 px (seen at 1.03e-4 once)
+np.testing.assert_allclose(np.asarray(out.samples), np.asarray(ref.samples), atol=1e-3)
 np.testing.assert_array_equal(np.asarray(out.valid), np.asarray(ref.valid))
 with pytest.raises(ValueError, match=r"images: the batch \(6\) must be a multiple"):
     planner.plan(images[:6], starts[:6], goals[:6], key, mesh=mesh, **kw)
