@@ -14,6 +14,16 @@ ASSETS = Path(__file__).resolve().parent / "assets"
 EXAMPLE_MAP = ASSETS / "example_map.png"
 
 
+def _nonneg_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        v = float("nan")
+    if not v >= 0 or v == float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {text!r}")
+    return v
+
+
 def _point(text: str) -> tuple[float, float]:
     try:
         x, y = (float(v) for v in text.split(","))
@@ -55,6 +65,7 @@ def _cmd_plan(args) -> int:
         num_samples=args.samples,
         horizon=args.horizon,
         inpaint=args.inpaint,
+        guidance=args.guidance,
     )
     path = np.asarray(res.paths[0])
     valid = bool(res.valid[0])
@@ -70,6 +81,7 @@ def _cmd_plan(args) -> int:
         "scheduler": args.scheduler,
         "steps": args.steps,
         "num_samples": args.samples,
+        "guidance": args.guidance,
         "valid": valid,
         "length_px": float(res.length[0]),
         "path": path.round(3).tolist(),
@@ -249,6 +261,11 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--horizon", type=int, help="path points T, a multiple of 8 (default: auto)")
     no_pin = "do not pin the path's endpoints while sampling (pinned by default)"
     pl.add_argument("--no-inpaint", dest="inpaint", action="store_false", help=no_pin)
+    guide = (
+        "obstacle-cost guidance scale (dippest_jax.guidance; 0 = off, the paper's sampler; "
+        "30 recommended)"
+    )
+    pl.add_argument("--guidance", type=_nonneg_float, default=0.0, help=guide)
     pl.add_argument("--seed", type=int, default=0)
     pl.set_defaults(func=_cmd_plan)
 

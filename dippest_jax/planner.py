@@ -22,6 +22,7 @@ import numpy as np
 
 from dippest_jax import checkpoint
 from dippest_jax._checks import check_array, check_batch
+from dippest_jax.guidance import GuidanceConfig, obstacle_cost
 from dippest_jax.model import ModelConfig, net_to_pixels, pixels_to_net
 from dippest_jax.sampler import SamplerConfig, check_sampler_config, sample
 from dippest_jax.validity import free_mask_from_image, score_paths, select_best
@@ -82,7 +83,11 @@ def _plan(cfg: ModelConfig, scfg: SamplerConfig, params, images_u8, free, starts
     # the network frame is resolution independent: n = 2 p / (size - 1) - 1 on either image
     s_net = pixels_to_net(cfg, starts, (h, w))
     g_net = pixels_to_net(cfg, goals, (h, w))
-    paths_net = sample(cfg, scfg, params, img, s_net, g_net, keys)  # [B, S, T, 2]
+    costs = None
+    if scfg.guidance.on:  # the cost map at the caller's resolution, from the scoring mask
+        ref = max(cfg.layout.image_size)
+        costs = jax.vmap(lambda f: obstacle_cost(f, scfg.guidance.sigmas, ref))(free)
+    paths_net = sample(cfg, scfg, params, img, s_net, g_net, keys, costs)  # [B, S, T, 2]
     paths = net_to_pixels(cfg, paths_net, (h, w))
     scores = jax.vmap(score_paths, in_axes=(0, 0, 0, 0, None, None))(
         free, paths, starts, goals, 2.0, 3.0
@@ -121,6 +126,7 @@ class Planner:
         inpaint: bool = True,
         free_masks=None,
         mesh=None,
+        guidance: float | GuidanceConfig = 0.0,
     ) -> PlanResult:
         """images [B, H, W, 3] uint8 (any H, W >= 2); starts, goals [B, 2] pixel coordinates of
         those images (x = column, y = row); key: one PRNG key (split into B per-problem keys
@@ -132,7 +138,9 @@ class Planner:
         docs/eval_global.md) pins the endpoints while sampling. Returns a :class:`PlanResult`
         in the same pixel coordinates. mesh: a :func:`dippest_jax.parallel.env_mesh`; the batch
         (a multiple of its devices) is split over them and the weights replicated, with the
-        same result as without (see :mod:`dippest_jax.parallel`)."""
+        same result as without (see :mod:`dippest_jax.parallel`). guidance: obstacle-cost
+        guidance on the scoring mask (:mod:`dippest_jax.guidance`; a float is its ``scale``,
+        0 = off, the paper's sampler)."""
         check_array("images", images, 4, (None, None, None, 3), kind="uint8")
         b, h, w, _ = images.shape
         if h < 2 or w < 2:
@@ -155,12 +163,19 @@ class Planner:
             )
         elif horizon == "max":
             horizon = max(self.horizon_buckets or (MAX_HORIZON,))
+        if not isinstance(guidance, GuidanceConfig):
+            if isinstance(guidance, bool) or not isinstance(guidance, int | float):
+                raise TypeError(
+                    f"guidance: expected a number >= 0 or a GuidanceConfig, got {guidance!r}"
+                )
+            guidance = GuidanceConfig(scale=float(guidance))
         scfg = SamplerConfig(
             scheduler=scheduler,
             steps=steps,
             horizon=horizon,
             num_samples=num_samples,
             inpaint=inpaint,
+            guidance=guidance,
         )
         check_sampler_config(self.cfg, scfg)
         if mesh is not None:

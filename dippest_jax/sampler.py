@@ -27,15 +27,24 @@ import jax
 import jax.numpy as jnp
 
 from dippest_jax._checks import check_array, check_batch, check_range
+from dippest_jax.guidance import GuidanceConfig, check_guidance_config, guide_eps
 from dippest_jax.model import (
     ModelConfig,
     film_table,
     global_cond,
+    net_to_pixels,
+    pixels_to_net,
     predict_noise_from_cond,
     predict_noise_from_film,
 )
 from dippest_jax.model.networks import CONV_IMPLS
-from dippest_jax.schedulers import SchedulerState, ddim_step, ddpm_step, make_scheduler
+from dippest_jax.schedulers import (
+    SchedulerState,
+    alphas_at,
+    ddim_step,
+    ddpm_step,
+    make_scheduler,
+)
 
 HORIZON_MULTIPLE = 8
 
@@ -65,6 +74,8 @@ class SamplerConfig:
     # (one reduction instead of two per norm). Both apply to the hoisted loop only.
     upsample_impl: str = "xla"
     fast_norm: bool = False
+    # obstacle-cost guidance (dippest_jax.guidance; scale 0 = off): needs cost maps in the call
+    guidance: GuidanceConfig = GuidanceConfig()
 
     def replace(self, **changes) -> SamplerConfig:
         return dataclasses.replace(self, **changes)
@@ -100,6 +111,7 @@ def check_sampler_config(model_cfg: ModelConfig, scfg: SamplerConfig) -> None:
         raise ValueError(
             f"conv_impl: expected 'auto' or one of {CONV_IMPLS}, got {scfg.conv_impl!r}"
         )
+    check_guidance_config(scfg.guidance)
 
 
 # "auto" picks GEMM convolutions on GPU up to this many path points per U-Net call. Measured on
@@ -142,9 +154,10 @@ def _loop_params(model_cfg: ModelConfig, params: dict) -> dict:
     return {**params, "unet": jax.tree.map(cast, params["unet"])}
 
 
-def _denoise_one(model_cfg, scfg, sched, params, cond, film, start, goal, key):
-    """cond [D], film (from ``_step_film``), start/goal [2], key -> path [T, 2] (network frame).
-    ``params`` are the loop's weights (``_loop_params`` when FiLM is hoisted)."""
+def _denoise_one(model_cfg, scfg, sched, params, cond, film, start, goal, cost, key):
+    """cond [D], film (from ``_step_film``), start/goal [2], cost [H, W] (guidance's cost map, or
+    None), key -> path [T, 2] (network frame). ``params`` are the loop's weights
+    (``_loop_params`` when FiLM is hoisted)."""
     pin = (lambda x: x.at[0].set(start).at[-1].set(goal)) if scfg.inpaint else (lambda x: x)
     k_init, k_steps = jax.random.split(key)
     impl = scfg.conv_impl  # resolved for the whole call in sample_from_cond
@@ -159,6 +172,13 @@ def _denoise_one(model_cfg, scfg, sched, params, cond, film, start, goal, key):
             eps = predict_noise_from_film(
                 model_cfg, params, x[None], f, impl, scfg.upsample_impl, scfg.fast_norm
             )[0]
+        if scfg.guidance.on:
+            size = cost.shape
+            to_px = lambda n: net_to_pixels(model_cfg, n, size)
+            to_net = lambda p: pixels_to_net(model_cfg, p, size)
+            a_t = alphas_at(sched, t)[0]
+            clip = sched.clip_sample_range if sched.clip_sample else None
+            eps = guide_eps(scfg.guidance, cost, eps, x, a_t, to_px, to_net, clip)
         if scfg.scheduler == "ddpm":
             x = ddpm_step(sched, eps, t, x, jax.random.normal(k_noise, x.shape))
         elif scfg.eta > 0:
@@ -172,40 +192,53 @@ def _denoise_one(model_cfg, scfg, sched, params, cond, film, start, goal, key):
     return x
 
 
-def sample(model_cfg: ModelConfig, scfg: SamplerConfig, params, images, starts, goals, keys):
+def sample(
+    model_cfg: ModelConfig, scfg: SamplerConfig, params, images, starts, goals, keys, costs=None
+):
     """Run the reverse process for a batch of problems.
 
     images [B, H, W, 3] float32 in [0, 1] (H, W = layout.image_size); starts, goals [B, 2] in the
-    network frame; keys [B] (``jax.random.split(key, B)``) -> paths [B, num_samples, T, 2] in the
-    network frame.
+    network frame; keys [B] (``jax.random.split(key, B)``); costs [B, H', W'] guidance cost maps
+    (:func:`dippest_jax.guidance.obstacle_cost`, any size; required when ``scfg.guidance`` is
+    on) -> paths [B, num_samples, T, 2] in the network frame.
     """
     check_sampler_config(model_cfg, scfg)
     check_array("keys", keys, 1)
     check_batch(("images", "starts", "goals", "keys"), images, starts, goals, keys)
     cond = global_cond(model_cfg, params, images, starts, goals)
-    return sample_from_cond(model_cfg, scfg, params, cond, starts, goals, keys)
+    return sample_from_cond(model_cfg, scfg, params, cond, starts, goals, keys, costs)
 
 
 def sample_from_cond(
-    model_cfg: ModelConfig, scfg: SamplerConfig, params, cond, starts, goals, keys
+    model_cfg: ModelConfig, scfg: SamplerConfig, params, cond, starts, goals, keys, costs=None
 ):
     """:func:`sample` with the conditioning given: cond [B, global_cond_dim] (from
-    ``model.global_cond``), starts/goals [B, 2] network frame (used for inpainting), keys [B] ->
-    paths [B, num_samples, T, 2]. For callers that encode an image once and plan several times."""
+    ``model.global_cond``), starts/goals [B, 2] network frame (used for inpainting), keys [B],
+    costs as in :func:`sample` -> paths [B, num_samples, T, 2]. For callers that encode an image
+    once and plan several times."""
     check_sampler_config(model_cfg, scfg)
     check_batch(("cond", "starts", "goals", "keys"), cond, starts, goals, keys)
+    if scfg.guidance.on:
+        if costs is None:
+            raise ValueError(
+                "costs: guidance is on (scfg.guidance.scale > 0) but no cost maps given"
+            )
+        check_array("costs", costs, 3, (cond.shape[0], None, None), kind="float")
     rows = cond.shape[0] * scfg.num_samples * scfg.horizon  # under an outer vmap: per call
     scfg = scfg.replace(conv_impl=resolve_conv_impl(scfg.conv_impl, rows))
     sched = make_sampler_scheduler(scfg)
     loop_params = _loop_params(model_cfg, params) if scfg.hoist_film else params
 
-    def one_problem(cond, start, goal, key):
+    def one_problem(cond, start, goal, cost, key):
         keys_s = jax.random.split(key, scfg.num_samples)
         film = _step_film(model_cfg, scfg, sched, params, cond)
-        fn = partial(_denoise_one, model_cfg, scfg, sched, loop_params, cond, film, start, goal)
+        fn = partial(
+            _denoise_one, model_cfg, scfg, sched, loop_params, cond, film, start, goal, cost
+        )
         return jax.vmap(fn)(keys_s)
 
-    return jax.vmap(one_problem)(cond, starts, goals, keys)
+    cost_in = costs if scfg.guidance.on else None
+    return jax.vmap(one_problem)(cond, starts, goals, cost_in, keys)
 
 
 def make_sample_fn(model_cfg: ModelConfig, scfg: SamplerConfig):

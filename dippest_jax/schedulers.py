@@ -131,6 +131,12 @@ def _alphas(state: SchedulerState, t):
     return a_t, a_prev
 
 
+def alphas_at(state: SchedulerState, t):
+    """(alphas_cumprod at step t, at the step the update goes to): the a_t and a_prev of the
+    updates below."""
+    return _alphas(state, t)
+
+
 def _pred_x0(state: SchedulerState, eps, t, x_t, a_t):
     x0 = (x_t - jnp.sqrt(1.0 - a_t) * eps) / jnp.sqrt(a_t)
     if state.clip_sample:

@@ -30,9 +30,11 @@ def densify(path: jax.Array, n: int = DENSE) -> jax.Array:
 
 def free_points(free: jax.Array, path: jax.Array) -> jax.Array:
     """free [H, W] bool, path [T, 2] pixels (x = column, y = row) -> [(T - 1) * DENSE + 1] bool:
-    each dense point is inside the image and on a free pixel."""
+    each dense point is finite, inside the image and on a free pixel (a NaN point is never
+    free: its integer cast is arbitrary)."""
     h, w = free.shape
-    pts = jnp.round(densify(path)).astype(jnp.int32)
+    dense = densify(path)
+    pts = jnp.round(jnp.where(jnp.isfinite(dense), dense, -1.0)).astype(jnp.int32)
     inside = (pts[:, 0] >= 0) & (pts[:, 0] < w) & (pts[:, 1] >= 0) & (pts[:, 1] < h)
     x = jnp.clip(pts[:, 0], 0, w - 1)
     y = jnp.clip(pts[:, 1], 0, h - 1)

@@ -10,7 +10,8 @@ Summaries are broken down by map family, optimal length and whether the straight
 segment is free (``line:free`` / ``line:blocked``, see ``dippest_jax.evaluate``). Writes
 ``eval.json`` (summaries, and each problem's validity and length ratio for paired comparisons),
 ``eval.md`` and a contact sheet ``contact_sheet.png`` of successes and failures (DDIM-10,
-1 sample).
+1 sample). ``--guidance S`` runs everything with obstacle-cost guidance of scale S
+(:mod:`dippest_jax.guidance`, an extension of the paper's sampler; 30 is the tuned value).
 """
 
 from __future__ import annotations
@@ -119,8 +120,16 @@ def main(argv=None):
     p.add_argument("--seed", type=int, default=10**6, help="held-out generator seed")
     p.add_argument("--horizon", default=None, help="int, 'max', or default (auto)")
     p.add_argument("--quick", action="store_true")
+    p.add_argument(
+        "--guidance",
+        type=float,
+        default=0.0,
+        help="obstacle-cost guidance scale for every run (dippest_jax.guidance; 0 = off)",
+    )
     p.add_argument("--out", default="out/eval")
     args = p.parse_args(argv)
+    if not 0 <= args.guidance < float("inf"):
+        p.error(f"--guidance: expected a finite number >= 0, got {args.guidance}")
 
     from dippest_jax.data import make_problems
     from dippest_jax.evaluate import colour_images, evaluate
@@ -146,6 +155,7 @@ def main(argv=None):
                 num_samples=ns,
                 inpaint=inpaint,
                 horizon=horizon,
+                guidance=args.guidance,
             )
             results.append(
                 dict(
@@ -154,6 +164,7 @@ def main(argv=None):
                     scheduler=f"{sch}-{st}",
                     inpaint=inpaint,
                     num_samples=ns,
+                    guidance=args.guidance,
                     summary=r["summary"],
                     wall_s=r["wall_s"],
                     **per_problem(r),
@@ -179,6 +190,7 @@ def main(argv=None):
                 num_samples=ns,
                 horizon=horizon,
                 inpaint=True,
+                guidance=args.guidance,
             )
             results.append(
                 dict(
@@ -187,6 +199,7 @@ def main(argv=None):
                     scheduler="ddim-10",
                     inpaint=True,
                     num_samples=ns,
+                    guidance=args.guidance,
                     summary=r["summary"],
                     wall_s=r["wall_s"],
                     **per_problem(r),
@@ -195,7 +208,10 @@ def main(argv=None):
             a = r["summary"]["all"]
             print(f"{ck} colour ddim-10 ns={ns}: success {a['success']:.3f}", flush=True)
     (out / "eval.json").write_text(
-        json.dumps({"n": args.n, "seed": args.seed, "results": results}, indent=1)
+        json.dumps(
+            {"n": args.n, "seed": args.seed, "guidance": args.guidance, "results": results},
+            indent=1,
+        )
     )
     keys = list(results[0]["summary"]) if results else []
     lines.append("| checkpoint | maps | scheduler | inpaint | samples | " + " | ".join(keys) + " |")

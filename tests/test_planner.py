@@ -158,12 +158,14 @@ def test_cli_plan_writes_overlay_and_json(tiny, tmp_path):
             "2",
             "--horizon",
             "16",
+            "--guidance",
+            "30",
         ]
     )
     assert rc == 0
     assert load_rgb(out).shape[0] >= 500
     rec = json.loads(js.read_text())
-    assert len(rec["path"]) == 16 and rec["num_samples"] == 2
+    assert len(rec["path"]) == 16 and rec["num_samples"] == 2 and rec["guidance"] == 30.0
     assert main(["plan", "--checkpoint", str(tmp_path / "nope")]) == 2
 
 
@@ -185,3 +187,11 @@ def test_default_plan_on_the_bundled_example_is_valid(tmp_path):
     rec = json.loads(js.read_text())
     assert rec["valid"], rec
     assert (tmp_path / "plan.png").stat().st_size > 0
+
+
+def test_a_path_with_a_nan_point_is_never_valid():
+    free = np.ones((10, 10), bool)  # every pixel free: only the NaN can make it invalid
+    path = np.float32([[1, 1], [2, 2], [np.nan, 3], [4, 4]])
+    res = score_path(free, path, path[0], path[-1])
+    assert not bool(res["valid"]) and not bool(res["collision_free"])
+    assert bool(score_path(free, path[[0, 1, 3]], path[0], path[-1])["valid"])

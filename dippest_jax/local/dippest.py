@@ -134,9 +134,10 @@ def _pad(path, t_max):
 
 
 def _intensity_ok(grey, mask, path, px_int, tau):
-    """Every dense path point inside ``mask`` and within tau of px_int."""
+    """Every dense path point finite, inside ``mask`` and within tau of px_int."""
     h, w = grey.shape
-    pts = jnp.round(densify(path)).astype(jnp.int32)
+    dense = densify(path)
+    pts = jnp.round(jnp.where(jnp.isfinite(dense), dense, -1.0)).astype(jnp.int32)  # NaN: outside
     inside = (pts[:, 0] >= 0) & (pts[:, 0] < w) & (pts[:, 1] >= 0) & (pts[:, 1] < h)
     x, y = jnp.clip(pts[:, 0], 0, w - 1), jnp.clip(pts[:, 1], 0, h - 1)
     return jnp.all(inside & mask[y, x] & (jnp.abs(grey[y, x] - px_int) <= tau))

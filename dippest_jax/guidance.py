@@ -1,0 +1,142 @@
+"""Obstacle-cost guidance for the reverse diffusion (an extension; not in the paper).
+
+DiPPeR as trained here barely reads the map (docs/eval_global.md, "Against the targets"). This
+module lets the sampler use the map directly: at every reverse step the network's estimate of
+the clean path, x0 = clip((x_t - sqrt(1 - a_t) eps) / sqrt(a_t)), in pixels p, takes ``iters``
+steps of an elastic band pushed off the obstacles,
+
+    p_i <- p_i - scale * grad G(p_i) + smooth * (p_{i+1} - 2 p_i + p_{i-1}),    0 < i < T - 1,
+
+(gradient descent on sum_i G(p_i) + smooth / (2 scale) sum_i |p_{i+1} - p_i|^2; the band term is
+stable for smooth < 0.5 and keeps the points evenly spaced, so the segments between them stay
+where the points are), endpoints held; then the noise estimate is replaced by the one whose
+clean-path estimate is the moved x0',
+
+    eps' = (x_t - sqrt(a_t) x0') / sqrt(1 - a_t),
+
+so the scheduler's own DDIM / DDPM update continues from x0' (x0 guidance; the same form as
+classifier guidance, eps - sqrt(1 - a_t) grad log p, with the gradient step taken on x0). G is the
+obstacle indicator blurred at a few scales (``sigmas``, pixels of the network's image, scaled to
+the caller's image), with the outside of the image counted as obstacle: near an obstacle its
+gradient points away from it, and inside a large one towards its nearest edge.
+
+``scale`` 0 (the default everywhere) turns guidance off and leaves the sampler's program as it
+was. ``RECOMMENDED_SCALE`` (30) and the other defaults were picked on 150 problems of a
+validation seed (3,000,000; neither a training nor the held-out seed) with the shipped
+checkpoint, DDIM-10 and inpainting: 24 % -> 45 % success at 1 sample there. Measured on
+held-out maps in docs/eval_global.md, "Guidance".
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+RECOMMENDED_SCALE = 30.0
+
+
+@dataclass(frozen=True)
+class GuidanceConfig:
+    scale: float = 0.0  # pixels per unit gradient of G per iteration; 0 = off
+    iters: int = 8  # band steps on x0 per reverse step
+    smooth: float = 0.2  # the band's step, in [0, 0.5)
+    sigmas: tuple[float, ...] = (1.0, 3.0, 8.0)  # blur scales, px of a 100 px image
+
+    @property
+    def on(self) -> bool:
+        return self.scale > 0
+
+
+def check_guidance_config(g: GuidanceConfig) -> None:
+    if not isinstance(g, GuidanceConfig):
+        raise TypeError(f"guidance: expected a GuidanceConfig, got {type(g).__name__}")
+    if not np.isfinite(g.scale) or g.scale < 0:
+        raise ValueError(f"guidance.scale: expected a finite number >= 0, got {g.scale!r}")
+    if not isinstance(g.iters, int) or g.iters < 1:
+        raise ValueError(f"guidance.iters: expected an int >= 1, got {g.iters!r}")
+    if not 0 <= g.smooth < 0.5:
+        raise ValueError(f"guidance.smooth: expected a number in [0, 0.5), got {g.smooth!r}")
+    if not g.sigmas or any(not np.isfinite(s) or s <= 0 for s in g.sigmas):
+        raise ValueError(f"guidance.sigmas: expected positive numbers, got {g.sigmas!r}")
+
+
+def _gauss(sigma: float) -> np.ndarray:
+    r = max(1, int(np.ceil(3 * sigma)))
+    k = np.exp(-0.5 * (np.arange(-r, r + 1) / sigma) ** 2)
+    return (k / k.sum()).astype(np.float32)
+
+
+def obstacle_cost(free: jax.Array, sigmas=GuidanceConfig.sigmas, ref_size: int = 100) -> jax.Array:
+    """free [H, W] bool -> G [H, W] float32: the obstacle indicator (outside the image counted as
+    obstacle) blurred by a Gaussian at each of ``sigmas`` (px of a ``ref_size`` image, scaled by
+    max(H, W) / ref_size), averaged; 1 deep inside obstacles, 0 far from them."""
+    free = jnp.asarray(free)
+    if free.ndim != 2:
+        raise ValueError(f"free: expected a [H, W] mask, got shape {free.shape}")
+    h, w = free.shape
+    obst = 1.0 - free.astype(jnp.float32)
+    total = jnp.zeros((h, w), jnp.float32)
+    for s in sigmas:
+        k = _gauss(float(s) * max(h, w) / ref_size)
+        r = len(k) // 2
+        x = jnp.pad(obst, r, constant_values=1.0)[None, None]
+        x = jax.lax.conv_general_dilated(x, jnp.asarray(k)[None, None, :, None], (1, 1), "VALID")
+        x = jax.lax.conv_general_dilated(x, jnp.asarray(k)[None, None, None, :], (1, 1), "VALID")
+        total = total + x[0, 0]
+    return total / len(sigmas)
+
+
+def _sample_bilinear(cost: jax.Array, p: jax.Array) -> jax.Array:
+    """cost [H, W], p [T, 2] pixels (x, y) -> [T]; outside the image: the border's value."""
+    h, w = cost.shape
+    x = jnp.clip(p[:, 0], 0.0, w - 1.0)
+    y = jnp.clip(p[:, 1], 0.0, h - 1.0)
+    x0 = jnp.clip(jnp.floor(x), 0, w - 2).astype(jnp.int32)
+    y0 = jnp.clip(jnp.floor(y), 0, h - 2).astype(jnp.int32)
+    fx, fy = x - x0, y - y0
+    c00, c01 = cost[y0, x0], cost[y0, x0 + 1]
+    c10, c11 = cost[y0 + 1, x0], cost[y0 + 1, x0 + 1]
+    return (1 - fy) * ((1 - fx) * c00 + fx * c01) + fy * ((1 - fx) * c10 + fx * c11)
+
+
+def obstacle_term(cost: jax.Array, p: jax.Array) -> jax.Array:
+    """sum_i G(p_i): cost [H, W], p [T, 2] pixels -> scalar."""
+    return jnp.sum(_sample_bilinear(cost, p))
+
+
+def descend(g: GuidanceConfig, cost: jax.Array, p: jax.Array) -> jax.Array:
+    """``g.iters`` band steps of the module docstring, first and last point held:
+    p [T, 2] pixels -> [T, 2] pixels."""
+    grad = jax.grad(obstacle_term, argnums=1)
+
+    def body(_, q):
+        band = q[2:] - 2.0 * q[1:-1] + q[:-2]
+        step = -g.scale * grad(cost, q)[1:-1] + g.smooth * band
+        return q.at[1:-1].add(step)
+
+    return jax.lax.fori_loop(0, g.iters, body, p)
+
+
+def guide_eps(g: GuidanceConfig, cost, eps, x_t, a_t, to_px, to_net, clip: float | None = 1.0):
+    """The guided noise estimate eps' of the module docstring (network frame). to_px / to_net
+    map [T, 2] between the network frame and the cost map's pixels; clip: the scheduler's
+    clip_sample_range (None: no clipping)."""
+    x0 = (x_t - jnp.sqrt(1.0 - a_t) * eps) / jnp.sqrt(a_t)
+    if clip is not None:
+        x0 = jnp.clip(x0, -clip, clip)
+    x0_new = to_net(descend(g, cost, to_px(x0)))
+    return (x_t - jnp.sqrt(a_t) * x0_new) / jnp.sqrt(1.0 - a_t)
+
+
+__all__ = [
+    "RECOMMENDED_SCALE",
+    "GuidanceConfig",
+    "check_guidance_config",
+    "descend",
+    "guide_eps",
+    "obstacle_cost",
+    "obstacle_term",
+]

@@ -1,0 +1,121 @@
+"""Obstacle-cost guidance (dippest_jax.guidance): the cost map, the band step, the guided noise
+estimate, its wiring into the sampler and planner, and that it helps the shipped checkpoint."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from dippest_jax.guidance import GuidanceConfig, descend, guide_eps, obstacle_cost
+from dippest_jax.planner import Planner
+from dippest_jax.sampler import SamplerConfig, check_sampler_config, sample_from_cond
+from dippest_jax.schedulers import alphas_at, make_scheduler
+from dippest_jax.validity import score_path
+
+
+def _block_map():
+    free = np.ones((100, 100), bool)
+    free[40:60, 40:60] = False  # a 20 px square in the middle
+    return free
+
+
+def test_obstacle_cost_is_high_in_obstacles_and_at_the_border():
+    cost = np.asarray(obstacle_cost(jnp.asarray(_block_map())))
+    assert cost.shape == (100, 100) and np.isfinite(cost).all()
+    assert cost[50, 50] > 0.8  # deep inside the square (the widest blur spills out)
+    assert cost[50, 20] < 0.02 and cost[20, 50] < 0.02  # free space between square and border
+    assert cost[50, 0] > 0.3  # the outside counts as obstacle
+    assert cost[50, 41] > cost[50, 38] > cost[50, 30]  # falls off away from the square
+    with pytest.raises(ValueError, match="free"):
+        obstacle_cost(jnp.ones((2, 10, 10), bool))
+
+
+def test_band_step_pushes_a_path_out_of_an_obstacle_and_holds_the_endpoints():
+    free = _block_map()
+    cost = obstacle_cost(jnp.asarray(free))
+    t = jnp.linspace(0.0, 1.0, 48)[:, None]
+    path = jnp.array([20.0, 52.0]) * (1 - t) + jnp.array([80.0, 52.0]) * t  # through the square
+    out = np.asarray(descend(GuidanceConfig(scale=30.0, iters=400), cost, path))
+    np.testing.assert_array_equal(out[[0, -1]], np.asarray(path)[[0, -1]])
+    blocked = lambda p: int(
+        (~free[np.round(p[:, 1]).astype(int), np.round(p[:, 0]).astype(int)]).sum()
+    )
+    assert blocked(np.asarray(path)) > 10
+    assert blocked(out) == 0  # every point left the square
+    assert bool(score_path(jnp.asarray(free), jnp.asarray(out), path[0], path[-1])["valid"])
+    assert np.asarray(out)[1:-1, 1].mean() > 60  # around the near (lower) side, y grows down
+
+
+def test_guided_eps_gives_the_moved_clean_path():
+    sched = make_scheduler("ddim", 10)
+    t = sched.timesteps[3]
+    a_t = alphas_at(sched, t)[0]
+    rng = np.random.default_rng(0)
+    x_t = jnp.asarray(rng.normal(size=(16, 2)) * 0.5, jnp.float32)
+    eps = jnp.asarray(rng.normal(size=(16, 2)), jnp.float32)
+    cost = obstacle_cost(jnp.asarray(_block_map()))
+    to_px = lambda n: (n + 1.0) * 49.5
+    to_net = lambda p: p / 49.5 - 1.0
+    g = GuidanceConfig(scale=30.0)
+    eps_g = guide_eps(g, cost, eps, x_t, a_t, to_px, to_net)
+    x0 = jnp.clip((x_t - jnp.sqrt(1 - a_t) * eps) / jnp.sqrt(a_t), -1, 1)
+    want = to_net(descend(g, cost, to_px(x0)))
+    got = (x_t - jnp.sqrt(1 - a_t) * eps_g) / jnp.sqrt(a_t)  # what the scheduler will see
+    np.testing.assert_allclose(np.asarray(got), np.asarray(want), atol=1e-4)
+
+
+def test_guidance_config_and_missing_cost_maps_are_clear_errors(tiny):
+    cfg, params = tiny
+    for bad, field in (
+        (GuidanceConfig(scale=-1.0), "scale"),
+        (GuidanceConfig(scale=1.0, iters=0), "iters"),
+        (GuidanceConfig(scale=1.0, smooth=0.5), "smooth"),
+        (GuidanceConfig(scale=1.0, sigmas=()), "sigmas"),
+    ):
+        with pytest.raises(ValueError, match=f"guidance.{field}"):
+            check_sampler_config(cfg, SamplerConfig(horizon=16, guidance=bad))
+    scfg = SamplerConfig(horizon=16, guidance=GuidanceConfig(scale=1.0))
+    cond = jnp.zeros((1, cfg.unet.global_cond_dim))
+    with pytest.raises(ValueError, match="costs"):
+        z, keys = jnp.zeros((1, 2)), jax.random.split(jax.random.key(0), 1)
+        sample_from_cond(cfg, scfg, params, cond, z, z, keys, costs=None)
+    planner = Planner(cfg, params, "tiny", horizon_buckets=(16,))
+    img = np.full((1, 100, 100, 3), 255, np.uint8)
+    with pytest.raises(TypeError, match="guidance"):
+        planner.plan(
+            img, np.float32([[10, 10]]), np.float32([[80, 80]]), jax.random.key(0), guidance="on"
+        )
+
+
+def test_guided_planning_batched_equals_single_and_stays_finite(tiny):
+    cfg, params = tiny
+    planner = Planner(cfg, params, "tiny", horizon_buckets=(16, 32))
+    free = _block_map()
+    img = np.repeat(np.where(free, 255, 0).astype(np.uint8)[None, ..., None], 3, -1)
+    imgs = np.concatenate([img, img[:, ::-1]])
+    s, g = np.float32([[20, 52], [20, 30]]), np.float32([[80, 52], [70, 80]])
+    keys = jax.random.split(jax.random.key(1), 2)
+    both = planner.plan(imgs, s, g, keys, guidance=30.0, num_samples=2, horizon=32)
+    assert np.isfinite(np.asarray(both.samples)).all()
+    for i in range(2):
+        one = planner.plan(imgs[i : i + 1], s[i : i + 1], g[i : i + 1], keys[i : i + 1],
+                           guidance=30.0, num_samples=2, horizon=32)  # fmt: skip
+        np.testing.assert_allclose(
+            np.asarray(one.samples[0]), np.asarray(both.samples[i]), atol=1e-3
+        )
+    off = planner.plan(imgs, s, g, keys, guidance=0.0, num_samples=2, horizon=32)
+    assert not np.allclose(np.asarray(off.samples), np.asarray(both.samples))
+
+
+def test_guidance_helps_the_shipped_checkpoint_on_held_out_problems():
+    """32 problems of a seed used nowhere else, DDIM-10, 1 sample, inpainting: measured 9
+    unguided against 15 guided on this repository's CPU."""
+    from dippest_jax.data import make_problems
+    from dippest_jax.evaluate import evaluate
+    from dippest_jax.planner import load_planner
+
+    probs = make_problems(4_000_000, 32)
+    planner = load_planner()
+    plain = evaluate(planner, probs)["valid"]
+    guided = evaluate(planner, probs, guidance=30.0)["valid"]
+    assert guided.sum() >= plain.sum() + 3, (plain.sum(), guided.sum())
