@@ -5,7 +5,7 @@ module lets the sampler use the map directly: at every reverse step the network'
 the clean path, x0 = clip((x_t - sqrt(1 - a_t) eps) / sqrt(a_t)), in pixels p, takes ``iters``
 steps of an elastic band pushed off the obstacles,
 
-    p_i <- p_i - scale * grad G(p_i) + smooth * (p_{i+1} - 2 p_i + p_{i-1}),    0 < i < T - 1,
+    p_i <- p_i - scale * dG(p_i) + smooth * (p_{i+1} - 2 p_i + p_{i-1}),    0 < i < T - 1,
 
 (gradient descent on sum_i G(p_i) + smooth / (2 scale) sum_i |p_{i+1} - p_i|^2; the band term is
 stable for smooth < 0.5 and keeps the points evenly spaced, so the segments between them stay
@@ -18,12 +18,16 @@ so the scheduler's own DDIM / DDPM update continues from x0' (x0 guidance; the s
 classifier guidance, eps - sqrt(1 - a_t) grad log p, with the gradient step taken on x0). G is the
 obstacle indicator blurred at a few scales (``sigmas``, pixels of the network's image, scaled to
 the caller's image), with the outside of the image counted as obstacle: near an obstacle its
-gradient points away from it, and inside a large one towards its nearest edge.
+gradient points away from it, and inside a large one towards its nearest edge. dG is G's
+gradient by central differences, bilinearly interpolated (:func:`gradient_field`): continuous
+in p, so a tiny change of the path (float rounding of a batched call) stays tiny, which the
+gradient of a bilinear G, discontinuous at every pixel edge, does not guarantee.
 
 ``scale`` 0 (the default everywhere) turns guidance off and leaves the sampler's program as it
 was. ``RECOMMENDED_SCALE`` (30) and the other defaults were picked on 150 problems of a
 validation seed (3,000,000; neither a training nor the held-out seed) with the shipped
-checkpoint, DDIM-10 and inpainting: 24 % -> 45 % success at 1 sample there. Measured on
+checkpoint, DDIM-10 and inpainting: 24.0 % -> 43-46 % success at 1 sample there (44.0 % with
+these defaults). Measured on
 held-out maps in docs/eval_global.md, "Guidance".
 """
 
@@ -89,14 +93,24 @@ def obstacle_cost(free: jax.Array, sigmas=GuidanceConfig.sigmas, ref_size: int =
     return total / len(sigmas)
 
 
+def gradient_field(cost: jax.Array) -> jax.Array:
+    """G [H, W] -> [H, W, 2]: (dG/dx, dG/dy) per pixel, central differences (one-sided at the
+    border)."""
+    gy, gx = jnp.gradient(cost)
+    return jnp.stack([gx, gy], axis=-1)
+
+
 def _sample_bilinear(cost: jax.Array, p: jax.Array) -> jax.Array:
-    """cost [H, W], p [T, 2] pixels (x, y) -> [T]; outside the image: the border's value."""
-    h, w = cost.shape
+    """cost [H, W] or [H, W, C], p [T, 2] pixels (x, y) -> [T] or [T, C]; outside the image:
+    the border's value."""
+    h, w = cost.shape[:2]
     x = jnp.clip(p[:, 0], 0.0, w - 1.0)
     y = jnp.clip(p[:, 1], 0.0, h - 1.0)
     x0 = jnp.clip(jnp.floor(x), 0, w - 2).astype(jnp.int32)
     y0 = jnp.clip(jnp.floor(y), 0, h - 2).astype(jnp.int32)
     fx, fy = x - x0, y - y0
+    if cost.ndim == 3:
+        fx, fy = fx[:, None], fy[:, None]
     c00, c01 = cost[y0, x0], cost[y0, x0 + 1]
     c10, c11 = cost[y0 + 1, x0], cost[y0 + 1, x0 + 1]
     return (1 - fy) * ((1 - fx) * c00 + fx * c01) + fy * ((1 - fx) * c10 + fx * c11)
@@ -107,27 +121,26 @@ def obstacle_term(cost: jax.Array, p: jax.Array) -> jax.Array:
     return jnp.sum(_sample_bilinear(cost, p))
 
 
-def descend(g: GuidanceConfig, cost: jax.Array, p: jax.Array) -> jax.Array:
+def descend(g: GuidanceConfig, field: jax.Array, p: jax.Array) -> jax.Array:
     """``g.iters`` band steps of the module docstring, first and last point held:
-    p [T, 2] pixels -> [T, 2] pixels."""
-    grad = jax.grad(obstacle_term, argnums=1)
+    field [H, W, 2] (:func:`gradient_field`), p [T, 2] pixels -> [T, 2] pixels."""
 
     def body(_, q):
         band = q[2:] - 2.0 * q[1:-1] + q[:-2]
-        step = -g.scale * grad(cost, q)[1:-1] + g.smooth * band
+        step = -g.scale * _sample_bilinear(field, q[1:-1]) + g.smooth * band
         return q.at[1:-1].add(step)
 
     return jax.lax.fori_loop(0, g.iters, body, p)
 
 
-def guide_eps(g: GuidanceConfig, cost, eps, x_t, a_t, to_px, to_net, clip: float | None = 1.0):
-    """The guided noise estimate eps' of the module docstring (network frame). to_px / to_net
-    map [T, 2] between the network frame and the cost map's pixels; clip: the scheduler's
-    clip_sample_range (None: no clipping)."""
+def guide_eps(g: GuidanceConfig, field, eps, x_t, a_t, to_px, to_net, clip: float | None = 1.0):
+    """The guided noise estimate eps' of the module docstring (network frame). field: the cost
+    map's :func:`gradient_field`; to_px / to_net map [T, 2] between the network frame and its
+    pixels; clip: the scheduler's clip_sample_range (None: no clipping)."""
     x0 = (x_t - jnp.sqrt(1.0 - a_t) * eps) / jnp.sqrt(a_t)
     if clip is not None:
         x0 = jnp.clip(x0, -clip, clip)
-    x0_new = to_net(descend(g, cost, to_px(x0)))
+    x0_new = to_net(descend(g, field, to_px(x0)))
     return (x_t - jnp.sqrt(a_t) * x0_new) / jnp.sqrt(1.0 - a_t)
 
 
@@ -136,6 +149,7 @@ __all__ = [
     "GuidanceConfig",
     "check_guidance_config",
     "descend",
+    "gradient_field",
     "guide_eps",
     "obstacle_cost",
     "obstacle_term",

@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 
 from dippest_jax._checks import check_array, check_batch, check_range
-from dippest_jax.guidance import GuidanceConfig, check_guidance_config, guide_eps
+from dippest_jax.guidance import GuidanceConfig, check_guidance_config, gradient_field, guide_eps
 from dippest_jax.model import (
     ModelConfig,
     film_table,
@@ -172,8 +172,8 @@ def _denoise_one(model_cfg, scfg, sched, params, cond, film, start, goal, cost, 
             eps = predict_noise_from_film(
                 model_cfg, params, x[None], f, impl, scfg.upsample_impl, scfg.fast_norm
             )[0]
-        if scfg.guidance.on:
-            size = cost.shape
+        if scfg.guidance.on:  # cost: the cost map's gradient field [H, W, 2]
+            size = cost.shape[:2]
             to_px = lambda n: net_to_pixels(model_cfg, n, size)
             to_net = lambda p: pixels_to_net(model_cfg, p, size)
             a_t = alphas_at(sched, t)[0]
@@ -237,7 +237,7 @@ def sample_from_cond(
         )
         return jax.vmap(fn)(keys_s)
 
-    cost_in = costs if scfg.guidance.on else None
+    cost_in = jax.vmap(gradient_field)(costs) if scfg.guidance.on else None
     return jax.vmap(one_problem)(cond, starts, goals, cost_in, keys)
 
 

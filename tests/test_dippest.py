@@ -1,11 +1,14 @@
 """DiPPeST local planner mechanics with a tiny random DiPPeR (no trained weights needed)."""
 
+import dataclasses
+
 import cv2
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from dippest_jax.guidance import GuidanceConfig
 from dippest_jax.local.dippest import DiPPeSTConfig, init, make_batched, step
 from dippest_jax.local.lk import LKConfig
 from dippest_jax.local.selection import horizon_bucket
@@ -72,8 +75,11 @@ def test_init_and_step_shapes_and_semantics(setup):
         assert np.median(moved[:, 1]) == pytest.approx(2.0, abs=0.5)
 
 
-def test_batched_equals_single_environment(setup):
+@pytest.mark.parametrize("guided", [False, True])
+def test_batched_equals_single_environment(setup, guided):
     cfg, params = setup
+    if guided:  # obstacle-cost guidance on the validity mask: per environment, so still equal
+        cfg = dataclasses.replace(cfg, guidance=GuidanceConfig(scale=30.0))
     frames0 = np.stack([scene(0, s) for s in range(3)])
     frames1 = np.stack([scene(1.5, s) for s in range(3)])
     starts = jnp.tile(jnp.array([31.5, 47.0]), (3, 1))

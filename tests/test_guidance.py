@@ -6,7 +6,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from dippest_jax.guidance import GuidanceConfig, descend, guide_eps, obstacle_cost
+from dippest_jax.guidance import (
+    GuidanceConfig,
+    descend,
+    gradient_field,
+    guide_eps,
+    obstacle_cost,
+)
 from dippest_jax.planner import Planner
 from dippest_jax.sampler import SamplerConfig, check_sampler_config, sample_from_cond
 from dippest_jax.schedulers import alphas_at, make_scheduler
@@ -35,7 +41,7 @@ def test_band_step_pushes_a_path_out_of_an_obstacle_and_holds_the_endpoints():
     cost = obstacle_cost(jnp.asarray(free))
     t = jnp.linspace(0.0, 1.0, 48)[:, None]
     path = jnp.array([20.0, 52.0]) * (1 - t) + jnp.array([80.0, 52.0]) * t  # through the square
-    out = np.asarray(descend(GuidanceConfig(scale=30.0, iters=400), cost, path))
+    out = np.asarray(descend(GuidanceConfig(scale=30.0, iters=400), gradient_field(cost), path))
     np.testing.assert_array_equal(out[[0, -1]], np.asarray(path)[[0, -1]])
     blocked = lambda p: int(
         (~free[np.round(p[:, 1]).astype(int), np.round(p[:, 0]).astype(int)]).sum()
@@ -57,9 +63,9 @@ def test_guided_eps_gives_the_moved_clean_path():
     to_px = lambda n: (n + 1.0) * 49.5
     to_net = lambda p: p / 49.5 - 1.0
     g = GuidanceConfig(scale=30.0)
-    eps_g = guide_eps(g, cost, eps, x_t, a_t, to_px, to_net)
+    eps_g = guide_eps(g, gradient_field(cost), eps, x_t, a_t, to_px, to_net)
     x0 = jnp.clip((x_t - jnp.sqrt(1 - a_t) * eps) / jnp.sqrt(a_t), -1, 1)
-    want = to_net(descend(g, cost, to_px(x0)))
+    want = to_net(descend(g, gradient_field(cost), to_px(x0)))
     got = (x_t - jnp.sqrt(1 - a_t) * eps_g) / jnp.sqrt(a_t)  # what the scheduler will see
     np.testing.assert_allclose(np.asarray(got), np.asarray(want), atol=1e-4)
 

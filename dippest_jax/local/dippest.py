@@ -23,6 +23,12 @@ with the draws made up front; ``n_replans`` is its index. When none is valid the
 of the tracked waypoints so that it stays on the same ground as the camera moves) or ``"stop"``
 (a path that stays at the current position).
 
+Guidance (``guidance``, an extension, off by default): every candidate is drawn with
+obstacle-cost guidance (:mod:`dippest_jax.guidance`) whose free space is exactly what the
+validity check accepts (the ROI's pixels within tau of px_int; for the global plan, the frame's
+pixels within tau of the start's intensity), so fewer candidates are rejected;
+``tests/test_dippest_e2e.py`` measures it.
+
 Recovery for what the world does: waypoints lost by the tracker are dropped; when all are lost
 the tracked goal is the waypoint; a lost goal keeps its last position.
 """
@@ -39,6 +45,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from dippest_jax._checks import check_array
+from dippest_jax.guidance import GuidanceConfig, check_guidance_config, obstacle_cost
 from dippest_jax.local.lk import LKConfig, Pyramid, build_pyramid, to_gray, track
 from dippest_jax.local.selection import (
     LUMA,
@@ -80,8 +87,13 @@ class DiPPeSTConfig:
     # the whole batch; a caller vmapping ``step`` itself over many environments should pick
     # "xla" here (inside its vmap the sampler sees one environment and would pick "matmul")
     conv_impl: str = "auto"
+    # obstacle-cost guidance of every candidate (dippest_jax.guidance; scale 0 = off, the paper):
+    # the cost map is the complement of what the validity check accepts, the ROI's pixels within
+    # tau of px_int (the whole frame within tau of the start's intensity for the global plan)
+    guidance: GuidanceConfig = field(default_factory=GuidanceConfig)
 
     def __post_init__(self):
+        check_guidance_config(self.guidance)
         if self.fallback not in ("keep", "stop"):
             raise ValueError(f"fallback: expected 'keep' or 'stop', got {self.fallback!r}")
         if self.batch_horizon not in ("own", "max"):
@@ -143,16 +155,27 @@ def _intensity_ok(grey, mask, path, px_int, tau):
     return jnp.all(inside & mask[y, x] & (jnp.abs(grey[y, x] - px_int) <= tau))
 
 
-def _candidates(cfg: DiPPeSTConfig, params, feat, start_px, goal_px, key, horizon: int):
+def _candidates(cfg: DiPPeSTConfig, params, feat, start_px, goal_px, key, horizon: int, allowed):
     """R + 1 DiPPeR samples [R + 1, horizon, 2] in frame pixels from start to goal; feat [F] is
-    the frame's image feature (encoded once per frame, shared by every bucket)."""
+    the frame's image feature (encoded once per frame, shared by every bucket); allowed [H, W]
+    bool: the pixels the validity check accepts (guidance's free space; unused when off)."""
     scfg = SamplerConfig(
-        cfg.scheduler, cfg.steps, horizon, cfg.replans + 1, inpaint=True, conv_impl=cfg.conv_impl
+        cfg.scheduler,
+        cfg.steps,
+        horizon,
+        cfg.replans + 1,
+        inpaint=True,
+        conv_impl=cfg.conv_impl,
+        guidance=cfg.guidance,
     )
     s = pixels_to_net(cfg.model, start_px[None], cfg.frame_hw)
     g = pixels_to_net(cfg.model, goal_px[None], cfg.frame_hw)
     cond = make_global_cond(cfg.model, feat[None], s, g)
-    out = sample_from_cond(cfg.model, scfg, params, cond, s, g, key[None])[0]
+    costs = None
+    if cfg.guidance.on:
+        ref = max(cfg.model.layout.image_size)
+        costs = obstacle_cost(allowed, cfg.guidance.sigmas, ref)[None]
+    out = sample_from_cond(cfg.model, scfg, params, cond, s, g, key[None], costs)[0]
     return net_to_pixels(cfg.model, out, cfg.frame_hw)
 
 
@@ -182,9 +205,10 @@ def init(cfg: DiPPeSTConfig, params, first_frame, start_px, goal_px, key) -> DiP
     key, k_plan = jax.random.split(key)
     feat = _feature(cfg, params, first_frame)
     grey = jnp.round(first_frame.astype(jnp.float32) @ LUMA)
-    cands = _candidates(cfg, params, feat, start_px, goal_px, k_plan, cfg.global_horizon)
     # the global plan keeps to the start pixel's intensity (tau), over the whole frame
     start_int = grey[jnp.round(start_px[1]).astype(int), jnp.round(start_px[0]).astype(int)]
+    allowed = jnp.abs(grey - start_int) <= cfg.selection.tau
+    cands = _candidates(cfg, params, feat, start_px, goal_px, k_plan, cfg.global_horizon, allowed)
     ok = jax.vmap(_intensity_ok, (None, None, 0, None, None))(
         grey, jnp.ones(cfg.frame_hw, bool), cands, start_int, cfg.selection.tau
     )
@@ -262,7 +286,8 @@ def _prepare(cfg: DiPPeSTConfig, params, state: DiPPeSTState, frame) -> _Frame:
 
 def _sample_local(cfg: DiPPeSTConfig, params, f: _Frame, t: int):
     """R + 1 candidates at horizon t, the first valid one -> (path [t_max, 2], valid, n)."""
-    c = _candidates(cfg, params, f.feat, cfg.current, f.local_goal, f.k_plan, t)
+    allowed = f.mask & (jnp.abs(f.grey - f.px_int) <= cfg.selection.tau)
+    c = _candidates(cfg, params, f.feat, cfg.current, f.local_goal, f.k_plan, t, allowed)
     ok = jax.vmap(_intensity_ok, (None, None, 0, None, None))(
         f.grey, f.mask, c, f.px_int, cfg.selection.tau
     )
