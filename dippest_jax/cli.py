@@ -121,6 +121,7 @@ def _cmd_convert(args) -> int:
 def _cmd_local(args) -> int:
     import jax
 
+    from dippest_jax.guidance import GuidanceConfig
     from dippest_jax.local.dippest import DiPPeSTConfig
     from dippest_jax.local.footage import load_frames, run_on_frames
     from dippest_jax.planner import load_planner
@@ -136,6 +137,7 @@ def _cmd_local(args) -> int:
         steps=args.steps,
         frame_hw=(h, w),
         current_px=tuple(args.start),
+        guidance=GuidanceConfig(scale=args.guidance),
     )
     last = [0.0]
 
@@ -248,6 +250,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="dippest", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
 
+    guide = (
+        "obstacle-cost guidance scale (dippest_jax.guidance; 0 = off, the paper's sampler; "
+        "30 recommended)"
+    )
     pl = sub.add_parser("plan", help="plan a global path on a map image and write an overlay PNG")
     pl.add_argument("image", nargs="?", help="map image (white = free); default: bundled example")
     pl.add_argument("--start", type=_point, help="start pixel 'x,y' (x = column, y = row)")
@@ -261,10 +267,6 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--horizon", type=int, help="path points T, a multiple of 8 (default: auto)")
     no_pin = "do not pin the path's endpoints while sampling (pinned by default)"
     pl.add_argument("--no-inpaint", dest="inpaint", action="store_false", help=no_pin)
-    guide = (
-        "obstacle-cost guidance scale (dippest_jax.guidance; 0 = off, the paper's sampler; "
-        "30 recommended)"
-    )
     pl.add_argument("--guidance", type=_nonneg_float, default=0.0, help=guide)
     pl.add_argument("--seed", type=int, default=0)
     pl.set_defaults(func=_cmd_plan)
@@ -288,6 +290,7 @@ def build_parser() -> argparse.ArgumentParser:
     lo.add_argument("--checkpoint", help="checkpoint folder (default: the shipped checkpoint)")
     lo.add_argument("--steps", type=int, default=10, help="DDIM steps (default 10)")
     lo.add_argument("--max-frames", type=int, help="use only the first N frames")
+    lo.add_argument("--guidance", type=_nonneg_float, default=0.0, help=guide)
     lo.add_argument("--seed", type=int, default=0)
     lo.set_defaults(func=_cmd_local)
 

@@ -82,6 +82,12 @@ def main(argv=None):
         help="LKConfig.loop: how the tracker's Newton iterations run (same result)",
     )
     p.add_argument(
+        "--guidance",
+        type=float,
+        default=0.0,
+        help="obstacle-cost guidance scale of every candidate (DiPPeSTConfig.guidance; 0 = off)",
+    )
+    p.add_argument(
         "--breakdown",
         action="store_true",
         help="1 env: also time the frame's parts alone (LK tracking with its pyramid, image "
@@ -103,6 +109,7 @@ def main(argv=None):
     import jax
     import jax.numpy as jnp
 
+    from dippest_jax.guidance import GuidanceConfig
     from dippest_jax.local.dippest import DiPPeSTConfig, batch_conv_impl, init, make_batched, step
     from dippest_jax.local.lk import LKConfig
     from dippest_jax.planner import load_planner
@@ -127,6 +134,7 @@ def main(argv=None):
             steps=steps,
             batch_horizon=args.batch_horizon,
             conv_impl=args.conv_impl,
+            guidance=GuidanceConfig(scale=args.guidance),
         )
         init_b, step_b = make_batched(cfg)
         step_1 = jax.jit(lambda prm, st, fr, cfg=cfg: step(cfg, prm, st, fr))
@@ -158,6 +166,7 @@ def main(argv=None):
             row = dict(
                 scheduler=sname,
                 lk_loop=args.lk_loop,
+                guidance=args.guidance,
                 batch_horizon=args.batch_horizon,
                 dtype=args.dtype,
                 conv_impl=batch_conv_impl(cfg, n, max(cfg.horizon_buckets)),
@@ -272,6 +281,8 @@ def report(info, rows) -> str:
         sched = r["scheduler"] if dt == "float32" else f"{r['scheduler']} {dt}"
         if r.get("lk_loop", "while") != "while":
             sched += f", LK loop {r['lk_loop']}"
+        if r.get("guidance", 0.0):
+            sched += f", guidance {r['guidance']:g}"
         lines.append(
             f"| {sched} | {r.get('conv_impl', 'xla')}"  # rows before the GEMM default: xla
             f" | {r.get('batch_horizon', 'own')} | {r['envs']} | "

@@ -27,3 +27,17 @@ def test_bench_local_parts_table():
     lines = parts_report(parts).splitlines()
     assert lines[2] == "| ddim10 | while | image encoder | 0.500 | 4.000 |"
     assert lines[3] == "| ddim10 bfloat16 | fixed | LK tracking + pyramid | 1.250 | 3.500 |"
+
+
+def test_bench_local_rows_name_their_knobs():
+    from experiments.bench_local import report
+
+    info = dict(device="cpu", jax="0", checkpoint="ck")
+    row = dict(scheduler="ddim10", conv_impl="xla", batch_horizon="own", envs=1, ms_per_frame=4.0,
+               env_frames_per_s=250.0, compile_s=1.0, speedup_vs_paper_per_env=105.0,
+               target_ms=2.0)  # fmt: skip
+    guided = row | dict(guidance=30.0, lk_loop="fixed", dtype="bfloat16", ms_per_frame=1.5)
+    lines = report(info, [row, guided]).splitlines()
+    assert lines[4] == "| ddim10 | xla | own | 1 | 4.00 | 250 | 1.0 | 105x | <= 2 ms: missed |"
+    assert lines[5].startswith("| ddim10 bfloat16, LK loop fixed, guidance 30 | xla |")
+    assert lines[5].endswith("| <= 2 ms: met |")

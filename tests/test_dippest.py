@@ -167,6 +167,8 @@ def test_cli_local_writes_video(tiny, tmp_path):
             str(tmp_path / "ck"),
             "--steps",
             "2",
+            "--guidance",
+            "30",
         ]
     )
     assert rc == 0
