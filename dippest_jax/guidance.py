@@ -27,8 +27,7 @@ gradient of a bilinear G, discontinuous at every pixel edge, does not guarantee.
 was. ``RECOMMENDED_SCALE`` (30) and the other defaults were picked on 150 problems of a
 validation seed (3,000,000; neither a training nor the held-out seed) with the shipped
 checkpoint, DDIM-10 and inpainting: 24.0 % -> 43-46 % success at 1 sample there (44.0 % with
-these defaults). Measured on
-held-out maps in docs/eval_global.md, "Guidance".
+these defaults). Measured on held-out maps in docs/eval_global.md, "Guidance".
 """
 
 from __future__ import annotations
@@ -116,11 +115,6 @@ def _sample_bilinear(cost: jax.Array, p: jax.Array) -> jax.Array:
     return (1 - fy) * ((1 - fx) * c00 + fx * c01) + fy * ((1 - fx) * c10 + fx * c11)
 
 
-def obstacle_term(cost: jax.Array, p: jax.Array) -> jax.Array:
-    """sum_i G(p_i): cost [H, W], p [T, 2] pixels -> scalar."""
-    return jnp.sum(_sample_bilinear(cost, p))
-
-
 def descend(g: GuidanceConfig, field: jax.Array, p: jax.Array) -> jax.Array:
     """``g.iters`` band steps of the module docstring, first and last point held:
     field [H, W, 2] (:func:`gradient_field`), p [T, 2] pixels -> [T, 2] pixels."""
@@ -133,13 +127,11 @@ def descend(g: GuidanceConfig, field: jax.Array, p: jax.Array) -> jax.Array:
     return jax.lax.fori_loop(0, g.iters, body, p)
 
 
-def guide_eps(g: GuidanceConfig, field, eps, x_t, a_t, to_px, to_net, clip: float | None = 1.0):
+def guide_eps(g: GuidanceConfig, field, x0, x_t, a_t, to_px, to_net):
     """The guided noise estimate eps' of the module docstring (network frame). field: the cost
-    map's :func:`gradient_field`; to_px / to_net map [T, 2] between the network frame and its
-    pixels; clip: the scheduler's clip_sample_range (None: no clipping)."""
-    x0 = (x_t - jnp.sqrt(1.0 - a_t) * eps) / jnp.sqrt(a_t)
-    if clip is not None:
-        x0 = jnp.clip(x0, -clip, clip)
+    map's :func:`gradient_field`; x0: the scheduler's clean-path estimate at this step
+    (:func:`dippest_jax.schedulers.pred_x0`); to_px / to_net map [T, 2] between the network
+    frame and the field's pixels."""
     x0_new = to_net(descend(g, field, to_px(x0)))
     return (x_t - jnp.sqrt(a_t) * x0_new) / jnp.sqrt(1.0 - a_t)
 
@@ -152,5 +144,4 @@ __all__ = [
     "gradient_field",
     "guide_eps",
     "obstacle_cost",
-    "obstacle_term",
 ]

@@ -44,6 +44,7 @@ from dippest_jax.schedulers import (
     ddim_step,
     ddpm_step,
     make_scheduler,
+    pred_x0,
 )
 
 HORIZON_MULTIPLE = 8
@@ -154,10 +155,10 @@ def _loop_params(model_cfg: ModelConfig, params: dict) -> dict:
     return {**params, "unet": jax.tree.map(cast, params["unet"])}
 
 
-def _denoise_one(model_cfg, scfg, sched, params, cond, film, start, goal, cost, key):
-    """cond [D], film (from ``_step_film``), start/goal [2], cost [H, W] (guidance's cost map, or
-    None), key -> path [T, 2] (network frame). ``params`` are the loop's weights
-    (``_loop_params`` when FiLM is hoisted)."""
+def _denoise_one(model_cfg, scfg, sched, params, cond, film, start, goal, field, key):
+    """cond [D], film (from ``_step_film``), start/goal [2], field [H, W, 2] (the gradient of
+    guidance's cost map, or None), key -> path [T, 2] (network frame). ``params`` are the
+    loop's weights (``_loop_params`` when FiLM is hoisted)."""
     pin = (lambda x: x.at[0].set(start).at[-1].set(goal)) if scfg.inpaint else (lambda x: x)
     k_init, k_steps = jax.random.split(key)
     impl = scfg.conv_impl  # resolved for the whole call in sample_from_cond
@@ -172,13 +173,13 @@ def _denoise_one(model_cfg, scfg, sched, params, cond, film, start, goal, cost, 
             eps = predict_noise_from_film(
                 model_cfg, params, x[None], f, impl, scfg.upsample_impl, scfg.fast_norm
             )[0]
-        if scfg.guidance.on:  # cost: the cost map's gradient field [H, W, 2]
-            size = cost.shape[:2]
+        if scfg.guidance.on:
+            size = field.shape[:2]
             to_px = lambda n: net_to_pixels(model_cfg, n, size)
             to_net = lambda p: pixels_to_net(model_cfg, p, size)
             a_t = alphas_at(sched, t)[0]
-            clip = sched.clip_sample_range if sched.clip_sample else None
-            eps = guide_eps(scfg.guidance, cost, eps, x, a_t, to_px, to_net, clip)
+            x0 = pred_x0(sched, eps, t, x, a_t)
+            eps = guide_eps(scfg.guidance, field, x0, x, a_t, to_px, to_net)
         if scfg.scheduler == "ddpm":
             x = ddpm_step(sched, eps, t, x, jax.random.normal(k_noise, x.shape))
         elif scfg.eta > 0:
@@ -229,16 +230,16 @@ def sample_from_cond(
     sched = make_sampler_scheduler(scfg)
     loop_params = _loop_params(model_cfg, params) if scfg.hoist_film else params
 
-    def one_problem(cond, start, goal, cost, key):
+    def one_problem(cond, start, goal, field, key):
         keys_s = jax.random.split(key, scfg.num_samples)
         film = _step_film(model_cfg, scfg, sched, params, cond)
         fn = partial(
-            _denoise_one, model_cfg, scfg, sched, loop_params, cond, film, start, goal, cost
+            _denoise_one, model_cfg, scfg, sched, loop_params, cond, film, start, goal, field
         )
         return jax.vmap(fn)(keys_s)
 
-    cost_in = jax.vmap(gradient_field)(costs) if scfg.guidance.on else None
-    return jax.vmap(one_problem)(cond, starts, goals, cost_in, keys)
+    fields = jax.vmap(gradient_field)(costs) if scfg.guidance.on else None  # once per call
+    return jax.vmap(one_problem)(cond, starts, goals, fields, keys)
 
 
 def make_sample_fn(model_cfg: ModelConfig, scfg: SamplerConfig):

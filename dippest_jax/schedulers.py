@@ -122,7 +122,9 @@ def make_ddim(
     return state.replace(final_alpha_cumprod=final)
 
 
-def _alphas(state: SchedulerState, t):
+def alphas_at(state: SchedulerState, t):
+    """(alphas_cumprod at step t, at the step the update goes to): the a_t and a_prev of the
+    updates below."""
     prev_t = t - state.step_ratio
     a_t = state.alphas_cumprod[t]
     a_prev = jnp.where(
@@ -131,13 +133,9 @@ def _alphas(state: SchedulerState, t):
     return a_t, a_prev
 
 
-def alphas_at(state: SchedulerState, t):
-    """(alphas_cumprod at step t, at the step the update goes to): the a_t and a_prev of the
-    updates below."""
-    return _alphas(state, t)
-
-
-def _pred_x0(state: SchedulerState, eps, t, x_t, a_t):
+def pred_x0(state: SchedulerState, eps, t, x_t, a_t):
+    """The clean-sample estimate x0 from eps at step t (a_t = alphas_cumprod[t]), clipped as
+    the state says."""
     x0 = (x_t - jnp.sqrt(1.0 - a_t) * eps) / jnp.sqrt(a_t)
     if state.clip_sample:
         x0 = jnp.clip(x0, -state.clip_sample_range, state.clip_sample_range)
@@ -150,11 +148,11 @@ def ddpm_step(state: SchedulerState, eps, t, x_t, noise):
     eps, x_t, noise: same shape, float32. ``noise`` is the standard-normal draw for the
     "fixed_small" variance term, unused at t = 0. Returns x_{t-1}.
     """
-    a_t, a_prev = _alphas(state, t)  # a_prev = 1 before step 0, as diffusers' `one`
+    a_t, a_prev = alphas_at(state, t)  # a_prev = 1 before step 0, as diffusers' `one`
     b_t, b_prev = 1.0 - a_t, 1.0 - a_prev
     cur_alpha = a_t / a_prev
     cur_beta = 1.0 - cur_alpha
-    x0 = _pred_x0(state, eps, t, x_t, a_t)
+    x0 = pred_x0(state, eps, t, x_t, a_t)
     mean = (jnp.sqrt(a_prev) * cur_beta / b_t) * x0 + (jnp.sqrt(cur_alpha) * b_prev / b_t) * x_t
     var = jnp.maximum(b_prev / b_t * cur_beta, 1e-20)  # "fixed_small"
     return mean + jnp.where(t > 0, jnp.sqrt(var), 0.0) * noise
@@ -162,9 +160,9 @@ def ddpm_step(state: SchedulerState, eps, t, x_t, noise):
 
 def ddim_step(state: SchedulerState, eps, t, x_t, eta: float = 0.0, noise=None):
     """One DDIM step from ``t`` to ``t - step_ratio``; ``noise`` is required when eta > 0."""
-    a_t, a_prev = _alphas(state, t)
+    a_t, a_prev = alphas_at(state, t)
     b_t = 1.0 - a_t
-    x0 = _pred_x0(state, eps, t, x_t, a_t)
+    x0 = pred_x0(state, eps, t, x_t, a_t)
     var = (1.0 - a_prev) / b_t * (1.0 - a_t / a_prev)
     std = eta * jnp.sqrt(var)
     x_prev = jnp.sqrt(a_prev) * x0 + jnp.sqrt(1.0 - a_prev - std**2) * eps

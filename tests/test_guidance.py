@@ -15,7 +15,7 @@ from dippest_jax.guidance import (
 )
 from dippest_jax.planner import Planner
 from dippest_jax.sampler import SamplerConfig, check_sampler_config, sample_from_cond
-from dippest_jax.schedulers import alphas_at, make_scheduler
+from dippest_jax.schedulers import alphas_at, make_scheduler, pred_x0
 from dippest_jax.validity import score_path
 
 
@@ -63,8 +63,13 @@ def test_guided_eps_gives_the_moved_clean_path():
     to_px = lambda n: (n + 1.0) * 49.5
     to_net = lambda p: p / 49.5 - 1.0
     g = GuidanceConfig(scale=30.0)
-    eps_g = guide_eps(g, gradient_field(cost), eps, x_t, a_t, to_px, to_net)
-    x0 = jnp.clip((x_t - jnp.sqrt(1 - a_t) * eps) / jnp.sqrt(a_t), -1, 1)
+    x0 = pred_x0(sched, eps, t, x_t, a_t)
+    np.testing.assert_allclose(  # the scheduler's estimate, clipped to its range
+        np.asarray(x0),
+        np.clip((np.asarray(x_t) - np.sqrt(1 - a_t) * np.asarray(eps)) / np.sqrt(a_t), -1, 1),
+        atol=1e-5,
+    )
+    eps_g = guide_eps(g, gradient_field(cost), x0, x_t, a_t, to_px, to_net)
     want = to_net(descend(g, gradient_field(cost), to_px(x0)))
     got = (x_t - jnp.sqrt(1 - a_t) * eps_g) / jnp.sqrt(a_t)  # what the scheduler will see
     np.testing.assert_allclose(np.asarray(got), np.asarray(want), atol=1e-4)

@@ -65,7 +65,7 @@ from dippest_jax.model import (
 )
 from dippest_jax.planner import prepare_images
 from dippest_jax.sampler import CONV_IMPLS, SamplerConfig, resolve_conv_impl, sample_from_cond
-from dippest_jax.validity import densify
+from dippest_jax.validity import free_points
 
 
 @dataclass(frozen=True)
@@ -145,14 +145,14 @@ def _pad(path, t_max):
     return jnp.concatenate([path, jnp.repeat(path[-1:], t_max - path.shape[0], axis=0)])
 
 
-def _intensity_ok(grey, mask, path, px_int, tau):
-    """Every dense path point finite, inside ``mask`` and within tau of px_int."""
-    h, w = grey.shape
-    dense = densify(path)
-    pts = jnp.round(jnp.where(jnp.isfinite(dense), dense, -1.0)).astype(jnp.int32)  # NaN: outside
-    inside = (pts[:, 0] >= 0) & (pts[:, 0] < w) & (pts[:, 1] >= 0) & (pts[:, 1] < h)
-    x, y = jnp.clip(pts[:, 0], 0, w - 1), jnp.clip(pts[:, 1], 0, h - 1)
-    return jnp.all(inside & mask[y, x] & (jnp.abs(grey[y, x] - px_int) <= tau))
+def _allowed(grey, mask, px_int, tau):
+    """[H, W] bool: the pixels a path may cross, inside ``mask`` and within tau of px_int."""
+    return mask & (jnp.abs(grey - px_int) <= tau)
+
+
+def _path_ok(allowed, path):
+    """Every dense path point finite, inside the frame and on an allowed pixel."""
+    return jnp.all(free_points(allowed, path))
 
 
 def _candidates(cfg: DiPPeSTConfig, params, feat, start_px, goal_px, key, horizon: int, allowed):
@@ -207,11 +207,9 @@ def init(cfg: DiPPeSTConfig, params, first_frame, start_px, goal_px, key) -> DiP
     grey = jnp.round(first_frame.astype(jnp.float32) @ LUMA)
     # the global plan keeps to the start pixel's intensity (tau), over the whole frame
     start_int = grey[jnp.round(start_px[1]).astype(int), jnp.round(start_px[0]).astype(int)]
-    allowed = jnp.abs(grey - start_int) <= cfg.selection.tau
+    allowed = _allowed(grey, jnp.ones(cfg.frame_hw, bool), start_int, cfg.selection.tau)
     cands = _candidates(cfg, params, feat, start_px, goal_px, k_plan, cfg.global_horizon, allowed)
-    ok = jax.vmap(_intensity_ok, (None, None, 0, None, None))(
-        grey, jnp.ones(cfg.frame_hw, bool), cands, start_int, cfg.selection.tau
-    )
+    ok = jax.vmap(_path_ok, (None, 0))(allowed, cands)
     path, _, _ = _first_valid(cands, ok)
     idx = jnp.linspace(0, path.shape[0] - 1, cfg.n_waypoints).round().astype(jnp.int32)
     return DiPPeSTState(
@@ -286,11 +284,9 @@ def _prepare(cfg: DiPPeSTConfig, params, state: DiPPeSTState, frame) -> _Frame:
 
 def _sample_local(cfg: DiPPeSTConfig, params, f: _Frame, t: int):
     """R + 1 candidates at horizon t, the first valid one -> (path [t_max, 2], valid, n)."""
-    allowed = f.mask & (jnp.abs(f.grey - f.px_int) <= cfg.selection.tau)
+    allowed = _allowed(f.grey, f.mask, f.px_int, cfg.selection.tau)
     c = _candidates(cfg, params, f.feat, cfg.current, f.local_goal, f.k_plan, t, allowed)
-    ok = jax.vmap(_intensity_ok, (None, None, 0, None, None))(
-        f.grey, f.mask, c, f.px_int, cfg.selection.tau
-    )
+    ok = jax.vmap(_path_ok, (None, 0))(allowed, c)
     path, valid, n = _first_valid(c, ok)
     return _pad(path, cfg.t_max), valid, n
 
