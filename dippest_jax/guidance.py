@@ -26,8 +26,8 @@ gradient of a bilinear G, discontinuous at every pixel edge, does not guarantee.
 ``scale`` 0 (the default everywhere) turns guidance off and leaves the sampler's program as it
 was. ``RECOMMENDED_SCALE`` (30) and the other defaults were picked on 150 problems of a
 validation seed (3,000,000; neither a training nor the held-out seed) with the shipped
-checkpoint, DDIM-10 and inpainting: 24.0 % -> 43-46 % success at 1 sample there (44.0 % with
-these defaults). Measured on held-out maps in docs/eval_global.md, "Guidance".
+checkpoint, DDIM-10 and inpainting (44.0 % success at 1 sample there with these defaults).
+Measured on held-out maps in docs/eval_global.md, "Guidance".
 """
 
 from __future__ import annotations

@@ -66,8 +66,8 @@ def test_local_plans_avoid_the_obstacle_the_global_plan_passes_close_to():
 @pytest.mark.skipif(not DEFAULT_CHECKPOINT.is_dir(), reason="no shipped checkpoint")
 def test_guided_local_plans_are_valid_at_the_first_candidate():
     """With obstacle-cost guidance on the validity mask (DiPPeSTConfig.guidance), the same scene
-    needs no replanning: measured 7 of 7 frames valid at candidate 0 with 4 candidates, against
-    1 of 7 valid unguided (this repository's CPU)."""
+    needs almost no replanning (a one-off run of this scene with 4 candidates, 7 frames, found
+    candidate 0 valid in 7 frames guided and a valid candidate in 1 frame unguided)."""
     from dippest_jax.guidance import GuidanceConfig
 
     planner = load_planner()
