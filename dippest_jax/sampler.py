@@ -31,13 +31,14 @@ from dippest_jax.guidance import GuidanceConfig, check_guidance_config, gradient
 from dippest_jax.model import (
     ModelConfig,
     film_table,
+    fused,
     global_cond,
     net_to_pixels,
     pixels_to_net,
     predict_noise_from_cond,
     predict_noise_from_film,
 )
-from dippest_jax.model.networks import CONV_IMPLS
+from dippest_jax.model.networks import CONV_IMPLS as NET_CONV_IMPLS
 from dippest_jax.schedulers import (
     SchedulerState,
     alphas_at,
@@ -48,6 +49,9 @@ from dippest_jax.schedulers import (
 )
 
 HORIZON_MULTIPLE = 8
+# the sampler's ways of computing the U-Net: the network's convolutions ("xla", "matmul") or the
+# whole denoising step in fused Pallas kernels ("pallas", dippest_jax.model.fused; GPU)
+CONV_IMPLS = (*NET_CONV_IMPLS, "pallas")
 
 
 @dataclass(frozen=True)
@@ -106,12 +110,18 @@ def check_sampler_config(model_cfg: ModelConfig, scfg: SamplerConfig) -> None:
         raise ValueError(f"num_samples: expected an int >= 1, got {scfg.num_samples!r}")
     if scfg.eta < 0:
         raise ValueError(f"eta: expected >= 0, got {scfg.eta}")
-    if scfg.upsample_impl not in CONV_IMPLS:
-        raise ValueError(f"upsample_impl: expected one of {CONV_IMPLS}, got {scfg.upsample_impl!r}")
+    if scfg.upsample_impl not in NET_CONV_IMPLS:
+        raise ValueError(
+            f"upsample_impl: expected one of {NET_CONV_IMPLS}, got {scfg.upsample_impl!r}"
+        )
     if scfg.conv_impl not in ("auto", *CONV_IMPLS):
         raise ValueError(
             f"conv_impl: expected 'auto' or one of {CONV_IMPLS}, got {scfg.conv_impl!r}"
         )
+    if scfg.conv_impl == "pallas":
+        if not scfg.hoist_film:
+            raise ValueError("conv_impl: 'pallas' needs hoist_film=True (it reads the FiLM table)")
+        fused.check_config(model_cfg.unet, scfg.horizon)
     check_guidance_config(scfg.guidance)
 
 
@@ -155,14 +165,42 @@ def _loop_params(model_cfg: ModelConfig, params: dict) -> dict:
     return {**params, "unet": jax.tree.map(cast, params["unet"])}
 
 
+def _update(model_cfg, scfg, sched, start, goal, field, x, eps, t, k_noise):
+    """One reverse step of one sample after the network: guidance (when on), the scheduler's
+    update and inpainting. x, eps [T, 2]."""
+    if scfg.guidance.on:
+        size = field.shape[:2]
+        to_px = lambda n: net_to_pixels(model_cfg, n, size)
+        to_net = lambda p: pixels_to_net(model_cfg, p, size)
+        a_t = alphas_at(sched, t)[0]
+        x0 = pred_x0(sched, eps, t, x, a_t)
+        eps = guide_eps(scfg.guidance, field, x0, x, a_t, to_px, to_net)
+    if scfg.scheduler == "ddpm":
+        x = ddpm_step(sched, eps, t, x, jax.random.normal(k_noise, x.shape))
+    elif scfg.eta > 0:
+        x = ddim_step(sched, eps, t, x, scfg.eta, jax.random.normal(k_noise, x.shape))
+    else:
+        x = ddim_step(sched, eps, t, x)
+    return _pin(scfg, start, goal, x)
+
+
+def _pin(scfg, start, goal, x):
+    return x.at[0].set(start).at[-1].set(goal) if scfg.inpaint else x
+
+
+def _init_noise(scfg, start, goal, key, n_steps: int):
+    """One sample's initial path and its per-step noise keys, from its key."""
+    k_init, k_steps = jax.random.split(key)
+    x = _pin(scfg, start, goal, jax.random.normal(k_init, (scfg.horizon, 2), jnp.float32))
+    return x, jax.random.split(k_steps, n_steps)
+
+
 def _denoise_one(model_cfg, scfg, sched, params, cond, film, start, goal, field, key):
     """cond [D], film (from ``_step_film``), start/goal [2], field [H, W, 2] (the gradient of
     guidance's cost map, or None), key -> path [T, 2] (network frame). ``params`` are the
     loop's weights (``_loop_params`` when FiLM is hoisted)."""
-    pin = (lambda x: x.at[0].set(start).at[-1].set(goal)) if scfg.inpaint else (lambda x: x)
-    k_init, k_steps = jax.random.split(key)
     impl = scfg.conv_impl  # resolved for the whole call in sample_from_cond
-    x = pin(jax.random.normal(k_init, (scfg.horizon, 2), jnp.float32))
+    x, step_keys = _init_noise(scfg, start, goal, key, sched.timesteps.shape[0])
 
     def step(x, inp):
         t, k_noise, f = inp
@@ -173,23 +211,27 @@ def _denoise_one(model_cfg, scfg, sched, params, cond, film, start, goal, field,
             eps = predict_noise_from_film(
                 model_cfg, params, x[None], f, impl, scfg.upsample_impl, scfg.fast_norm
             )[0]
-        if scfg.guidance.on:
-            size = field.shape[:2]
-            to_px = lambda n: net_to_pixels(model_cfg, n, size)
-            to_net = lambda p: pixels_to_net(model_cfg, p, size)
-            a_t = alphas_at(sched, t)[0]
-            x0 = pred_x0(sched, eps, t, x, a_t)
-            eps = guide_eps(scfg.guidance, field, x0, x, a_t, to_px, to_net)
-        if scfg.scheduler == "ddpm":
-            x = ddpm_step(sched, eps, t, x, jax.random.normal(k_noise, x.shape))
-        elif scfg.eta > 0:
-            x = ddim_step(sched, eps, t, x, scfg.eta, jax.random.normal(k_noise, x.shape))
-        else:
-            x = ddim_step(sched, eps, t, x)
-        return pin(x), None
+        return _update(model_cfg, scfg, sched, start, goal, field, x, eps, t, k_noise), None
 
-    steps = (sched.timesteps, jax.random.split(k_steps, sched.timesteps.shape[0]), film)
-    x, _ = jax.lax.scan(step, x, steps, unroll=scfg.unroll)
+    x, _ = jax.lax.scan(step, x, (sched.timesteps, step_keys, film), unroll=scfg.unroll)
+    return x
+
+
+def _denoise_fused(model_cfg, scfg, sched, fparams, film, start, goal, field, keys):
+    """``_denoise_one`` for all of a problem's samples at once (keys [S]) with the U-Net in
+    fused Pallas kernels (``conv_impl="pallas"``): the same noise, the same updates."""
+    n_steps = sched.timesteps.shape[0]
+    x, step_keys = jax.vmap(partial(_init_noise, scfg, start, goal, n_steps=n_steps))(keys)
+    dt = jnp.dtype(model_cfg.compute_dtype)
+    upd = jax.vmap(partial(_update, model_cfg, scfg, sched, start, goal, field), (0, 0, None, 0))
+
+    def step(x, inp):
+        t, k_noise, i = inp
+        eps = fused.unet_eps(model_cfg.unet, fparams, x, film, i[None], dtype=dt)
+        return upd(x, eps, t, k_noise), None
+
+    xs = (sched.timesteps, jnp.swapaxes(step_keys, 0, 1), jnp.arange(n_steps, dtype=jnp.int32))
+    x, _ = jax.lax.scan(step, x, xs, unroll=scfg.unroll)
     return x
 
 
@@ -230,9 +272,14 @@ def sample_from_cond(
     sched = make_sampler_scheduler(scfg)
     loop_params = _loop_params(model_cfg, params) if scfg.hoist_film else params
 
+    if scfg.conv_impl == "pallas":
+        fparams = fused.prepare_params(model_cfg.unet, params["unet"], model_cfg.compute_dtype)
+
     def one_problem(cond, start, goal, field, key):
         keys_s = jax.random.split(key, scfg.num_samples)
         film = _step_film(model_cfg, scfg, sched, params, cond)
+        if scfg.conv_impl == "pallas":
+            return _denoise_fused(model_cfg, scfg, sched, fparams, film, start, goal, field, keys_s)
         fn = partial(
             _denoise_one, model_cfg, scfg, sched, loop_params, cond, film, start, goal, field
         )

@@ -72,14 +72,32 @@ def main(argv=None):
     p.add_argument(
         "--conv-impl",
         default="auto",
-        choices=("auto", "xla", "matmul"),
-        help="the sampler's 1-D convolutions (auto: the sampler's pick for the batch's size)",
+        choices=("auto", "xla", "matmul", "pallas"),
+        help="the sampler's 1-D convolutions (auto: the sampler's pick for the batch's size; "
+        "pallas: the whole denoising step in fused Pallas kernels, GPU)",
     )
     p.add_argument(
         "--lk-loop",
         default="while",
         choices=("while", "fixed"),
         help="LKConfig.loop: how the tracker's Newton iterations run (same result)",
+    )
+    p.add_argument(
+        "--upsample-impl",
+        default="xla",
+        choices=("xla", "matmul"),
+        help="the U-Net's transposed convolutions (SamplerConfig.upsample_impl; same result)",
+    )
+    p.add_argument(
+        "--fast-norm",
+        action="store_true",
+        help="one-pass GroupNorm variance (SamplerConfig.fast_norm; same result up to rounding)",
+    )
+    p.add_argument(
+        "--unroll",
+        type=int,
+        default=1,
+        help="lax.scan unroll over denoising steps (SamplerConfig.unroll; same result)",
     )
     p.add_argument(
         "--guidance",
@@ -134,6 +152,9 @@ def main(argv=None):
             steps=steps,
             batch_horizon=args.batch_horizon,
             conv_impl=args.conv_impl,
+            upsample_impl=args.upsample_impl,
+            fast_norm=args.fast_norm,
+            unroll=args.unroll,
             guidance=GuidanceConfig(scale=args.guidance),
         )
         init_b, step_b = make_batched(cfg)
@@ -167,6 +188,7 @@ def main(argv=None):
                 scheduler=sname,
                 lk_loop=args.lk_loop,
                 guidance=args.guidance,
+                knobs=_knobs(args),
                 batch_horizon=args.batch_horizon,
                 dtype=args.dtype,
                 conv_impl=batch_conv_impl(cfg, n, max(cfg.horizon_buckets)),
@@ -207,6 +229,18 @@ def main(argv=None):
     if parts:
         print()
         print(parts_report(parts))
+
+
+def _knobs(args) -> str:
+    """The sampler speed knobs away from their defaults, as the report names them ('' if none)."""
+    on = []
+    if args.upsample_impl != "xla":
+        on.append(f"upsample {args.upsample_impl}")
+    if args.fast_norm:
+        on.append("fast norm")
+    if args.unroll != 1:
+        on.append(f"unroll {args.unroll}")
+    return ", ".join(on)
 
 
 def _breakdown(cfg, params, st, fr, reps: int) -> dict:
@@ -283,6 +317,8 @@ def report(info, rows) -> str:
             sched += f", LK loop {r['lk_loop']}"
         if r.get("guidance", 0.0):
             sched += f", guidance {r['guidance']:g}"
+        if r.get("knobs"):
+            sched += f", {r['knobs']}"
         lines.append(
             f"| {sched} | {r.get('conv_impl', 'xla')}"  # rows before the GEMM default: xla
             f" | {r.get('batch_horizon', 'own')} | {r['envs']} | "

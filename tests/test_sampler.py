@@ -100,7 +100,8 @@ def test_bad_inputs_are_caught_outside_jit(tiny, rng):
 
 @pytest.mark.parametrize("scheduler", ["ddim", "ddpm"])
 def test_speed_knobs_keep_the_result(tiny, rng, scheduler):
-    """Hoisting FiLM out of the loop and computing convolutions as GEMMs change no output."""
+    """Hoisting FiLM out of the loop, computing convolutions as GEMMs and the fused Pallas step
+    change no output."""
     cfg, params = tiny
     img, s, g = _inputs(rng, 2)
     keys = jax.random.split(jax.random.key(5), 2)
@@ -113,6 +114,8 @@ def test_speed_knobs_keep_the_result(tiny, rng, scheduler):
         dict(hoist_film=True, conv_impl="matmul", upsample_impl="matmul"),
         dict(hoist_film=True, conv_impl="xla", fast_norm=True),
     ]
+    if scheduler == "ddim":  # the update is shared; Pallas' interpreter off the GPU is slow
+        knobs.append(dict(hoist_film=True, conv_impl="pallas"))
     for k in knobs:
         out = np.asarray(sample(cfg, base.replace(**k), params, img, s, g, keys))
         np.testing.assert_allclose(out, ref, rtol=1e-4, atol=1e-4, err_msg=str(k))

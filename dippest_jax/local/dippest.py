@@ -64,7 +64,13 @@ from dippest_jax.model import (
     pixels_to_net,
 )
 from dippest_jax.planner import prepare_images
-from dippest_jax.sampler import CONV_IMPLS, SamplerConfig, resolve_conv_impl, sample_from_cond
+from dippest_jax.sampler import (
+    CONV_IMPLS,
+    NET_CONV_IMPLS,
+    SamplerConfig,
+    resolve_conv_impl,
+    sample_from_cond,
+)
 from dippest_jax.validity import free_points
 
 
@@ -87,6 +93,11 @@ class DiPPeSTConfig:
     # the whole batch; a caller vmapping ``step`` itself over many environments should pick
     # "xla" here (inside its vmap the sampler sees one environment and would pick "matmul")
     conv_impl: str = "auto"
+    # the sampler's other speed knobs, the same result up to float rounding (SamplerConfig's
+    # upsample_impl, fast_norm and unroll; benchmarks.md says what each measured)
+    upsample_impl: str = "xla"
+    fast_norm: bool = False
+    unroll: int = 1
     # obstacle-cost guidance of every candidate (dippest_jax.guidance; scale 0 = off, the paper):
     # the cost map is the complement of what the validity check accepts, the ROI's pixels within
     # tau of px_int (the whole frame within tau of the start's intensity for the global plan)
@@ -102,6 +113,12 @@ class DiPPeSTConfig:
             raise ValueError(
                 f"conv_impl: expected 'auto' or one of {CONV_IMPLS}, got {self.conv_impl!r}"
             )
+        if self.upsample_impl not in NET_CONV_IMPLS:
+            raise ValueError(
+                f"upsample_impl: expected one of {NET_CONV_IMPLS}, got {self.upsample_impl!r}"
+            )
+        if not isinstance(self.unroll, int) or self.unroll < 1:
+            raise ValueError(f"unroll: expected an int >= 1, got {self.unroll!r}")
         if not self.horizon_buckets or any(b % 8 for b in self.horizon_buckets):
             raise ValueError(
                 f"horizon_buckets: expected multiples of 8, got {self.horizon_buckets}"
@@ -166,6 +183,9 @@ def _candidates(cfg: DiPPeSTConfig, params, feat, start_px, goal_px, key, horizo
         cfg.replans + 1,
         inpaint=True,
         conv_impl=cfg.conv_impl,
+        upsample_impl=cfg.upsample_impl,
+        fast_norm=cfg.fast_norm,
+        unroll=cfg.unroll,
         guidance=cfg.guidance,
     )
     s = pixels_to_net(cfg.model, start_px[None], cfg.frame_hw)

@@ -1,0 +1,366 @@
+"""ConditionalUnet1D's denoising step in a few fused Pallas kernels (``conv_impl="pallas"``).
+
+At one environment a denoising step is bound by how many kernels it launches, not by their work
+(``docs/benchmarks.md``): XLA runs each of the U-Net's residual blocks as ~12 kernels (tap
+stacking, GEMM, two GroupNorm reductions, normalise + Mish + FiLM, ...). Here each
+``Conv1dBlock`` -- convolution, bias, GroupNorm, Mish and what follows it in the block (FiLM, or
+the residual branch and the add) -- is one kernel, and so is each down- and upsampling
+convolution: 32 kernels a step for the shipped (64, 128, 256) network instead of ~180.
+
+The result equals :class:`dippest_jax.model.networks.ConditionalUnet1D`'s (``film`` given) up to
+float rounding (``tests/test_fused.py``). The kernels are written for Pallas' Triton backend (GPU);
+elsewhere they run in Pallas' interpreter, which is exact but slow: use them on a GPU.
+
+**Layout.** Between kernels a path's activations live in a zero-padded buffer [N, R, C]: the
+T valid rows start at row ``HALO`` and every other row is zero, so a convolution reads its
+shifted taps as plain slices (no padding copies) and a kernel's output is the next one's input
+as it is. A kernel computes ``max(T, MIN_ROWS)`` rows (Triton's dot needs 16; rows past T are
+masked out of the statistics and written as zeros). ``R = max(T, MIN_ROWS) + 2 * HALO + TAIL``.
+
+**Grid.** One program per (path, tile of output channels); a tile holds whole GroupNorm groups,
+so a program has its groups' statistics to itself.
+
+Only the hoisted-FiLM loop of the sampler uses this (FiLM vectors precomputed per step, see
+``model.film_table``); the FiLM table is read inside the kernels at the step's index, so no
+per-step slicing kernels run.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+from jax.experimental import pallas as pl
+
+from dippest_jax.model.config import UNetConfig
+from dippest_jax.model.networks import GN_EPS, unet_blocks
+
+HALO = 8  # zero rows before the valid rows (>= the convolution's padding, even)
+TAIL = 24  # zero rows after the computed rows (room for the taps' and the pairs' reads)
+MIN_ROWS = 16  # Triton's dot needs >= 16 rows
+IN_PAD = 16  # the path's 2 input channels (and residual inputs) padded to this, for the dot
+# Triton launch and tiling knobs (read when a kernel is traced; same result): warps per program,
+# and the most elements of one input slice that a program multiplies at once (rows x channels)
+NUM_WARPS = 4
+CHUNK_ELEMS = 8192
+
+
+def rows_of(t: int) -> int:
+    """Rows computed for a level of T valid rows."""
+    return max(t, MIN_ROWS)
+
+
+def buffer_rows(t: int) -> int:
+    return rows_of(t) + 2 * HALO + TAIL
+
+
+def _pow2_chunks(n: int):
+    """n as a sum of powers of two, largest first: Triton tensors have power-of-two shapes."""
+    out, p = [], 1 << max(n.bit_length() - 1, 0)
+    while n:
+        if p <= n:
+            out.append(p)
+            n -= p
+        p >>= 1
+    return out
+
+
+def _zero_rows(o_ref, b, start: int, n: int, c0, ct: int, dtype):
+    for size in _pow2_chunks(n):
+        o_ref[b, pl.ds(start, size), pl.ds(c0, ct)] = jnp.zeros((size, ct), dtype)
+        start += size
+
+
+def _mish(y):
+    sp = jnp.maximum(y, 0.0) + jnp.log(1.0 + jnp.exp(-jnp.abs(y)))  # softplus, stable
+    return y * jnp.tanh(sp)
+
+
+def _chunk(c: int, rows: int) -> int:
+    """Input channels per dot: all of them where the slice is small (the deep, short levels),
+    fewer, down to 16, where it is long."""
+    ck = 16
+    while ck < c and 2 * ck * rows <= CHUNK_ELEMS and c % (2 * ck) == 0:
+        ck *= 2
+    return min(ck, c)
+
+
+def _tile(c_out: int, group: int) -> int:
+    """Output channels per program: whole groups, at least 16 (the dot's minimum)."""
+    return max(group, 16) if c_out % max(group, 16) == 0 else c_out
+
+
+def _dot_taps(x_refs, w_ref, b, row0, n_rows: int, c0, ct: int, k: int, dt):
+    """sum_j sum_inputs x[row0 + j : row0 + j + n_rows] @ w[j, inputs' channels, c0 : c0 + ct]."""
+    acc = jnp.zeros((n_rows, ct), jnp.float32)
+    off = 0
+    for x_ref in x_refs:
+        c_in = x_ref.shape[-1]
+        ck = _chunk(c_in, n_rows)
+        for j in range(k):
+            for cc in range(0, c_in, ck):
+                xs = x_ref[b, pl.ds(row0 + j, n_rows), pl.ds(cc, ck)].astype(dt)
+                ws = w_ref[j, pl.ds(off + cc, ck), pl.ds(c0, ct)].astype(dt)
+                acc += jnp.dot(xs, ws, preferred_element_type=jnp.float32)
+        off += c_in
+    return acc
+
+
+def _block_kernel(*refs, n_in, t, k, group, ct, film, res, res_proj, dt):
+    """Conv1d(k, 'same') + bias -> GroupNorm -> Mish [-> FiLM] [+ residual] for one (path,
+    channel tile). refs: inputs (n_in), w, bias, gamma, beta, [film table, step index],
+    [residual inputs..., [w_res, b_res]], out."""
+    refs = list(refs)
+    xs = [refs.pop(0) for _ in range(n_in)]
+    w_ref, b_ref, g_ref, be_ref = (refs.pop(0) for _ in range(4))
+    if film:
+        f_ref, s_ref = refs.pop(0), refs.pop(0)
+    if res:
+        r_refs = [refs.pop(0) for _ in range(res)]
+        if res_proj:
+            wr_ref, br_ref = refs.pop(0), refs.pop(0)
+    (o_ref,) = refs
+    c_out = o_ref.shape[-1]
+    b = pl.program_id(0)
+    c0 = pl.program_id(1) * ct
+    n = rows_of(t)
+    p = k // 2
+    acc = _dot_taps(xs, w_ref, b, HALO - p, n, c0, ct, k, dt)
+    acc += b_ref[pl.ds(c0, ct)].astype(jnp.float32)[None, :]
+
+    # GroupNorm over the valid rows of each group in this tile (two-pass, as flax's default)
+    row_ok = jax.lax.broadcasted_iota(jnp.int32, (n, ct), 0) < t
+    gid = jax.lax.div(jax.lax.broadcasted_iota(jnp.int32, (ct,), 0), jnp.int32(group))
+    count = float(t * group)
+
+    def per_group(v):  # [ct] column sums -> [ct]: each column's group total
+        tot = jnp.zeros((ct,), jnp.float32)
+        for g in range(ct // group):
+            tot += jnp.where(gid == g, jnp.sum(jnp.where(gid == g, v, 0.0)), 0.0)
+        return tot
+
+    mean = per_group(jnp.sum(jnp.where(row_ok, acc, 0.0), axis=0)) / count
+    d = jnp.where(row_ok, acc - mean[None, :], 0.0)
+    var = per_group(jnp.sum(d * d, axis=0)) / count
+    y = d * jax.lax.rsqrt(var + GN_EPS)[None, :]
+    y = y * g_ref[pl.ds(c0, ct)].astype(jnp.float32)[None, :]
+    y = _mish(y + be_ref[pl.ds(c0, ct)].astype(jnp.float32)[None, :])
+    if film:
+        s = s_ref[0]
+        scale = f_ref[s, pl.ds(c0, ct)].astype(jnp.float32)
+        shift = f_ref[s, pl.ds(c_out + c0, ct)].astype(jnp.float32)
+        y = scale[None, :] * y + shift[None, :]
+    if res:
+        if res_proj:
+            y += _dot_taps(r_refs, wr_ref, b, HALO, n, c0, ct, 1, dt)
+            y += br_ref[pl.ds(c0, ct)].astype(jnp.float32)[None, :]
+        else:
+            y += r_refs[0][b, pl.ds(HALO, n), pl.ds(c0, ct)].astype(jnp.float32)
+    y = jnp.where(row_ok, y, 0.0).astype(o_ref.dtype)
+    o_ref[b, pl.ds(HALO, n), pl.ds(c0, ct)] = y
+    _zero_rows(o_ref, b, 0, HALO, c0, ct, o_ref.dtype)
+    _zero_rows(o_ref, b, HALO + n, o_ref.shape[1] - HALO - n, c0, ct, o_ref.dtype)
+
+
+def _down_kernel(x_ref, w_ref, b_ref, o_ref, *, t_out, ct, dt):
+    """Conv1d(k=3, stride 2, padding 1) on the pairs view of the input ([R / 2, 2C]: row pair
+    i = rows 2i, 2i + 1): output t reads rows 2t - 1, 2t, 2t + 1 of the valid rows."""
+    c = x_ref.shape[-1] // 2
+    b = pl.program_id(0)
+    c0 = pl.program_id(1) * ct
+    n = rows_of(t_out)
+    q = HALO // 2  # the pair of the first valid row
+    acc = jnp.zeros((n, ct), jnp.float32)
+    ck = _chunk(c, n)
+    for j, (r0, half) in enumerate(((q - 1, 1), (q, 0), (q, 1))):
+        for cc in range(0, c, ck):
+            xs = x_ref[b, pl.ds(r0, n), pl.ds(half * c + cc, ck)].astype(dt)
+            ws = w_ref[j, pl.ds(cc, ck), pl.ds(c0, ct)].astype(dt)
+            acc += jnp.dot(xs, ws, preferred_element_type=jnp.float32)
+    acc += b_ref[pl.ds(c0, ct)].astype(jnp.float32)[None, :]
+    row_ok = jax.lax.broadcasted_iota(jnp.int32, (n, ct), 0) < t_out
+    o_ref[b, pl.ds(HALO, n), pl.ds(c0, ct)] = jnp.where(row_ok, acc, 0.0).astype(o_ref.dtype)
+    _zero_rows(o_ref, b, 0, HALO, c0, ct, o_ref.dtype)
+    _zero_rows(o_ref, b, HALO + n, o_ref.shape[1] - HALO - n, c0, ct, o_ref.dtype)
+
+
+def _up_kernel(x_ref, w_ref, b_ref, o_ref, *, t_in, ct, dt):
+    """torch ConvTranspose1d(k=4, stride 2, padding 1) into the pairs view of the output
+    ([R' / 2, 2C]): y[2i] = x[i-1] w3 + x[i] w1, y[2i+1] = x[i] w2 + x[i+1] w0."""
+    c_in = x_ref.shape[-1]
+    c = o_ref.shape[-1] // 2
+    b = pl.program_id(0)
+    c0 = pl.program_id(1) * ct
+    n = rows_of(t_in)
+    q = HALO // 2
+    row_ok = jax.lax.broadcasted_iota(jnp.int32, (n, ct), 0) < t_in
+    bias = b_ref[pl.ds(c0, ct)].astype(jnp.float32)[None, :]
+    ck = _chunk(c_in, n)
+    for half, taps in ((0, ((-1, 3), (0, 1))), (1, ((0, 2), (1, 0)))):
+        acc = jnp.zeros((n, ct), jnp.float32)
+        for shift, tap in taps:
+            for cc in range(0, c_in, ck):
+                xs = x_ref[b, pl.ds(HALO + shift, n), pl.ds(cc, ck)].astype(dt)
+                ws = w_ref[tap, pl.ds(cc, ck), pl.ds(c0, ct)].astype(dt)
+                acc += jnp.dot(xs, ws, preferred_element_type=jnp.float32)
+        y = jnp.where(row_ok, acc + bias, 0.0).astype(o_ref.dtype)
+        o_ref[b, pl.ds(q, n), pl.ds(half * c + c0, ct)] = y
+        _zero_rows(o_ref, b, 0, q, half * c + c0, ct, o_ref.dtype)
+        rest = o_ref.shape[1] - q - n
+        _zero_rows(o_ref, b, q + n, rest, half * c + c0, ct, o_ref.dtype)
+
+
+def _call(kernel, grid, out_shape, args, interpret: bool):
+    kw = {}
+    if not interpret:
+        from jax.experimental.pallas import triton as pltriton
+
+        kw["compiler_params"] = pltriton.CompilerParams(num_warps=NUM_WARPS, num_stages=1)
+    return pl.pallas_call(kernel, out_shape=out_shape, grid=grid, interpret=interpret, **kw)(*args)
+
+
+def conv_block(
+    xs, p, t, group, *, film=None, residual=None, dtype=jnp.float32, interpret=False, out_dtype=None
+):
+    """One fused Conv1dBlock on layout buffers. xs: inputs [N, R, C_i] (channels concatenated);
+    p: {"conv": {kernel [K, sum C_i, C_out], bias}, "norm": {scale, bias}}; film: (table [S,
+    2 C_out], step index [1] int32) or None; residual: (inputs, {kernel [1, C, C_out], bias} or
+    None for the identity) or None -> [N, R, C_out]."""
+    w, bias = p["conv"]["kernel"], p["conv"]["bias"]
+    c_out = w.shape[-1]
+    ct = _tile(c_out, group)
+    n_b, r = xs[0].shape[:2]
+    args = [*xs, w, bias, p["norm"]["scale"], p["norm"]["bias"]]
+    if film is not None:
+        args += list(film)
+    n_res, proj = 0, False
+    if residual is not None:
+        r_in, rp = residual
+        args += list(r_in)
+        n_res = len(r_in)
+        if rp is not None:
+            args += [rp["kernel"], rp["bias"]]
+            proj = True
+    kern = partial(
+        _block_kernel,
+        n_in=len(xs),
+        t=t,
+        k=w.shape[0],
+        group=group,
+        ct=ct,
+        film=film is not None,
+        res=n_res,
+        res_proj=proj,
+        dt=dtype,
+    )
+    out = jax.ShapeDtypeStruct((n_b, r, c_out), out_dtype or xs[0].dtype)
+    return _call(kern, (n_b, c_out // ct), out, args, interpret)
+
+
+def downsample(x, p, t_in, *, dtype=jnp.float32, interpret=False):
+    n_b, r, c = x.shape
+    c_out = p["kernel"].shape[-1]
+    ct = _tile(c_out, 32)
+    pairs = x.reshape(n_b, r // 2, 2 * c)
+    kern = partial(_down_kernel, t_out=t_in // 2, ct=ct, dt=dtype)
+    out = jax.ShapeDtypeStruct((n_b, buffer_rows(t_in // 2), c_out), x.dtype)
+    return _call(kern, (n_b, c_out // ct), out, [pairs, p["kernel"], p["bias"]], interpret)
+
+
+def upsample(x, p, t_in, *, dtype=jnp.float32, interpret=False):
+    n_b, _, _ = x.shape
+    c_out = p["kernel"].shape[-1]
+    ct = _tile(c_out, 32)
+    r_out = buffer_rows(2 * t_in)
+    kern = partial(_up_kernel, t_in=t_in, ct=ct, dt=dtype)
+    out = jax.ShapeDtypeStruct((n_b, r_out // 2, 2 * c_out), x.dtype)
+    y = _call(kern, (n_b, c_out // ct), out, [x, p["kernel"], p["bias"]], interpret)
+    return y.reshape(n_b, r_out, c_out)
+
+
+def to_layout(x, channels: int | None = None):
+    """[N, T, C] -> the zero-padded layout buffer [N, buffer_rows(T), channels or C]."""
+    n_b, t, c = x.shape
+    c_pad = (channels or c) - c
+    return jnp.pad(x, ((0, 0), (HALO, buffer_rows(t) - HALO - t), (0, c_pad)))
+
+
+def from_layout(buf, t: int):
+    return buf[:, HALO : HALO + t]
+
+
+def prepare_params(cfg: UNetConfig, unet_params: dict, dtype=jnp.float32) -> dict:
+    """The U-Net's weights as the kernels read them: the first block's input channels (the
+    path's 2 coordinates) zero-padded to ``IN_PAD``, kernels cast to the compute ``dtype``.
+    Computed once per planning call, outside the denoising loop."""
+    p = jax.tree.map(lambda a: a, unet_params)  # a shallow copy to edit
+    first = dict(p["down0_res0"])
+    pad = lambda w: jnp.pad(w, ((0, 0), (0, IN_PAD - w.shape[1]), (0, 0)))
+    first["block0"] = {**first["block0"], "conv": dict(first["block0"]["conv"])}
+    first["block0"]["conv"]["kernel"] = pad(first["block0"]["conv"]["kernel"])
+    if "residual" in first:
+        first["residual"] = {**first["residual"], "kernel": pad(first["residual"]["kernel"])}
+    p["down0_res0"] = first
+    cast = lambda a: a.astype(dtype) if a.ndim >= 2 else a
+    return jax.tree.map(cast, p)
+
+
+def check_config(cfg: UNetConfig, horizon: int) -> None:
+    """What the kernels need: power-of-two levels (Triton's tensor shapes), FiLM with scale and
+    bias, and channel counts that split into whole GroupNorm groups."""
+    if horizon & (horizon - 1):
+        raise ValueError(f"horizon: conv_impl='pallas' needs a power of two, got {horizon}")
+    if not cfg.cond_predict_scale:
+        raise ValueError("conv_impl: 'pallas' needs cond_predict_scale=True (FiLM scale and bias)")
+    if cfg.input_dim > IN_PAD:
+        raise ValueError(f"conv_impl: 'pallas' needs input_dim <= {IN_PAD}, got {cfg.input_dim}")
+    for f in cfg.down_dims:
+        if f % 16 or f & (f - 1):
+            raise ValueError(
+                f"down_dims: conv_impl='pallas' needs powers of two >= 16, got {cfg.down_dims}"
+            )
+
+
+def unet_eps(cfg: UNetConfig, fp: dict, x, film: dict, s_idx, *, dtype=jnp.float32, interpret=None):
+    """x [N, T, input_dim] (network frame), fp from :func:`prepare_params`, film {block: [S, n]}
+    (the step table shared by the N paths, ``model.film_table``), s_idx [1] int32: the step's
+    row of it -> eps [N, T, input_dim] float32."""
+    if interpret is None:
+        interpret = jax.default_backend() != "gpu"
+    t = x.shape[1]
+    check_config(cfg, t)
+    g = lambda f: f // cfg.n_groups
+    kw = dict(dtype=dtype, interpret=interpret)
+    act = jnp.float32 if dtype == jnp.float32 else dtype
+
+    def res_block(inputs, name, t):
+        p = fp[name]
+        f = p["block0"]["conv"]["kernel"].shape[-1]
+        h = conv_block(inputs, p["block0"], t, g(f), film=(film[name], s_idx), **kw)
+        return conv_block([h], p["block1"], t, g(f), residual=(inputs, p.get("residual")), **kw)
+
+    h = to_layout(x.astype(act), IN_PAD)
+    skips = []
+    n = len(cfg.down_dims)
+    names = dict(unet_blocks(cfg))
+    assert all(k in fp for k in names)
+    for i in range(n):
+        h = res_block([h], f"down{i}_res0", t)
+        h = res_block([h], f"down{i}_res1", t)
+        skips.append(h)
+        if i < n - 1:
+            h = downsample(h, fp[f"down{i}_downsample"], t, **kw)
+            t //= 2
+    for j in range(2):
+        h = res_block([h], f"mid{j}", t)
+    for i in range(n - 1):
+        h = res_block([h, skips.pop()], f"up{i}_res0", t)
+        h = res_block([h], f"up{i}_res1", t)
+        h = upsample(h, fp[f"up{i}_upsample"], t, **kw)
+        t *= 2
+    f0 = cfg.down_dims[0]
+    h = conv_block([h], fp["final_block"], t, g(f0), **kw)
+    w, b = fp["final_conv"]["kernel"], fp["final_conv"]["bias"]
+    y = from_layout(h, t).astype(jnp.float32) @ w[0].astype(jnp.float32) + b
+    return y

@@ -1,0 +1,137 @@
+"""One U-Net denoising step (the hoisted-FiLM call the sampler's loop makes) per way of computing
+it: XLA's convolutions ("xla"), stacked-tap GEMMs ("matmul") and the fused Pallas kernels
+("pallas", ``dippest_jax.model.fused``), for N paths of T points of the shipped checkpoint.
+
+Checks each against "xla" in float32 (max |eps difference|) and times it: the median of
+synchronised repeats of a jitted loop of ``--inner`` steps, divided by ``--inner`` (so launch
+overhead of the Python call is not counted). Prints a table and writes JSON.
+
+    python experiments/bench_unet_step.py --paths 4 --horizons 32,64,128 --out out/unet_step.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("--checkpoint", default=None, help="default: the shipped checkpoint")
+    p.add_argument("--paths", type=int, default=4, help="N paths per call (one problem's samples)")
+    p.add_argument("--horizons", default="32,64,128")
+    p.add_argument("--impls", default="xla,matmul,pallas")
+    p.add_argument("--dtype", default="float32", choices=("float32", "bfloat16"))
+    p.add_argument(
+        "--pallas-variants",
+        default="",
+        help="extra pallas rows, comma-separated WARPS:CHUNK_ELEMS (fused.NUM_WARPS, "
+        "fused.CHUNK_ELEMS), e.g. 8:8192,4:16384",
+    )
+    p.add_argument("--inner", type=int, default=50, help="steps per timed call")
+    p.add_argument("--reps", type=int, default=10)
+    p.add_argument("--out", default="out/unet_step.json")
+    p.add_argument("--report", nargs="+", help="print the table of these JSON files and stop")
+    args = p.parse_args(argv)
+    if args.report:
+        runs = [json.loads(Path(f).read_text()) for f in args.report]
+        print(report(runs[0]["info"], [r for run in runs for r in run["rows"]]))
+        return
+    os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
+    import jax
+    import jax.numpy as jnp
+
+    from dippest_jax.model import film_table, fused, predict_noise_from_film
+    from dippest_jax.planner import load_planner
+
+    planner = load_planner(args.checkpoint)
+    cfg = planner.cfg.replace(compute_dtype=args.dtype)
+    params = planner.params
+    n = args.paths
+    ts = jnp.arange(args.inner, dtype=jnp.int32) % 100
+    cond = jax.random.normal(jax.random.key(1), (1, cfg.unet.global_cond_dim))
+    film = film_table(cfg, params, ts, jnp.broadcast_to(cond, (args.inner, cond.shape[1])))
+    fp = fused.prepare_params(cfg.unet, params["unet"], jnp.dtype(args.dtype))
+    info = dict(device=jax.devices()[0].device_kind, jax=jax.__version__, paths=n)
+    rows = []
+    for t in [int(v) for v in args.horizons.split(",")]:
+        x0 = jax.random.normal(jax.random.key(t), (n, t, 2))
+
+        def one(impl, x, i):
+            if impl == "pallas":
+                return fused.unet_eps(cfg.unet, fp, x, film, i[None], dtype=jnp.dtype(args.dtype))
+            f = {k: jnp.broadcast_to(v[i], (n, v.shape[1])) for k, v in film.items()}
+            return predict_noise_from_film(cfg, params, x, f, impl, "xla", False)
+
+        ref = None
+        variants = [(name, None) for name in args.impls.split(",")]
+        variants += [("pallas", v) for v in args.pallas_variants.split(",") if v]
+        for impl, variant in variants:
+            knobs = (fused.NUM_WARPS, fused.CHUNK_ELEMS)
+            if variant:
+                fused.NUM_WARPS, fused.CHUNK_ELEMS = (int(v) for v in variant.split(":"))
+            single = jax.jit(lambda x, i, impl=impl: one(impl, x, i))
+            eps = single(x0, jnp.int32(0))
+            if ref is None:
+                ref = eps
+            diff = float(jnp.max(jnp.abs(eps - ref)))
+
+            def loop(x, impl=impl):
+                body = lambda i, x: x + 1e-3 * one(impl, x, i)
+                return jax.lax.fori_loop(0, args.inner, body, x)
+
+            t0 = time.perf_counter()
+            compiled = jax.jit(loop).lower(x0).compile()
+            t_compile = time.perf_counter() - t0
+            jax.block_until_ready(compiled(x0))
+            times = []
+            for _ in range(args.reps):
+                t0 = time.perf_counter()
+                jax.block_until_ready(compiled(x0))
+                times.append(time.perf_counter() - t0)
+            med = sorted(times)[len(times) // 2] / args.inner
+            fused.NUM_WARPS, fused.CHUNK_ELEMS = knobs
+            row = dict(
+                impl=impl if not variant else f"pallas {variant}",
+                dtype=args.dtype,
+                horizon=t,
+                paths=n,
+                us_per_step=med * 1e6,
+                max_abs_diff_vs_first=diff,
+                max_abs_eps=float(jnp.max(jnp.abs(ref))),
+                compile_s=t_compile,
+            )
+            rows.append(row)
+            print(
+                f"{info['device']} T={t:4d} {impl:7s}: {med * 1e6:8.1f} us/step  "
+                f"max|diff| {diff:.2e}  compile {t_compile:.1f} s",
+                flush=True,
+            )
+            Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+            Path(args.out).write_text(json.dumps({"info": info, "rows": rows}, indent=1))
+    print()
+    print(report(info, rows))
+
+
+def report(info, rows) -> str:
+    lines = [
+        f"Card: {info['device']}; jax {info['jax']}. One U-Net denoising step for "
+        f"{info['paths']} paths (the shipped checkpoint's network); max |diff| against the "
+        "first implementation listed.",
+        "",
+        "| implementation | dtype | T | us / step | max abs diff | compile s |",
+        "|---|---|---:|---:|---:|---:|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['impl']} | {r['dtype']} | {r['horizon']} | {r['us_per_step']:.1f} | "
+            f"{r['max_abs_diff_vs_first']:.1e} | {r['compile_s']:.1f} |"
+        )
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    main()

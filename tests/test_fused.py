@@ -1,0 +1,74 @@
+"""The fused Pallas U-Net step (``conv_impl="pallas"``, run here in Pallas' interpreter) against
+the flax network, and its layout helpers."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from dippest_jax.model import film_table, fused, predict_noise_from_film
+from dippest_jax.sampler import SamplerConfig, make_sample_fn
+
+
+def _film(cfg, params, steps):
+    ts = jnp.asarray(steps, jnp.int32)
+    cond = jax.random.normal(jax.random.key(1), (1, cfg.unet.global_cond_dim))
+    return film_table(cfg, params, ts, jnp.broadcast_to(cond, (ts.shape[0], cond.shape[1])))
+
+
+def _flax_eps(cfg, params, x, film, row):
+    f = {k: jnp.broadcast_to(v[row], (x.shape[0], v.shape[1])) for k, v in film.items()}
+    return predict_noise_from_film(cfg, params, x, f, "xla", "xla", False)
+
+
+def test_fused_step_equals_the_network(tiny, horizon=8):
+    """Horizon 8 puts the lower level (4 rows) under the kernels' 16 computed rows: the masked
+    rows must not leak into GroupNorm's statistics or the next level."""
+    cfg, params = tiny
+    film = _film(cfg, params, [70, 3])
+    fp = fused.prepare_params(cfg.unet, params["unet"])
+    x = jax.random.normal(jax.random.key(horizon), (3, horizon, 2))
+    step = jax.jit(lambda x, i: fused.unet_eps(cfg.unet, fp, x, film, i, interpret=True))
+    for row in (0, 1):
+        got = np.asarray(step(x, jnp.array([row], jnp.int32)))
+        want = np.asarray(_flax_eps(cfg, params, x, film, row))
+        np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-5)
+
+
+def test_fused_step_equals_the_network_for_the_shipped_checkpoint():
+    """The shipped (64, 128, 256) U-Net, kernel 5: the 2-channel input padded to 16, the
+    512-channel skip concatenation read as two inputs, 8 rows at the lowest level."""
+    from dippest_jax.planner import load_planner
+
+    planner = load_planner(None)
+    cfg, params = planner.cfg, planner.params
+    film = _film(cfg, params, [99, 40])
+    fp = fused.prepare_params(cfg.unet, params["unet"])
+    x = jax.random.normal(jax.random.key(0), (2, 32, 2))
+    got = jax.jit(lambda x: fused.unet_eps(cfg.unet, fp, x, film, jnp.array([1]), interpret=True))
+    np.testing.assert_allclose(
+        np.asarray(got(x)), np.asarray(_flax_eps(cfg, params, x, film, 1)), rtol=1e-4, atol=2e-5
+    )
+
+
+def test_layout_round_trip_and_zero_rows():
+    x = jnp.arange(2 * 8 * 3, dtype=jnp.float32).reshape(2, 8, 3) + 1
+    buf = fused.to_layout(x, 16)
+    assert buf.shape == (2, fused.buffer_rows(8), 16)
+    np.testing.assert_array_equal(np.asarray(fused.from_layout(buf, 8))[..., :3], np.asarray(x))
+    rest = np.asarray(buf).copy()
+    rest[:, fused.HALO : fused.HALO + 8, :3] = 0
+    assert not rest.any()  # everything but the valid rows and channels is zero
+    assert fused._pow2_chunks(24) == [16, 8] and fused._pow2_chunks(1) == [1]
+    assert sum(fused._pow2_chunks(37)) == 37
+
+
+def test_pallas_needs_what_the_kernels_need(tiny):
+    cfg, _ = tiny
+    with pytest.raises(ValueError, match="horizon: conv_impl='pallas' needs a power of two"):
+        make_sample_fn(cfg, SamplerConfig(horizon=24, conv_impl="pallas"))
+    with pytest.raises(ValueError, match="hoist_film"):
+        make_sample_fn(cfg, SamplerConfig(horizon=16, conv_impl="pallas", hoist_film=False))
+    odd = cfg.replace(unet=cfg.unet.__class__(**{**cfg.unet.__dict__, "down_dims": (24, 48)}))
+    with pytest.raises(ValueError, match="down_dims"):
+        fused.check_config(odd.unet, 16)
