@@ -472,8 +472,9 @@ def main(argv=None):
     p.add_argument(
         "--conv-impl",
         default="auto",
-        choices=("auto", "xla", "matmul"),
-        help="1-D convs in the U-Net (JAX; auto = the sampler's default)",
+        choices=("auto", "xla", "matmul", "pallas"),
+        help="1-D convs in the U-Net (JAX; auto = the sampler's default; pallas = the fused "
+        "Pallas step, dippest_jax.model.fused)",
     )
     p.add_argument(
         "--upsample-impl",

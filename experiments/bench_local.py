@@ -117,7 +117,7 @@ def main(argv=None):
     if args.report:
         runs = [json.loads(Path(f).read_text()) for f in args.report]
         print(report(runs[0]["info"], [r for run in runs for r in run["rows"]]))
-        parts = [r for run in runs for r in run.get("parts", [])]
+        parts = [p for run in runs for p in _with_conv(run)]
         if parts:
             print()
             print(parts_report(parts))
@@ -215,6 +215,7 @@ def main(argv=None):
                             scheduler=sname,
                             dtype=args.dtype,
                             lk_loop=args.lk_loop,
+                            conv_impl=row["conv_impl"],
                             part=part,
                             ms=ms,
                             frame_ms=med * 1e3,
@@ -282,19 +283,30 @@ def _median_time(compiled, a, reps: int):
     return statistics.median(ts), ts
 
 
+def _with_conv(run) -> list:
+    """A run's parts, each with the convolutions of its frame row (parts written before they
+    recorded it take them from the one-environment row of the same scheduler)."""
+    conv = {r["scheduler"]: r.get("conv_impl") for r in run["rows"] if r["envs"] == 1}
+    return [{"conv_impl": conv.get(p["scheduler"]), **p} for p in run.get("parts", [])]
+
+
 def parts_report(parts) -> str:
-    """The one-environment frame's parts, each jitted and timed alone (``--breakdown``)."""
+    """The one-environment frame's parts, each jitted and timed alone (``--breakdown``), and
+    what is left of the frame for sampling and validity."""
     lines = [
-        "| scheduler | LK loop | part (jitted alone) | ms | of the frame's ms |",
-        "|---|---|---|---:|---:|",
+        "| scheduler | convolutions | LK loop | part (jitted alone) | ms | of the frame's ms |",
+        "|---|---|---|---|---:|---:|",
     ]
     for r in parts:
         dt = r.get("dtype", "float32")
         sched = r["scheduler"] if dt == "float32" else f"{r['scheduler']} {dt}"
-        lines.append(
-            f"| {sched} | {r.get('lk_loop', 'while')} | {r['part']} | {r['ms']:.3f} | "
-            f"{r['frame_ms']:.3f} |"
-        )
+        head = f"| {sched} | {r.get('conv_impl') or '-'} | {r.get('lk_loop', 'while')} |"
+        lines.append(f"{head} {r['part']} | {r['ms']:.3f} | {r['frame_ms']:.3f} |")
+        if r["part"] == "all before sampling":
+            rest = r["frame_ms"] - r["ms"]
+            lines.append(
+                f"{head} the rest (sampling, validity) | {rest:.3f} | {r['frame_ms']:.3f} |"
+            )
     return "\n".join(lines)
 
 

@@ -17,16 +17,23 @@ def test_knobs_of_old_and_new_runs():
 
 
 def test_bench_local_parts_table():
-    from experiments.bench_local import parts_report
+    from experiments.bench_local import _with_conv, parts_report
 
     parts = [
         dict(scheduler="ddim10", dtype="float32", part="image encoder", ms=0.5, frame_ms=4.0),
-        dict(scheduler="ddim10", dtype="bfloat16", lk_loop="fixed", part="LK tracking + pyramid",
-             ms=1.25, frame_ms=3.5),
+        dict(scheduler="ddim10", dtype="bfloat16", lk_loop="fixed", part="all before sampling",
+             ms=1.25, frame_ms=3.5, conv_impl="pallas"),
     ]  # fmt: skip
     lines = parts_report(parts).splitlines()
-    assert lines[2] == "| ddim10 | while | image encoder | 0.500 | 4.000 |"
-    assert lines[3] == "| ddim10 bfloat16 | fixed | LK tracking + pyramid | 1.250 | 3.500 |"
+    assert lines[2] == "| ddim10 | - | while | image encoder | 0.500 | 4.000 |"
+    assert lines[3] == "| ddim10 bfloat16 | pallas | fixed | all before sampling | 1.250 | 3.500 |"
+    # what is left of the frame once the parts before sampling are taken off
+    assert lines[4] == (
+        "| ddim10 bfloat16 | pallas | fixed | the rest (sampling, validity) | 2.250 | 3.500 |"
+    )
+    # parts from before they recorded their convolutions take their frame row's
+    run = {"rows": [dict(scheduler="ddim10", envs=1, conv_impl="matmul")], "parts": parts[:1]}
+    assert _with_conv(run)[0]["conv_impl"] == "matmul"
 
 
 def test_bench_local_rows_name_their_knobs():
