@@ -28,8 +28,8 @@ def main(argv=None):
     p.add_argument(
         "--pallas-variants",
         default="",
-        help="extra pallas rows, comma-separated WARPS:CHUNK_ELEMS (fused.NUM_WARPS, "
-        "fused.CHUNK_ELEMS), e.g. 8:8192,4:16384",
+        help="extra pallas rows, comma-separated WARPS:CHUNK_ELEMS[:STAGES] (fused.NUM_WARPS, "
+        "fused.CHUNK_ELEMS, fused.NUM_STAGES), e.g. 8:8192,4:16384,4:2048:3",
     )
     p.add_argument("--inner", type=int, default=50, help="steps per timed call")
     p.add_argument("--reps", type=int, default=10)
@@ -70,9 +70,10 @@ def main(argv=None):
         variants = [(name, None) for name in args.impls.split(",")]
         variants += [("pallas", v) for v in args.pallas_variants.split(",") if v]
         for impl, variant in variants:
-            knobs = (fused.NUM_WARPS, fused.CHUNK_ELEMS)
+            knobs = (fused.NUM_WARPS, fused.CHUNK_ELEMS, fused.NUM_STAGES)
             if variant:
-                fused.NUM_WARPS, fused.CHUNK_ELEMS = (int(v) for v in variant.split(":"))
+                vals = [int(v) for v in variant.split(":")]
+                fused.NUM_WARPS, fused.CHUNK_ELEMS, fused.NUM_STAGES = (*vals, *knobs[len(vals) :])
             single = jax.jit(lambda x, i, impl=impl: one(impl, x, i))
             eps = single(x0, jnp.int32(0))
             if ref is None:
@@ -93,7 +94,7 @@ def main(argv=None):
                 jax.block_until_ready(compiled(x0))
                 times.append(time.perf_counter() - t0)
             med = sorted(times)[len(times) // 2] / args.inner
-            fused.NUM_WARPS, fused.CHUNK_ELEMS = knobs
+            fused.NUM_WARPS, fused.CHUNK_ELEMS, fused.NUM_STAGES = knobs
             row = dict(
                 impl=impl if not variant else f"pallas {variant}",
                 dtype=args.dtype,

@@ -35,6 +35,20 @@ def test_fused_step_equals_the_network(tiny, horizon=8):
         np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-5)
 
 
+def test_pipelined_chunk_loop_gives_the_same_step(tiny, monkeypatch):
+    """``NUM_STAGES`` > 1 makes the input-channel chunks a loop (small chunks force several)."""
+    cfg, params = tiny
+    monkeypatch.setattr(fused, "NUM_STAGES", 2)
+    monkeypatch.setattr(fused, "CHUNK_ELEMS", 256)
+    assert fused._chunk(32, 16) == 16  # two chunks of the 32-channel level
+    film = _film(cfg, params, [20])
+    fp = fused.prepare_params(cfg.unet, params["unet"])
+    x = jax.random.normal(jax.random.key(2), (2, 16, 2))
+    step = jax.jit(lambda x: fused.unet_eps(cfg.unet, fp, x, film, jnp.array([0]), interpret=True))
+    got, want = step(x), _flax_eps(cfg, params, x, film, 0)
+    np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-4, atol=1e-5)
+
+
 def test_fused_step_equals_the_network_for_the_shipped_checkpoint():
     """The shipped (64, 128, 256) U-Net, kernel 5: the 2-channel input padded to 16, the
     512-channel skip concatenation read as two inputs, 8 rows at the lowest level."""

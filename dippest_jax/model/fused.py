@@ -44,6 +44,10 @@ IN_PAD = 16  # the path's 2 input channels (and residual inputs) padded to this,
 # and the most elements of one input slice that a program multiplies at once (rows x channels)
 NUM_WARPS = 4
 CHUNK_ELEMS = 8192
+# > 1: the convolutions' input-channel chunks as a loop that Triton pipelines over this many
+# stages (loads of the next chunks in flight during the current dot); 1: a static chain of them
+# (what session 9 measured)
+NUM_STAGES = 1
 
 
 def rows_of(t: int) -> int:
@@ -92,17 +96,29 @@ def _tile(c_out: int, group: int) -> int:
 
 
 def _dot_taps(x_refs, w_ref, b, row0, n_rows: int, c0, ct: int, k: int, dt):
-    """sum_j sum_inputs x[row0 + j : row0 + j + n_rows] @ w[j, inputs' channels, c0 : c0 + ct]."""
+    """sum_j sum_inputs x[row0 + j : row0 + j + n_rows] @ w[j, inputs' channels, c0 : c0 + ct].
+
+    With ``NUM_STAGES`` > 1 the input-channel chunks of each input are a ``fori_loop`` (so
+    Triton can pipeline their loads over that many stages); otherwise a static chain."""
     acc = jnp.zeros((n_rows, ct), jnp.float32)
     off = 0
     for x_ref in x_refs:
         c_in = x_ref.shape[-1]
         ck = _chunk(c_in, n_rows)
-        for j in range(k):
-            for cc in range(0, c_in, ck):
+
+        def chunk(cc, acc, off=off, x_ref=x_ref, ck=ck):
+            for j in range(k):
                 xs = x_ref[b, pl.ds(row0 + j, n_rows), pl.ds(cc, ck)].astype(dt)
                 ws = w_ref[j, pl.ds(off + cc, ck), pl.ds(c0, ct)].astype(dt)
                 acc += jnp.dot(xs, ws, preferred_element_type=jnp.float32)
+            return acc
+
+        if NUM_STAGES > 1 and c_in // ck > 1:
+            body = lambda i, acc, chunk=chunk, ck=ck: chunk(pl.multiple_of(i * ck, ck), acc)
+            acc = jax.lax.fori_loop(0, c_in // ck, body, acc)
+        else:
+            for cc in range(0, c_in, ck):
+                acc = chunk(cc, acc)
         off += c_in
     return acc
 
@@ -216,7 +232,7 @@ def _call(kernel, grid, out_shape, args, interpret: bool):
     if not interpret:
         from jax.experimental.pallas import triton as pltriton
 
-        kw["compiler_params"] = pltriton.CompilerParams(num_warps=NUM_WARPS, num_stages=1)
+        kw["compiler_params"] = pltriton.CompilerParams(num_warps=NUM_WARPS, num_stages=NUM_STAGES)
     return pl.pallas_call(kernel, out_shape=out_shape, grid=grid, interpret=interpret, **kw)(*args)
 
 
