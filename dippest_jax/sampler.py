@@ -273,7 +273,7 @@ def sample_from_cond(
     loop_params = _loop_params(model_cfg, params) if scfg.hoist_film else params
 
     if scfg.conv_impl == "pallas":
-        fparams = fused.prepare_params(model_cfg.unet, params["unet"], model_cfg.compute_dtype)
+        fparams = fused.prepare_params(loop_params["unet"])
 
     def one_problem(cond, start, goal, field, key):
         keys_s = jax.random.split(key, scfg.num_samples)

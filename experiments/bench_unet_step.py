@@ -54,7 +54,7 @@ def main(argv=None):
     ts = jnp.arange(args.inner, dtype=jnp.int32) % 100
     cond = jax.random.normal(jax.random.key(1), (1, cfg.unet.global_cond_dim))
     film = film_table(cfg, params, ts, jnp.broadcast_to(cond, (args.inner, cond.shape[1])))
-    fp = fused.prepare_params(cfg.unet, params["unet"], jnp.dtype(args.dtype))
+    fp = fused.prepare_params(params["unet"])
     info = dict(device=jax.devices()[0].device_kind, jax=jax.__version__, paths=n)
     rows = []
     for t in [int(v) for v in args.horizons.split(",")]:

@@ -26,7 +26,7 @@ def test_fused_step_equals_the_network(tiny, horizon=8):
     rows must not leak into GroupNorm's statistics or the next level."""
     cfg, params = tiny
     film = _film(cfg, params, [70, 3])
-    fp = fused.prepare_params(cfg.unet, params["unet"])
+    fp = fused.prepare_params(params["unet"])
     x = jax.random.normal(jax.random.key(horizon), (3, horizon, 2))
     step = jax.jit(lambda x, i: fused.unet_eps(cfg.unet, fp, x, film, i, interpret=True))
     for row in (0, 1):
@@ -42,7 +42,7 @@ def test_pipelined_chunk_loop_gives_the_same_step(tiny, monkeypatch):
     monkeypatch.setattr(fused, "CHUNK_ELEMS", 256)
     assert fused._chunk(32, 16) == 16  # two chunks of the 32-channel level
     film = _film(cfg, params, [20])
-    fp = fused.prepare_params(cfg.unet, params["unet"])
+    fp = fused.prepare_params(params["unet"])
     x = jax.random.normal(jax.random.key(2), (2, 16, 2))
     step = jax.jit(lambda x: fused.unet_eps(cfg.unet, fp, x, film, jnp.array([0]), interpret=True))
     got, want = step(x), _flax_eps(cfg, params, x, film, 0)
@@ -57,7 +57,7 @@ def test_fused_step_equals_the_network_for_the_shipped_checkpoint():
     planner = load_planner(None)
     cfg, params = planner.cfg, planner.params
     film = _film(cfg, params, [99, 40])
-    fp = fused.prepare_params(cfg.unet, params["unet"])
+    fp = fused.prepare_params(params["unet"])
     x = jax.random.normal(jax.random.key(0), (2, 32, 2))
     got = jax.jit(lambda x: fused.unet_eps(cfg.unet, fp, x, film, jnp.array([1]), interpret=True))
     np.testing.assert_allclose(

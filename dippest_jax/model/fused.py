@@ -5,7 +5,8 @@ At one environment a denoising step is bound by how many kernels it launches, no
 stacking, GEMM, two GroupNorm reductions, normalise + Mish + FiLM, ...). Here each
 ``Conv1dBlock`` -- convolution, bias, GroupNorm, Mish and what follows it in the block (FiLM, or
 the residual branch and the add) -- is one kernel, and so is each down- and upsampling
-convolution: 32 kernels a step for the shipped (64, 128, 256) network instead of ~180.
+convolution: 29 Pallas kernels (plus ~3 XLA fusions) a step for the shipped (64, 128, 256)
+network instead of ~180.
 
 The result equals :class:`dippest_jax.model.networks.ConditionalUnet1D`'s (``film`` given) up to
 float rounding (``tests/test_fused.py``). The kernels are written for Pallas' Triton backend (GPU);
@@ -34,7 +35,7 @@ import jax.numpy as jnp
 from jax.experimental import pallas as pl
 
 from dippest_jax.model.config import UNetConfig
-from dippest_jax.model.networks import GN_EPS, unet_blocks
+from dippest_jax.model.networks import GN_EPS
 
 HALO = 8  # zero rows before the valid rows (>= the convolution's padding, even)
 TAIL = 24  # zero rows after the computed rows (room for the taps' and the pairs' reads)
@@ -306,20 +307,18 @@ def from_layout(buf, t: int):
     return buf[:, HALO : HALO + t]
 
 
-def prepare_params(cfg: UNetConfig, unet_params: dict, dtype=jnp.float32) -> dict:
+def prepare_params(unet_params: dict) -> dict:
     """The U-Net's weights as the kernels read them: the first block's input channels (the
-    path's 2 coordinates) zero-padded to ``IN_PAD``, kernels cast to the compute ``dtype``.
-    Computed once per planning call, outside the denoising loop."""
-    p = jax.tree.map(lambda a: a, unet_params)  # a shallow copy to edit
-    first = dict(p["down0_res0"])
+    path's 2 coordinates) zero-padded to ``IN_PAD``. Computed once per planning call, outside
+    the denoising loop (the sampler passes its loop's weights, already cast for bf16; the
+    kernels cast what they load to the compute dtype either way)."""
+    first = unet_params["down0_res0"]
     pad = lambda w: jnp.pad(w, ((0, 0), (0, IN_PAD - w.shape[1]), (0, 0)))
-    first["block0"] = {**first["block0"], "conv": dict(first["block0"]["conv"])}
-    first["block0"]["conv"]["kernel"] = pad(first["block0"]["conv"]["kernel"])
+    conv = first["block0"]["conv"]
+    new = {**first, "block0": {**first["block0"], "conv": {**conv, "kernel": pad(conv["kernel"])}}}
     if "residual" in first:
-        first["residual"] = {**first["residual"], "kernel": pad(first["residual"]["kernel"])}
-    p["down0_res0"] = first
-    cast = lambda a: a.astype(dtype) if a.ndim >= 2 else a
-    return jax.tree.map(cast, p)
+        new["residual"] = {**first["residual"], "kernel": pad(first["residual"]["kernel"])}
+    return {**unet_params, "down0_res0": new}
 
 
 def check_config(cfg: UNetConfig, horizon: int) -> None:
@@ -359,8 +358,6 @@ def unet_eps(cfg: UNetConfig, fp: dict, x, film: dict, s_idx, *, dtype=jnp.float
     h = to_layout(x.astype(act), IN_PAD)
     skips = []
     n = len(cfg.down_dims)
-    names = dict(unet_blocks(cfg))
-    assert all(k in fp for k in names)
     for i in range(n):
         h = res_block([h], f"down{i}_res0", t)
         h = res_block([h], f"down{i}_res1", t)
