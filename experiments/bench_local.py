@@ -80,7 +80,14 @@ def main(argv=None):
         "--lk-loop",
         default="while",
         choices=("while", "fixed"),
-        help="LKConfig.loop: how the tracker's Newton iterations run (same result)",
+        help="LKConfig.loop: how the tracker's Newton iterations run (same result; --lk-impl jax)",
+    )
+    p.add_argument(
+        "--lk-impl",
+        default="auto",
+        choices=("auto", "jax", "pallas"),
+        help="LKConfig.impl: the tracker in XLA (jax) or as one Pallas kernel (pallas, GPU; "
+        "the same result up to float summation order; auto: pallas on a GPU)",
     )
     p.add_argument(
         "--upsample-impl",
@@ -89,9 +96,18 @@ def main(argv=None):
         help="the U-Net's transposed convolutions (SamplerConfig.upsample_impl; same result)",
     )
     p.add_argument(
+        "--encoder-conv-impl",
+        default="auto",
+        choices=("auto", "xla", "matmul"),
+        help="the image encoder's 2-D convolutions (DiPPeSTConfig.encoder_conv_impl; xla: "
+        "cuDNN on GPU, matmul: one GEMM each, auto: matmul on a GPU for one environment; same "
+        "result up to rounding)",
+    )
+    p.add_argument(
         "--fast-norm",
         action="store_true",
-        help="one-pass GroupNorm variance (SamplerConfig.fast_norm; same result up to rounding)",
+        help="one-pass GroupNorm variance in the U-Net and the encoder (DiPPeSTConfig.fast_norm; "
+        "same result up to rounding)",
     )
     p.add_argument(
         "--unroll",
@@ -128,8 +144,15 @@ def main(argv=None):
     import jax.numpy as jnp
 
     from dippest_jax.guidance import GuidanceConfig
-    from dippest_jax.local.dippest import DiPPeSTConfig, batch_conv_impl, init, make_batched, step
-    from dippest_jax.local.lk import LKConfig
+    from dippest_jax.local.dippest import (
+        DiPPeSTConfig,
+        batch_conv_impl,
+        init,
+        make_batched,
+        resolve_encoder_conv_impl,
+        step,
+    )
+    from dippest_jax.local.lk import LKConfig, resolve_impl
     from dippest_jax.planner import load_planner
 
     planner = load_planner(args.checkpoint)
@@ -147,7 +170,7 @@ def main(argv=None):
         kind, steps = SCHEDULERS[sname]
         cfg = DiPPeSTConfig(
             model=mcfg.replace(compute_dtype=args.dtype),
-            lk=LKConfig(loop=args.lk_loop),
+            lk=LKConfig(loop=args.lk_loop, impl=args.lk_impl),
             scheduler=kind,
             steps=steps,
             batch_horizon=args.batch_horizon,
@@ -155,6 +178,7 @@ def main(argv=None):
             upsample_impl=args.upsample_impl,
             fast_norm=args.fast_norm,
             unroll=args.unroll,
+            encoder_conv_impl=args.encoder_conv_impl,
             guidance=GuidanceConfig(scale=args.guidance),
         )
         init_b, step_b = make_batched(cfg)
@@ -187,6 +211,8 @@ def main(argv=None):
             row = dict(
                 scheduler=sname,
                 lk_loop=args.lk_loop,
+                lk_impl=resolve_impl(args.lk_impl),
+                encoder_conv_impl=resolve_encoder_conv_impl(args.encoder_conv_impl, n),
                 guidance=args.guidance,
                 knobs=_knobs(args),
                 batch_horizon=args.batch_horizon,
@@ -215,7 +241,10 @@ def main(argv=None):
                             scheduler=sname,
                             dtype=args.dtype,
                             lk_loop=args.lk_loop,
+                            lk_impl=row["lk_impl"],
                             conv_impl=row["conv_impl"],
+                            knobs=row["knobs"],
+                            encoder_conv_impl=row["encoder_conv_impl"],
                             part=part,
                             ms=ms,
                             frame_ms=med * 1e3,
@@ -283,24 +312,49 @@ def _median_time(compiled, a, reps: int):
     return statistics.median(ts), ts
 
 
+def _tracker(r) -> str:
+    """How a row's LK tracker ran: its loop ("while", "fixed") in XLA, or "pallas"."""
+    return "pallas" if r.get("lk_impl") == "pallas" else r.get("lk_loop", "while")
+
+
+def _encoder(r) -> str:
+    """A row's image-encoder convolutions (rows before session 10 ran cuDNN's; session 10's
+    first rows named GEMM convolutions in their knobs)."""
+    return r.get("encoder_conv_impl") or (
+        "matmul" if "encoder matmul" in r.get("knobs", "") else "xla"
+    )
+
+
 def _with_conv(run) -> list:
-    """A run's parts, each with the convolutions of its frame row (parts written before they
-    recorded it take them from the one-environment row of the same scheduler)."""
-    conv = {r["scheduler"]: r.get("conv_impl") for r in run["rows"] if r["envs"] == 1}
-    return [{"conv_impl": conv.get(p["scheduler"]), **p} for p in run.get("parts", [])]
+    """A run's parts, each with the convolutions and knobs of its frame row (parts written
+    before they recorded them take them from the one-environment row of the same scheduler)."""
+    one = {r["scheduler"]: r for r in run["rows"] if r["envs"] == 1}
+    return [
+        {
+            "conv_impl": one.get(p["scheduler"], {}).get("conv_impl"),
+            "knobs": one.get(p["scheduler"], {}).get("knobs", ""),
+            "encoder_conv_impl": _encoder(one.get(p["scheduler"], {})),
+            **p,
+        }
+        for p in run.get("parts", [])
+    ]
 
 
 def parts_report(parts) -> str:
     """The one-environment frame's parts, each jitted and timed alone (``--breakdown``), and
     what is left of the frame for sampling and validity."""
     lines = [
-        "| scheduler | convolutions | LK loop | part (jitted alone) | ms | of the frame's ms |",
-        "|---|---|---|---|---:|---:|",
+        "| scheduler | convolutions | encoder | LK tracker | part (jitted alone) | ms "
+        "| of the frame's ms |",
+        "|---|---|---|---|---|---:|---:|",
     ]
     for r in parts:
         dt = r.get("dtype", "float32")
         sched = r["scheduler"] if dt == "float32" else f"{r['scheduler']} {dt}"
-        head = f"| {sched} | {r.get('conv_impl') or '-'} | {r.get('lk_loop', 'while')} |"
+        knobs = r.get("knobs", "").replace("encoder matmul", "").strip(", ")
+        if knobs:
+            sched += f", {knobs}"
+        head = f"| {sched} | {r.get('conv_impl') or '-'} | {_encoder(r)} | {_tracker(r)} |"
         lines.append(f"{head} {r['part']} | {r['ms']:.3f} | {r['frame_ms']:.3f} |")
         if r["part"] == "all before sampling":
             rest = r["frame_ms"] - r["ms"]
@@ -315,9 +369,9 @@ def report(info, rows) -> str:
         f"Card: {info['device']}; jax {info['jax']}; checkpoint {info['checkpoint']}. "
         f"One DiPPeST frame, R + 1 = 4 candidates; paper anchor {PAPER_S_PER_FRAME} s/frame.",
         "",
-        "| scheduler | convolutions | batch horizon | envs | ms / frame | env-frames / s "
-        "| compile s | x paper | target |",
-        "|---|---|---|---:|---:|---:|---:|---:|---|",
+        "| scheduler | convolutions | encoder | batch horizon | envs | ms / frame "
+        "| env-frames / s | compile s | x paper | target |",
+        "|---|---|---|---|---:|---:|---:|---:|---:|---|",
     ]
     for r in rows:
         t = r["target_ms"]
@@ -325,15 +379,18 @@ def report(info, rows) -> str:
         verdict = "-" if t is None else f"<= {t:.0f} ms: {'met' if ok else 'missed'}"
         dt = r.get("dtype", "float32")
         sched = r["scheduler"] if dt == "float32" else f"{r['scheduler']} {dt}"
-        if r.get("lk_loop", "while") != "while":
+        if _tracker(r) == "pallas":
+            sched += ", LK pallas"
+        elif r.get("lk_loop", "while") != "while":
             sched += f", LK loop {r['lk_loop']}"
         if r.get("guidance", 0.0):
             sched += f", guidance {r['guidance']:g}"
-        if r.get("knobs"):
-            sched += f", {r['knobs']}"
+        knobs = r.get("knobs", "").replace("encoder matmul", "").strip(", ")
+        if knobs:
+            sched += f", {knobs}"
         lines.append(
             f"| {sched} | {r.get('conv_impl', 'xla')}"  # rows before the GEMM default: xla
-            f" | {r.get('batch_horizon', 'own')} | {r['envs']} | "
+            f" | {_encoder(r)} | {r.get('batch_horizon', 'own')} | {r['envs']} | "
             f"{r['ms_per_frame']:.2f} | "
             f"{r['env_frames_per_s']:.0f} | {r['compile_s']:.1f} | "
             f"{r['speedup_vs_paper_per_env']:.0f}x | {verdict} |"

@@ -74,29 +74,37 @@ def main(argv=None):
             if variant:
                 vals = [int(v) for v in variant.split(":")]
                 fused.NUM_WARPS, fused.CHUNK_ELEMS, fused.NUM_STAGES = (*vals, *knobs[len(vals) :])
-            single = jax.jit(lambda x, i, impl=impl: one(impl, x, i))
-            eps = single(x0, jnp.int32(0))
-            if ref is None:
-                ref = eps
-            diff = float(jnp.max(jnp.abs(eps - ref)))
+            name = impl if not variant else f"pallas {variant}"
+            try:  # a variant Triton cannot launch (e.g. too much shared memory) is a row too
+                single = jax.jit(lambda x, i, impl=impl: one(impl, x, i))
+                eps = single(x0, jnp.int32(0))
+                if ref is None:
+                    ref = eps
+                diff = float(jnp.max(jnp.abs(eps - ref)))
 
-            def loop(x, impl=impl):
-                body = lambda i, x: x + 1e-3 * one(impl, x, i)
-                return jax.lax.fori_loop(0, args.inner, body, x)
+                def loop(x, impl=impl):
+                    body = lambda i, x: x + 1e-3 * one(impl, x, i)
+                    return jax.lax.fori_loop(0, args.inner, body, x)
 
-            t0 = time.perf_counter()
-            compiled = jax.jit(loop).lower(x0).compile()
-            t_compile = time.perf_counter() - t0
-            jax.block_until_ready(compiled(x0))
-            times = []
-            for _ in range(args.reps):
                 t0 = time.perf_counter()
+                compiled = jax.jit(loop).lower(x0).compile()
+                t_compile = time.perf_counter() - t0
                 jax.block_until_ready(compiled(x0))
-                times.append(time.perf_counter() - t0)
-            med = sorted(times)[len(times) // 2] / args.inner
+                times = []
+                for _ in range(args.reps):
+                    t0 = time.perf_counter()
+                    jax.block_until_ready(compiled(x0))
+                    times.append(time.perf_counter() - t0)
+                med = sorted(times)[len(times) // 2] / args.inner
+            except Exception as e:  # noqa: BLE001
+                fused.NUM_WARPS, fused.CHUNK_ELEMS, fused.NUM_STAGES = knobs
+                msg = str(e).strip().splitlines()[0][:160] if str(e).strip() else type(e).__name__
+                rows.append(dict(impl=name, dtype=args.dtype, horizon=t, paths=n, error=msg))
+                print(f"{info['device']} T={t:4d} {name}: failed: {msg}", flush=True)
+                continue
             fused.NUM_WARPS, fused.CHUNK_ELEMS, fused.NUM_STAGES = knobs
             row = dict(
-                impl=impl if not variant else f"pallas {variant}",
+                impl=name,
                 dtype=args.dtype,
                 horizon=t,
                 paths=n,
@@ -127,6 +135,11 @@ def report(info, rows) -> str:
         "|---|---|---:|---:|---:|---:|",
     ]
     for r in rows:
+        if "error" in r:
+            lines.append(
+                f"| {r['impl']} | {r['dtype']} | {r['horizon']} | failed: {r['error']} | - | - |"
+            )
+            continue
         lines.append(
             f"| {r['impl']} | {r['dtype']} | {r['horizon']} | {r['us_per_step']:.1f} | "
             f"{r['max_abs_diff_vs_first']:.1e} | {r['compile_s']:.1f} |"

@@ -25,15 +25,23 @@ def test_bench_local_parts_table():
              ms=1.25, frame_ms=3.5, conv_impl="pallas"),
     ]  # fmt: skip
     lines = parts_report(parts).splitlines()
-    assert lines[2] == "| ddim10 | - | while | image encoder | 0.500 | 4.000 |"
-    assert lines[3] == "| ddim10 bfloat16 | pallas | fixed | all before sampling | 1.250 | 3.500 |"
+    assert lines[2] == "| ddim10 | - | xla | while | image encoder | 0.500 | 4.000 |"
+    assert lines[3] == (
+        "| ddim10 bfloat16 | pallas | xla | fixed | all before sampling | 1.250 | 3.500 |"
+    )
     # what is left of the frame once the parts before sampling are taken off
     assert lines[4] == (
-        "| ddim10 bfloat16 | pallas | fixed | the rest (sampling, validity) | 2.250 | 3.500 |"
+        "| ddim10 bfloat16 | pallas | xla | fixed | the rest (sampling, validity) | 2.250 | 3.500 |"
     )
+    pal = parts_report([parts[0] | dict(lk_impl="pallas")]).splitlines()
+    assert pal[2] == "| ddim10 | - | xla | pallas | image encoder | 0.500 | 4.000 |"
     # parts from before they recorded their convolutions take their frame row's
-    run = {"rows": [dict(scheduler="ddim10", envs=1, conv_impl="matmul")], "parts": parts[:1]}
+    run = {
+        "rows": [dict(scheduler="ddim10", envs=1, conv_impl="matmul", knobs="encoder matmul")],
+        "parts": parts[:1],
+    }  # fmt: skip (session 10's first rows named the encoder in knobs)
     assert _with_conv(run)[0]["conv_impl"] == "matmul"
+    assert parts_report(_with_conv(run)).splitlines()[2].startswith("| ddim10 | matmul | matmul |")
 
 
 def test_bench_local_rows_name_their_knobs():
@@ -45,6 +53,14 @@ def test_bench_local_rows_name_their_knobs():
                target_ms=2.0)  # fmt: skip
     guided = row | dict(guidance=30.0, lk_loop="fixed", dtype="bfloat16", ms_per_frame=1.5)
     lines = report(info, [row, guided]).splitlines()
-    assert lines[4] == "| ddim10 | xla | own | 1 | 4.00 | 250 | 1.0 | 105x | <= 2 ms: missed |"
-    assert lines[5].startswith("| ddim10 bfloat16, LK loop fixed, guidance 30 | xla |")
+    assert (
+        lines[4] == "| ddim10 | xla | xla | own | 1 | 4.00 | 250 | 1.0 | 105x | <= 2 ms: missed |"
+    )
+    assert lines[5].startswith("| ddim10 bfloat16, LK loop fixed, guidance 30 | xla | xla |")
     assert lines[5].endswith("| <= 2 ms: met |")
+    fused = row | dict(lk_impl="pallas", conv_impl="pallas", encoder_conv_impl="matmul")
+    assert (
+        report(info, [fused])
+        .splitlines()[4]
+        .startswith("| ddim10, LK pallas | pallas | matmul | own | 1 |")
+    )

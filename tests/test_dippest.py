@@ -9,7 +9,13 @@ import numpy as np
 import pytest
 
 from dippest_jax.guidance import GuidanceConfig
-from dippest_jax.local.dippest import DiPPeSTConfig, init, make_batched, step
+from dippest_jax.local.dippest import (
+    DiPPeSTConfig,
+    init,
+    make_batched,
+    resolve_encoder_conv_impl,
+    step,
+)
 from dippest_jax.local.lk import LKConfig
 from dippest_jax.local.selection import horizon_bucket
 
@@ -129,6 +135,32 @@ def test_batch_horizon_max_equals_single_with_that_bucket(setup):
         )
     with pytest.raises(ValueError, match="batch_horizon"):
         DiPPeSTConfig(model=cfg.model, batch_horizon="min")
+
+
+def test_speed_knobs_give_the_same_plan(setup):
+    """The Pallas tracker (its interpreter here) and the encoder's GEMM convolutions change how
+    a frame is computed, not the plan."""
+    cfg, params = setup
+    fast = dataclasses.replace(
+        cfg, lk=dataclasses.replace(cfg.lk, impl="pallas"), encoder_conv_impl="matmul"
+    )
+    args = (jnp.asarray(scene()), jnp.array([31.5, 47.0]), jnp.array([32.0, 2.0]))
+    runs = []
+    for c in (cfg, fast):
+        st = jax.jit(lambda *a, c=c: init(c, params, *a))(*args, jax.random.key(0))
+        runs.append(jax.jit(lambda s, f, c=c: step(c, params, s, f))(st, jnp.asarray(scene(2.0))))
+    (s_ref, p_ref), (s_fast, p_fast) = runs
+    np.testing.assert_array_equal(np.asarray(s_fast.kept), np.asarray(s_ref.kept))
+    np.testing.assert_allclose(np.asarray(s_fast.waypoints), np.asarray(s_ref.waypoints), atol=1e-3)
+    assert int(p_fast.horizon) == int(p_ref.horizon) and bool(p_fast.valid) == bool(p_ref.valid)
+    np.testing.assert_allclose(np.asarray(p_fast.path), np.asarray(p_ref.path), atol=1e-2)
+    with pytest.raises(ValueError, match="encoder_conv_impl"):
+        DiPPeSTConfig(model=cfg.model, encoder_conv_impl="cudnn")
+    # "auto": GEMM convolutions for one environment on a GPU, cuDNN's for batches and elsewhere
+    assert resolve_encoder_conv_impl("auto", 1, "gpu") == "matmul"
+    assert resolve_encoder_conv_impl("auto", 2, "gpu") == "xla"
+    assert resolve_encoder_conv_impl("auto", 1, "cpu") == "xla"
+    assert resolve_encoder_conv_impl("matmul", 64, "gpu") == "matmul"
 
 
 def test_bad_input(setup):

@@ -96,8 +96,13 @@ class DiPPeSTConfig:
     # the sampler's other speed knobs, the same result up to float rounding (SamplerConfig's
     # upsample_impl, fast_norm and unroll; benchmarks.md says what each measured)
     upsample_impl: str = "xla"
-    fast_norm: bool = False
+    fast_norm: bool = False  # also the image encoder's GroupNorms
     unroll: int = 1
+    # the image encoder's 2-D convolutions ("xla": cuDNN on GPU; "matmul": one GEMM each,
+    # networks.Conv2D; the same result up to float rounding). "auto": "matmul" on a GPU for one
+    # environment (where it measured faster, benchmarks.md), "xla" otherwise; make_batched
+    # resolves it for the batch (a caller vmapping ``step`` itself should pick "xla")
+    encoder_conv_impl: str = "auto"
     # obstacle-cost guidance of every candidate (dippest_jax.guidance; scale 0 = off, the paper):
     # the cost map is the complement of what the validity check accepts, the ROI's pixels within
     # tau of px_int (the whole frame within tau of the start's intensity for the global plan)
@@ -116,6 +121,11 @@ class DiPPeSTConfig:
         if self.upsample_impl not in NET_CONV_IMPLS:
             raise ValueError(
                 f"upsample_impl: expected one of {NET_CONV_IMPLS}, got {self.upsample_impl!r}"
+            )
+        if self.encoder_conv_impl not in ("auto", *NET_CONV_IMPLS):
+            raise ValueError(
+                f"encoder_conv_impl: expected 'auto' or one of {NET_CONV_IMPLS}, "
+                f"got {self.encoder_conv_impl!r}"
             )
         if not isinstance(self.unroll, int) or self.unroll < 1:
             raise ValueError(f"unroll: expected an int >= 1, got {self.unroll!r}")
@@ -200,7 +210,18 @@ def _candidates(cfg: DiPPeSTConfig, params, feat, start_px, goal_px, key, horizo
 
 
 def _feature(cfg: DiPPeSTConfig, params, frame):
-    return encode_image(cfg.model, params, prepare_images(cfg.model, frame[None]))[0]
+    img = prepare_images(cfg.model, frame[None])
+    impl = resolve_encoder_conv_impl(cfg.encoder_conv_impl, 1)
+    return encode_image(cfg.model, params, img, impl, cfg.fast_norm)[0]
+
+
+def resolve_encoder_conv_impl(impl: str, n_envs: int, backend: str | None = None) -> str:
+    """DiPPeSTConfig.encoder_conv_impl for ``n_envs`` environments: "auto" -> "matmul" on a
+    GPU for one environment, else "xla"."""
+    if impl != "auto":
+        return impl
+    gpu = (backend or jax.default_backend()) == "gpu"
+    return "matmul" if gpu and n_envs == 1 else "xla"
 
 
 def _first_valid(cands, ok):
@@ -410,4 +431,8 @@ def batch_conv_impl(cfg: DiPPeSTConfig, n_envs: int, horizon: int) -> str:
 
 
 def _for_batch(cfg: DiPPeSTConfig, n_envs: int, horizon: int) -> DiPPeSTConfig:
-    return dataclasses.replace(cfg, conv_impl=batch_conv_impl(cfg, n_envs, horizon))
+    return dataclasses.replace(
+        cfg,
+        conv_impl=batch_conv_impl(cfg, n_envs, horizon),
+        encoder_conv_impl=resolve_encoder_conv_impl(cfg.encoder_conv_impl, n_envs),
+    )

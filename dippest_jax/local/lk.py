@@ -21,6 +21,7 @@ import jax.numpy as jnp
 
 _FLT_SCALE = 1.0 / (1 << 20)  # OpenCV's scale of the gradient matrix (raw Scharr units)
 LK_LOOPS = ("while", "fixed")
+LK_IMPLS = ("auto", "jax", "pallas")
 
 
 @dataclass(frozen=True)
@@ -36,20 +37,43 @@ class LKConfig:
     # iteration's stop test is a device-to-host copy); "fixed": always max_iters iterations, a
     # point's state frozen once it has converged (a loop of known trip count, no stop tests).
     loop: str = "while"
+    # "jax": track_point vmapped over points, in XLA (``loop`` picks its loop); "pallas": the
+    # whole track in one Pallas kernel, a program per point with its own while loop on the device
+    # (dippest_jax.local.lk_pallas; the same result up to float summation order, ``loop``
+    # ignored); "auto": "pallas" on a GPU (where it measured faster, benchmarks.md), "jax"
+    # elsewhere (Pallas' interpreter is slow)
+    impl: str = "auto"
 
     def __post_init__(self):
         if self.loop not in LK_LOOPS:
             raise ValueError(f"loop: expected one of {LK_LOOPS}, got {self.loop!r}")
+        if self.impl not in LK_IMPLS:
+            raise ValueError(f"impl: expected one of {LK_IMPLS}, got {self.impl!r}")
+        if not isinstance(self.win_size, int) or not 3 <= self.win_size <= 63:
+            raise ValueError(f"win_size: expected an int in [3, 63], got {self.win_size!r}")
 
     @property
     def pad(self) -> int:
         return self.win_size + 2
 
+    @property
+    def block(self) -> int:
+        """The power-of-two tile a window is read in by the Pallas tracker."""
+        return 1 << (self.win_size - 1).bit_length()
+
+    @property
+    def tail(self) -> int:
+        """Extra zero rows and columns after each padded pyramid level, so that the Pallas
+        tracker's ``block``-sized reads (one pixel further for the bilinear shift) of any point
+        inside the level stay inside the buffer."""
+        return max(self.block - self.pad, 0)
+
 
 @flax.struct.dataclass
 class Pyramid:
     """levels[L]: the level-L image, reflect-padded by ``pad``; dx / dy: its Scharr derivatives
-    (raw, i.e. 32 x the gradient), zero-padded by ``pad``; sizes[L] = (rows, cols) unpadded."""
+    (raw, i.e. 32 x the gradient), zero-padded by ``pad``; then ``tail`` more zero rows and
+    columns at the end (see :attr:`LKConfig.tail`); sizes[L] = (rows, cols) unpadded."""
 
     levels: tuple
     dx: tuple
@@ -87,9 +111,10 @@ def build_pyramid(cfg: LKConfig, gray: jax.Array) -> Pyramid:
         if lvl:
             img = pyr_down(img)
         dx, dy = scharr(img)
-        levels.append(jnp.pad(img, cfg.pad, mode="reflect"))
-        dxs.append(jnp.pad(dx, cfg.pad))
-        dys.append(jnp.pad(dy, cfg.pad))
+        tail = ((0, cfg.tail), (0, cfg.tail))
+        levels.append(jnp.pad(jnp.pad(img, cfg.pad, mode="reflect"), tail))
+        dxs.append(jnp.pad(dx, ((cfg.pad, cfg.pad + cfg.tail),) * 2))
+        dys.append(jnp.pad(dy, ((cfg.pad, cfg.pad + cfg.tail),) * 2))
         sizes.append(img.shape)
     return Pyramid(tuple(levels), tuple(dxs), tuple(dys), tuple(sizes))
 
@@ -186,8 +211,19 @@ def track_point(cfg: LKConfig, prev: Pyramid, nxt: Pyramid, point: jax.Array):
     return guess, kept, err
 
 
+def resolve_impl(impl: str) -> str:
+    """LKConfig.impl with "auto" resolved for the default backend."""
+    if impl == "auto":
+        return "pallas" if jax.default_backend() == "gpu" else "jax"
+    return impl
+
+
 def track(cfg: LKConfig, prev: Pyramid, nxt: Pyramid, points: jax.Array):
     """points [N, 2] -> (points [N, 2], kept [N] bool, error [N])."""
+    if resolve_impl(cfg.impl) == "pallas":
+        from dippest_jax.local import lk_pallas
+
+        return lk_pallas.track(cfg, prev, nxt, points)
     return jax.vmap(lambda p: track_point(cfg, prev, nxt, p))(points.astype(jnp.float32))
 
 

@@ -20,10 +20,12 @@ def _dtype(cfg: ModelConfig):
     return jnp.dtype(cfg.compute_dtype)
 
 
-def _encoder(cfg: ModelConfig) -> ResNetEncoder:
+def _encoder(cfg: ModelConfig, conv_impl: str = "xla", fast_norm: bool = False) -> ResNetEncoder:
     if cfg.encoder is None:
         raise ValueError("cfg.encoder: this model has no image encoder")
-    return ResNetEncoder(cfg.encoder, _dtype(cfg))
+    if conv_impl not in CONV_IMPLS:
+        raise ValueError(f"conv_impl: expected one of {CONV_IMPLS}, got {conv_impl!r}")
+    return ResNetEncoder(cfg.encoder, _dtype(cfg), conv_impl, fast_norm)
 
 
 def _unet(
@@ -66,12 +68,22 @@ def _init_params(cfg: ModelConfig, key: jax.Array) -> dict:
     return params
 
 
-def encode_image(cfg: ModelConfig, params: dict, image: jax.Array) -> jax.Array:
-    """image [B, H, W, 3] float32 in [0, 1] (H, W = layout.image_size) -> [B, encoder.out_dim]."""
+def encode_image(
+    cfg: ModelConfig,
+    params: dict,
+    image: jax.Array,
+    conv_impl: str = "xla",
+    fast_norm: bool = False,
+) -> jax.Array:
+    """image [B, H, W, 3] float32 in [0, 1] (H, W = layout.image_size) -> [B, encoder.out_dim].
+
+    ``conv_impl`` ("xla": cuDNN on GPU; "matmul": each convolution as one GEMM) and
+    ``fast_norm`` (one-pass GroupNorm variance) change how, not what, it computes (up to float
+    rounding); see ``networks.Conv2D``."""
     h, w = cfg.layout.image_size
     check_array("image", image, 4, (None, h, w, 3), kind="float")
     check_range("image", image, 0.0, 1.0)
-    return _encoder(cfg).apply({"params": params["encoder"]}, image)
+    return _encoder(cfg, conv_impl, fast_norm).apply({"params": params["encoder"]}, image)
 
 
 def make_global_cond(cfg: ModelConfig, image_feature, start, goal) -> jax.Array:

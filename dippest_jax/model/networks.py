@@ -30,67 +30,100 @@ def _gn(groups: int, dtype, name: str, fast: bool = False) -> nn.GroupNorm:
     )
 
 
+class Conv2D(nn.Module):
+    """2-D convolution over NHWC with ``nn.Conv``'s parameter (``kernel`` [KH, KW, C_in, C_out],
+    no bias) and symmetric zero padding ``padding`` on both axes.
+
+    ``impl`` changes how it is computed, not the result (up to float rounding): "xla" is one
+    ``lax.conv_general_dilated`` (cuDNN on GPU, as ``nn.Conv``); "matmul" stacks the KH x KW
+    shifted (strided) views along channels and does one GEMM, which at one small image avoids
+    cuDNN's per-call cost (see :class:`Conv1D`)."""
+
+    features: int
+    kernel_size: int
+    stride: int = 1
+    padding: int = 0
+    dtype: jnp.dtype = jnp.float32
+    impl: str = "xla"
+
+    @nn.compact
+    def __call__(self, x):
+        k, s, p = self.kernel_size, self.stride, self.padding
+        c_in = x.shape[-1]
+        w = self.param("kernel", nn.initializers.lecun_normal(), (k, k, c_in, self.features))
+        x, w = x.astype(self.dtype), w.astype(self.dtype)
+        if self.impl == "xla":
+            return jax.lax.conv_general_dilated(
+                x, w, (s, s), ((p, p), (p, p)), dimension_numbers=("NHWC", "HWIO", "NHWC")
+            )
+        if self.impl != "matmul":
+            raise ValueError(f"conv_impl: expected one of {CONV_IMPLS}, got {self.impl!r}")
+        xp = jnp.pad(x, ((0, 0), (p, p), (p, p), (0, 0))) if p else x
+        ho = (x.shape[1] + 2 * p - k) // s + 1
+        wo = (x.shape[2] + 2 * p - k) // s + 1
+        taps = [
+            xp[:, i : i + s * (ho - 1) + 1 : s, j : j + s * (wo - 1) + 1 : s]
+            for i in range(k)
+            for j in range(k)
+        ]
+        cols = jnp.concatenate(taps, axis=-1) if len(taps) > 1 else taps[0]
+        # materialised before the GEMM: XLA 0.11's GPU GEMM fusion, fusing these (strided)
+        # slices into the dot's operand, fails a check in its tiling propagation (H100, session 10)
+        cols = jax.lax.optimization_barrier(cols)
+        return cols @ w.reshape(k * k * c_in, self.features)
+
+
 class BasicBlock(nn.Module):
     features: int
     stride: int
     group_size: int
     dtype: jnp.dtype = jnp.float32
+    conv_impl: str = "xla"
+    fast_norm: bool = False
 
     @nn.compact
     def __call__(self, x):
         g = self.features // self.group_size
-        s = (self.stride, self.stride)
-        conv = lambda name, st: nn.Conv(
-            self.features,
-            (3, 3),
-            st,
-            padding=((1, 1), (1, 1)),
-            use_bias=False,
-            dtype=self.dtype,
-            name=name,
+        conv = lambda name, k, st, p: Conv2D(
+            self.features, k, st, p, self.dtype, self.conv_impl, name=name
         )
-        y = nn.relu(_gn(g, self.dtype, "bn1")(conv("conv1", s)(x)))
-        y = _gn(g, self.dtype, "bn2")(conv("conv2", (1, 1))(y))
+        gn = lambda name: _gn(g, self.dtype, name, self.fast_norm)
+        y = nn.relu(gn("bn1")(conv("conv1", 3, self.stride, 1)(x)))
+        y = gn("bn2")(conv("conv2", 3, 1, 1)(y))
         if self.stride != 1 or x.shape[-1] != self.features:
-            x = nn.Conv(
-                self.features,
-                (1, 1),
-                s,
-                padding="VALID",
-                use_bias=False,
-                dtype=self.dtype,
-                name="downsample_conv",
-            )(x)
-            x = _gn(g, self.dtype, "downsample_bn")(x)
+            x = gn("downsample_bn")(conv("downsample_conv", 1, self.stride, 0)(x))
         return nn.relu(x + y)
 
 
 class ResNetEncoder(nn.Module):
-    """image [B, H, W, 3] float in [0, 1] -> feature [B, cfg.out_dim] (``EncoderConfig.pool``)."""
+    """image [B, H, W, 3] float in [0, 1] -> feature [B, cfg.out_dim] (``EncoderConfig.pool``).
+
+    ``conv_impl`` / ``fast_norm``: how its convolutions and GroupNorms are computed (see
+    :class:`Conv2D` and ``_gn``), the same parameters and, up to float rounding, result."""
 
     cfg: EncoderConfig
     dtype: jnp.dtype = jnp.float32
+    conv_impl: str = "xla"
+    fast_norm: bool = False
 
     @nn.compact
     def __call__(self, x):
         c = self.cfg
         x = x.astype(self.dtype)
-        x = nn.Conv(
-            c.width,
-            (7, 7),
-            (2, 2),
-            padding=((3, 3), (3, 3)),
-            use_bias=False,
-            dtype=self.dtype,
-            name="conv1",
-        )(x)
-        x = nn.relu(_gn(c.width // c.group_size, self.dtype, "bn1")(x))
+        x = Conv2D(c.width, 7, 2, 3, self.dtype, self.conv_impl, name="conv1")(x)
+        x = nn.relu(_gn(c.width // c.group_size, self.dtype, "bn1", self.fast_norm)(x))
         x = nn.max_pool(x, (3, 3), (2, 2), padding=((1, 1), (1, 1)))
         for i, n in enumerate(c.blocks):
             for j in range(n):
                 stride = 2 if (i > 0 and j == 0) else 1
                 x = BasicBlock(
-                    c.width * 2**i, stride, c.group_size, self.dtype, name=f"layer{i + 1}_{j}"
+                    c.width * 2**i,
+                    stride,
+                    c.group_size,
+                    self.dtype,
+                    self.conv_impl,
+                    self.fast_norm,
+                    name=f"layer{i + 1}_{j}",
                 )(x)
         x = x.astype(jnp.float32)
         if c.pool == "flatten":
