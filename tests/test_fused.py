@@ -35,10 +35,12 @@ def test_fused_step_equals_the_network(tiny, horizon=8):
         np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-5)
 
 
-def test_pipelined_chunk_loop_gives_the_same_step(tiny, monkeypatch):
-    """``NUM_STAGES`` > 1 makes the input-channel chunks a loop (small chunks force several)."""
+@pytest.mark.parametrize("stages", [1, 2])
+def test_static_and_pipelined_chunk_loops_give_the_same_step(tiny, monkeypatch, stages):
+    """``NUM_STAGES`` > 1 (the default) makes the input-channel chunks a loop, 1 a static chain
+    of them (small chunks force several)."""
     cfg, params = tiny
-    monkeypatch.setattr(fused, "NUM_STAGES", 2)
+    monkeypatch.setattr(fused, "NUM_STAGES", stages)
     monkeypatch.setattr(fused, "CHUNK_ELEMS", 256)
     assert fused._chunk(32, 16) == 16  # two chunks of the 32-channel level
     film = _film(cfg, params, [20])

@@ -43,12 +43,15 @@ MIN_ROWS = 16  # Triton's dot needs >= 16 rows
 IN_PAD = 16  # the path's 2 input channels (and residual inputs) padded to this, for the dot
 # Triton launch and tiling knobs (read when a kernel is traced; same result): warps per program,
 # and the most elements of one input slice that a program multiplies at once (rows x channels)
+# (session 10, H100: 4 warps, 2,048-element chunks, 2 stages measured fastest of the variants
+# tried, 201 / 299 us a step at T = 32 / 128 against 215 / 364 with session 9's 4 : 8192 : 1;
+# 3 stages at 2,048 asked for more shared memory than the card has; docs/benchmarks.md)
 NUM_WARPS = 4
-CHUNK_ELEMS = 8192
+CHUNK_ELEMS = 2048
 # > 1: the convolutions' input-channel chunks as a loop that Triton pipelines over this many
 # stages (loads of the next chunks in flight during the current dot); 1: a static chain of them
 # (what session 9 measured)
-NUM_STAGES = 1
+NUM_STAGES = 2
 
 
 def rows_of(t: int) -> int:
