@@ -51,6 +51,27 @@ def test_static_and_pipelined_chunk_loops_give_the_same_step(tiny, monkeypatch, 
     np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-4, atol=1e-5)
 
 
+def test_split_convolutions_give_the_same_step(monkeypatch):
+    """``SPLIT_K``: the big convolutions as partial sums over input-channel slices (one kernel)
+    and a second kernel for the sum, bias, GroupNorm, Mish, FiLM / residual. Levels of 32 and 64
+    channels, so the skip concatenation (64 + 64 and 64 + 32 inputs) is split too."""
+    from dippest_jax import model as M
+
+    cfg = M.make_config(width=16, blocks=(1, 1, 1, 1), down_dims=(32, 64), kernel_size=3,
+                        step_embed_dim=16)  # fmt: skip
+    params = M.init_params(cfg, jax.random.key(3))
+    monkeypatch.setattr(fused, "SPLIT_K", 2)
+    monkeypatch.setattr(fused, "SPLIT_MIN_TERMS", 96)
+    x64, x16 = jnp.zeros((1, 8, 64)), jnp.zeros((1, 8, 16))
+    assert fused._splits([x64, x64], 3) == 2 and fused._splits([x16], 3) == 0
+    film = _film(cfg, params, [20])
+    fp = fused.prepare_params(params["unet"])
+    x = jax.random.normal(jax.random.key(2), (2, 16, 2))
+    step = jax.jit(lambda x: fused.unet_eps(cfg.unet, fp, x, film, jnp.array([0]), interpret=True))
+    got, want = step(x), _flax_eps(cfg, params, x, film, 0)
+    np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-4, atol=1e-5)
+
+
 def test_fused_step_equals_the_network_for_the_shipped_checkpoint():
     """The shipped (64, 128, 256) U-Net, kernel 5: the 2-channel input padded to 16, the
     512-channel skip concatenation read as two inputs, 8 rows at the lowest level."""

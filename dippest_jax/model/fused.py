@@ -52,6 +52,14 @@ CHUNK_ELEMS = 2048
 # stages (loads of the next chunks in flight during the current dot); 1: a static chain of them
 # (what session 9 measured)
 NUM_STAGES = 2
+# > 1: a Conv1dBlock whose convolution sums at least SPLIT_MIN_TERMS input terms (taps x input
+# channels) runs as two kernels: the convolution split over this many slices of the input
+# channels (each program reads only its slice of the weights, SPLIT_K x more programs), then
+# one that sums the partial results and applies bias, GroupNorm, Mish and FiLM / the residual.
+# 1: one kernel a block. Not yet timed on a GPU (session 10; bench_unet_step --pallas-variants
+# W:C:S:SPLIT); the same result up to float summation order (tests/test_fused.py)
+SPLIT_K = 1
+SPLIT_MIN_TERMS = 1024
 
 
 def rows_of(t: int) -> int:
@@ -127,12 +135,51 @@ def _dot_taps(x_refs, w_ref, b, row0, n_rows: int, c0, ct: int, k: int, dt):
     return acc
 
 
-def _block_kernel(*refs, n_in, t, k, group, ct, film, res, res_proj, dt):
+def _partial_kernel(*refs, n_in, t, k, ct, splits, dt):
+    """One slice of a split convolution (``SPLIT_K``): for one (path, channel tile, slice s),
+    sum_j sum_inputs x[:, slice s of the input's channels] @ w[j, those channels, tile] ->
+    partials[s, path, :, tile]. refs: inputs (n_in), w, out [S, N, rows, C_out] float32."""
+    xs, w_ref, o_ref = refs[:n_in], refs[n_in], refs[n_in + 1]
+    b = pl.program_id(0)
+    c0 = pl.program_id(1) * ct
+    sl = pl.program_id(2)
+    n = rows_of(t)
+    row0 = HALO - k // 2
+    acc = jnp.zeros((n, ct), jnp.float32)
+    off = 0
+    for x_ref in xs:
+        c_in = x_ref.shape[-1]
+        cs = c_in // splits
+        ck = _chunk(cs, n)
+        base = pl.multiple_of(sl * cs, cs)
+
+        def chunk(cc, acc, off=off, x_ref=x_ref, ck=ck, base=base):
+            for j in range(k):
+                xs_ = x_ref[b, pl.ds(row0 + j, n), pl.ds(base + cc, ck)].astype(dt)
+                ws = w_ref[j, pl.ds(off + base + cc, ck), pl.ds(c0, ct)].astype(dt)
+                acc += jnp.dot(xs_, ws, preferred_element_type=jnp.float32)
+            return acc
+
+        if NUM_STAGES > 1 and cs // ck > 1:
+            body = lambda i, acc, chunk=chunk, ck=ck: chunk(pl.multiple_of(i * ck, ck), acc)
+            acc = jax.lax.fori_loop(0, cs // ck, body, acc)
+        else:
+            for cc in range(0, cs, ck):
+                acc = chunk(cc, acc)
+        off += c_in
+    o_ref[sl, b, pl.ds(0, n), pl.ds(c0, ct)] = acc
+
+
+def _block_kernel(*refs, n_in, t, k, group, ct, film, res, res_proj, dt, splits=0):
     """Conv1d(k, 'same') + bias -> GroupNorm -> Mish [-> FiLM] [+ residual] for one (path,
     channel tile). refs: inputs (n_in), w, bias, gamma, beta, [film table, step index],
-    [residual inputs..., [w_res, b_res]], out."""
+    [residual inputs..., [w_res, b_res]], out. ``splits`` > 0: the convolution is given, as
+    that many partial sums (the single input [S, N, rows, C_out] of ``_partial_kernel``; w is
+    then not among the refs)."""
     refs = list(refs)
     xs = [refs.pop(0) for _ in range(n_in)]
+    if splits:
+        refs.insert(0, None)  # no convolution weights
     w_ref, b_ref, g_ref, be_ref = (refs.pop(0) for _ in range(4))
     if film:
         f_ref, s_ref = refs.pop(0), refs.pop(0)
@@ -146,7 +193,12 @@ def _block_kernel(*refs, n_in, t, k, group, ct, film, res, res_proj, dt):
     c0 = pl.program_id(1) * ct
     n = rows_of(t)
     p = k // 2
-    acc = _dot_taps(xs, w_ref, b, HALO - p, n, c0, ct, k, dt)
+    if splits:
+        acc = jnp.zeros((n, ct), jnp.float32)
+        for sl in range(splits):
+            acc += xs[0][sl, b, pl.ds(0, n), pl.ds(c0, ct)]
+    else:
+        acc = _dot_taps(xs, w_ref, b, HALO - p, n, c0, ct, k, dt)
     acc += b_ref[pl.ds(c0, ct)].astype(jnp.float32)[None, :]
 
     # GroupNorm over the valid rows of each group in this tile (two-pass, as flax's default)
@@ -251,7 +303,17 @@ def conv_block(
     c_out = w.shape[-1]
     ct = _tile(c_out, group)
     n_b, r = xs[0].shape[:2]
-    args = [*xs, w, bias, p["norm"]["scale"], p["norm"]["bias"]]
+    splits = _splits(xs, w.shape[0])
+    out = jax.ShapeDtypeStruct((n_b, r, c_out), out_dtype or xs[0].dtype)
+    if splits:
+        part = partial(
+            _partial_kernel, n_in=len(xs), t=t, k=w.shape[0], ct=ct, splits=splits, dt=dtype
+        )
+        shape = jax.ShapeDtypeStruct((splits, n_b, rows_of(t), c_out), jnp.float32)
+        xs = [_call(part, (n_b, c_out // ct, splits), shape, [*xs, w], interpret)]
+        args = [*xs, bias, p["norm"]["scale"], p["norm"]["bias"]]
+    else:
+        args = [*xs, w, bias, p["norm"]["scale"], p["norm"]["bias"]]
     if film is not None:
         args += list(film)
     n_res, proj = 0, False
@@ -273,9 +335,16 @@ def conv_block(
         res=n_res,
         res_proj=proj,
         dt=dtype,
+        splits=splits,
     )
-    out = jax.ShapeDtypeStruct((n_b, r, c_out), out_dtype or xs[0].dtype)
     return _call(kern, (n_b, c_out // ct), out, args, interpret)
+
+
+def _splits(xs, k: int) -> int:
+    """How many input-channel slices a block's convolution is split into (0: not split)."""
+    total = k * sum(x.shape[-1] for x in xs)
+    ok = all(x.shape[-1] % SPLIT_K == 0 and x.shape[-1] // SPLIT_K >= 16 for x in xs)
+    return SPLIT_K if SPLIT_K > 1 and total >= SPLIT_MIN_TERMS and ok else 0
 
 
 def downsample(x, p, t_in, *, dtype=jnp.float32, interpret=False):
