@@ -168,6 +168,8 @@ def test_pallas_kernel_equals_xla_tracker(motion):
         np.testing.assert_array_equal(np.asarray(g2[1]), np.asarray(r2[1]))
         k = np.asarray(r2[1])
         np.testing.assert_allclose(np.asarray(g2[0])[k], np.asarray(r2[0])[k], atol=1e-2)
+    with pytest.raises(ValueError, match="build the pyramid with this LKConfig"):
+        track(LKConfig(win_size=15, impl="pallas"), pp, pn, pts)
     with pytest.raises(ValueError, match="impl"):
         LKConfig(impl="cuda")
     with pytest.raises(ValueError, match="win_size"):

@@ -147,10 +147,15 @@ def track(cfg, prev, nxt, points, *, interpret: bool | None = None):
         interpret = jax.default_backend() != "gpu"
     n = points.shape[0]
     rows = jnp.zeros((n, _LANES), jnp.float32).at[:, :2].set(points.astype(jnp.float32))
-    for arr in (*prev.levels, *nxt.levels):
-        need = (cfg.block + 1, cfg.block + 1)
-        if arr.shape[0] < need[0] or arr.shape[1] < need[1]:  # pragma: no cover (build_pyramid)
-            raise ValueError(f"pyramid levels: expected at least {need}, got {arr.shape}")
+    extra = 2 * cfg.pad + cfg.tail
+    for name, pyr in (("prev", prev), ("nxt", nxt)):
+        for lvl, (arr, (h, w)) in enumerate(zip(pyr.levels, pyr.sizes, strict=True)):
+            if arr.shape[-2:] != (h + extra, w + extra):
+                raise ValueError(
+                    f"{name}: level {lvl} is {tuple(arr.shape[-2:])}, expected "
+                    f"{(h + extra, w + extra)}: build the pyramid with this LKConfig "
+                    "(build_pyramid; win_size sets its padding)"
+                )
     kw = {}
     if not interpret:
         from jax.experimental.pallas import triton as pltriton
