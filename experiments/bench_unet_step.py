@@ -28,9 +28,9 @@ def main(argv=None):
     p.add_argument(
         "--pallas-variants",
         default="",
-        help="extra pallas rows, comma-separated WARPS:CHUNK_ELEMS[:STAGES[:SPLIT]] "
-        "(fused.NUM_WARPS, fused.CHUNK_ELEMS, fused.NUM_STAGES, fused.SPLIT_K), e.g. "
-        "8:8192,4:2048:2:4",
+        help="extra pallas rows, comma-separated WARPS:CHUNK_ELEMS[:STAGES[:SPLIT[:PATHS]]] "
+        "(fused.NUM_WARPS, fused.CHUNK_ELEMS, fused.NUM_STAGES, fused.SPLIT_K, "
+        "fused.PATHS_PER_PROGRAM), e.g. 8:8192,4:2048:2:4,4:2048:2:8:4",
     )
     p.add_argument("--inner", type=int, default=50, help="steps per timed call")
     p.add_argument("--reps", type=int, default=10)
@@ -71,10 +71,22 @@ def main(argv=None):
         variants = [(name, None) for name in args.impls.split(",")]
         variants += [("pallas", v) for v in args.pallas_variants.split(",") if v]
         for impl, variant in variants:
-            knobs = (fused.NUM_WARPS, fused.CHUNK_ELEMS, fused.NUM_STAGES, fused.SPLIT_K)
+            knobs = (
+                fused.NUM_WARPS,
+                fused.CHUNK_ELEMS,
+                fused.NUM_STAGES,
+                fused.SPLIT_K,
+                fused.PATHS_PER_PROGRAM,
+            )
             if variant:
                 vals = [int(v) for v in variant.split(":")]
-                fused.NUM_WARPS, fused.CHUNK_ELEMS, fused.NUM_STAGES, fused.SPLIT_K = (
+                (
+                    fused.NUM_WARPS,
+                    fused.CHUNK_ELEMS,
+                    fused.NUM_STAGES,
+                    fused.SPLIT_K,
+                    fused.PATHS_PER_PROGRAM,
+                ) = (
                     *vals,
                     *knobs[len(vals) :],
                 )
@@ -101,12 +113,24 @@ def main(argv=None):
                     times.append(time.perf_counter() - t0)
                 med = sorted(times)[len(times) // 2] / args.inner
             except Exception as e:  # noqa: BLE001
-                fused.NUM_WARPS, fused.CHUNK_ELEMS, fused.NUM_STAGES, fused.SPLIT_K = knobs
+                (
+                    fused.NUM_WARPS,
+                    fused.CHUNK_ELEMS,
+                    fused.NUM_STAGES,
+                    fused.SPLIT_K,
+                    fused.PATHS_PER_PROGRAM,
+                ) = knobs
                 msg = str(e).strip().splitlines()[0][:160] if str(e).strip() else type(e).__name__
                 rows.append(dict(impl=name, dtype=args.dtype, horizon=t, paths=n, error=msg))
                 print(f"{info['device']} T={t:4d} {name}: failed: {msg}", flush=True)
                 continue
-            fused.NUM_WARPS, fused.CHUNK_ELEMS, fused.NUM_STAGES, fused.SPLIT_K = knobs
+            (
+                fused.NUM_WARPS,
+                fused.CHUNK_ELEMS,
+                fused.NUM_STAGES,
+                fused.SPLIT_K,
+                fused.PATHS_PER_PROGRAM,
+            ) = knobs
             row = dict(
                 impl=name,
                 dtype=args.dtype,

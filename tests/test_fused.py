@@ -51,10 +51,11 @@ def test_static_and_pipelined_chunk_loops_give_the_same_step(tiny, monkeypatch, 
     np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-4, atol=1e-5)
 
 
-def test_split_convolutions_give_the_same_step(monkeypatch):
+def test_split_convolutions_and_paths_per_program_give_the_same_step(monkeypatch):
     """``SPLIT_K``: the big convolutions as partial sums over input-channel slices (one kernel)
     and a second kernel for the sum, bias, GroupNorm, Mish, FiLM / residual. Levels of 32 and 64
-    channels, so the skip concatenation (64 + 64 and 64 + 32 inputs) is split too."""
+    channels, so the skip concatenation (64 + 64 and 64 + 32 inputs) is split too; with
+    ``PATHS_PER_PROGRAM`` 2 both paths share each program (split blocks and the rest)."""
     from dippest_jax import model as M
 
     cfg = M.make_config(width=16, blocks=(1, 1, 1, 1), down_dims=(32, 64), kernel_size=3,
@@ -62,6 +63,7 @@ def test_split_convolutions_give_the_same_step(monkeypatch):
     params = M.init_params(cfg, jax.random.key(3))
     monkeypatch.setattr(fused, "SPLIT_K", 2)
     monkeypatch.setattr(fused, "SPLIT_MIN_TERMS", 96)
+    monkeypatch.setattr(fused, "PATHS_PER_PROGRAM", 2)
     x64, x16 = jnp.zeros((1, 8, 64)), jnp.zeros((1, 8, 16))
     assert fused._splits([x64, x64], 3) == 2 and fused._splits([x16], 3) == 0
     film = _film(cfg, params, [20])

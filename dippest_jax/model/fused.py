@@ -60,6 +60,10 @@ NUM_STAGES = 2
 # W:C:S:SPLIT); the same result up to float summation order (tests/test_fused.py)
 SPLIT_K = 1
 SPLIT_MIN_TERMS = 1024
+# > 1: each Conv1dBlock program computes this many paths (when the batch divides by it), so a
+# weight chunk is loaded once for all of them (fewer programs, as many dots); 1: a program per
+# path. Not yet timed on a GPU (session 10); the same result (tests/test_fused.py)
+PATHS_PER_PROGRAM = 1
 
 
 def rows_of(t: int) -> int:
@@ -107,75 +111,67 @@ def _tile(c_out: int, group: int) -> int:
     return max(group, 16) if c_out % max(group, 16) == 0 else c_out
 
 
-def _dot_taps(x_refs, w_ref, b, row0, n_rows: int, c0, ct: int, k: int, dt):
-    """sum_j sum_inputs x[row0 + j : row0 + j + n_rows] @ w[j, inputs' channels, c0 : c0 + ct].
+def _dot_taps(x_refs, w_ref, bs, row0, n_rows: int, c0, ct: int, k: int, dt, splits=1, sl=None):
+    """For each path b of ``bs``: sum_j sum_inputs x[b, row0 + j : row0 + j + n_rows, channels]
+    @ w[j, those channels, c0 : c0 + ct] -> a list of [n_rows, ct] float32, one a path. The
+    weight chunks are loaded once for all of ``bs``. ``splits`` > 1: only slice ``sl`` (of
+    ``splits``) of each input's channels.
 
     With ``NUM_STAGES`` > 1 the input-channel chunks of each input are a ``fori_loop`` (so
     Triton can pipeline their loads over that many stages); otherwise a static chain."""
-    acc = jnp.zeros((n_rows, ct), jnp.float32)
+    accs = tuple(jnp.zeros((n_rows, ct), jnp.float32) for _ in bs)
     off = 0
     for x_ref in x_refs:
         c_in = x_ref.shape[-1]
-        ck = _chunk(c_in, n_rows)
+        cs = c_in // splits
+        ck = _chunk(cs, n_rows)
+        base = 0 if splits == 1 else pl.multiple_of(sl * cs, cs)
 
-        def chunk(cc, acc, off=off, x_ref=x_ref, ck=ck):
+        def chunk(cc, accs, off=off, x_ref=x_ref, ck=ck, base=base):
+            accs = list(accs)
             for j in range(k):
-                xs = x_ref[b, pl.ds(row0 + j, n_rows), pl.ds(cc, ck)].astype(dt)
-                ws = w_ref[j, pl.ds(off + cc, ck), pl.ds(c0, ct)].astype(dt)
-                acc += jnp.dot(xs, ws, preferred_element_type=jnp.float32)
-            return acc
+                ws = w_ref[j, pl.ds(off + base + cc, ck), pl.ds(c0, ct)].astype(dt)
+                for q, b in enumerate(bs):
+                    xs = x_ref[b, pl.ds(row0 + j, n_rows), pl.ds(base + cc, ck)].astype(dt)
+                    accs[q] += jnp.dot(xs, ws, preferred_element_type=jnp.float32)
+            return tuple(accs)
 
-        if NUM_STAGES > 1 and c_in // ck > 1:
-            body = lambda i, acc, chunk=chunk, ck=ck: chunk(pl.multiple_of(i * ck, ck), acc)
-            acc = jax.lax.fori_loop(0, c_in // ck, body, acc)
+        if NUM_STAGES > 1 and cs // ck > 1:
+            body = lambda i, a, chunk=chunk, ck=ck: chunk(pl.multiple_of(i * ck, ck), a)
+            accs = jax.lax.fori_loop(0, cs // ck, body, accs)
         else:
-            for cc in range(0, c_in, ck):
-                acc = chunk(cc, acc)
+            for cc in range(0, cs, ck):
+                accs = chunk(cc, accs)
         off += c_in
-    return acc
+    return list(accs)
 
 
-def _partial_kernel(*refs, n_in, t, k, ct, splits, dt):
-    """One slice of a split convolution (``SPLIT_K``): for one (path, channel tile, slice s),
-    sum_j sum_inputs x[:, slice s of the input's channels] @ w[j, those channels, tile] ->
-    partials[s, path, :, tile]. refs: inputs (n_in), w, out [S, N, rows, C_out] float32."""
+def _paths(n_paths: int) -> list:
+    """The paths of this program: ``n_paths`` from program_id(0) * n_paths on."""
+    b0 = pl.program_id(0) * n_paths
+    return [b0 + q for q in range(n_paths)]
+
+
+def _partial_kernel(*refs, n_in, t, k, ct, splits, n_paths, dt):
+    """One slice of a split convolution (``SPLIT_K``): for the program's paths, channel tile
+    and slice s, sum_j sum_inputs x[:, slice s of the input's channels] @ w[j, those channels,
+    tile] -> partials[s, path, :, tile]. refs: inputs (n_in), w, out [S, N, rows, C_out]."""
     xs, w_ref, o_ref = refs[:n_in], refs[n_in], refs[n_in + 1]
-    b = pl.program_id(0)
+    bs = _paths(n_paths)
     c0 = pl.program_id(1) * ct
     sl = pl.program_id(2)
     n = rows_of(t)
-    row0 = HALO - k // 2
-    acc = jnp.zeros((n, ct), jnp.float32)
-    off = 0
-    for x_ref in xs:
-        c_in = x_ref.shape[-1]
-        cs = c_in // splits
-        ck = _chunk(cs, n)
-        base = pl.multiple_of(sl * cs, cs)
-
-        def chunk(cc, acc, off=off, x_ref=x_ref, ck=ck, base=base):
-            for j in range(k):
-                xs_ = x_ref[b, pl.ds(row0 + j, n), pl.ds(base + cc, ck)].astype(dt)
-                ws = w_ref[j, pl.ds(off + base + cc, ck), pl.ds(c0, ct)].astype(dt)
-                acc += jnp.dot(xs_, ws, preferred_element_type=jnp.float32)
-            return acc
-
-        if NUM_STAGES > 1 and cs // ck > 1:
-            body = lambda i, acc, chunk=chunk, ck=ck: chunk(pl.multiple_of(i * ck, ck), acc)
-            acc = jax.lax.fori_loop(0, cs // ck, body, acc)
-        else:
-            for cc in range(0, cs, ck):
-                acc = chunk(cc, acc)
-        off += c_in
-    o_ref[sl, b, pl.ds(0, n), pl.ds(c0, ct)] = acc
+    accs = _dot_taps(xs, w_ref, bs, HALO - k // 2, n, c0, ct, k, dt, splits, sl)
+    for b, acc in zip(bs, accs, strict=True):
+        o_ref[sl, b, pl.ds(0, n), pl.ds(c0, ct)] = acc
 
 
-def _block_kernel(*refs, n_in, t, k, group, ct, film, res, res_proj, dt, splits=0):
-    """Conv1d(k, 'same') + bias -> GroupNorm -> Mish [-> FiLM] [+ residual] for one (path,
-    channel tile). refs: inputs (n_in), w, bias, gamma, beta, [film table, step index],
-    [residual inputs..., [w_res, b_res]], out. ``splits`` > 0: the convolution is given, as
-    that many partial sums (the single input [S, N, rows, C_out] of ``_partial_kernel``; w is
-    then not among the refs)."""
+def _block_kernel(*refs, n_in, t, k, group, ct, film, res, res_proj, dt, splits=0, n_paths=1):
+    """Conv1d(k, 'same') + bias -> GroupNorm -> Mish [-> FiLM] [+ residual] for ``n_paths``
+    paths and one channel tile. refs: inputs (n_in), w, bias, gamma, beta, [film table, step
+    index], [residual inputs..., [w_res, b_res]], out. ``splits`` > 0: the convolution is
+    given, as that many partial sums (the single input [S, N, rows, C_out] of
+    ``_partial_kernel``; w is then not among the refs)."""
     refs = list(refs)
     xs = [refs.pop(0) for _ in range(n_in)]
     if splits:
@@ -189,17 +185,24 @@ def _block_kernel(*refs, n_in, t, k, group, ct, film, res, res_proj, dt, splits=
             wr_ref, br_ref = refs.pop(0), refs.pop(0)
     (o_ref,) = refs
     c_out = o_ref.shape[-1]
-    b = pl.program_id(0)
+    bs = _paths(n_paths)
     c0 = pl.program_id(1) * ct
     n = rows_of(t)
     p = k // 2
     if splits:
-        acc = jnp.zeros((n, ct), jnp.float32)
-        for sl in range(splits):
-            acc += xs[0][sl, b, pl.ds(0, n), pl.ds(c0, ct)]
+        accs = []
+        for b in bs:
+            acc = jnp.zeros((n, ct), jnp.float32)
+            for sl in range(splits):
+                acc += xs[0][sl, b, pl.ds(0, n), pl.ds(c0, ct)]
+            accs.append(acc)
     else:
-        acc = _dot_taps(xs, w_ref, b, HALO - p, n, c0, ct, k, dt)
-    acc += b_ref[pl.ds(c0, ct)].astype(jnp.float32)[None, :]
+        accs = _dot_taps(xs, w_ref, bs, HALO - p, n, c0, ct, k, dt)
+    if res and res_proj:
+        r_accs = _dot_taps(r_refs, wr_ref, bs, HALO, n, c0, ct, 1, dt)
+    bias = b_ref[pl.ds(c0, ct)].astype(jnp.float32)[None, :]
+    gamma = g_ref[pl.ds(c0, ct)].astype(jnp.float32)[None, :]
+    beta = be_ref[pl.ds(c0, ct)].astype(jnp.float32)[None, :]
 
     # GroupNorm over the valid rows of each group in this tile (two-pass, as flax's default)
     row_ok = jax.lax.broadcasted_iota(jnp.int32, (n, ct), 0) < t
@@ -212,27 +215,27 @@ def _block_kernel(*refs, n_in, t, k, group, ct, film, res, res_proj, dt, splits=
             tot += jnp.where(gid == g, jnp.sum(jnp.where(gid == g, v, 0.0)), 0.0)
         return tot
 
-    mean = per_group(jnp.sum(jnp.where(row_ok, acc, 0.0), axis=0)) / count
-    d = jnp.where(row_ok, acc - mean[None, :], 0.0)
-    var = per_group(jnp.sum(d * d, axis=0)) / count
-    y = d * jax.lax.rsqrt(var + GN_EPS)[None, :]
-    y = y * g_ref[pl.ds(c0, ct)].astype(jnp.float32)[None, :]
-    y = _mish(y + be_ref[pl.ds(c0, ct)].astype(jnp.float32)[None, :])
-    if film:
-        s = s_ref[0]
-        scale = f_ref[s, pl.ds(c0, ct)].astype(jnp.float32)
-        shift = f_ref[s, pl.ds(c_out + c0, ct)].astype(jnp.float32)
-        y = scale[None, :] * y + shift[None, :]
-    if res:
-        if res_proj:
-            y += _dot_taps(r_refs, wr_ref, b, HALO, n, c0, ct, 1, dt)
-            y += br_ref[pl.ds(c0, ct)].astype(jnp.float32)[None, :]
-        else:
-            y += r_refs[0][b, pl.ds(HALO, n), pl.ds(c0, ct)].astype(jnp.float32)
-    y = jnp.where(row_ok, y, 0.0).astype(o_ref.dtype)
-    o_ref[b, pl.ds(HALO, n), pl.ds(c0, ct)] = y
-    _zero_rows(o_ref, b, 0, HALO, c0, ct, o_ref.dtype)
-    _zero_rows(o_ref, b, HALO + n, o_ref.shape[1] - HALO - n, c0, ct, o_ref.dtype)
+    for q, b in enumerate(bs):
+        acc = accs[q] + bias
+        mean = per_group(jnp.sum(jnp.where(row_ok, acc, 0.0), axis=0)) / count
+        d = jnp.where(row_ok, acc - mean[None, :], 0.0)
+        var = per_group(jnp.sum(d * d, axis=0)) / count
+        y = d * jax.lax.rsqrt(var + GN_EPS)[None, :]
+        y = _mish(y * gamma + beta)
+        if film:
+            s = s_ref[0]
+            scale = f_ref[s, pl.ds(c0, ct)].astype(jnp.float32)
+            shift = f_ref[s, pl.ds(c_out + c0, ct)].astype(jnp.float32)
+            y = scale[None, :] * y + shift[None, :]
+        if res:
+            if res_proj:
+                y += r_accs[q] + br_ref[pl.ds(c0, ct)].astype(jnp.float32)[None, :]
+            else:
+                y += r_refs[0][b, pl.ds(HALO, n), pl.ds(c0, ct)].astype(jnp.float32)
+        y = jnp.where(row_ok, y, 0.0).astype(o_ref.dtype)
+        o_ref[b, pl.ds(HALO, n), pl.ds(c0, ct)] = y
+        _zero_rows(o_ref, b, 0, HALO, c0, ct, o_ref.dtype)
+        _zero_rows(o_ref, b, HALO + n, o_ref.shape[1] - HALO - n, c0, ct, o_ref.dtype)
 
 
 def _down_kernel(x_ref, w_ref, b_ref, o_ref, *, t_out, ct, dt):
@@ -304,13 +307,21 @@ def conv_block(
     ct = _tile(c_out, group)
     n_b, r = xs[0].shape[:2]
     splits = _splits(xs, w.shape[0])
+    n_p = PATHS_PER_PROGRAM if n_b % PATHS_PER_PROGRAM == 0 else 1
     out = jax.ShapeDtypeStruct((n_b, r, c_out), out_dtype or xs[0].dtype)
     if splits:
         part = partial(
-            _partial_kernel, n_in=len(xs), t=t, k=w.shape[0], ct=ct, splits=splits, dt=dtype
+            _partial_kernel,
+            n_in=len(xs),
+            t=t,
+            k=w.shape[0],
+            ct=ct,
+            splits=splits,
+            n_paths=n_p,
+            dt=dtype,
         )
         shape = jax.ShapeDtypeStruct((splits, n_b, rows_of(t), c_out), jnp.float32)
-        xs = [_call(part, (n_b, c_out // ct, splits), shape, [*xs, w], interpret)]
+        xs = [_call(part, (n_b // n_p, c_out // ct, splits), shape, [*xs, w], interpret)]
         args = [*xs, bias, p["norm"]["scale"], p["norm"]["bias"]]
     else:
         args = [*xs, w, bias, p["norm"]["scale"], p["norm"]["bias"]]
@@ -336,8 +347,9 @@ def conv_block(
         res_proj=proj,
         dt=dtype,
         splits=splits,
+        n_paths=n_p,
     )
-    return _call(kern, (n_b, c_out // ct), out, args, interpret)
+    return _call(kern, (n_b // n_p, c_out // ct), out, args, interpret)
 
 
 def _splits(xs, k: int) -> int:

@@ -1,0 +1,13 @@
+#!/usr/bin/env bash
+# The fused step's untimed knobs of session 10 (fused.SPLIT_K, fused.PATHS_PER_PROGRAM) against
+# its default launch, at the DiPPeST buckets' horizons, then the 1-env frame with the GEMM and
+# the fused convolutions (~4 minutes; a cut call keeps the parts it finished):
+#   bash experiments/device/fused_variants.sh OUTDIR
+# Variants are WARPS:CHUNK_ELEMS:STAGES:SPLIT_K:PATHS_PER_PROGRAM (bench_unet_step.py --help).
+source "$(dirname "$0")/_bench_common.sh"
+part 150 python experiments/bench_unet_step.py --paths 4 --horizons 32,128 --impls matmul,pallas \
+  --pallas-variants 4:2048:2:4,4:2048:2:8,4:2048:2:1:4,4:2048:2:8:4,4:2048:2:8:2 --reps 5 \
+  --out $res/unet_step_split.json
+one="python experiments/bench_local.py --envs 1 --schedulers ddim10,ddpm100 --reps 20 --budget 50"
+part 75 $one --out $res/bench_local_1env_defaults_ab.json
+part 75 $one --conv-impl pallas --out $res/bench_local_1env_pallas_ab.json
