@@ -145,9 +145,9 @@ def test_speed_knobs_give_the_same_plan(setup):
         cfg, lk=dataclasses.replace(cfg.lk, impl="pallas"), encoder_conv_impl="matmul"
     )
     args = (jnp.asarray(scene()), jnp.array([31.5, 47.0]), jnp.array([32.0, 2.0]))
+    st = jax.jit(lambda *a: init(cfg, params, *a))(*args, jax.random.key(0))  # the same state
     runs = []
     for c in (cfg, fast):
-        st = jax.jit(lambda *a, c=c: init(c, params, *a))(*args, jax.random.key(0))
         runs.append(jax.jit(lambda s, f, c=c: step(c, params, s, f))(st, jnp.asarray(scene(2.0))))
     (s_ref, p_ref), (s_fast, p_fast) = runs
     np.testing.assert_array_equal(np.asarray(s_fast.kept), np.asarray(s_ref.kept))
