@@ -38,6 +38,9 @@ def _sum2(x):
 
 
 def _kernel(cfg, sizes, p_ref, *refs):
+    """One program: track point ``program_id(0)`` through every level, coarse to fine (what
+    :func:`dippest_jax.local.lk.track_point` does for one point). refs: the previous pyramid's
+    levels, dx, dy, the next pyramid's levels, out [N, _LANES]."""
     n_lvl = cfg.max_level + 1
     prev_l, prev_dx, prev_dy = refs[:n_lvl], refs[n_lvl : 2 * n_lvl], refs[2 * n_lvl : 3 * n_lvl]
     nxt_l, o_ref = refs[3 * n_lvl : 4 * n_lvl], refs[4 * n_lvl]
