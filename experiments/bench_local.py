@@ -282,17 +282,23 @@ def _breakdown(cfg, params, st, fr, reps: int) -> dict:
     from dippest_jax.local.lk import build_pyramid, to_gray, track
 
     pts = jnp.concatenate([st.waypoints, st.goal[None]])
+    nxt = jax.jit(lambda fr: build_pyramid(cfg.lk, to_gray(fr)))(fr)
     fns = {
-        "LK tracking + pyramid": lambda st, fr: track(
-            cfg.lk, st.prev_pyr, build_pyramid(cfg.lk, to_gray(fr)), pts
+        "LK tracking + pyramid": (
+            lambda st, fr: track(cfg.lk, st.prev_pyr, build_pyramid(cfg.lk, to_gray(fr)), pts),
+            fr,
         ),
-        "image encoder": lambda st, fr: dp._feature(cfg, params, fr),
-        "all before sampling": lambda st, fr: dp._prepare(cfg, params, st, fr),
+        "of it: LK tracking (pyramids given)": (
+            lambda st, nxt: track(cfg.lk, st.prev_pyr, nxt, pts),
+            nxt,
+        ),
+        "image encoder": (lambda st, fr: dp._feature(cfg, params, fr), fr),
+        "all before sampling": (lambda st, fr: dp._prepare(cfg, params, st, fr), fr),
     }
     out = {}
-    for part, f in fns.items():
-        c = jax.jit(f).lower(st, fr).compile()
-        out[part] = _median_time(c, (st, fr), reps)[0] * 1e3
+    for part, (f, arg) in fns.items():
+        c = jax.jit(f).lower(st, arg).compile()
+        out[part] = _median_time(c, (st, arg), reps)[0] * 1e3
     return out
 
 
