@@ -331,6 +331,12 @@ def _encoder(r) -> str:
     )
 
 
+def _knob_label(r) -> str:
+    """ ", knobs" for a row's sampler knobs ('' if none; the encoder has a column of its own)."""
+    knobs = r.get("knobs", "").replace("encoder matmul", "").strip(", ")
+    return f", {knobs}" if knobs else ""
+
+
 def _with_conv(run) -> list:
     """A run's parts, each with the convolutions and knobs of its frame row (parts written
     before they recorded them take them from the one-environment row of the same scheduler)."""
@@ -357,9 +363,7 @@ def parts_report(parts) -> str:
     for r in parts:
         dt = r.get("dtype", "float32")
         sched = r["scheduler"] if dt == "float32" else f"{r['scheduler']} {dt}"
-        knobs = r.get("knobs", "").replace("encoder matmul", "").strip(", ")
-        if knobs:
-            sched += f", {knobs}"
+        sched += _knob_label(r)
         head = f"| {sched} | {r.get('conv_impl') or '-'} | {_encoder(r)} | {_tracker(r)} |"
         lines.append(f"{head} {r['part']} | {r['ms']:.3f} | {r['frame_ms']:.3f} |")
         if r["part"] == "all before sampling":
@@ -391,9 +395,7 @@ def report(info, rows) -> str:
             sched += f", LK loop {r['lk_loop']}"
         if r.get("guidance", 0.0):
             sched += f", guidance {r['guidance']:g}"
-        knobs = r.get("knobs", "").replace("encoder matmul", "").strip(", ")
-        if knobs:
-            sched += f", {knobs}"
+        sched += _knob_label(r)
         lines.append(
             f"| {sched} | {r.get('conv_impl', 'xla')}"  # rows before the GEMM default: xla
             f" | {_encoder(r)} | {r.get('batch_horizon', 'own')} | {r['envs']} | "

@@ -71,25 +71,11 @@ def main(argv=None):
         variants = [(name, None) for name in args.impls.split(",")]
         variants += [("pallas", v) for v in args.pallas_variants.split(",") if v]
         for impl, variant in variants:
-            knobs = (
-                fused.NUM_WARPS,
-                fused.CHUNK_ELEMS,
-                fused.NUM_STAGES,
-                fused.SPLIT_K,
-                fused.PATHS_PER_PROGRAM,
-            )
+            knobs = [getattr(fused, k) for k in KNOBS]
             if variant:
                 vals = [int(v) for v in variant.split(":")]
-                (
-                    fused.NUM_WARPS,
-                    fused.CHUNK_ELEMS,
-                    fused.NUM_STAGES,
-                    fused.SPLIT_K,
-                    fused.PATHS_PER_PROGRAM,
-                ) = (
-                    *vals,
-                    *knobs[len(vals) :],
-                )
+                for k, v in zip(KNOBS, vals, strict=False):
+                    setattr(fused, k, v)
             name = impl if not variant else f"pallas {variant}"
             try:  # a variant Triton cannot launch (e.g. too much shared memory) is a row too
                 single = jax.jit(lambda x, i, impl=impl: one(impl, x, i))
@@ -113,24 +99,12 @@ def main(argv=None):
                     times.append(time.perf_counter() - t0)
                 med = sorted(times)[len(times) // 2] / args.inner
             except Exception as e:  # noqa: BLE001
-                (
-                    fused.NUM_WARPS,
-                    fused.CHUNK_ELEMS,
-                    fused.NUM_STAGES,
-                    fused.SPLIT_K,
-                    fused.PATHS_PER_PROGRAM,
-                ) = knobs
+                _restore(fused, knobs)
                 msg = str(e).strip().splitlines()[0][:160] if str(e).strip() else type(e).__name__
                 rows.append(dict(impl=name, dtype=args.dtype, horizon=t, paths=n, error=msg))
                 print(f"{info['device']} T={t:4d} {name}: failed: {msg}", flush=True)
                 continue
-            (
-                fused.NUM_WARPS,
-                fused.CHUNK_ELEMS,
-                fused.NUM_STAGES,
-                fused.SPLIT_K,
-                fused.PATHS_PER_PROGRAM,
-            ) = knobs
+            _restore(fused, knobs)
             row = dict(
                 impl=name,
                 dtype=args.dtype,
@@ -151,6 +125,15 @@ def main(argv=None):
             Path(args.out).write_text(json.dumps({"info": info, "rows": rows}, indent=1))
     print()
     print(report(info, rows))
+
+
+# the fused step's launch knobs a --pallas-variants entry sets, in its order
+KNOBS = ("NUM_WARPS", "CHUNK_ELEMS", "NUM_STAGES", "SPLIT_K", "PATHS_PER_PROGRAM")
+
+
+def _restore(fused, values) -> None:
+    for k, v in zip(KNOBS, values, strict=True):
+        setattr(fused, k, v)
 
 
 def report(info, rows) -> str:

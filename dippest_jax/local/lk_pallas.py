@@ -149,7 +149,7 @@ def track(cfg, prev, nxt, points, *, interpret: bool | None = None):
     if interpret is None:
         interpret = jax.default_backend() != "gpu"
     n = points.shape[0]
-    rows = jnp.zeros((n, _LANES), jnp.float32).at[:, :2].set(points.astype(jnp.float32))
+    rows = jnp.pad(points.astype(jnp.float32), ((0, 0), (0, _LANES - 2)))
     extra = 2 * cfg.pad + cfg.tail
     for name, pyr in (("prev", prev), ("nxt", nxt)):
         for lvl, (arr, (h, w)) in enumerate(zip(pyr.levels, pyr.sizes, strict=True)):

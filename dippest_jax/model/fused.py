@@ -174,9 +174,8 @@ def _block_kernel(*refs, n_in, t, k, group, ct, film, res, res_proj, dt, splits=
     ``_partial_kernel``; w is then not among the refs)."""
     refs = list(refs)
     xs = [refs.pop(0) for _ in range(n_in)]
-    if splits:
-        refs.insert(0, None)  # no convolution weights
-    w_ref, b_ref, g_ref, be_ref = (refs.pop(0) for _ in range(4))
+    w_ref = None if splits else refs.pop(0)
+    b_ref, g_ref, be_ref = (refs.pop(0) for _ in range(3))
     if film:
         f_ref, s_ref = refs.pop(0), refs.pop(0)
     if res:
