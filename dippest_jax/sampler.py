@@ -69,9 +69,10 @@ class SamplerConfig:
     # Speed knobs with the same result up to float rounding: compute the step embedding and
     # every block's FiLM vector for all steps before the loop (they do not depend on x_t), and
     # how 1-D convolutions are computed ("xla": XLA's convolution, cuDNN on GPU; "matmul":
-    # stacked taps x one GEMM; "auto": "matmul" on GPU for calls of up to AUTO_MATMUL_MAX_ROWS
-    # path points (batch x num_samples x horizon), where it measured faster, "xla" above that
-    # and on other backends; see resolve_conv_impl).
+    # stacked taps x one GEMM; "pallas": the whole step in fused Pallas kernels, GPU; "auto":
+    # on a GPU "pallas" for calls of up to AUTO_PALLAS_MAX_ROWS path points (batch x
+    # num_samples x horizon) that can take it, "matmul" up to AUTO_MATMUL_MAX_ROWS, where each
+    # measured faster, "xla" above that and on other backends; see resolve_conv_impl).
     hoist_film: bool = True
     conv_impl: str = "auto"
     # Two more such knobs, off by default until measured on a GPU: the U-Net's transposed
@@ -135,15 +136,44 @@ def check_sampler_config(model_cfg: ModelConfig, scfg: SamplerConfig) -> None:
 AUTO_MATMUL_MAX_ROWS = 131_072
 
 
-def resolve_conv_impl(conv_impl: str, rows: int | None = None, backend: str | None = None) -> str:
-    """ "auto" -> "matmul" when the backend (None: the default one) is a GPU and the call has at
-    most ``AUTO_MATMUL_MAX_ROWS`` path points (``rows`` = batch x num_samples x horizon; None:
-    not known, counted as small), else "xla"; "xla" / "matmul" are returned unchanged."""
+# ... and the fused Pallas step (when the call can take it: see ``fused.supports``) up to this
+# many path points. Measured on an H100 at the DiPPeST frame of one environment (4 candidates
+# of 64 points, 256 rows), same call: 3.37 against 3.90 ms DDIM-10 and 21.6 against 28.9 ms
+# DDPM-100 (session 11, docs/benchmarks.md), and a lone step of 4 paths at 32 and 128 points
+# (128 / 512 rows): 168.9 / 235.7 against 238.2 / 325.3 us.
+AUTO_PALLAS_MAX_ROWS = 512
+# ... for networks no wider than this: the shipped (64, 128, 256) U-Net; the paper-size
+# (256, 512, 1024) one has not been timed with the fused step
+AUTO_PALLAS_MAX_WIDTH = 256
+
+
+def resolve_conv_impl(
+    conv_impl: str,
+    rows: int | None = None,
+    backend: str | None = None,
+    pallas_ok: bool = False,
+) -> str:
+    """ "auto" on a GPU (``backend``; None: the default one) -> "pallas" for calls of at most
+    ``AUTO_PALLAS_MAX_ROWS`` path points (``rows`` = batch x num_samples x horizon) that can
+    take the fused step (``pallas_ok``), else "matmul" up to ``AUTO_MATMUL_MAX_ROWS`` (None: not
+    known, counted as small), else "xla"; "xla" elsewhere. Other values are returned unchanged."""
     if conv_impl != "auto":
         return conv_impl
     if (backend or jax.default_backend()) != "gpu":
         return "xla"
+    if pallas_ok and rows is not None and rows <= AUTO_PALLAS_MAX_ROWS:
+        return "pallas"
     return "matmul" if rows is None or rows <= AUTO_MATMUL_MAX_ROWS else "xla"
+
+
+def pallas_ok(model_cfg: ModelConfig, horizons, hoist_film: bool = True) -> bool:
+    """Whether "auto" may pick the fused Pallas step for sampling at each of ``horizons`` (an int
+    or several): hoisted FiLM, a network and horizons ``fused.check_config`` accepts, and levels
+    no wider than ``AUTO_PALLAS_MAX_WIDTH`` (the widths it was measured at)."""
+    hs = (horizons,) if isinstance(horizons, int) else tuple(horizons)
+    unet = model_cfg.unet
+    narrow = max(unet.down_dims) <= AUTO_PALLAS_MAX_WIDTH
+    return hoist_film and narrow and all(fused.supports(unet, h) for h in hs)
 
 
 def _step_film(model_cfg, scfg, sched, params, cond):
@@ -165,9 +195,10 @@ def _loop_params(model_cfg: ModelConfig, params: dict) -> dict:
     return {**params, "unet": jax.tree.map(cast, params["unet"])}
 
 
-def _update(model_cfg, scfg, sched, start, goal, field, x, eps, t, k_noise):
+def _update(model_cfg, scfg, sched, start, goal, field, x, eps, t, noise):
     """One reverse step of one sample after the network: guidance (when on), the scheduler's
-    update and inpainting. x, eps [T, 2]."""
+    update and inpainting. x, eps, noise [T, 2] (noise: this step's, from ``_init_noise``;
+    None when the scheduler draws none)."""
     if scfg.guidance.on:
         size = field.shape[:2]
         to_px = lambda n: net_to_pixels(model_cfg, n, size)
@@ -176,9 +207,9 @@ def _update(model_cfg, scfg, sched, start, goal, field, x, eps, t, k_noise):
         x0 = pred_x0(sched, eps, t, x, a_t)
         eps = guide_eps(scfg.guidance, field, x0, x, a_t, to_px, to_net)
     if scfg.scheduler == "ddpm":
-        x = ddpm_step(sched, eps, t, x, jax.random.normal(k_noise, x.shape))
+        x = ddpm_step(sched, eps, t, x, noise)
     elif scfg.eta > 0:
-        x = ddim_step(sched, eps, t, x, scfg.eta, jax.random.normal(k_noise, x.shape))
+        x = ddim_step(sched, eps, t, x, scfg.eta, noise)
     else:
         x = ddim_step(sched, eps, t, x)
     return _pin(scfg, start, goal, x)
@@ -189,10 +220,16 @@ def _pin(scfg, start, goal, x):
 
 
 def _init_noise(scfg, start, goal, key, n_steps: int):
-    """One sample's initial path and its per-step noise keys, from its key."""
+    """One sample's initial path and the noise of its reverse steps [n_steps, T, 2] (None when
+    the scheduler draws none: DDIM with eta 0), from its key. All steps' noise is drawn here,
+    before the loop, in one call (the values are those of drawing each step's from its own key
+    inside the loop; fewer kernels a step)."""
     k_init, k_steps = jax.random.split(key)
     x = _pin(scfg, start, goal, jax.random.normal(k_init, (scfg.horizon, 2), jnp.float32))
-    return x, jax.random.split(k_steps, n_steps)
+    if scfg.scheduler != "ddpm" and scfg.eta == 0:
+        return x, None
+    draw = lambda k: jax.random.normal(k, (scfg.horizon, 2), jnp.float32)
+    return x, jax.vmap(draw)(jax.random.split(k_steps, n_steps))
 
 
 def _denoise_one(model_cfg, scfg, sched, params, cond, film, start, goal, field, key):
@@ -200,10 +237,10 @@ def _denoise_one(model_cfg, scfg, sched, params, cond, film, start, goal, field,
     guidance's cost map, or None), key -> path [T, 2] (network frame). ``params`` are the
     loop's weights (``_loop_params`` when FiLM is hoisted)."""
     impl = scfg.conv_impl  # resolved for the whole call in sample_from_cond
-    x, step_keys = _init_noise(scfg, start, goal, key, sched.timesteps.shape[0])
+    x, noise = _init_noise(scfg, start, goal, key, sched.timesteps.shape[0])
 
     def step(x, inp):
-        t, k_noise, f = inp
+        t, z, f = inp
         if f is None:
             eps = predict_noise_from_cond(model_cfg, params, x[None], t[None], cond[None])[0]
         else:
@@ -211,9 +248,9 @@ def _denoise_one(model_cfg, scfg, sched, params, cond, film, start, goal, field,
             eps = predict_noise_from_film(
                 model_cfg, params, x[None], f, impl, scfg.upsample_impl, scfg.fast_norm
             )[0]
-        return _update(model_cfg, scfg, sched, start, goal, field, x, eps, t, k_noise), None
+        return _update(model_cfg, scfg, sched, start, goal, field, x, eps, t, z), None
 
-    x, _ = jax.lax.scan(step, x, (sched.timesteps, step_keys, film), unroll=scfg.unroll)
+    x, _ = jax.lax.scan(step, x, (sched.timesteps, noise, film), unroll=scfg.unroll)
     return x
 
 
@@ -221,16 +258,17 @@ def _denoise_fused(model_cfg, scfg, sched, fparams, film, start, goal, field, ke
     """``_denoise_one`` for all of a problem's samples at once (keys [S]) with the U-Net in
     fused Pallas kernels (``conv_impl="pallas"``): the same noise, the same updates."""
     n_steps = sched.timesteps.shape[0]
-    x, step_keys = jax.vmap(partial(_init_noise, scfg, start, goal, n_steps=n_steps))(keys)
+    x, noise = jax.vmap(partial(_init_noise, scfg, start, goal, n_steps=n_steps))(keys)
     dt = jnp.dtype(model_cfg.compute_dtype)
     upd = jax.vmap(partial(_update, model_cfg, scfg, sched, start, goal, field), (0, 0, None, 0))
 
     def step(x, inp):
-        t, k_noise, i = inp
+        t, z, i = inp
         eps = fused.unet_eps(model_cfg.unet, fparams, x, film, i[None], dtype=dt)
-        return upd(x, eps, t, k_noise), None
+        return upd(x, eps, t, z), None
 
-    xs = (sched.timesteps, jnp.swapaxes(step_keys, 0, 1), jnp.arange(n_steps, dtype=jnp.int32))
+    noise = None if noise is None else jnp.swapaxes(noise, 0, 1)  # [steps, samples, T, 2]
+    xs = (sched.timesteps, noise, jnp.arange(n_steps, dtype=jnp.int32))
     x, _ = jax.lax.scan(step, x, xs, unroll=scfg.unroll)
     return x
 
@@ -268,7 +306,9 @@ def sample_from_cond(
             )
         check_array("costs", costs, 3, (cond.shape[0], None, None), kind="float")
     rows = cond.shape[0] * scfg.num_samples * scfg.horizon  # under an outer vmap: per call
-    scfg = scfg.replace(conv_impl=resolve_conv_impl(scfg.conv_impl, rows))
+    ok = pallas_ok(model_cfg, scfg.horizon, scfg.hoist_film)
+    impl = resolve_conv_impl(scfg.conv_impl, rows, pallas_ok=ok)
+    scfg = scfg.replace(conv_impl=impl)
     sched = make_sampler_scheduler(scfg)
     loop_params = _loop_params(model_cfg, params) if scfg.hoist_film else params
 

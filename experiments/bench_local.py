@@ -116,6 +116,12 @@ def main(argv=None):
         help="lax.scan unroll over denoising steps (SamplerConfig.unroll; same result)",
     )
     p.add_argument(
+        "--fused-launch",
+        default="",
+        help="the fused step's launch knobs, W:C[:S[:SPLIT[:PATHS[:MIN_TERMS]]]] "
+        "(dippest_jax.model.fused.launch; conv pallas only; same result up to rounding)",
+    )
+    p.add_argument(
         "--guidance",
         type=float,
         default=0.0,
@@ -153,6 +159,7 @@ def main(argv=None):
         step,
     )
     from dippest_jax.local.lk import LKConfig, resolve_impl
+    from dippest_jax.model import fused
     from dippest_jax.planner import load_planner
 
     planner = load_planner(args.checkpoint)
@@ -200,7 +207,8 @@ def main(argv=None):
                 fn, a = step_b, (params, st, f1)
             jax.block_until_ready(st)
             t0 = time.perf_counter()
-            compiled = fn.lower(*a).compile()
+            with fused.launch(args.fused_launch):  # read while tracing
+                compiled = fn.lower(*a).compile()
             t_compile = time.perf_counter() - t0
             try:  # the compiled program's scratch memory (what XLA planned, per call)
                 temp_gib = compiled.memory_analysis().temp_size_in_bytes / 2**30
@@ -215,9 +223,10 @@ def main(argv=None):
                 encoder_conv_impl=resolve_encoder_conv_impl(args.encoder_conv_impl, n),
                 guidance=args.guidance,
                 knobs=_knobs(args),
+                xla_flags=os.environ.get("XLA_FLAGS", ""),
                 batch_horizon=args.batch_horizon,
                 dtype=args.dtype,
-                conv_impl=batch_conv_impl(cfg, n, max(cfg.horizon_buckets)),
+                conv_impl=batch_conv_impl(cfg, n, cfg.horizon_buckets),
                 temp_gib=temp_gib,
                 envs=n,
                 ms_per_frame=med * 1e3,
@@ -270,6 +279,8 @@ def _knobs(args) -> str:
         on.append("fast norm")
     if args.unroll != 1:
         on.append(f"unroll {args.unroll}")
+    if args.fused_launch:
+        on.append(f"launch {args.fused_launch}")
     return ", ".join(on)
 
 
@@ -332,8 +343,11 @@ def _encoder(r) -> str:
 
 
 def _knob_label(r) -> str:
-    """ ", knobs" for a row's sampler knobs ('' if none; the encoder has a column of its own)."""
+    """ ", knobs" for a row's sampler knobs and XLA flags ('' if none; the encoder has a column
+    of its own)."""
     knobs = r.get("knobs", "").replace("encoder matmul", "").strip(", ")
+    if r.get("xla_flags"):
+        knobs = ", ".join(k for k in (knobs, f"XLA_FLAGS={r['xla_flags']}") if k)
     return f", {knobs}" if knobs else ""
 
 

@@ -28,9 +28,10 @@ def main(argv=None):
     p.add_argument(
         "--pallas-variants",
         default="",
-        help="extra pallas rows, comma-separated WARPS:CHUNK_ELEMS[:STAGES[:SPLIT[:PATHS]]] "
-        "(fused.NUM_WARPS, fused.CHUNK_ELEMS, fused.NUM_STAGES, fused.SPLIT_K, "
-        "fused.PATHS_PER_PROGRAM), e.g. 8:8192,4:2048:2:4,4:2048:2:8:4",
+        help="extra pallas rows, comma-separated launch specs "
+        "WARPS:CHUNK_ELEMS[:STAGES[:SPLIT[:PATHS[:MIN_TERMS]]]] (fused.launch: fused.NUM_WARPS, "
+        "CHUNK_ELEMS, NUM_STAGES, SPLIT_K, PATHS_PER_PROGRAM, SPLIT_MIN_TERMS), "
+        "e.g. 8:8192,4:2048:2:4,4:2048:2:8:1:256",
     )
     p.add_argument("--inner", type=int, default=50, help="steps per timed call")
     p.add_argument("--reps", type=int, default=10)
@@ -71,26 +72,22 @@ def main(argv=None):
         variants = [(name, None) for name in args.impls.split(",")]
         variants += [("pallas", v) for v in args.pallas_variants.split(",") if v]
         for impl, variant in variants:
-            knobs = [getattr(fused, k) for k in KNOBS]
-            if variant:
-                vals = [int(v) for v in variant.split(":")]
-                for k, v in zip(KNOBS, vals, strict=False):
-                    setattr(fused, k, v)
             name = impl if not variant else f"pallas {variant}"
             try:  # a variant Triton cannot launch (e.g. too much shared memory) is a row too
-                single = jax.jit(lambda x, i, impl=impl: one(impl, x, i))
-                eps = single(x0, jnp.int32(0))
+                with fused.launch(variant):  # the knobs are read while tracing: compile inside
+                    single = jax.jit(lambda x, i, impl=impl: one(impl, x, i))
+                    eps = single(x0, jnp.int32(0))
+
+                    def loop(x, impl=impl):
+                        body = lambda i, x: x + 1e-3 * one(impl, x, i)
+                        return jax.lax.fori_loop(0, args.inner, body, x)
+
+                    t0 = time.perf_counter()
+                    compiled = jax.jit(loop).lower(x0).compile()
+                    t_compile = time.perf_counter() - t0
                 if ref is None:
                     ref = eps
                 diff = float(jnp.max(jnp.abs(eps - ref)))
-
-                def loop(x, impl=impl):
-                    body = lambda i, x: x + 1e-3 * one(impl, x, i)
-                    return jax.lax.fori_loop(0, args.inner, body, x)
-
-                t0 = time.perf_counter()
-                compiled = jax.jit(loop).lower(x0).compile()
-                t_compile = time.perf_counter() - t0
                 jax.block_until_ready(compiled(x0))
                 times = []
                 for _ in range(args.reps):
@@ -99,12 +96,10 @@ def main(argv=None):
                     times.append(time.perf_counter() - t0)
                 med = sorted(times)[len(times) // 2] / args.inner
             except Exception as e:  # noqa: BLE001
-                _restore(fused, knobs)
                 msg = str(e).strip().splitlines()[0][:160] if str(e).strip() else type(e).__name__
                 rows.append(dict(impl=name, dtype=args.dtype, horizon=t, paths=n, error=msg))
                 print(f"{info['device']} T={t:4d} {name}: failed: {msg}", flush=True)
                 continue
-            _restore(fused, knobs)
             row = dict(
                 impl=name,
                 dtype=args.dtype,
@@ -117,7 +112,7 @@ def main(argv=None):
             )
             rows.append(row)
             print(
-                f"{info['device']} T={t:4d} {impl:7s}: {med * 1e6:8.1f} us/step  "
+                f"{info['device']} T={t:4d} {name:7s}: {med * 1e6:8.1f} us/step  "
                 f"max|diff| {diff:.2e}  compile {t_compile:.1f} s",
                 flush=True,
             )
@@ -125,15 +120,6 @@ def main(argv=None):
             Path(args.out).write_text(json.dumps({"info": info, "rows": rows}, indent=1))
     print()
     print(report(info, rows))
-
-
-# the fused step's launch knobs a --pallas-variants entry sets, in its order
-KNOBS = ("NUM_WARPS", "CHUNK_ELEMS", "NUM_STAGES", "SPLIT_K", "PATHS_PER_PROGRAM")
-
-
-def _restore(fused, values) -> None:
-    for k, v in zip(KNOBS, values, strict=True):
-        setattr(fused, k, v)
 
 
 def report(info, rows) -> str:

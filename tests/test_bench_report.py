@@ -64,3 +64,17 @@ def test_bench_local_rows_name_their_knobs():
         .splitlines()[4]
         .startswith("| ddim10, LK pallas | pallas | matmul | own | 1 |")
     )
+
+
+def test_bench_local_rows_name_their_launch_and_xla_flags():
+    from experiments.bench_local import report
+
+    info = dict(device="cpu", jax="0", checkpoint="ck")
+    row = dict(scheduler="ddim10", conv_impl="pallas", batch_horizon="own", envs=1,
+               ms_per_frame=3.0, env_frames_per_s=333.0, compile_s=1.0,
+               speedup_vs_paper_per_env=140.0, target_ms=2.0, knobs="launch 4:2048:2:8",
+               xla_flags="--xla_gpu_graph_min_graph_size=1")  # fmt: skip
+    line = report(info, [row]).splitlines()[4]
+    assert line.startswith(
+        "| ddim10, launch 4:2048:2:8, XLA_FLAGS=--xla_gpu_graph_min_graph_size=1 | pallas |"
+    )

@@ -111,3 +111,25 @@ def test_pallas_needs_what_the_kernels_need(tiny):
     odd = cfg.replace(unet=cfg.unet.__class__(**{**cfg.unet.__dict__, "down_dims": (24, 48)}))
     with pytest.raises(ValueError, match="down_dims"):
         fused.check_config(odd.unet, 16)
+
+
+def test_split_slices_halve_until_they_fit_and_launch_restores_the_knobs():
+    """``SPLIT_K`` is halved for a block until every input splits into slices of >= 16
+    channels; ``launch`` sets knobs from a spec, restores them, and names a bad spec."""
+    c = lambda n: jnp.zeros((1, 8, n))
+    with fused.launch("4:2048:2:8:1:64"):
+        assert fused.SPLIT_K == 8 and fused.SPLIT_MIN_TERMS == 64
+        assert fused._splits([c(256)], 5) == 8
+        assert fused._splits([c(64)], 5) == 4  # 64 / 8 < 16
+        assert fused._splits([c(128), c(32)], 5) == 2  # the 32-channel input limits it
+        assert fused._splits([c(16)], 5) == 0
+    with fused.launch("4:2048:2:8"):
+        assert fused._splits([c(64)], 5) == 0  # 320 terms < SPLIT_MIN_TERMS (1024)
+    before = [getattr(fused, k) for k in fused.LAUNCH_KNOBS]
+    with fused.launch("8:4096"):
+        assert (fused.NUM_WARPS, fused.CHUNK_ELEMS) == (8, 4096)
+    assert [getattr(fused, k) for k in fused.LAUNCH_KNOBS] == before
+    for bad in ("4:x", "0:2048", "1:2:3:4:5:6:7", "4::2"):
+        with pytest.raises(ValueError, match="spec: expected"):
+            with fused.launch(bad):
+                pass

@@ -179,7 +179,12 @@ def test_conv_impl_auto_on_gpu_depends_on_the_call_size(monkeypatch):
     import dippest_jax.sampler as S
     from dippest_jax.local.dippest import DiPPeSTConfig, batch_conv_impl
     from dippest_jax.model import make_config
-    from dippest_jax.sampler import AUTO_MATMUL_MAX_ROWS, resolve_conv_impl
+    from dippest_jax.sampler import (
+        AUTO_MATMUL_MAX_ROWS,
+        AUTO_PALLAS_MAX_ROWS,
+        pallas_ok,
+        resolve_conv_impl,
+    )
 
     monkeypatch.setattr(S.jax, "default_backend", lambda: "gpu")
     assert resolve_conv_impl("auto") == "matmul"
@@ -187,10 +192,25 @@ def test_conv_impl_auto_on_gpu_depends_on_the_call_size(monkeypatch):
     assert resolve_conv_impl("auto", AUTO_MATMUL_MAX_ROWS) == "matmul"
     assert resolve_conv_impl("auto", AUTO_MATMUL_MAX_ROWS + 1) == "xla"
     assert resolve_conv_impl("matmul", 10**9) == "matmul"
-    # DiPPeST's batched functions count the whole batch: 4 candidates of 128 points per env
-    dcfg = DiPPeSTConfig(model=make_config())
-    assert batch_conv_impl(dcfg, 1, 128) == "matmul"
+    # the fused step for small calls that can take it
+    assert resolve_conv_impl("auto", AUTO_PALLAS_MAX_ROWS, pallas_ok=True) == "pallas"
+    assert resolve_conv_impl("auto", AUTO_PALLAS_MAX_ROWS + 1, pallas_ok=True) == "matmul"
+    assert resolve_conv_impl("auto", None, pallas_ok=True) == "matmul"
+    assert resolve_conv_impl("xla", 64, pallas_ok=True) == "xla"
+    mcfg = make_config(width=32, down_dims=(64, 128, 256), step_embed_dim=64)  # the shipped size
+    assert pallas_ok(mcfg, 64) and pallas_ok(mcfg, (32, 64, 128))
+    assert not pallas_ok(mcfg, 192) and not pallas_ok(mcfg, (64, 96))  # not powers of two
+    assert not pallas_ok(mcfg, 64, hoist_film=False)
+    assert not pallas_ok(make_config(), 64)  # the paper's (256, 512, 1024): not measured
+    # DiPPeST's batched functions count the whole batch: 4 candidates of 128 points per env,
+    # and take the fused step only where every bucket (or the global horizon) can
+    dcfg = DiPPeSTConfig(model=mcfg)
+    assert batch_conv_impl(dcfg, 1, dcfg.horizon_buckets) == "pallas"
+    assert batch_conv_impl(dcfg, 1, dcfg.global_horizon) == "pallas"  # 128
+    assert batch_conv_impl(dcfg, 1, (64, 96)) == "matmul"  # 96: not a power of two
+    assert batch_conv_impl(dcfg, 2, dcfg.horizon_buckets) == "matmul"
     assert batch_conv_impl(dcfg, 1024, 128) == "xla"
-    assert batch_conv_impl(DiPPeSTConfig(dcfg.model, conv_impl="matmul"), 1024, 128) == "matmul"
+    assert batch_conv_impl(DiPPeSTConfig(mcfg, conv_impl="matmul"), 1024, 128) == "matmul"
+    assert batch_conv_impl(DiPPeSTConfig(make_config()), 1, (32, 64, 128)) == "matmul"
     monkeypatch.setattr(S.jax, "default_backend", lambda: "cpu")
     assert resolve_conv_impl("auto", 64) == "xla"

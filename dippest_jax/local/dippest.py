@@ -68,6 +68,7 @@ from dippest_jax.sampler import (
     CONV_IMPLS,
     NET_CONV_IMPLS,
     SamplerConfig,
+    pallas_ok,
     resolve_conv_impl,
     sample_from_cond,
 )
@@ -412,27 +413,32 @@ def make_batched(cfg: DiPPeSTConfig):
 
         def step_max(params, states, frames):
             check_array("frames", frames, 4, (None, *cfg.frame_hw, 3), kind="uint8")
-            c = _for_batch(cfg, frames.shape[0], max(cfg.horizon_buckets))
+            c = _for_batch(cfg, frames.shape[0], cfg.horizon_buckets)
             return _step_batch_max(c, params, states, frames)
 
         return jax.jit(init_all), jax.jit(step_max)
 
     def step_own(params, states, frames):
-        c = _for_batch(cfg, frames.shape[0], max(cfg.horizon_buckets))
+        c = _for_batch(cfg, frames.shape[0], cfg.horizon_buckets)
         return jax.vmap(partial(step, c), in_axes=(None, 0, 0))(params, states, frames)
 
     return jax.jit(init_all), jax.jit(step_own)
 
 
-def batch_conv_impl(cfg: DiPPeSTConfig, n_envs: int, horizon: int) -> str:
-    """The sampler's convolutions for ``n_envs`` environments sampling R + 1 candidates of
-    ``horizon`` points each (``sampler.resolve_conv_impl`` on the whole batch's path points)."""
-    return resolve_conv_impl(cfg.conv_impl, n_envs * (cfg.replans + 1) * horizon)
+def batch_conv_impl(cfg: DiPPeSTConfig, n_envs: int, horizons) -> str:
+    """The sampler's convolutions for ``n_envs`` environments sampling R + 1 candidates at each
+    of ``horizons`` (an int or a tuple of them; rows counted at the largest): ``sampler.
+    resolve_conv_impl`` on the whole batch's path points, "pallas" only where every horizon
+    can take the fused step."""
+    hs = (horizons,) if isinstance(horizons, int) else tuple(horizons)
+    rows = n_envs * (cfg.replans + 1) * max(hs)
+    ok = pallas_ok(cfg.model, hs)  # the sampler's FiLM is hoisted
+    return resolve_conv_impl(cfg.conv_impl, rows, pallas_ok=ok)
 
 
-def _for_batch(cfg: DiPPeSTConfig, n_envs: int, horizon: int) -> DiPPeSTConfig:
+def _for_batch(cfg: DiPPeSTConfig, n_envs: int, horizons) -> DiPPeSTConfig:
     return dataclasses.replace(
         cfg,
-        conv_impl=batch_conv_impl(cfg, n_envs, horizon),
+        conv_impl=batch_conv_impl(cfg, n_envs, horizons),
         encoder_conv_impl=resolve_encoder_conv_impl(cfg.encoder_conv_impl, n_envs),
     )

@@ -6,7 +6,8 @@ stacking, GEMM, two GroupNorm reductions, normalise + Mish + FiLM, ...). Here ea
 ``Conv1dBlock`` -- convolution, bias, GroupNorm, Mish and what follows it in the block (FiLM, or
 the residual branch and the add) -- is one kernel, and so is each down- and upsampling
 convolution: 29 Pallas kernels (plus ~3 XLA fusions) a step for the shipped (64, 128, 256)
-network instead of ~180.
+network instead of ~180. A block with a big convolution (``SPLIT_K``) is two: the convolution
+split over input-channel slices, then the rest.
 
 The result equals :class:`dippest_jax.model.networks.ConditionalUnet1D`'s (``film`` given) up to
 float rounding (``tests/test_fused.py``). The kernels are written for Pallas' Triton backend (GPU);
@@ -28,6 +29,7 @@ per-step slicing kernels run.
 
 from __future__ import annotations
 
+from contextlib import contextmanager
 from functools import partial
 
 import jax
@@ -53,17 +55,52 @@ CHUNK_ELEMS = 2048
 # (what session 9 measured)
 NUM_STAGES = 2
 # > 1: a Conv1dBlock whose convolution sums at least SPLIT_MIN_TERMS input terms (taps x input
-# channels) runs as two kernels: the convolution split over this many slices of the input
-# channels (each program reads only its slice of the weights, SPLIT_K x more programs), then
-# one that sums the partial results and applies bias, GroupNorm, Mish and FiLM / the residual.
-# 1: one kernel a block. Not yet timed on a GPU (session 10; bench_unet_step --pallas-variants
-# W:C:S:SPLIT); the same result up to float summation order (tests/test_fused.py)
-SPLIT_K = 1
+# channels) runs as two kernels: the convolution split over slices of the input channels (each
+# program reads only its slice of the weights, that many more programs), then one that sums the
+# partial results and applies bias, GroupNorm, Mish and FiLM / the residual. The slices: SPLIT_K,
+# halved until every input's channels divide into slices of >= 16 (the dot's minimum). 1: one
+# kernel a block. The same result up to float summation order (tests/test_fused.py).
+# (session 11, H100, 4 paths: 8 took a step from 198.6 to 168.9 us at T = 32 and from 346.6 to
+# 235.7 us at T = 128, same call; docs/benchmarks.md)
+SPLIT_K = 8
 SPLIT_MIN_TERMS = 1024
 # > 1: each Conv1dBlock program computes this many paths (when the batch divides by it), so a
 # weight chunk is loaded once for all of them (fewer programs, as many dots); 1: a program per
-# path. Not yet timed on a GPU (session 10); the same result (tests/test_fused.py)
+# path. The same result (tests/test_fused.py); slower on an H100 (session 11: 2 paths a program
+# with SPLIT_K 8, 230.5 us a step at T = 32 against 168.9; 4 paths asked for more shared memory
+# than the card has unsplit, and took 433.2 us split)
 PATHS_PER_PROGRAM = 1
+# the launch knobs above, in the order a launch string gives them (see ``launch``)
+LAUNCH_KNOBS = (
+    "NUM_WARPS",
+    "CHUNK_ELEMS",
+    "NUM_STAGES",
+    "SPLIT_K",
+    "PATHS_PER_PROGRAM",
+    "SPLIT_MIN_TERMS",
+)
+
+
+@contextmanager
+def launch(spec: str | None):
+    """Trace the kernels with other launch knobs: ``spec`` "W:C[:S[:SPLIT[:PATHS[:MIN]]]]"
+    (``LAUNCH_KNOBS`` in order, positive ints; fewer fields leave the rest as they are; None or
+    "" changes nothing). The knobs are read when a kernel is traced, so jit (or lower) inside the
+    ``with``; they are restored after it."""
+    fields = spec.split(":") if spec else []
+    if len(fields) > len(LAUNCH_KNOBS) or not all(f.isdigit() and int(f) >= 1 for f in fields):
+        raise ValueError(
+            "spec: expected up to 6 positive ints W:C[:S[:SPLIT[:PATHS[:MIN]]]] "
+            f"({', '.join(LAUNCH_KNOBS)}), got {spec!r}"
+        )
+    vals = [int(f) for f in fields]
+    mod = globals()
+    old = {k: mod[k] for k in LAUNCH_KNOBS}
+    mod.update(zip(LAUNCH_KNOBS, vals, strict=False))
+    try:
+        yield
+    finally:
+        mod.update(old)
 
 
 def rows_of(t: int) -> int:
@@ -352,10 +389,15 @@ def conv_block(
 
 
 def _splits(xs, k: int) -> int:
-    """How many input-channel slices a block's convolution is split into (0: not split)."""
-    total = k * sum(x.shape[-1] for x in xs)
-    ok = all(x.shape[-1] % SPLIT_K == 0 and x.shape[-1] // SPLIT_K >= 16 for x in xs)
-    return SPLIT_K if SPLIT_K > 1 and total >= SPLIT_MIN_TERMS and ok else 0
+    """How many input-channel slices a block's convolution is split into (0: not split):
+    ``SPLIT_K``, halved until every input's channels divide into slices of >= 16."""
+    chans = [x.shape[-1] for x in xs]
+    if SPLIT_K < 2 or k * sum(chans) < SPLIT_MIN_TERMS:
+        return 0
+    s = SPLIT_K
+    while s > 1 and not all(c % s == 0 and c // s >= 16 for c in chans):
+        s //= 2
+    return s if s > 1 else 0
 
 
 def downsample(x, p, t_in, *, dtype=jnp.float32, interpret=False):
@@ -418,6 +460,15 @@ def check_config(cfg: UNetConfig, horizon: int) -> None:
             raise ValueError(
                 f"down_dims: conv_impl='pallas' needs powers of two >= 16, got {cfg.down_dims}"
             )
+
+
+def supports(cfg: UNetConfig, horizon: int) -> bool:
+    """Whether :func:`check_config` accepts this network and horizon."""
+    try:
+        check_config(cfg, horizon)
+    except ValueError:
+        return False
+    return True
 
 
 def unet_eps(cfg: UNetConfig, fp: dict, x, film: dict, s_idx, *, dtype=jnp.float32, interpret=None):

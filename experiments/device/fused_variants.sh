@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# The fused step's untimed knobs of session 10 (fused.SPLIT_K, fused.PATHS_PER_PROGRAM) against
-# its default launch, at the DiPPeST buckets' horizons, then the 1-env frame with the GEMM and
+# The fused step's knobs of session 10 (fused.SPLIT_K, fused.PATHS_PER_PROGRAM; what session 11's
+# call 1 ran, when the default launch was still unsplit: since then "pallas" is SPLIT_K = 8)
+# against its default launch, at the DiPPeST buckets' horizons, then the 1-env frame with the GEMM and
 # the fused convolutions and with more of it in CUDA graphs, then the 1,024-env float32 frame
 # with the Pallas tracker (~6-7 minutes; a cut call keeps the parts it finished):
 #   bash experiments/device/fused_variants.sh OUTDIR
