@@ -268,9 +268,37 @@ def _denoise_fused(model_cfg, scfg, sched, fparams, film, start, goal, field, ke
         return upd(x, eps, t, z), None
 
     noise = None if noise is None else jnp.swapaxes(noise, 0, 1)  # [steps, samples, T, 2]
+    if fused.FUSED_TAIL and not scfg.guidance.on:
+        return _denoise_fused_tail(model_cfg, scfg, sched, fparams, film, start, goal, x, noise)
     xs = (sched.timesteps, noise, jnp.arange(n_steps, dtype=jnp.int32))
     x, _ = jax.lax.scan(step, x, xs, unroll=scfg.unroll)
     return x
+
+
+def _denoise_fused_tail(model_cfg, scfg, sched, fparams, film, start, goal, x, noise):
+    """The fused loop with each step's update in a kernel of its own (``fused.FUSED_TAIL``):
+    the loop carries the paths' layout buffer; x [S, T, 2] initial paths, noise [steps, S, T, 2]
+    or None."""
+    t = scfg.horizon
+    dt = jnp.dtype(model_cfg.compute_dtype)
+    pad = lambda a: jnp.pad(a, [(0, 0)] * (a.ndim - 1) + [(0, fused.IN_PAD - a.shape[-1])])
+    coef = fused.step_coefficients(sched, scfg.eta, scfg.scheduler == "ddpm")
+    pins = jnp.broadcast_to(pad(jnp.stack([start, goal]))[None], (x.shape[0], 2, fused.IN_PAD))
+    z = None
+    if noise is not None:  # [steps, S, rows, IN_PAD], rows past T zero
+        z = pad(noise)
+        z = jnp.pad(z, ((0, 0), (0, 0), (0, fused.rows_of(t) - t), (0, 0)))
+    clip = sched.clip_sample_range if sched.clip_sample else None
+
+    def step(xb, i):
+        xb = fused.denoise_step(model_cfg.unet, fparams, xb, t, film, i[None], coef, pins, z=z,
+                                clip=clip, inpaint=scfg.inpaint, dtype=dt)  # fmt: skip
+        return xb, None
+
+    xb = fused.to_layout(x, fused.IN_PAD)
+    steps = jnp.arange(sched.timesteps.shape[0], dtype=jnp.int32)
+    xb, _ = jax.lax.scan(step, xb, steps, unroll=scfg.unroll)
+    return fused.from_layout(xb, t)[..., : x.shape[-1]]
 
 
 def sample(

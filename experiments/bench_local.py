@@ -122,6 +122,12 @@ def main(argv=None):
         "(dippest_jax.model.fused.launch; conv pallas only; same result up to rounding)",
     )
     p.add_argument(
+        "--fused-tail",
+        action="store_true",
+        help="the fused loop's update in one kernel a step (dippest_jax.model.fused.FUSED_TAIL; "
+        "conv pallas only; same result up to rounding)",
+    )
+    p.add_argument(
         "--guidance",
         type=float,
         default=0.0,
@@ -162,6 +168,9 @@ def main(argv=None):
     from dippest_jax.model import fused
     from dippest_jax.planner import load_planner
 
+    with fused.launch(args.fused_launch):  # a bad spec fails here, before any work
+        pass
+    fused.FUSED_TAIL = args.fused_tail
     planner = load_planner(args.checkpoint)
     mcfg, params = planner.cfg, planner.params
     dev = jax.devices()[0]
@@ -281,6 +290,8 @@ def _knobs(args) -> str:
         on.append(f"unroll {args.unroll}")
     if args.fused_launch:
         on.append(f"launch {args.fused_launch}")
+    if args.fused_tail:
+        on.append("fused tail")
     return ", ".join(on)
 
 

@@ -133,3 +133,45 @@ def test_split_slices_halve_until_they_fit_and_launch_restores_the_knobs():
         with pytest.raises(ValueError, match="spec: expected"):
             with fused.launch(bad):
                 pass
+
+
+def test_step_coefficients_give_the_schedulers_updates():
+    """The tail kernel's update, A clip((x - Q eps) / P) + B x + C eps + D z with a row of
+    ``step_coefficients``, is ``ddpm_step`` and ``ddim_step`` (eta 0 and 0.5) at every step."""
+    from dippest_jax.schedulers import ddim_step, ddpm_step, make_ddim, make_ddpm
+
+    x, eps, z = jax.random.normal(jax.random.key(0), (3, 16, 2))
+    for sched, ddpm, eta in ((make_ddpm(), True, 0.0), (make_ddim(), False, 0.0),
+                             (make_ddim(), False, 0.5)):  # fmt: skip
+        coef = fused.step_coefficients(sched, eta, ddpm)
+        for i, t in enumerate(np.asarray(sched.timesteps)):
+            p, q, a, b, c, d = (coef[i, j] for j in range(6))
+            got = a * jnp.clip((x - q * eps) / p, -1, 1) + b * x + c * eps + d * z
+            if ddpm:
+                want = ddpm_step(sched, eps, t, x, z)
+            else:
+                want = ddim_step(sched, eps, t, x, eta, z if eta else None)
+            np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-5, atol=1e-5)
+
+
+def test_fused_tail_gives_the_same_paths(monkeypatch):
+    """``FUSED_TAIL``: the final convolution, the scheduler's update (DDPM, with its noise) and
+    the inpainting in one kernel a step give the paths of the network's XLA convolutions and
+    update (as in ``test_sampler.py``'s speed knobs)."""
+    from dippest_jax import model as M
+    from dippest_jax.sampler import sample
+
+    cfg = M.make_config(
+        width=16, blocks=(1, 1, 1, 1), down_dims=(16,), kernel_size=3, step_embed_dim=16
+    )  # fmt: skip (one level: few kernels to interpret)
+    params = M.init_params(cfg, jax.random.key(3))
+    img = jax.random.uniform(jax.random.key(1), (1, *cfg.layout.image_size, 3))
+    s, g = jnp.array([[-0.5, -0.4]]), jnp.array([[0.5, 0.6]])
+    keys = jax.random.split(jax.random.key(7), 1)
+    scfg = SamplerConfig("ddpm", 2, 16, 2, inpaint=True, conv_impl="xla")
+    want = np.asarray(sample(cfg, scfg, params, img, s, g, keys))
+    monkeypatch.setattr(fused, "FUSED_TAIL", True)
+    got = np.asarray(sample(cfg, scfg.replace(conv_impl="pallas"), params, img, s, g, keys))
+    np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(got[0, :, 0], np.broadcast_to(s, (2, 2)), atol=1e-6)  # pinned
+    np.testing.assert_allclose(got[0, :, -1], np.broadcast_to(g, (2, 2)), atol=1e-6)

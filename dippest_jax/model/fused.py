@@ -70,6 +70,12 @@ SPLIT_MIN_TERMS = 1024
 # with SPLIT_K 8, 230.5 us a step at T = 32 against 168.9; 4 paths asked for more shared memory
 # than the card has unsplit, and took 433.2 us split)
 PATHS_PER_PROGRAM = 1
+# True: the sampler's fused loop ends each step with one more kernel (``denoise_step``) that
+# applies the final 1x1 convolution, the scheduler's update and the inpainting and writes the
+# next step's input buffer, instead of the XLA kernels doing the same (the loop then carries the
+# layout buffer). The same result up to float rounding (tests/test_fused.py); not yet timed on a
+# GPU (session 11), so off by default
+FUSED_TAIL = False
 # the launch knobs above, in the order a launch string gives them (see ``launch``)
 LAUNCH_KNOBS = (
     "NUM_WARPS",
@@ -475,13 +481,22 @@ def unet_eps(cfg: UNetConfig, fp: dict, x, film: dict, s_idx, *, dtype=jnp.float
     """x [N, T, input_dim] (network frame), fp from :func:`prepare_params`, film {block: [S, n]}
     (the step table shared by the N paths, ``model.film_table``), s_idx [1] int32: the step's
     row of it -> eps [N, T, input_dim] float32."""
+    t = x.shape[1]
+    act = jnp.float32 if dtype == jnp.float32 else dtype
+    h = _trunk(cfg, fp, to_layout(x.astype(act), IN_PAD), t, film, s_idx, dtype, interpret)
+    w, b = fp["final_conv"]["kernel"], fp["final_conv"]["bias"]
+    y = from_layout(h, t).astype(jnp.float32) @ w[0].astype(jnp.float32) + b
+    return y
+
+
+def _trunk(cfg: UNetConfig, fp: dict, h, t: int, film: dict, s_idx, dtype, interpret):
+    """The U-Net up to its final 1x1 convolution: the layout buffer [N, R, IN_PAD] of a step's
+    input -> the final block's output buffer [N, R, down_dims[0]]."""
     if interpret is None:
         interpret = jax.default_backend() != "gpu"
-    t = x.shape[1]
     check_config(cfg, t)
     g = lambda f: f // cfg.n_groups
     kw = dict(dtype=dtype, interpret=interpret)
-    act = jnp.float32 if dtype == jnp.float32 else dtype
 
     def res_block(inputs, name, t):
         p = fp[name]
@@ -489,7 +504,6 @@ def unet_eps(cfg: UNetConfig, fp: dict, x, film: dict, s_idx, *, dtype=jnp.float
         h = conv_block(inputs, p["block0"], t, g(f), film=(film[name], s_idx), **kw)
         return conv_block([h], p["block1"], t, g(f), residual=(inputs, p.get("residual")), **kw)
 
-    h = to_layout(x.astype(act), IN_PAD)
     skips = []
     n = len(cfg.down_dims)
     for i in range(n):
@@ -507,7 +521,91 @@ def unet_eps(cfg: UNetConfig, fp: dict, x, film: dict, s_idx, *, dtype=jnp.float
         h = upsample(h, fp[f"up{i}_upsample"], t, **kw)
         t *= 2
     f0 = cfg.down_dims[0]
-    h = conv_block([h], fp["final_block"], t, g(f0), **kw)
-    w, b = fp["final_conv"]["kernel"], fp["final_conv"]["bias"]
-    y = from_layout(h, t).astype(jnp.float32) @ w[0].astype(jnp.float32) + b
-    return y
+    return conv_block([h], fp["final_block"], t, g(f0), **kw)
+
+
+# the scheduler's update as ``denoise_step`` applies it, one row of coefficients a step:
+# x0 = clip((x - Q eps) / P), x_prev = A x0 + B x + C eps + D z (``step_coefficients``)
+COEFS = ("P", "Q", "A", "B", "C", "D")
+_COEF_PAD = 8  # a row's length in the table (a power of two, for Triton)
+
+
+def step_coefficients(sched, eta: float = 0.0, ddpm: bool = True):
+    """[S, 8] float32: for each of ``sched.timesteps`` the update's (P, Q, A, B, C, D) (then
+    zeros), equal to ``schedulers.ddpm_step`` (``ddpm``) or ``ddim_step`` with ``eta``."""
+    from dippest_jax.schedulers import alphas_at
+
+    t = sched.timesteps
+    a_t, a_prev = alphas_at(sched, t)
+    p, q = jnp.sqrt(a_t), jnp.sqrt(1.0 - a_t)
+    zero = jnp.zeros_like(a_t)
+    if ddpm:
+        b_t, b_prev = 1.0 - a_t, 1.0 - a_prev
+        cur_alpha = a_t / a_prev
+        cur_beta = 1.0 - cur_alpha
+        var = jnp.maximum(b_prev / b_t * cur_beta, 1e-20)
+        rows = (p, q, jnp.sqrt(a_prev) * cur_beta / b_t, jnp.sqrt(cur_alpha) * b_prev / b_t, zero,
+                jnp.where(t > 0, jnp.sqrt(var), 0.0))  # fmt: skip
+    else:
+        var = (1.0 - a_prev) / (1.0 - a_t) * (1.0 - a_t / a_prev)
+        std = eta * jnp.sqrt(var)
+        rows = (p, q, jnp.sqrt(a_prev), zero, jnp.sqrt(1.0 - a_prev - std**2), std)
+    rows = rows + (zero,) * (_COEF_PAD - len(rows))
+    return jnp.stack(rows, axis=1).astype(jnp.float32)
+
+
+def _tail_kernel(*refs, t, d, clip, noise, inpaint):
+    """Final 1x1 conv + the scheduler's update + inpainting for one path -> the next step's
+    input buffer. refs: h [N, R, F], w [F, IN_PAD], b [IN_PAD], x [N, R, IN_PAD], coef [S, 8],
+    step index [1], [z [S, N, rows, IN_PAD]], pins [N, 2, IN_PAD], out [N, R, IN_PAD]."""
+    refs = list(refs)
+    h_ref, w_ref, b_ref, x_ref, c_ref, s_ref = (refs.pop(0) for _ in range(6))
+    z_ref = refs.pop(0) if noise else None
+    p_ref, o_ref = refs
+    b = pl.program_id(0)
+    n = rows_of(t)
+    s = s_ref[0]
+    c = IN_PAD
+    hs = h_ref[b, pl.ds(HALO, n), :].astype(jnp.float32)
+    eps = jnp.dot(hs, w_ref[...].astype(jnp.float32), preferred_element_type=jnp.float32)
+    eps = eps + b_ref[...].astype(jnp.float32)[None, :]
+    x = x_ref[b, pl.ds(HALO, n), :].astype(jnp.float32)
+    row = c_ref[s, pl.ds(0, _COEF_PAD)]
+    idx = jax.lax.broadcasted_iota(jnp.int32, (_COEF_PAD,), 0)
+    k = [jnp.sum(jnp.where(idx == i, row, 0.0)) for i in range(len(COEFS))]
+    x0 = (x - k[1] * eps) / k[0]
+    if clip is not None:
+        x0 = jnp.clip(x0, -clip, clip)
+    y = k[2] * x0 + k[3] * x + k[4] * eps
+    if noise:
+        y = y + k[5] * z_ref[s, b, pl.ds(0, n), :]
+    r = jax.lax.broadcasted_iota(jnp.int32, (n, c), 0)
+    if inpaint:
+        y = jnp.where(r == 0, p_ref[b, 0, :][None, :], y)
+        y = jnp.where(r == t - 1, p_ref[b, 1, :][None, :], y)
+    col = jax.lax.broadcasted_iota(jnp.int32, (n, c), 1)
+    y = jnp.where((r < t) & (col < d), y, 0.0).astype(o_ref.dtype)
+    o_ref[b, pl.ds(HALO, n), :] = y
+    _zero_rows(o_ref, b, 0, HALO, 0, c, o_ref.dtype)
+    _zero_rows(o_ref, b, HALO + n, o_ref.shape[1] - HALO - n, 0, c, o_ref.dtype)
+
+
+def denoise_step(cfg: UNetConfig, fp: dict, xb, t: int, film: dict, s_idx, coef, pins, *,
+                 z=None, clip=None, inpaint=True, dtype=jnp.float32, interpret=None):  # fmt: skip
+    """One whole reverse step on the layout buffer xb [N, R, IN_PAD] of N paths of T = ``t``
+    points (``to_layout(x, IN_PAD)``): the U-Net, then one kernel for its final 1x1 convolution,
+    the update x_prev = A clip((x - Q eps) / P) + B x + C eps + D z with row ``s_idx`` of
+    ``coef`` (:func:`step_coefficients`) and the inpainting (``pins`` [N, 2, IN_PAD]: each
+    path's first and last point, zero-padded) -> the next step's buffer. z [S, N, rows_of(t),
+    IN_PAD] (zero-padded noise of every step) or None; clip: the x0 clip range or None."""
+    if interpret is None:
+        interpret = jax.default_backend() != "gpu"
+    h = _trunk(cfg, fp, xb.astype(jnp.float32 if dtype == jnp.float32 else dtype), t, film,
+               s_idx, dtype, interpret)  # fmt: skip
+    d = cfg.input_dim
+    w = jnp.pad(fp["final_conv"]["kernel"][0], ((0, 0), (0, IN_PAD - d)))
+    bias = jnp.pad(fp["final_conv"]["bias"], (0, IN_PAD - d))
+    args = [h, w, bias, xb, coef, s_idx] + ([z] if z is not None else []) + [pins]
+    kern = partial(_tail_kernel, t=t, d=d, clip=clip, noise=z is not None, inpaint=inpaint)
+    out = jax.ShapeDtypeStruct(xb.shape, xb.dtype)
+    return _call(kern, (xb.shape[0],), out, args, interpret)
