@@ -219,17 +219,23 @@ def _pin(scfg, start, goal, x):
     return x.at[0].set(start).at[-1].set(goal) if scfg.inpaint else x
 
 
-def _init_noise(scfg, start, goal, key, n_steps: int):
-    """One sample's initial path and the noise of its reverse steps [n_steps, T, 2] (None when
-    the scheduler draws none: DDIM with eta 0), from its key. All steps' noise is drawn here,
-    before the loop, in one call (the values are those of drawing each step's from its own key
-    inside the loop; fewer kernels a step)."""
+def _init_noise(scfg, start, goal, key, n_steps: int, predraw: bool = False):
+    """One sample's initial path and what its reverse steps draw their noise from, from its
+    key: None when they draw none (DDIM with eta 0), else the steps' keys [n_steps], or with
+    ``predraw`` their noise [n_steps, T, 2] drawn here, before the loop, in one call (the same
+    values; fewer kernels a step, n_steps x T x 2 floats of memory a sample: the fused loop's
+    small calls use it)."""
     k_init, k_steps = jax.random.split(key)
     x = _pin(scfg, start, goal, jax.random.normal(k_init, (scfg.horizon, 2), jnp.float32))
     if scfg.scheduler != "ddpm" and scfg.eta == 0:
         return x, None
-    draw = lambda k: jax.random.normal(k, (scfg.horizon, 2), jnp.float32)
-    return x, jax.vmap(draw)(jax.random.split(k_steps, n_steps))
+    keys = jax.random.split(k_steps, n_steps)
+    return x, jax.vmap(partial(_draw, scfg))(keys) if predraw else keys
+
+
+def _draw(scfg, key):
+    """A step's standard-normal noise for one sample [T, 2]."""
+    return jax.random.normal(key, (scfg.horizon, 2), jnp.float32)
 
 
 def _denoise_one(model_cfg, scfg, sched, params, cond, film, start, goal, field, key):
@@ -237,10 +243,11 @@ def _denoise_one(model_cfg, scfg, sched, params, cond, film, start, goal, field,
     guidance's cost map, or None), key -> path [T, 2] (network frame). ``params`` are the
     loop's weights (``_loop_params`` when FiLM is hoisted)."""
     impl = scfg.conv_impl  # resolved for the whole call in sample_from_cond
-    x, noise = _init_noise(scfg, start, goal, key, sched.timesteps.shape[0])
+    x, step_keys = _init_noise(scfg, start, goal, key, sched.timesteps.shape[0])
 
     def step(x, inp):
-        t, z, f = inp
+        t, k, f = inp
+        z = None if k is None else _draw(scfg, k)
         if f is None:
             eps = predict_noise_from_cond(model_cfg, params, x[None], t[None], cond[None])[0]
         else:
@@ -250,7 +257,7 @@ def _denoise_one(model_cfg, scfg, sched, params, cond, film, start, goal, field,
             )[0]
         return _update(model_cfg, scfg, sched, start, goal, field, x, eps, t, z), None
 
-    x, _ = jax.lax.scan(step, x, (sched.timesteps, noise, film), unroll=scfg.unroll)
+    x, _ = jax.lax.scan(step, x, (sched.timesteps, step_keys, film), unroll=scfg.unroll)
     return x
 
 
@@ -258,7 +265,8 @@ def _denoise_fused(model_cfg, scfg, sched, fparams, film, start, goal, field, ke
     """``_denoise_one`` for all of a problem's samples at once (keys [S]) with the U-Net in
     fused Pallas kernels (``conv_impl="pallas"``): the same noise, the same updates."""
     n_steps = sched.timesteps.shape[0]
-    x, noise = jax.vmap(partial(_init_noise, scfg, start, goal, n_steps=n_steps))(keys)
+    init = partial(_init_noise, scfg, start, goal, n_steps=n_steps, predraw=True)
+    x, noise = jax.vmap(init)(keys)
     dt = jnp.dtype(model_cfg.compute_dtype)
     upd = jax.vmap(partial(_update, model_cfg, scfg, sched, start, goal, field), (0, 0, None, 0))
 
@@ -291,8 +299,8 @@ def _denoise_fused_tail(model_cfg, scfg, sched, fparams, film, start, goal, x, n
     clip = sched.clip_sample_range if sched.clip_sample else None
 
     def step(xb, i):
-        xb = fused.denoise_step(model_cfg.unet, fparams, xb, t, film, i[None], coef, pins, z=z,
-                                clip=clip, inpaint=scfg.inpaint, dtype=dt)  # fmt: skip
+        kw = dict(z=z, clip=clip, inpaint=scfg.inpaint, dtype=dt)
+        xb = fused.denoise_step(model_cfg.unet, fparams, xb, t, film, i[None], coef, pins, **kw)
         return xb, None
 
     xb = fused.to_layout(x, fused.IN_PAD)

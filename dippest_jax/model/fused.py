@@ -38,6 +38,7 @@ from jax.experimental import pallas as pl
 
 from dippest_jax.model.config import UNetConfig
 from dippest_jax.model.networks import GN_EPS
+from dippest_jax.schedulers import alphas_at
 
 HALO = 8  # zero rows before the valid rows (>= the convolution's padding, even)
 TAIL = 24  # zero rows after the computed rows (room for the taps' and the pairs' reads)
@@ -533,8 +534,6 @@ _COEF_PAD = 8  # a row's length in the table (a power of two, for Triton)
 def step_coefficients(sched, eta: float = 0.0, ddpm: bool = True):
     """[S, 8] float32: for each of ``sched.timesteps`` the update's (P, Q, A, B, C, D) (then
     zeros), equal to ``schedulers.ddpm_step`` (``ddpm``) or ``ddim_step`` with ``eta``."""
-    from dippest_jax.schedulers import alphas_at
-
     t = sched.timesteps
     a_t, a_prev = alphas_at(sched, t)
     p, q = jnp.sqrt(a_t), jnp.sqrt(1.0 - a_t)
@@ -544,8 +543,9 @@ def step_coefficients(sched, eta: float = 0.0, ddpm: bool = True):
         cur_alpha = a_t / a_prev
         cur_beta = 1.0 - cur_alpha
         var = jnp.maximum(b_prev / b_t * cur_beta, 1e-20)
-        rows = (p, q, jnp.sqrt(a_prev) * cur_beta / b_t, jnp.sqrt(cur_alpha) * b_prev / b_t, zero,
-                jnp.where(t > 0, jnp.sqrt(var), 0.0))  # fmt: skip
+        a = jnp.sqrt(a_prev) * cur_beta / b_t  # the posterior mean's x0 and x_t weights
+        b = jnp.sqrt(cur_alpha) * b_prev / b_t
+        rows = (p, q, a, b, zero, jnp.where(t > 0, jnp.sqrt(var), 0.0))
     else:
         var = (1.0 - a_prev) / (1.0 - a_t) * (1.0 - a_t / a_prev)
         std = eta * jnp.sqrt(var)
@@ -590,8 +590,22 @@ def _tail_kernel(*refs, t, d, clip, noise, inpaint):
     _zero_rows(o_ref, b, HALO + n, o_ref.shape[1] - HALO - n, 0, c, o_ref.dtype)
 
 
-def denoise_step(cfg: UNetConfig, fp: dict, xb, t: int, film: dict, s_idx, coef, pins, *,
-                 z=None, clip=None, inpaint=True, dtype=jnp.float32, interpret=None):  # fmt: skip
+def denoise_step(
+    cfg: UNetConfig,
+    fp: dict,
+    xb,
+    t: int,
+    film: dict,
+    s_idx,
+    coef,
+    pins,
+    *,
+    z=None,
+    clip=None,
+    inpaint=True,
+    dtype=jnp.float32,
+    interpret=None,
+):
     """One whole reverse step on the layout buffer xb [N, R, IN_PAD] of N paths of T = ``t``
     points (``to_layout(x, IN_PAD)``): the U-Net, then one kernel for its final 1x1 convolution,
     the update x_prev = A clip((x - Q eps) / P) + B x + C eps + D z with row ``s_idx`` of
@@ -600,8 +614,8 @@ def denoise_step(cfg: UNetConfig, fp: dict, xb, t: int, film: dict, s_idx, coef,
     IN_PAD] (zero-padded noise of every step) or None; clip: the x0 clip range or None."""
     if interpret is None:
         interpret = jax.default_backend() != "gpu"
-    h = _trunk(cfg, fp, xb.astype(jnp.float32 if dtype == jnp.float32 else dtype), t, film,
-               s_idx, dtype, interpret)  # fmt: skip
+    act = jnp.float32 if dtype == jnp.float32 else dtype
+    h = _trunk(cfg, fp, xb.astype(act), t, film, s_idx, dtype, interpret)
     d = cfg.input_dim
     w = jnp.pad(fp["final_conv"]["kernel"][0], ((0, 0), (0, IN_PAD - d)))
     bias = jnp.pad(fp["final_conv"]["bias"], (0, IN_PAD - d))
