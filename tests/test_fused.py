@@ -21,6 +21,16 @@ def _flax_eps(cfg, params, x, film, row):
     return predict_noise_from_film(cfg, params, x, f, "xla", "xla", False)
 
 
+def _assert_fused_equals_network(cfg, params, x, film, row, atol=1e-5):
+    """The fused step (Pallas' interpreter) at FiLM row ``row`` equals the flax network."""
+    fp = fused.prepare_params(params["unet"])
+    step = jax.jit(
+        lambda x: fused.unet_eps(cfg.unet, fp, x, film, jnp.array([row]), interpret=True)
+    )
+    got, want = step(x), _flax_eps(cfg, params, x, film, row)
+    np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-4, atol=atol)
+
+
 def test_fused_step_equals_the_network(tiny, horizon=8):
     """Horizon 8 puts the lower level (4 rows) under the kernels' 16 computed rows: the masked
     rows must not leak into GroupNorm's statistics or the next level."""
@@ -44,11 +54,8 @@ def test_static_and_pipelined_chunk_loops_give_the_same_step(tiny, monkeypatch, 
     monkeypatch.setattr(fused, "CHUNK_ELEMS", 256)
     assert fused._chunk(32, 16) == 16  # two chunks of the 32-channel level
     film = _film(cfg, params, [20])
-    fp = fused.prepare_params(params["unet"])
     x = jax.random.normal(jax.random.key(2), (2, 16, 2))
-    step = jax.jit(lambda x: fused.unet_eps(cfg.unet, fp, x, film, jnp.array([0]), interpret=True))
-    got, want = step(x), _flax_eps(cfg, params, x, film, 0)
-    np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-4, atol=1e-5)
+    _assert_fused_equals_network(cfg, params, x, film, 0)
 
 
 def test_split_convolutions_and_paths_per_program_give_the_same_step(monkeypatch):
@@ -67,11 +74,8 @@ def test_split_convolutions_and_paths_per_program_give_the_same_step(monkeypatch
     x64, x16 = jnp.zeros((1, 8, 64)), jnp.zeros((1, 8, 16))
     assert fused._splits([x64, x64], 3) == 2 and fused._splits([x16], 3) == 0
     film = _film(cfg, params, [20])
-    fp = fused.prepare_params(params["unet"])
     x = jax.random.normal(jax.random.key(2), (2, 16, 2))
-    step = jax.jit(lambda x: fused.unet_eps(cfg.unet, fp, x, film, jnp.array([0]), interpret=True))
-    got, want = step(x), _flax_eps(cfg, params, x, film, 0)
-    np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-4, atol=1e-5)
+    _assert_fused_equals_network(cfg, params, x, film, 0)
 
 
 def test_fused_step_equals_the_network_for_the_shipped_checkpoint():
@@ -82,12 +86,8 @@ def test_fused_step_equals_the_network_for_the_shipped_checkpoint():
     planner = load_planner(None)
     cfg, params = planner.cfg, planner.params
     film = _film(cfg, params, [99, 40])
-    fp = fused.prepare_params(params["unet"])
     x = jax.random.normal(jax.random.key(0), (2, 32, 2))
-    got = jax.jit(lambda x: fused.unet_eps(cfg.unet, fp, x, film, jnp.array([1]), interpret=True))
-    np.testing.assert_allclose(
-        np.asarray(got(x)), np.asarray(_flax_eps(cfg, params, x, film, 1)), rtol=1e-4, atol=2e-5
-    )
+    _assert_fused_equals_network(cfg, params, x, film, 1, atol=2e-5)
 
 
 def test_layout_round_trip_and_zero_rows():

@@ -441,16 +441,24 @@ def from_layout(buf, t: int):
 
 def prepare_params(unet_params: dict) -> dict:
     """The U-Net's weights as the kernels read them: the first block's input channels (the
-    path's 2 coordinates) zero-padded to ``IN_PAD``. Computed once per planning call, outside
-    the denoising loop (the sampler passes its loop's weights, already cast for bf16; the
-    kernels cast what they load to the compute dtype either way)."""
+    path's 2 coordinates) zero-padded to ``IN_PAD``, and (for ``denoise_step``'s tail kernel)
+    the final 1x1 convolution as "final_tail": kernel [F, IN_PAD], bias [IN_PAD], its output
+    channels zero-padded. Computed once per planning call, outside the denoising loop (the
+    sampler passes its loop's weights, already cast for bf16; the kernels cast what they load
+    to the compute dtype either way)."""
     first = unet_params["down0_res0"]
     pad = lambda w: jnp.pad(w, ((0, 0), (0, IN_PAD - w.shape[1]), (0, 0)))
     conv = first["block0"]["conv"]
     new = {**first, "block0": {**first["block0"], "conv": {**conv, "kernel": pad(conv["kernel"])}}}
     if "residual" in first:
         new["residual"] = {**first["residual"], "kernel": pad(first["residual"]["kernel"])}
-    return {**unet_params, "down0_res0": new}
+    fin = unet_params["final_conv"]
+    d = fin["bias"].shape[0]
+    tail = {
+        "kernel": jnp.pad(fin["kernel"][0], ((0, 0), (0, IN_PAD - d))),
+        "bias": jnp.pad(fin["bias"], (0, IN_PAD - d)),
+    }
+    return {**unet_params, "down0_res0": new, "final_tail": tail}
 
 
 def check_config(cfg: UNetConfig, horizon: int) -> None:
@@ -616,10 +624,10 @@ def denoise_step(
         interpret = jax.default_backend() != "gpu"
     act = jnp.float32 if dtype == jnp.float32 else dtype
     h = _trunk(cfg, fp, xb.astype(act), t, film, s_idx, dtype, interpret)
+    tail = fp["final_tail"]  # padded once, in prepare_params
+    args = [h, tail["kernel"], tail["bias"], xb, coef, s_idx] + ([z] if z is not None else [])
+    args.append(pins)
     d = cfg.input_dim
-    w = jnp.pad(fp["final_conv"]["kernel"][0], ((0, 0), (0, IN_PAD - d)))
-    bias = jnp.pad(fp["final_conv"]["bias"], (0, IN_PAD - d))
-    args = [h, w, bias, xb, coef, s_idx] + ([z] if z is not None else []) + [pins]
     kern = partial(_tail_kernel, t=t, d=d, clip=clip, noise=z is not None, inpaint=inpaint)
     out = jax.ShapeDtypeStruct(xb.shape, xb.dtype)
     return _call(kern, (xb.shape[0],), out, args, interpret)
