@@ -1,6 +1,7 @@
 """DiPPeST local planner mechanics with a tiny random DiPPeR (no trained weights needed)."""
 
 import dataclasses
+import functools
 
 import cv2
 import jax
@@ -20,6 +21,13 @@ from dippest_jax.local.lk import LKConfig
 from dippest_jax.local.selection import horizon_bucket
 
 H, W = 48, 64
+
+
+@functools.cache
+def single(cfg):
+    """One environment's ``init`` and ``step``, jitted once per config: called eagerly, every
+    call would trace and compile the bucket switch again."""
+    return jax.jit(functools.partial(init, cfg)), jax.jit(functools.partial(step, cfg))
 
 
 def scene(shift=0.0, seed=0):
@@ -52,16 +60,12 @@ def setup(tiny):
 def test_init_and_step_shapes_and_semantics(setup):
     cfg, params = setup
     f0 = scene()
-    st = init(
-        cfg,
-        params,
-        jnp.asarray(f0),
-        jnp.array([31.5, 47.0]),
-        jnp.array([32.0, 2.0]),
-        jax.random.key(0),
+    init1, step1 = single(cfg)
+    st = init1(
+        params, jnp.asarray(f0), jnp.array([31.5, 47.0]), jnp.array([32.0, 2.0]), jax.random.key(0)
     )
     assert st.waypoints.shape == (8, 2) and st.last_path.shape == (cfg.t_max, 2)
-    st2, plan = step(cfg, params, st, jnp.asarray(scene(2.0)))
+    st2, plan = step1(params, st, jnp.asarray(scene(2.0)))
     assert plan.path.shape == (cfg.t_max, 2)
     assert int(plan.horizon) in cfg.horizon_buckets
     assert 0 <= int(plan.n_replans) <= cfg.replans + 1
@@ -94,9 +98,10 @@ def test_batched_equals_single_environment(setup, guided):
     init_b, step_b = make_batched(cfg)
     sb = init_b(params, jnp.asarray(frames0), starts, goals, keys)
     sb2, pb = step_b(params, sb, jnp.asarray(frames1))
+    init1, step1 = single(cfg)
     for e in range(3):
-        s = init(cfg, params, jnp.asarray(frames0[e]), starts[e], goals[e], keys[e])
-        s2, p = step(cfg, params, s, jnp.asarray(frames1[e]))
+        s = init1(params, jnp.asarray(frames0[e]), starts[e], goals[e], keys[e])
+        s2, p = step1(params, s, jnp.asarray(frames1[e]))
         np.testing.assert_allclose(np.asarray(pb.path[e]), np.asarray(p.path), atol=1e-3)
         assert int(pb.horizon[e]) == int(p.horizon)
         assert bool(pb.valid[e]) == bool(p.valid)
@@ -106,7 +111,6 @@ def test_batched_equals_single_environment(setup, guided):
 
 
 def test_batch_horizon_max_equals_single_with_that_bucket(setup):
-    import dataclasses
 
     cfg, params = setup
     # buckets that split this batch's ps values (about 43, 54 and 81)
@@ -124,10 +128,10 @@ def test_batch_horizon_max_equals_single_with_that_bucket(setup):
     assert (np.asarray(pb.horizon) == h).all() and h in cfg.horizon_buckets
     own = [int(horizon_bucket(p, cfg.horizon_buckets)) for p in np.asarray(pb.ps)]
     assert max(own) == h and min(own) < h  # one environment plans above its own bucket
-    one = dataclasses.replace(cfg, horizon_buckets=(h,))
+    step1 = single(dataclasses.replace(cfg, horizon_buckets=(h,)))[1]
     for e in range(3):
         s = jax.tree.map(lambda a, e=e: a[e], sb)
-        s2, p = step(one, params, s, jnp.asarray(frames1[e]))
+        s2, p = step1(params, s, jnp.asarray(frames1[e]))
         np.testing.assert_allclose(np.asarray(pb.path[e]), np.asarray(p.path), atol=1e-3)
         assert bool(pb.valid[e]) == bool(p.valid)
         np.testing.assert_allclose(
