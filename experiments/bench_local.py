@@ -118,7 +118,7 @@ def main(argv=None):
     p.add_argument(
         "--fused-launch",
         default="",
-        help="the fused step's launch knobs, W:C[:S[:SPLIT[:PATHS[:MIN_TERMS]]]] "
+        help="the fused step's launch knobs, W:C[:S[:SPLIT[:PATHS[:MIN_TERMS[:FUSE]]]]] "
         "(dippest_jax.model.fused.launch; conv pallas only; same result up to rounding)",
     )
     p.add_argument(

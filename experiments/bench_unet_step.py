@@ -29,9 +29,9 @@ def main(argv=None):
         "--pallas-variants",
         default="",
         help="extra pallas rows, comma-separated launch specs "
-        "WARPS:CHUNK_ELEMS[:STAGES[:SPLIT[:PATHS[:MIN_TERMS]]]] (fused.launch: fused.NUM_WARPS, "
-        "CHUNK_ELEMS, NUM_STAGES, SPLIT_K, PATHS_PER_PROGRAM, SPLIT_MIN_TERMS), "
-        "e.g. 8:8192,4:2048:2:4,4:2048:2:8:1:256",
+        "WARPS:CHUNK_ELEMS[:STAGES[:SPLIT[:PATHS[:MIN_TERMS[:FUSE]]]]] (fused.launch: "
+        "fused.NUM_WARPS, CHUNK_ELEMS, NUM_STAGES, SPLIT_K, PATHS_PER_PROGRAM, SPLIT_MIN_TERMS, "
+        "SPLIT_FUSE 0/1), e.g. 8:8192,4:2048:2:4,4:2048:2:8:1:256,4:2048:2:8:1:1024:1",
     )
     p.add_argument("--inner", type=int, default=50, help="steps per timed call")
     p.add_argument("--reps", type=int, default=10)

@@ -62,7 +62,9 @@ def test_split_convolutions_and_paths_per_program_give_the_same_step(monkeypatch
     """``SPLIT_K``: the big convolutions as partial sums over input-channel slices (one kernel)
     and a second kernel for the sum, bias, GroupNorm, Mish, FiLM / residual. Levels of 32 and 64
     channels, so the skip concatenation (64 + 64 and 64 + 32 inputs) is split too; with
-    ``PATHS_PER_PROGRAM`` 2 both paths share each program (split blocks and the rest)."""
+    ``PATHS_PER_PROGRAM`` 2 both paths share each program (split blocks and the rest). With
+    ``SPLIT_FUSE`` each split block is one kernel (the last program of a tile finishes it):
+    the same step, bit for bit, and the counters it threads come back zero."""
     from dippest_jax import model as M
 
     cfg = M.make_config(width=16, blocks=(1, 1, 1, 1), down_dims=(32, 64), kernel_size=3,
@@ -76,6 +78,18 @@ def test_split_convolutions_and_paths_per_program_give_the_same_step(monkeypatch
     film = _film(cfg, params, [20])
     x = jax.random.normal(jax.random.key(2), (2, 16, 2))
     _assert_fused_equals_network(cfg, params, x, film, 0)
+    fp = fused.prepare_params(params["unet"])
+    step = jax.jit(lambda x: fused.unet_eps(cfg.unet, fp, x, film, jnp.array([0]), interpret=True))
+    two = np.asarray(step(x))
+    monkeypatch.setattr(fused, "SPLIT_FUSE", True)
+    np.testing.assert_array_equal(np.asarray(step(x)), two)  # traced anew: one kernel a block
+    cnt = fused.counters(2, cfg.unet)
+    p = fp["up0_res0"]["block0"]  # the split skip concatenation: 64 + 64 channels in, 32 out
+    r = fused.buffer_rows(8)
+    ys = [jnp.ones((2, r, 64)), jnp.ones((2, r, 64))]
+    y, cnt = fused._conv_block(ys, p, 8, 4, cnt, film=(film["up0_res0"], jnp.array([0])),
+                               interpret=True)  # fmt: skip
+    assert y.shape == (2, r, 32) and np.asarray(y).any() and not np.asarray(cnt).any()
 
 
 def test_fused_step_equals_the_network_for_the_shipped_checkpoint():
@@ -129,7 +143,10 @@ def test_split_slices_halve_until_they_fit_and_launch_restores_the_knobs():
     with fused.launch("8:4096"):
         assert (fused.NUM_WARPS, fused.CHUNK_ELEMS) == (8, 4096)
     assert [getattr(fused, k) for k in fused.LAUNCH_KNOBS] == before
-    for bad in ("4:x", "0:2048", "1:2:3:4:5:6:7", "4::2"):
+    with fused.launch("4:2048:2:8:1:1024:1"):
+        assert fused.SPLIT_FUSE is True
+    assert fused.SPLIT_FUSE is False
+    for bad in ("4:x", "0:2048", "1:2:3:4:5:6:7", "1:2:3:4:5:6:1:1", "4::2"):
         with pytest.raises(ValueError, match="spec: expected"):
             with fused.launch(bad):
                 pass

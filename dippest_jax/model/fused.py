@@ -65,6 +65,13 @@ NUM_STAGES = 2
 # 235.7 us at T = 128, same call; docs/benchmarks.md)
 SPLIT_K = 8
 SPLIT_MIN_TERMS = 1024
+# True: a split block is one kernel instead of two: each program writes its slice's partial sum,
+# then counts itself done on an atomic counter of its (paths, channel tile); the program that
+# finds it was the last sums the slices in their fixed order (so the result does not depend on
+# which one it was) and applies the rest of the block. The counters are zero between kernels
+# (the last program subtracts what its tile added). The same result as two kernels, bit for bit
+# (tests/test_fused.py); not yet timed on a GPU (session 12), so off by default
+SPLIT_FUSE = False
 # > 1: each Conv1dBlock program computes this many paths (when the batch divides by it), so a
 # weight chunk is loaded once for all of them (fewer programs, as many dots); 1: a program per
 # path. The same result (tests/test_fused.py); slower on an H100 (session 11: 2 paths a program
@@ -85,22 +92,26 @@ LAUNCH_KNOBS = (
     "SPLIT_K",
     "PATHS_PER_PROGRAM",
     "SPLIT_MIN_TERMS",
+    "SPLIT_FUSE",
 )
 
 
 @contextmanager
 def launch(spec: str | None):
-    """Trace the kernels with other launch knobs: ``spec`` "W:C[:S[:SPLIT[:PATHS[:MIN]]]]"
-    (``LAUNCH_KNOBS`` in order, positive ints; fewer fields leave the rest as they are; None or
-    "" changes nothing). The knobs are read when a kernel is traced, so jit (or lower) inside the
-    ``with``; they are restored after it."""
+    """Trace the kernels with other launch knobs: ``spec``
+    "W:C[:S[:SPLIT[:PATHS[:MIN[:FUSE]]]]]" (``LAUNCH_KNOBS`` in order: positive ints, FUSE 0 or
+    1; fewer fields leave the rest as they are; None or "" changes nothing). The knobs are read
+    when a kernel is traced, so jit (or lower) inside the ``with``; they are restored after
+    it."""
     fields = spec.split(":") if spec else []
-    if len(fields) > len(LAUNCH_KNOBS) or not all(f.isdigit() and int(f) >= 1 for f in fields):
+    ok = len(fields) <= len(LAUNCH_KNOBS) and all(f.isdigit() for f in fields)
+    ok = ok and all(int(f) >= 1 for f in fields[:6]) and all(f in "01" for f in fields[6:])
+    if not ok:
         raise ValueError(
-            "spec: expected up to 6 positive ints W:C[:S[:SPLIT[:PATHS[:MIN]]]] "
-            f"({', '.join(LAUNCH_KNOBS)}), got {spec!r}"
+            "spec: expected up to 7 fields W:C[:S[:SPLIT[:PATHS[:MIN[:FUSE]]]]], positive ints "
+            f"and FUSE 0 or 1 ({', '.join(LAUNCH_KNOBS)}), got {spec!r}"
         )
-    vals = [int(f) for f in fields]
+    vals = [int(f) for f in fields[:6]] + [bool(int(f)) for f in fields[6:]]
     mod = globals()
     old = {k: mod[k] for k in LAUNCH_KNOBS}
     mod.update(zip(LAUNCH_KNOBS, vals, strict=False))
@@ -210,6 +221,18 @@ def _partial_kernel(*refs, n_in, t, k, ct, splits, n_paths, dt):
         o_ref[sl, b, pl.ds(0, n), pl.ds(c0, ct)] = acc
 
 
+def _pop_rest(refs: list, film: bool, res: int, res_proj: bool) -> dict:
+    """A block's refs after its convolution's: bias, gamma, beta, [film table, step index],
+    [residual inputs..., [w_res, b_res]] (popped from the front of ``refs``)."""
+    r = {k: refs.pop(0) for k in ("b", "g", "be")}
+    if film:
+        r["f"], r["s"] = refs.pop(0), refs.pop(0)
+    r["res"] = [refs.pop(0) for _ in range(res)]
+    if res and res_proj:
+        r["wr"], r["br"] = refs.pop(0), refs.pop(0)
+    return r
+
+
 def _block_kernel(*refs, n_in, t, k, group, ct, film, res, res_proj, dt, splits=0, n_paths=1):
     """Conv1d(k, 'same') + bias -> GroupNorm -> Mish [-> FiLM] [+ residual] for ``n_paths``
     paths and one channel tile. refs: inputs (n_in), w, bias, gamma, beta, [film table, step
@@ -219,19 +242,11 @@ def _block_kernel(*refs, n_in, t, k, group, ct, film, res, res_proj, dt, splits=
     refs = list(refs)
     xs = [refs.pop(0) for _ in range(n_in)]
     w_ref = None if splits else refs.pop(0)
-    b_ref, g_ref, be_ref = (refs.pop(0) for _ in range(3))
-    if film:
-        f_ref, s_ref = refs.pop(0), refs.pop(0)
-    if res:
-        r_refs = [refs.pop(0) for _ in range(res)]
-        if res_proj:
-            wr_ref, br_ref = refs.pop(0), refs.pop(0)
+    rest = _pop_rest(refs, film, res, res_proj)
     (o_ref,) = refs
-    c_out = o_ref.shape[-1]
     bs = _paths(n_paths)
     c0 = pl.program_id(1) * ct
     n = rows_of(t)
-    p = k // 2
     if splits:
         accs = []
         for b in bs:
@@ -240,12 +255,76 @@ def _block_kernel(*refs, n_in, t, k, group, ct, film, res, res_proj, dt, splits=
                 acc += xs[0][sl, b, pl.ds(0, n), pl.ds(c0, ct)]
             accs.append(acc)
     else:
-        accs = _dot_taps(xs, w_ref, bs, HALO - p, n, c0, ct, k, dt)
-    if res and res_proj:
-        r_accs = _dot_taps(r_refs, wr_ref, bs, HALO, n, c0, ct, 1, dt)
-    bias = b_ref[pl.ds(c0, ct)].astype(jnp.float32)[None, :]
-    gamma = g_ref[pl.ds(c0, ct)].astype(jnp.float32)[None, :]
-    beta = be_ref[pl.ds(c0, ct)].astype(jnp.float32)[None, :]
+        accs = _dot_taps(xs, w_ref, bs, HALO - k // 2, n, c0, ct, k, dt)
+    _epilogue(accs, bs, rest, o_ref, t=t, group=group, ct=ct, c0=c0, film=film, dt=dt)
+
+
+def _split_block_kernel(*refs, n_in, t, k, group, ct, film, res, res_proj, dt, splits, n_paths,
+                        gpu):  # fmt: skip
+    """A split block in one kernel (``SPLIT_FUSE``): program (paths, tile, slice) writes its
+    slice's partial sum, then adds 1 to its (paths, tile) counter; the program that finds the
+    counter at ``splits`` - 1 (the last to finish) sums the partials in slice order, applies
+    the rest of the block (``_epilogue``) and takes the counter back to zero. refs: inputs
+    (n_in), w, the rest as ``_block_kernel``'s, counters (aliased to the last output), then
+    the outputs partials [S, N, rows, C_out], out, counters."""
+    refs = list(refs)
+    xs = [refs.pop(0) for _ in range(n_in)]
+    w_ref = refs.pop(0)
+    rest = _pop_rest(refs, film, res, res_proj)
+    _, part_ref, o_ref, cnt_ref = refs
+    bs = _paths(n_paths)
+    tile = pl.program_id(1)
+    c0 = tile * ct
+    sl = pl.program_id(2)
+    n = rows_of(t)
+    accs = _dot_taps(xs, w_ref, bs, HALO - k // 2, n, c0, ct, k, dt, splits, sl)
+    for b, acc in zip(bs, accs, strict=True):
+        part_ref[sl, b, pl.ds(0, n), pl.ds(c0, ct)] = acc
+    if gpu:
+        from jax.experimental.pallas import triton as pltriton
+
+        # every thread's partial stored before the one atomic (acquire-release, GPU scope)
+        pltriton.debug_barrier()
+    idx = pl.program_id(0) * (o_ref.shape[-1] // ct) + tile
+    atomic_add = _atomic_add()
+    done = atomic_add(cnt_ref, (idx,), jnp.int32(1))
+
+    def last():
+        sums = []
+        for b in bs:
+            acc = jnp.zeros((n, ct), jnp.float32)
+            for s in range(splits):
+                at = (s, b, pl.ds(0, n), pl.ds(c0, ct))
+                if gpu:  # past L1: the other programs' partials
+                    from jax.experimental.pallas import triton as pltriton
+
+                    acc += pltriton.load(part_ref.at[at], volatile=True)
+                else:
+                    acc += part_ref[at]
+            sums.append(acc)
+        _epilogue(sums, bs, rest, o_ref, t=t, group=group, ct=ct, c0=c0, film=film, dt=dt)
+        atomic_add(cnt_ref, (idx,), jnp.int32(-splits))
+
+    jax.lax.cond(done == splits - 1, last, lambda: None)
+
+
+def _atomic_add():
+    from jax.experimental.pallas import triton as pltriton
+
+    return pltriton.atomic_add
+
+
+def _epilogue(accs, bs, rest: dict, o_ref, *, t, group, ct, c0, film, dt):
+    """The block after its convolution, for each path b of ``bs`` (accs: its [rows, ct] float32
+    convolution): bias -> GroupNorm -> Mish [-> FiLM] [+ residual] -> o_ref's channel tile."""
+    c_out = o_ref.shape[-1]
+    n = rows_of(t)
+    r_refs = rest["res"]
+    if r_refs and "wr" in rest:
+        r_accs = _dot_taps(r_refs, rest["wr"], bs, HALO, n, c0, ct, 1, dt)
+    bias = rest["b"][pl.ds(c0, ct)].astype(jnp.float32)[None, :]
+    gamma = rest["g"][pl.ds(c0, ct)].astype(jnp.float32)[None, :]
+    beta = rest["be"][pl.ds(c0, ct)].astype(jnp.float32)[None, :]
 
     # GroupNorm over the valid rows of each group in this tile (two-pass, as flax's default)
     row_ok = jax.lax.broadcasted_iota(jnp.int32, (n, ct), 0) < t
@@ -266,13 +345,13 @@ def _block_kernel(*refs, n_in, t, k, group, ct, film, res, res_proj, dt, splits=
         y = d * jax.lax.rsqrt(var + GN_EPS)[None, :]
         y = _mish(y * gamma + beta)
         if film:
-            s = s_ref[0]
-            scale = f_ref[s, pl.ds(c0, ct)].astype(jnp.float32)
-            shift = f_ref[s, pl.ds(c_out + c0, ct)].astype(jnp.float32)
+            s = rest["s"][0]
+            scale = rest["f"][s, pl.ds(c0, ct)].astype(jnp.float32)
+            shift = rest["f"][s, pl.ds(c_out + c0, ct)].astype(jnp.float32)
             y = scale[None, :] * y + shift[None, :]
-        if res:
-            if res_proj:
-                y += r_accs[q] + br_ref[pl.ds(c0, ct)].astype(jnp.float32)[None, :]
+        if r_refs:
+            if "wr" in rest:
+                y += r_accs[q] + rest["br"][pl.ds(c0, ct)].astype(jnp.float32)[None, :]
             else:
                 y += r_refs[0][b, pl.ds(HALO, n), pl.ds(c0, ct)].astype(jnp.float32)
         y = jnp.where(row_ok, y, 0.0).astype(o_ref.dtype)
@@ -329,8 +408,8 @@ def _up_kernel(x_ref, w_ref, b_ref, o_ref, *, t_in, ct, dt):
         _zero_rows(o_ref, b, q + n, rest, half * c + c0, ct, o_ref.dtype)
 
 
-def _call(kernel, grid, out_shape, args, interpret: bool):
-    kw = {}
+def _call(kernel, grid, out_shape, args, interpret: bool, aliases=None):
+    kw = {"input_output_aliases": aliases} if aliases else {}
     if not interpret:
         from jax.experimental.pallas import triton as pltriton
 
@@ -345,6 +424,23 @@ def conv_block(
     p: {"conv": {kernel [K, sum C_i, C_out], bias}, "norm": {scale, bias}}; film: (table [S,
     2 C_out], step index [1] int32) or None; residual: (inputs, {kernel [1, C, C_out], bias} or
     None for the identity) or None -> [N, R, C_out]."""
+    kw = dict(film=film, residual=residual, dtype=dtype, interpret=interpret, out_dtype=out_dtype)
+    return _conv_block(xs, p, t, group, None, **kw)[0]
+
+
+def counters(n_paths: int, cfg: UNetConfig) -> jax.Array:
+    """Zeroed counters for ``SPLIT_FUSE``'s split blocks: one per (path, channel tile) of the
+    widest level (every split block of a step reuses them; each leaves them at zero)."""
+    tiles = max(f // _tile(f, f // cfg.n_groups) for f in cfg.down_dims)
+    return jnp.zeros((n_paths * tiles,), jnp.int32)
+
+
+def _conv_block(
+    xs, p, t, group, cnt, *, film=None, residual=None, dtype=jnp.float32, interpret=False,
+    out_dtype=None,
+):  # fmt: skip
+    """``conv_block`` threading ``SPLIT_FUSE``'s counters (``counters``; None: zeroed here
+    when needed) -> (out, counters)."""
     w, bias = p["conv"]["kernel"], p["conv"]["bias"]
     c_out = w.shape[-1]
     ct = _tile(c_out, group)
@@ -352,7 +448,8 @@ def conv_block(
     splits = _splits(xs, w.shape[0])
     n_p = PATHS_PER_PROGRAM if n_b % PATHS_PER_PROGRAM == 0 else 1
     out = jax.ShapeDtypeStruct((n_b, r, c_out), out_dtype or xs[0].dtype)
-    if splits:
+    one_kernel = bool(splits) and SPLIT_FUSE
+    if splits and not one_kernel:
         part = partial(
             _partial_kernel,
             n_in=len(xs),
@@ -378,8 +475,7 @@ def conv_block(
         if rp is not None:
             args += [rp["kernel"], rp["bias"]]
             proj = True
-    kern = partial(
-        _block_kernel,
+    kw = dict(
         n_in=len(xs),
         t=t,
         k=w.shape[0],
@@ -392,7 +488,22 @@ def conv_block(
         splits=splits,
         n_paths=n_p,
     )
-    return _call(kern, (n_b // n_p, c_out // ct), out, args, interpret)
+    if not one_kernel:
+        return _call(
+            partial(_block_kernel, **kw), (n_b // n_p, c_out // ct), out, args, interpret
+        ), cnt
+    need = (n_b // n_p) * (c_out // ct)
+    if cnt is None or cnt.shape[0] < need:
+        cnt = jnp.zeros((need,), jnp.int32)
+    kern = partial(_split_block_kernel, **kw, gpu=not interpret)
+    shapes = (
+        jax.ShapeDtypeStruct((splits, n_b, rows_of(t), c_out), jnp.float32),
+        out,
+        jax.ShapeDtypeStruct(cnt.shape, jnp.int32),
+    )
+    grid = (n_b // n_p, c_out // ct, splits)
+    _, y, cnt = _call(kern, grid, shapes, [*args, cnt], interpret, aliases={len(args): 2})
+    return y, cnt
 
 
 def _splits(xs, k: int) -> int:
@@ -506,31 +617,33 @@ def _trunk(cfg: UNetConfig, fp: dict, h, t: int, film: dict, s_idx, dtype, inter
     check_config(cfg, t)
     g = lambda f: f // cfg.n_groups
     kw = dict(dtype=dtype, interpret=interpret)
+    cnt = counters(h.shape[0], cfg) if SPLIT_FUSE else None
 
-    def res_block(inputs, name, t):
+    def res_block(inputs, name, t, cnt):
         p = fp[name]
         f = p["block0"]["conv"]["kernel"].shape[-1]
-        h = conv_block(inputs, p["block0"], t, g(f), film=(film[name], s_idx), **kw)
-        return conv_block([h], p["block1"], t, g(f), residual=(inputs, p.get("residual")), **kw)
+        h, cnt = _conv_block(inputs, p["block0"], t, g(f), cnt, film=(film[name], s_idx), **kw)
+        res = (inputs, p.get("residual"))
+        return _conv_block([h], p["block1"], t, g(f), cnt, residual=res, **kw)
 
     skips = []
     n = len(cfg.down_dims)
     for i in range(n):
-        h = res_block([h], f"down{i}_res0", t)
-        h = res_block([h], f"down{i}_res1", t)
+        h, cnt = res_block([h], f"down{i}_res0", t, cnt)
+        h, cnt = res_block([h], f"down{i}_res1", t, cnt)
         skips.append(h)
         if i < n - 1:
             h = downsample(h, fp[f"down{i}_downsample"], t, **kw)
             t //= 2
     for j in range(2):
-        h = res_block([h], f"mid{j}", t)
+        h, cnt = res_block([h], f"mid{j}", t, cnt)
     for i in range(n - 1):
-        h = res_block([h, skips.pop()], f"up{i}_res0", t)
-        h = res_block([h], f"up{i}_res1", t)
+        h, cnt = res_block([h, skips.pop()], f"up{i}_res0", t, cnt)
+        h, cnt = res_block([h], f"up{i}_res1", t, cnt)
         h = upsample(h, fp[f"up{i}_upsample"], t, **kw)
         t *= 2
     f0 = cfg.down_dims[0]
-    return conv_block([h], fp["final_block"], t, g(f0), **kw)
+    return _conv_block([h], fp["final_block"], t, g(f0), cnt, **kw)[0]
 
 
 # the scheduler's update as ``denoise_step`` applies it, one row of coefficients a step:

@@ -6,7 +6,7 @@
 #   bash experiments/device/split_steps.sh OUTDIR
 source "$(dirname "$0")/_bench_common.sh"
 part 170 python experiments/bench_unet_step.py --paths 4 --horizons 32,64,128 --impls matmul,pallas \
-  --pallas-variants 4:2048:2:8:1:256,4:2048:2:8:1:64,4:2048:2:4 --reps 5 \
+  --pallas-variants 4:2048:2:8:1:256,4:2048:2:8:1:64,4:2048:2:4,4:2048:2:8:1:1024:1 --reps 5 \
   --out $res/unet_step_split_rules.json
 part 45 python experiments/bench_unet_step.py --paths 4 --horizons 32,64,128 --impls pallas \
   --dtype bfloat16 --reps 5 --out $res/unet_step_bf16.json
