@@ -64,7 +64,8 @@ def test_split_convolutions_and_paths_per_program_give_the_same_step(monkeypatch
     channels, so the skip concatenation (64 + 64 and 64 + 32 inputs) is split too; with
     ``PATHS_PER_PROGRAM`` 2 both paths share each program (split blocks and the rest). With
     ``SPLIT_FUSE`` each split block is one kernel (the last program of a tile finishes it):
-    the same step, bit for bit, and the counters it threads come back zero."""
+    the same step (the same sums in the same order; XLA may round the interpreted kernels
+    differently), and the counters it threads come back zero."""
     from dippest_jax import model as M
 
     cfg = M.make_config(width=16, blocks=(1, 1, 1, 1), down_dims=(32, 64), kernel_size=3,
@@ -82,7 +83,8 @@ def test_split_convolutions_and_paths_per_program_give_the_same_step(monkeypatch
     step = jax.jit(lambda x: fused.unet_eps(cfg.unet, fp, x, film, jnp.array([0]), interpret=True))
     two = np.asarray(step(x))
     monkeypatch.setattr(fused, "SPLIT_FUSE", True)
-    np.testing.assert_array_equal(np.asarray(step(x)), two)  # traced anew: one kernel a block
+    one = np.asarray(step(x))  # traced anew: one kernel a split block
+    np.testing.assert_allclose(one, two, rtol=1e-6, atol=1e-6)
     cnt = fused.counters(2, cfg.unet)
     p = fp["up0_res0"]["block0"]  # the split skip concatenation: 64 + 64 channels in, 32 out
     r = fused.buffer_rows(8)

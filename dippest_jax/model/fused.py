@@ -69,8 +69,10 @@ SPLIT_MIN_TERMS = 1024
 # then counts itself done on an atomic counter of its (paths, channel tile); the program that
 # finds it was the last sums the slices in their fixed order (so the result does not depend on
 # which one it was) and applies the rest of the block. The counters are zero between kernels
-# (the last program subtracts what its tile added). The same result as two kernels, bit for bit
-# (tests/test_fused.py); not yet timed on a GPU (session 12), so off by default
+# (the last program subtracts what its tile added). The same sums in the same order as two
+# kernels (tests/test_fused.py; experiments/check_fused_gpu.py on the card). Slower on an H100
+# (session 12, same call: one U-Net step of 4 paths at T = 64 190.2 us against 182.8 split in
+# two kernels; the 1-env frame 3.46 against 3.07 ms DDIM-10), so off
 SPLIT_FUSE = False
 # > 1: each Conv1dBlock program computes this many paths (when the batch divides by it), so a
 # weight chunk is loaded once for all of them (fewer programs, as many dots); 1: a program per
@@ -287,7 +289,7 @@ def _split_block_kernel(*refs, n_in, t, k, group, ct, film, res, res_proj, dt, s
         pltriton.debug_barrier()
     idx = pl.program_id(0) * (o_ref.shape[-1] // ct) + tile
     atomic_add = _atomic_add()
-    done = atomic_add(cnt_ref, (idx,), jnp.int32(1))
+    done = atomic_add(cnt_ref, (idx,), jnp.int32(1))  # the count before this program's
 
     def last():
         sums = []
