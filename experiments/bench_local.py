@@ -122,10 +122,11 @@ def main(argv=None):
         "(dippest_jax.model.fused.launch; conv pallas only; same result up to rounding)",
     )
     p.add_argument(
-        "--fused-tail",
+        "--no-fused-tail",
         action="store_true",
-        help="the fused loop's update in one kernel a step (dippest_jax.model.fused.FUSED_TAIL; "
-        "conv pallas only; same result up to rounding)",
+        help="the fused loop's update in XLA kernels around each U-Net call instead of one kernel "
+        "a step (dippest_jax.model.fused.FUSED_TAIL = False; the default since session 12; conv "
+        "pallas only; same result up to rounding)",
     )
     p.add_argument(
         "--guidance",
@@ -170,7 +171,7 @@ def main(argv=None):
 
     with fused.launch(args.fused_launch):  # a bad spec fails here, before any work
         pass
-    fused.FUSED_TAIL = args.fused_tail
+    fused.FUSED_TAIL = not args.no_fused_tail
     planner = load_planner(args.checkpoint)
     mcfg, params = planner.cfg, planner.params
     dev = jax.devices()[0]
@@ -290,8 +291,8 @@ def _knobs(args) -> str:
         on.append(f"unroll {args.unroll}")
     if args.fused_launch:
         on.append(f"launch {args.fused_launch}")
-    if args.fused_tail:
-        on.append("fused tail")
+    if args.no_fused_tail:  # rows before session 12 named the tail kernel "fused tail"
+        on.append("no fused tail")
     return ", ".join(on)
 
 

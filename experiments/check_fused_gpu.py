@@ -39,7 +39,9 @@ def main(argv=None):
     img = jax.random.uniform(jax.random.key(1), (1, *cfg.layout.image_size, 3))
     s, g = jnp.array([[-0.6, -0.5]]), jnp.array([[0.5, 0.7]])
     keys = jax.random.split(jax.random.key(7), 1)
-    knobs = {"split": {}, "split_fuse": {"SPLIT_FUSE": True}, "tail": {"FUSED_TAIL": True},
+    knobs = {"split": {"SPLIT_FUSE": False, "FUSED_TAIL": False},
+             "split_fuse": {"SPLIT_FUSE": True, "FUSED_TAIL": False},
+             "tail": {"SPLIT_FUSE": False, "FUSED_TAIL": True},
              "split_fuse+tail": {"SPLIT_FUSE": True, "FUSED_TAIL": True}}  # fmt: skip
     info = dict(device=jax.devices()[0].device_kind, jax=jax.__version__)
     rows = []

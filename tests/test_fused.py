@@ -174,9 +174,10 @@ def test_step_coefficients_give_the_schedulers_updates():
 
 
 def test_fused_tail_gives_the_same_paths(monkeypatch):
-    """``FUSED_TAIL``: the final convolution, the scheduler's update (DDPM, with its noise) and
-    the inpainting in one kernel a step give the paths of the network's XLA convolutions and
-    update (as in ``test_sampler.py``'s speed knobs)."""
+    """``FUSED_TAIL`` (the default): the final convolution, the scheduler's update (DDPM, with
+    its noise) and the inpainting in one kernel a step give the paths of the network's XLA
+    convolutions and update (as in ``test_sampler.py``'s speed knobs); so does the fused loop
+    with the update in XLA kernels (``FUSED_TAIL = False``)."""
     from dippest_jax import model as M
     from dippest_jax.sampler import sample
 
@@ -189,8 +190,9 @@ def test_fused_tail_gives_the_same_paths(monkeypatch):
     keys = jax.random.split(jax.random.key(7), 1)
     scfg = SamplerConfig("ddpm", 2, 16, 2, inpaint=True, conv_impl="xla")
     want = np.asarray(sample(cfg, scfg, params, img, s, g, keys))
-    monkeypatch.setattr(fused, "FUSED_TAIL", True)
-    got = np.asarray(sample(cfg, scfg.replace(conv_impl="pallas"), params, img, s, g, keys))
-    np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-4)
-    np.testing.assert_allclose(got[0, :, 0], np.broadcast_to(s, (2, 2)), atol=1e-6)  # pinned
-    np.testing.assert_allclose(got[0, :, -1], np.broadcast_to(g, (2, 2)), atol=1e-6)
+    for tail in (True, False):  # the default, and the update in XLA kernels
+        monkeypatch.setattr(fused, "FUSED_TAIL", tail)
+        got = np.asarray(sample(cfg, scfg.replace(conv_impl="pallas"), params, img, s, g, keys))
+        np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-4)
+        np.testing.assert_allclose(got[0, :, 0], np.broadcast_to(s, (2, 2)), atol=1e-6)  # pinned
+        np.testing.assert_allclose(got[0, :, -1], np.broadcast_to(g, (2, 2)), atol=1e-6)

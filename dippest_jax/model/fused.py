@@ -83,9 +83,11 @@ PATHS_PER_PROGRAM = 1
 # True: the sampler's fused loop ends each step with one more kernel (``denoise_step``) that
 # applies the final 1x1 convolution, the scheduler's update and the inpainting and writes the
 # next step's input buffer, instead of the XLA kernels doing the same (the loop then carries the
-# layout buffer). The same result up to float rounding (tests/test_fused.py); not yet timed on a
-# GPU (session 11), so off by default
-FUSED_TAIL = False
+# layout buffer); not with guidance (its gradient needs the XLA path). The same result up to
+# float rounding (tests/test_fused.py; experiments/check_fused_gpu.py on the card). Session 12,
+# H100, the 1-env frame, same call: 3.21 against 3.45 ms DDIM-10, 18.12 against 18.45 ms
+# DDPM-100 (with split blocks in one kernel, the other call: 3.36 / 19.85 against 3.46 / 20.33)
+FUSED_TAIL = True
 # the launch knobs above, in the order a launch string gives them (see ``launch``)
 LAUNCH_KNOBS = (
     "NUM_WARPS",

@@ -4,9 +4,11 @@
 # DDPM-100), then the 1-env frame with today's defaults against the same with the update in a
 # kernel of its own (fused.FUSED_TAIL), same call (~4-5 minutes; a cut call keeps what it
 # finished):
+# (Session 12's call 2 ran it when FUSED_TAIL was off by default and set by --fused-tail; the
+# flags here give the same rows with today's default on.)
 #   bash experiments/device/tail_check.sh OUTDIR
 source "$(dirname "$0")/_bench_common.sh"
 one="python experiments/bench_local.py --envs 1 --schedulers ddim10,ddpm100 --reps 20 --budget 50"
 part 120 python experiments/check_fused_gpu.py --horizons 64 --out $res/check_fused_gpu.json
-part 75 $one --out $res/bench_local_1env_auto2.json
-part 75 $one --fused-tail --out $res/bench_local_1env_auto2_tail.json
+part 75 $one --no-fused-tail --out $res/bench_local_1env_auto2.json
+part 75 $one --out $res/bench_local_1env_auto2_tail.json
