@@ -5,9 +5,11 @@ At one environment a denoising step is bound by how many kernels it launches, no
 stacking, GEMM, two GroupNorm reductions, normalise + Mish + FiLM, ...). Here each
 ``Conv1dBlock`` -- convolution, bias, GroupNorm, Mish and what follows it in the block (FiLM, or
 the residual branch and the add) -- is one kernel, and so is each down- and upsampling
-convolution: 29 Pallas kernels (plus ~3 XLA fusions) a step for the shipped (64, 128, 256)
-network instead of ~180. A block with a big convolution (``SPLIT_K``) is two: the convolution
-split over input-channel slices, then the rest.
+convolution: 29 Pallas kernels a step for the shipped (64, 128, 256) network instead of ~180.
+A block with a big convolution (``SPLIT_K``) is two: the convolution split over input-channel
+slices, then the rest (``SPLIT_FUSE``: one). In the sampler's loop one more kernel ends the
+step (``FUSED_TAIL``, ``denoise_step``): the final 1x1 convolution, the scheduler's update and
+the inpainting, where XLA would run ~3 fusions.
 
 The result equals :class:`dippest_jax.model.networks.ConditionalUnet1D`'s (``film`` given) up to
 float rounding (``tests/test_fused.py``). The kernels are written for Pallas' Triton backend (GPU);
@@ -35,6 +37,7 @@ from functools import partial
 import jax
 import jax.numpy as jnp
 from jax.experimental import pallas as pl
+from jax.experimental.pallas import triton as pltriton
 
 from dippest_jax.model.config import UNetConfig
 from dippest_jax.model.networks import GN_EPS
@@ -284,14 +287,10 @@ def _split_block_kernel(*refs, n_in, t, k, group, ct, film, res, res_proj, dt, s
     accs = _dot_taps(xs, w_ref, bs, HALO - k // 2, n, c0, ct, k, dt, splits, sl)
     for b, acc in zip(bs, accs, strict=True):
         part_ref[sl, b, pl.ds(0, n), pl.ds(c0, ct)] = acc
-    if gpu:
-        from jax.experimental.pallas import triton as pltriton
-
-        # every thread's partial stored before the one atomic (acquire-release, GPU scope)
+    if gpu:  # every thread's partial stored before the one atomic (acquire-release, GPU scope)
         pltriton.debug_barrier()
     idx = pl.program_id(0) * (o_ref.shape[-1] // ct) + tile
-    atomic_add = _atomic_add()
-    done = atomic_add(cnt_ref, (idx,), jnp.int32(1))  # the count before this program's
+    done = pltriton.atomic_add(cnt_ref, (idx,), jnp.int32(1))  # the count before this program's
 
     def last():
         sums = []
@@ -300,22 +299,14 @@ def _split_block_kernel(*refs, n_in, t, k, group, ct, film, res, res_proj, dt, s
             for s in range(splits):
                 at = (s, b, pl.ds(0, n), pl.ds(c0, ct))
                 if gpu:  # past L1: the other programs' partials
-                    from jax.experimental.pallas import triton as pltriton
-
                     acc += pltriton.load(part_ref.at[at], volatile=True)
                 else:
                     acc += part_ref[at]
             sums.append(acc)
         _epilogue(sums, bs, rest, o_ref, t=t, group=group, ct=ct, c0=c0, film=film, dt=dt)
-        atomic_add(cnt_ref, (idx,), jnp.int32(-splits))
+        pltriton.atomic_add(cnt_ref, (idx,), jnp.int32(-splits))
 
     jax.lax.cond(done == splits - 1, last, lambda: None)
-
-
-def _atomic_add():
-    from jax.experimental.pallas import triton as pltriton
-
-    return pltriton.atomic_add
 
 
 def _epilogue(accs, bs, rest: dict, o_ref, *, t, group, ct, c0, film, dt):
@@ -415,8 +406,6 @@ def _up_kernel(x_ref, w_ref, b_ref, o_ref, *, t_in, ct, dt):
 def _call(kernel, grid, out_shape, args, interpret: bool, aliases=None):
     kw = {"input_output_aliases": aliases} if aliases else {}
     if not interpret:
-        from jax.experimental.pallas import triton as pltriton
-
         kw["compiler_params"] = pltriton.CompilerParams(num_warps=NUM_WARPS, num_stages=NUM_STAGES)
     return pl.pallas_call(kernel, out_shape=out_shape, grid=grid, interpret=interpret, **kw)(*args)
 
