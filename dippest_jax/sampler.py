@@ -267,6 +267,9 @@ def _denoise_fused(model_cfg, scfg, sched, fparams, film, start, goal, field, ke
     n_steps = sched.timesteps.shape[0]
     init = partial(_init_noise, scfg, start, goal, n_steps=n_steps, predraw=True)
     x, noise = jax.vmap(init)(keys)
+    noise = None if noise is None else jnp.swapaxes(noise, 0, 1)  # [steps, samples, T, 2]
+    if fused.FUSED_TAIL and not scfg.guidance.on:
+        return _denoise_fused_tail(model_cfg, scfg, sched, fparams, film, start, goal, x, noise)
     dt = jnp.dtype(model_cfg.compute_dtype)
     upd = jax.vmap(partial(_update, model_cfg, scfg, sched, start, goal, field), (0, 0, None, 0))
 
@@ -275,9 +278,6 @@ def _denoise_fused(model_cfg, scfg, sched, fparams, film, start, goal, field, ke
         eps = fused.unet_eps(model_cfg.unet, fparams, x, film, i[None], dtype=dt)
         return upd(x, eps, t, z), None
 
-    noise = None if noise is None else jnp.swapaxes(noise, 0, 1)  # [steps, samples, T, 2]
-    if fused.FUSED_TAIL and not scfg.guidance.on:
-        return _denoise_fused_tail(model_cfg, scfg, sched, fparams, film, start, goal, x, noise)
     xs = (sched.timesteps, noise, jnp.arange(n_steps, dtype=jnp.int32))
     x, _ = jax.lax.scan(step, x, xs, unroll=scfg.unroll)
     return x
