@@ -221,6 +221,23 @@ def make_train_step(tc: TrainConfig, mesh: Mesh):
     return train_step
 
 
+_COMPILED: dict = {}  # (config, mesh, the arguments' shapes and shardings) -> compiled step
+_COMPILED_MAX = 8
+
+
+def _compiled_step(tc: TrainConfig, mesh: Mesh, state: TrainState, data: dict):
+    """``make_train_step(tc, mesh)`` compiled for these arguments, kept for later ``train`` calls
+    in the same process (resuming a run compiles nothing again)."""
+    leaves, tree = jax.tree.flatten((state, data))
+    conf = json.dumps(tc.to_dict(), sort_keys=True)  # (its model field is a dict)
+    key = (conf, mesh, tree, tuple((x.shape, x.dtype, x.sharding) for x in leaves))
+    if key not in _COMPILED:
+        while len(_COMPILED) >= _COMPILED_MAX:
+            _COMPILED.pop(next(iter(_COMPILED)))
+        _COMPILED[key] = make_train_step(tc, mesh).lower(state, data).compile()
+    return _COMPILED[key]
+
+
 def make_mesh() -> Mesh:
     return Mesh(np.asarray(jax.devices()), ("data",))
 
@@ -290,11 +307,10 @@ def train(
     if last is not None:
         state = restore_state(run_dir, last, state)
     state = jax.device_put(state, repl)
-    step_fn = make_train_step(tc, mesh)
     # compile every bucket's step ahead of time, so max_wall_s and the logged wall times count
-    # training alone
+    # training alone (a later call in this process with the same config reuses them)
     t0 = time.perf_counter()
-    compiled = {t: step_fn.lower(state, d).compile() for t, d in buckets.items()}
+    compiled = {t: _compiled_step(tc, mesh, state, d) for t, d in buckets.items()}
     t_compile = time.perf_counter() - t0
     log = (run_dir / "loss.jsonl").open("a")
     bar = _bar("train") if progress else None

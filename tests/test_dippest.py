@@ -89,7 +89,9 @@ def test_init_and_step_shapes_and_semantics(setup):
 def test_batched_equals_single_environment(setup, guided):
     cfg, params = setup
     if guided:  # obstacle-cost guidance on the validity mask: per environment, so still equal
-        cfg = dataclasses.replace(cfg, guidance=GuidanceConfig(scale=30.0))
+        # (one bucket: the buckets' vmapped dispatch is the unguided case's; half the compiling)
+        g = GuidanceConfig(scale=30.0)
+        cfg = dataclasses.replace(cfg, guidance=g, horizon_buckets=(32,))
     frames0 = np.stack([scene(0, s) for s in range(3)])
     frames1 = np.stack([scene(1.5, s) for s in range(3)])
     starts = jnp.tile(jnp.array([31.5, 47.0]), (3, 1))

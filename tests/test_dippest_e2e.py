@@ -34,14 +34,20 @@ def hits(path, box) -> bool:
     return bool(box[d[:, 1], d[:, 0]].any())
 
 
+def _init(cfg, params, f0):
+    """``init`` jitted (called eagerly it runs op by op: ~4x slower here)."""
+    go = jax.jit(
+        lambda f: init(cfg, params, f, cfg.current, jnp.array([49.5, 3.0]), jax.random.key(0))
+    )
+    return go(jnp.asarray(f0))
+
+
 @pytest.mark.skipif(not DEFAULT_CHECKPOINT.is_dir(), reason="no shipped checkpoint")
 def test_local_plans_avoid_the_obstacle_the_global_plan_passes_close_to():
     planner = load_planner()
     cfg = DiPPeSTConfig(model=planner.cfg, replans=15)
     f0, box0 = frame(0.0)
-    st = init(
-        cfg, planner.params, jnp.asarray(f0), cfg.current, jnp.array([49.5, 3.0]), jax.random.key(0)
-    )
+    st = _init(cfg, planner.params, f0)
     # the global plan: straight up the frame 4 px right of the box's right edge (column 57)
     n = cfg.n_waypoints
     gp = np.stack([np.full(n, 62.0), np.linspace(95.0, 3.0, n)], -1).astype(np.float32)
@@ -73,9 +79,7 @@ def test_guided_local_plans_are_valid_at_the_first_candidate():
     planner = load_planner()
     cfg = DiPPeSTConfig(model=planner.cfg, replans=1, guidance=GuidanceConfig(scale=30.0))
     f0, _ = frame(0.0)
-    st = init(
-        cfg, planner.params, jnp.asarray(f0), cfg.current, jnp.array([49.5, 3.0]), jax.random.key(0)
-    )
+    st = _init(cfg, planner.params, f0)
     n = cfg.n_waypoints
     gp = np.stack([np.full(n, 62.0), np.linspace(95.0, 3.0, n)], -1).astype(np.float32)
     st = st.replace(waypoints=jnp.asarray(gp), last_path=st.last_path * 0 + cfg.current)
