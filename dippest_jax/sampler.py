@@ -142,8 +142,9 @@ AUTO_MATMUL_MAX_ROWS = 131_072
 # DDPM-100 (session 11, docs/benchmarks.md), and a lone step of 4 paths at 32 and 128 points
 # (128 / 512 rows): 168.9 / 235.7 against 238.2 / 325.3 us.
 AUTO_PALLAS_MAX_ROWS = 512
-# ... for networks no wider than this: the shipped (64, 128, 256) U-Net; the paper-size
-# (256, 512, 1024) one has not been timed with the fused step
+# ... for networks no wider than this: the shipped (64, 128, 256) U-Net. The paper-size
+# (256, 512, 1024) one was slower fused at batch 1 (session 13, H100, same call: 47.9 / 6.01
+# against 45.4 / 5.53 ms DDPM-100 / DDIM-10 with GEMM convolutions)
 AUTO_PALLAS_MAX_WIDTH = 256
 
 

@@ -1,6 +1,8 @@
 """The fused Pallas U-Net step (``conv_impl="pallas"``, run here in Pallas' interpreter) against
 the flax network, and its layout helpers."""
 
+from functools import partial
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -17,8 +19,11 @@ def _film(cfg, params, steps):
 
 
 def _flax_eps(cfg, params, x, film, row):
-    f = {k: jnp.broadcast_to(v[row], (x.shape[0], v.shape[1])) for k, v in film.items()}
-    return predict_noise_from_film(cfg, params, x, f, "xla", "xla", False)
+    def eps(params, x, film):  # jitted: run op by op it takes longer than compiling
+        f = {k: jnp.broadcast_to(v[row], (x.shape[0], v.shape[1])) for k, v in film.items()}
+        return predict_noise_from_film(cfg, params, x, f, "xla", "xla", False)
+
+    return jax.jit(eps)(params, x, film)
 
 
 def _assert_fused_equals_network(cfg, params, x, film, row, atol=1e-5):
@@ -29,6 +34,7 @@ def _assert_fused_equals_network(cfg, params, x, film, row, atol=1e-5):
     )
     got, want = step(x), _flax_eps(cfg, params, x, film, row)
     np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-4, atol=atol)
+    return np.asarray(got)
 
 
 def test_fused_step_equals_the_network(tiny, horizon=8):
@@ -78,19 +84,19 @@ def test_split_convolutions_and_paths_per_program_give_the_same_step(monkeypatch
     assert fused._splits([x64, x64], 3) == 2 and fused._splits([x16], 3) == 0
     film = _film(cfg, params, [20])
     x = jax.random.normal(jax.random.key(2), (2, 16, 2))
-    _assert_fused_equals_network(cfg, params, x, film, 0)
+    two = _assert_fused_equals_network(cfg, params, x, film, 0)
     fp = fused.prepare_params(params["unet"])
-    step = jax.jit(lambda x: fused.unet_eps(cfg.unet, fp, x, film, jnp.array([0]), interpret=True))
-    two = np.asarray(step(x))
     monkeypatch.setattr(fused, "SPLIT_FUSE", True)
-    one = np.asarray(step(x))  # traced anew: one kernel a split block
+    step = jax.jit(lambda x: fused.unet_eps(cfg.unet, fp, x, film, jnp.array([0]), interpret=True))
+    one = np.asarray(step(x))  # one kernel a split block
     np.testing.assert_allclose(one, two, rtol=1e-6, atol=1e-6)
     cnt = fused.counters(2, cfg.unet)
     p = fp["up0_res0"]["block0"]  # the split skip concatenation: 64 + 64 channels in, 32 out
     r = fused.buffer_rows(8)
     ys = [jnp.ones((2, r, 64)), jnp.ones((2, r, 64))]
-    y, cnt = fused._conv_block(ys, p, 8, 4, cnt, film=(film["up0_res0"], jnp.array([0])),
-                               interpret=True)  # fmt: skip
+    block = jax.jit(lambda ys, cnt: fused._conv_block(
+        ys, p, 8, 4, cnt, film=(film["up0_res0"], jnp.array([0])), interpret=True))  # fmt: skip
+    y, cnt = block(ys, cnt)
     assert y.shape == (2, r, 32) and np.asarray(y).any() and not np.asarray(cnt).any()
 
 
@@ -139,8 +145,9 @@ def test_split_slices_halve_until_they_fit_and_launch_restores_the_knobs():
         assert fused._splits([c(64)], 5) == 4  # 64 / 8 < 16
         assert fused._splits([c(128), c(32)], 5) == 2  # the 32-channel input limits it
         assert fused._splits([c(16)], 5) == 0
-    with fused.launch("4:2048:2:8"):
-        assert fused._splits([c(64)], 5) == 0  # 320 terms < SPLIT_MIN_TERMS (1024)
+    with fused.launch("4:2048:2:8:1:1024"):
+        assert fused._splits([c(64)], 5) == 0  # 320 terms < SPLIT_MIN_TERMS
+    assert fused._splits([c(64)], 5) == 4  # the default SPLIT_MIN_TERMS (256) splits it
     before = [getattr(fused, k) for k in fused.LAUNCH_KNOBS]
     with fused.launch("8:4096"):
         assert (fused.NUM_WARPS, fused.CHUNK_ELEMS) == (8, 4096)
@@ -189,10 +196,11 @@ def test_fused_tail_gives_the_same_paths(monkeypatch):
     s, g = jnp.array([[-0.5, -0.4]]), jnp.array([[0.5, 0.6]])
     keys = jax.random.split(jax.random.key(7), 1)
     scfg = SamplerConfig("ddpm", 2, 16, 2, inpaint=True, conv_impl="xla")
-    want = np.asarray(sample(cfg, scfg, params, img, s, g, keys))
+    run = lambda sc: np.asarray(jax.jit(partial(sample, cfg, sc))(params, img, s, g, keys))
+    want = run(scfg)
     for tail in (True, False):  # the default, and the update in XLA kernels
         monkeypatch.setattr(fused, "FUSED_TAIL", tail)
-        got = np.asarray(sample(cfg, scfg.replace(conv_impl="pallas"), params, img, s, g, keys))
+        got = run(scfg.replace(conv_impl="pallas"))
         np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-4)
         np.testing.assert_allclose(got[0, :, 0], np.broadcast_to(s, (2, 2)), atol=1e-6)  # pinned
         np.testing.assert_allclose(got[0, :, -1], np.broadcast_to(g, (2, 2)), atol=1e-6)

@@ -6,8 +6,9 @@ stacking, GEMM, two GroupNorm reductions, normalise + Mish + FiLM, ...). Here ea
 ``Conv1dBlock`` -- convolution, bias, GroupNorm, Mish and what follows it in the block (FiLM, or
 the residual branch and the add) -- is one kernel, and so is each down- and upsampling
 convolution: 29 Pallas kernels a step for the shipped (64, 128, 256) network instead of ~180.
-A block with a big convolution (``SPLIT_K``) is two: the convolution split over input-channel
-slices, then the rest (``SPLIT_FUSE``: one). In the sampler's loop one more kernel ends the
+A block with a big convolution (``SPLIT_K``, ``SPLIT_MIN_TERMS``: all but the first block of the
+shipped network, so ~50 kernels a step) is two: the convolution split over input-channel slices,
+then the rest (``SPLIT_FUSE``: one). In the sampler's loop one more kernel ends the
 step (``FUSED_TAIL``, ``denoise_step``): the final 1x1 convolution, the scheduler's update and
 the inpainting, where XLA would run ~3 fusions.
 
@@ -65,9 +66,11 @@ NUM_STAGES = 2
 # halved until every input's channels divide into slices of >= 16 (the dot's minimum). 1: one
 # kernel a block. The same result up to float summation order (tests/test_fused.py).
 # (session 11, H100, 4 paths: 8 took a step from 198.6 to 168.9 us at T = 32 and from 346.6 to
-# 235.7 us at T = 128, same call; docs/benchmarks.md)
+# 235.7 us at T = 128, same call; docs/benchmarks.md). SPLIT_MIN_TERMS 256 splits the 64- and
+# 128-channel levels' convolutions too (session 13, H100, same call: 171.2 / 214.9 against
+# 180.9 / 230.6 us a step at T = 64 / 128 with 1,024; 167.8 against 167.5 at T = 32)
 SPLIT_K = 8
-SPLIT_MIN_TERMS = 1024
+SPLIT_MIN_TERMS = 256
 # True: a split block is one kernel instead of two: each program writes its slice's partial sum,
 # then counts itself done on an atomic counter of its (paths, channel tile); the program that
 # finds it was the last sums the slices in their fixed order (so the result does not depend on
