@@ -199,6 +199,47 @@ def _cmd_train(args) -> int:
     return 0
 
 
+def _planned_video(args, cfg) -> int:
+    """``dippest video --planner dippest``: one robot plans with DiPPeST from its head camera
+    every frame and walks the plan (``mjx_env.planned``); each frame draws its own plan."""
+    from functools import partial
+
+    import jax
+
+    from dippest_jax.local.dippest import DiPPeSTConfig
+    from dippest_jax.planner import load_planner
+    from mjx_env.kinematic import reset
+    from mjx_env.planned import PlannedConfig, episode_states, make_planned_rollout
+    from mjx_env.video import write_episode
+
+    if args.seconds <= 0 or args.fps <= 0:
+        print(f"dippest video: --seconds, --fps: expected > 0, got {args.seconds}, {args.fps}",
+              file=sys.stderr)  # fmt: skip
+        return 2
+    try:
+        planner = load_planner(args.checkpoint)
+    except (FileNotFoundError, ValueError) as e:
+        print(f"dippest video: --checkpoint: {e}", file=sys.stderr)
+        return 2
+    hw = (cfg.camera.height, cfg.camera.width)
+    dcfg = DiPPeSTConfig(model=planner.cfg, frame_hw=hw)
+    sub = max(1, int(round(1.0 / (args.fps * cfg.dt))))
+    pcfg = PlannedConfig(planner=dcfg, n_frames=int(args.seconds * args.fps), steps_per_frame=sub)
+    k_env, k_plan = jax.random.split(jax.random.key(args.seed))
+    envs = jax.vmap(partial(reset, cfg))(k_env[None])
+    final, log = make_planned_rollout(cfg, pcfg)(planner.params, envs, k_plan[None])
+    states, paths, oks = episode_states(final, log)
+    write_episode(cfg, states, args.out, path_xy=paths, path_ok=oks, fps=args.fps)
+    last = states[-1]
+    n_valid = int(log.valid.sum())
+    print(
+        f"{len(states)} frames -> {args.out}; reached={bool(last.reached)} "
+        f"collided={bool(last.collided)} path {float(last.path_length):.2f} m; "
+        f"valid local plans {n_valid} / {pcfg.n_frames}"
+    )
+    return 0
+
+
 def _cmd_video(args) -> int:
     import jax
 
@@ -215,6 +256,11 @@ def _cmd_video(args) -> int:
     except ValueError as e:
         print(f"dippest video: {e}", file=sys.stderr)
         return 2
+    if args.planner == "dippest":
+        if args.env.startswith("policy_"):
+            print("dippest video: --planner dippest: kinematic_* worlds only", file=sys.stderr)
+            return 2
+        return _planned_video(args, cfg)
     policy = None
     if args.env.startswith("policy_"):
         try:
@@ -297,10 +343,21 @@ def build_parser() -> argparse.ArgumentParser:
     vi = sub.add_parser(
         "video",
         help="render an episode (chase view beside the head camera) to MP4",
-        description="The follower tracks the straight start-goal line (no planner): a visual "
-        "check of the world, the camera and the follower. Third-person chase view on the left, "
-        "the robot's camera on the right, the path in green. kinematic_* worlds move the base "
-        "exactly; policy_* worlds walk the trained Go1 policy in MJX (needs brax).",
+        description="The follower tracks the straight start-goal line (--planner line, a "
+        "visual check of the world, the camera and the follower) or DiPPeST's local plans, made "
+        "every frame from the robot's camera with the shipped checkpoint (--planner dippest, "
+        "kinematic_* worlds). Third-person chase view on the left, the robot's camera on the "
+        "right, the path in green. kinematic_* worlds move the base exactly; policy_* worlds "
+        "walk the trained Go1 policy in MJX (needs brax).",
+    )
+    vi.add_argument(
+        "--planner",
+        default="line",
+        choices=("line", "dippest"),
+        help="line: the straight start-goal line; dippest: plan every frame (kinematic_*)",
+    )
+    vi.add_argument(
+        "--checkpoint", help="DiPPeR checkpoint for --planner dippest (default: shipped)"
     )
     vi.add_argument("--env", default="kinematic_static_medium", help="a name in ENV_NAMES")
     vi.add_argument(

@@ -67,22 +67,34 @@ def write_episode(
     fps=25,
     chase_intr=None,
     scale: int = 3,
+    path_ok=None,
 ):
-    """Render ``states`` (one per frame) side by side and write an MP4 (or GIF by extension)."""
+    """Render ``states`` (one per frame) side by side and write an MP4 (or GIF by extension).
+    path_xy: one floor path [T, 2] drawn on every frame, or one per frame [len(states), T, 2]
+    (a planner's); path_ok: which of its points to draw ([T] or [len(states), T]; default
+    all)."""
     from mjx_env.camera import d435i
 
     chase_intr = chase_intr or d435i(cfg.camera.width, cfg.camera.height)
     frame_fn = jax.jit(lambda s: episode_frame(cfg, s, chase_intr))
+    per_frame = path_xy is not None and np.ndim(path_xy) == 3
+    if per_frame and len(path_xy) != len(states):
+        raise ValueError(
+            f"path_xy: expected one path per state ({len(states)}), got {len(path_xy)}"
+        )
     frames = []
-    for st in states:
+    for i, st in enumerate(states):
         head, chase = (np.ascontiguousarray(np.asarray(a)) for a in frame_fn(st))
         head = cv2.resize(head, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
         chase = cv2.resize(chase, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
         if path_xy is not None:
+            p = np.asarray(path_xy[i] if per_frame else path_xy)
+            if path_ok is not None:
+                p = p[np.asarray(path_ok[i] if np.ndim(path_ok) == 2 else path_ok, bool)]
             base = jnp.array([st.pose[0], st.pose[1], cfg.base_height])
             hp = camera_pose(base, st.pose[2], cfg.camera_mount, cfg.camera_pitch_deg)
-            _draw_path(head, cfg.camera, hp, path_xy, (40, 200, 60), scale)
-            _draw_path(chase, chase_intr, chase_pose(st), path_xy, (40, 200, 60), scale)
+            _draw_path(head, cfg.camera, hp, p, (40, 200, 60), scale)
+            _draw_path(chase, chase_intr, chase_pose(st), p, (40, 200, 60), scale)
         frames.append(np.concatenate([chase, head], axis=1))
     out = Path(out_path)
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -404,7 +404,7 @@ def make_batched(cfg: DiPPeSTConfig):
     (:func:`batch_conv_impl`): the sampler inside the vmap sees one environment only."""
 
     def init_all(params, frames, starts, goals, keys):
-        c = _for_batch(cfg, frames.shape[0], cfg.global_horizon)
+        c = for_batch(cfg, frames.shape[0], cfg.global_horizon)
         return jax.vmap(partial(init, c), in_axes=(None, 0, 0, 0, 0))(
             params, frames, starts, goals, keys
         )
@@ -413,13 +413,13 @@ def make_batched(cfg: DiPPeSTConfig):
 
         def step_max(params, states, frames):
             check_array("frames", frames, 4, (None, *cfg.frame_hw, 3), kind="uint8")
-            c = _for_batch(cfg, frames.shape[0], cfg.horizon_buckets)
+            c = for_batch(cfg, frames.shape[0], cfg.horizon_buckets)
             return _step_batch_max(c, params, states, frames)
 
         return jax.jit(init_all), jax.jit(step_max)
 
     def step_own(params, states, frames):
-        c = _for_batch(cfg, frames.shape[0], cfg.horizon_buckets)
+        c = for_batch(cfg, frames.shape[0], cfg.horizon_buckets)
         return jax.vmap(partial(step, c), in_axes=(None, 0, 0))(params, states, frames)
 
     return jax.jit(init_all), jax.jit(step_own)
@@ -436,7 +436,10 @@ def batch_conv_impl(cfg: DiPPeSTConfig, n_envs: int, horizons) -> str:
     return resolve_conv_impl(cfg.conv_impl, rows, pallas_ok=ok)
 
 
-def _for_batch(cfg: DiPPeSTConfig, n_envs: int, horizons) -> DiPPeSTConfig:
+def for_batch(cfg: DiPPeSTConfig, n_envs: int, horizons) -> DiPPeSTConfig:
+    """``cfg`` with ``conv_impl`` and ``encoder_conv_impl`` "auto" resolved for ``n_envs``
+    environments sampling at ``horizons`` (:func:`batch_conv_impl`): for callers that vmap
+    ``init`` / ``step`` themselves (inside a vmap the sampler sees one environment)."""
     return dataclasses.replace(
         cfg,
         conv_impl=batch_conv_impl(cfg, n_envs, horizons),

@@ -1,0 +1,198 @@
+"""The closed loop with DiPPeST in it: the robots plan from their head cameras and walk the plans.
+
+Each frame, for each environment: render the head camera (RGB-D); run one DiPPeST ``step``
+(Sec. IV-B: LK tracking, waypoint, ROI, local goal, ps, DiPPeR, validity) on the RGB image;
+deproject the local path's pixels onto the floor with the depth image and the camera intrinsics
+(eq. 8); then walk it for ``steps_per_frame`` control steps with the velocity-command follower
+(pure pursuit plus the twist correction that turns toward the global goal, Sec. IV-C). The first
+frame plans the global path (``init``) toward the global goal's pixel.
+
+One environment is written once (:func:`start`, :func:`frame`); :func:`make_planned_rollout`
+vmaps it over environments, scans it over frames and jits the whole, so thousands of robots
+plan and walk in one call. Under that vmap the planner's bucket switch samples every horizon
+bucket for every environment and each keeps its own (``DiPPeSTConfig.batch_horizon="own"``'s
+semantics: each environment plans exactly as it would alone); ``batch_horizon`` is not read.
+
+The global goal's pixel: the goal on the floor, projected into the head camera and clamped into
+the frame; a goal behind the camera (or level with it) maps to the top corner on its side, so
+the plan heads toward it. Path pixels whose depth is not a finite positive distance (nothing
+hit) are marked invalid and the follower skips them; with no valid point it stops.
+
+This is the kinematic world (:mod:`mjx_env.kinematic`); the legged world takes the same twist.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+
+from dippest_jax.local import dippest
+from dippest_jax.local.dippest import DiPPeSTConfig, DiPPeSTState
+from mjx_env.camera import cam_to_world, camera_pose, deproject, project, world_to_cam
+from mjx_env.follower import FollowerConfig, follow
+from mjx_env.kinematic import EnvConfig, EnvState, observe, step
+
+
+@dataclass(frozen=True)
+class PlannedConfig:
+    planner: DiPPeSTConfig  # its frame_hw must be the camera's (height, width)
+    n_frames: int = 10  # planning frames a rollout runs
+    steps_per_frame: int = 5  # control steps walked on each frame's plan
+    follower: FollowerConfig = field(default_factory=FollowerConfig)
+
+    def __post_init__(self):
+        for name in ("n_frames", "steps_per_frame"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or v < 1:
+                raise ValueError(f"{name}: expected an int >= 1, got {v!r}")
+
+
+@flax.struct.dataclass
+class PlannedState:
+    env: EnvState
+    planner: DiPPeSTState
+    path_xy: jax.Array  # [t_max, 2] the current plan on the floor (world frame)
+    path_ok: jax.Array  # [t_max] bool: points with a valid depth
+
+
+@flax.struct.dataclass
+class FrameLog:
+    """What each frame planned (stacked over frames by the rollout)."""
+
+    pose: jax.Array  # [3] the robot's pose when it planned
+    time: jax.Array  # the world's time then (s)
+    path_px: jax.Array  # [t_max, 2] the local path in frame pixels
+    path_xy: jax.Array  # [t_max, 2] the same on the floor (world)
+    path_ok: jax.Array  # [t_max]
+    valid: jax.Array  # the planner's validity check
+    n_replans: jax.Array
+    horizon: jax.Array
+
+
+def check_configs(env_cfg: EnvConfig, pcfg: PlannedConfig) -> None:
+    cam = (env_cfg.camera.height, env_cfg.camera.width)
+    if tuple(pcfg.planner.frame_hw) != cam:
+        raise ValueError(
+            f"planner.frame_hw: expected the head camera's (height, width) {cam}, "
+            f"got {tuple(pcfg.planner.frame_hw)}"
+        )
+
+
+def _camera(env_cfg: EnvConfig, env: EnvState):
+    base = jnp.array([env.pose[0], env.pose[1], env_cfg.base_height])
+    return camera_pose(base, env.pose[2], env_cfg.camera_mount, env_cfg.camera_pitch_deg)
+
+
+def goal_pixel(env_cfg: EnvConfig, env: EnvState) -> jax.Array:
+    """The global goal (on the floor) in the head camera's frame pixels [2] (u, v), clamped into
+    the frame; behind the camera: the top corner on the goal's side."""
+    w, h = env_cfg.camera.width, env_cfg.camera.height
+    g = jnp.array([env.scene.goal[0], env.scene.goal[1], 0.0])
+    p = world_to_cam(_camera(env_cfg, env), g)
+    uv, z = project(env_cfg.camera, jnp.where(p[2] > 1e-3, p, jnp.array([0.0, 0.0, 1.0])))
+    side = jnp.where(p[0] >= 0, w - 1.0, 0.0)  # camera x points right
+    uv = jnp.where(p[2] > 1e-3, uv, jnp.stack([side, 0.0]))
+    return jnp.clip(uv, 0.0, jnp.array([w - 1.0, h - 1.0]))
+
+
+def floor_path(env_cfg: EnvConfig, env: EnvState, path_px, depth):
+    """Frame pixels [T, 2] (u, v) and the depth image [H, W] -> (world floor points [T, 2],
+    valid [T]): each pixel deprojected with its depth (eq. 8), nearest pixel."""
+    h, w = depth.shape
+    col = jnp.clip(jnp.round(path_px[:, 0]).astype(jnp.int32), 0, w - 1)
+    row = jnp.clip(jnp.round(path_px[:, 1]).astype(jnp.int32), 0, h - 1)
+    d = depth[row, col]
+    ok = jnp.isfinite(d) & (d > 0)
+    p_cam = deproject(env_cfg.camera, path_px, jnp.where(ok, d, 1.0))
+    xy = cam_to_world(_camera(env_cfg, env), p_cam)[:, :2]
+    return jnp.where(ok[:, None], xy, env.pose[:2]), ok
+
+
+def start(env_cfg: EnvConfig, pcfg: PlannedConfig, params, env: EnvState, key) -> PlannedState:
+    """One environment's first frame: the global plan from the head camera toward the goal."""
+    dcfg = pcfg.planner
+    rgb, depth = observe(env_cfg, env)
+    ps = dippest.init(dcfg, params, rgb, dcfg.current, goal_pixel(env_cfg, env), key)
+    xy, ok = floor_path(env_cfg, env, ps.last_path, depth)
+    return PlannedState(env=env, planner=ps, path_xy=xy, path_ok=ok)
+
+
+def frame(env_cfg: EnvConfig, pcfg: PlannedConfig, params, s: PlannedState):
+    """One environment's frame: plan on the head camera's image, then walk the plan for
+    ``steps_per_frame`` control steps -> (state, FrameLog)."""
+    rgb, depth = observe(env_cfg, s.env)
+    ps, plan = dippest.step(pcfg.planner, params, s.planner, rgb)
+    xy, ok = floor_path(env_cfg, s.env, plan.path, depth)
+
+    def walk(env, _):
+        twist = follow(pcfg.follower, xy, ok, env.pose[:2], env.pose[2], env.scene.goal)
+        return step(env_cfg, env, twist), None
+
+    env, _ = jax.lax.scan(walk, s.env, None, length=pcfg.steps_per_frame)
+    log = FrameLog(
+        pose=s.env.pose,
+        time=s.env.time,
+        path_px=plan.path,
+        path_xy=xy,
+        path_ok=ok,
+        valid=plan.valid,
+        n_replans=plan.n_replans,
+        horizon=plan.horizon,
+    )
+    return PlannedState(env=env, planner=ps, path_xy=xy, path_ok=ok), log
+
+
+def make_planned_rollout(env_cfg: EnvConfig, pcfg: PlannedConfig):
+    """rollout_fn(params, envs [E] (``kinematic.reset`` vmapped), keys [E]) -> (final
+    PlannedState [E], FrameLog [E, n_frames]): every environment plans from its own camera and
+    walks its own plan, ``pcfg.n_frames`` frames, in one jitted call.
+
+    The planner's ``conv_impl`` / ``encoder_conv_impl`` "auto" are resolved for the whole batch
+    when the function is traced (:func:`dippest_jax.local.dippest.for_batch`), as
+    ``dippest.make_batched`` does."""
+    check_configs(env_cfg, pcfg)
+
+    def rollout(params, envs: EnvState, keys):
+        n = keys.shape[0]
+        d = pcfg.planner
+        c_init = dataclasses.replace(pcfg, planner=dippest.for_batch(d, n, d.global_horizon))
+        c_step = dataclasses.replace(pcfg, planner=dippest.for_batch(d, n, d.horizon_buckets))
+
+        def one(env, key):
+            s = start(env_cfg, c_init, params, env, key)
+            body = lambda s, _: frame(env_cfg, c_step, params, s)
+            return jax.lax.scan(body, s, None, length=pcfg.n_frames)
+
+        return jax.vmap(one)(envs, keys)
+
+    return jax.jit(rollout)
+
+
+def episode_states(final: PlannedState, log: FrameLog, env: int = 0):
+    """One environment of a rollout as a list of world states (one per frame, then the final
+    one) with each frame's floor path and its valid points, for ``mjx_env.video.write_episode``.
+    -> (states, paths [F + 1, T, 2], oks [F + 1, T])."""
+    pick = lambda tree: jax.tree.map(lambda a: a[env], tree)
+    last, lg = pick(final.env), pick(log)
+    n = lg.pose.shape[0]
+    states = [last.replace(pose=lg.pose[i], time=lg.time[i]) for i in range(n)] + [last]
+    paths = jnp.concatenate([lg.path_xy, lg.path_xy[-1:]])
+    oks = jnp.concatenate([lg.path_ok, lg.path_ok[-1:]])
+    return states, paths, oks
+
+
+__all__ = [
+    "episode_states",
+    "FrameLog",
+    "PlannedConfig",
+    "PlannedState",
+    "floor_path",
+    "frame",
+    "goal_pixel",
+    "make_planned_rollout",
+    "start",
+]
