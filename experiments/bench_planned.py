@@ -112,13 +112,13 @@ def main(argv=None):
             compile_s=compile_s,
         )
         rows.append(row)
+        Path(a.out).parent.mkdir(parents=True, exist_ok=True)  # after every row: a cut run keeps it
+        Path(a.out).write_text(json.dumps(dict(info=info, rows=rows), indent=1))
         print(
             f"{dev.device_kind} {sched} envs={n:>5}: {row['ms']:.1f} ms a rollout, "
             f"{row['frames_per_s']:.0f} env-frames/s, compile {compile_s:.1f} s",
             flush=True,
         )
-    Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(a.out).write_text(json.dumps(dict(info=info, rows=rows), indent=1))
     print()
     print(report(rows, info))
 
