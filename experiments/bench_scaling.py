@@ -9,10 +9,12 @@ Strong scaling: the global batch is fixed and split over the first n devices of 
 Planning: one ``Planner.plan`` call (shipped checkpoint, 100x100 held-out maps, horizon 64,
 1 sample) for DDIM-10 and DDPM-100, in plans/s. Closed loop: ``--rollout-steps`` steps of
 ``mjx_env.kinematic.closed_loop_step`` (head-camera render at ``--res``, pure pursuit, kinematic
-step) in one jitted scan, in env steps/s. Efficiency = throughput(n) / (n x throughput(1)).
-Compile time is excluded (first call), then the median of ``--reps`` synchronised calls.
-Devices that are not there are skipped; batches that do not divide by n are skipped. On several
-hosts, start one process per host with ``DIPPEST_COORDINATOR=host:port``,
+step) in one jitted scan, in env steps/s. DiPPeST closed loop (``--planned-frames`` > 0):
+``mjx_env.planned.make_planned_rollout(mesh=...)``, that many frames of (render, DiPPeST step,
+5 control steps) after the global plan, in env-frames/s. Efficiency = throughput(n) / (n x
+throughput(1)). Compile time is excluded (first call), then the median of ``--reps``
+synchronised calls. Devices that are not there are skipped; batches that do not divide by n are
+skipped. On several hosts, start one process per host with ``DIPPEST_COORDINATOR=host:port``,
 ``DIPPEST_NUM_PROCESSES`` and ``DIPPEST_PROCESS_ID`` set (``dippest_jax.parallel``).
 """
 
@@ -54,7 +56,7 @@ def report(rows, info) -> str:
     for r in rows:
         b1 = base.get((r["kind"], r["case"], r["batch"]))
         eff = f"{r['per_s'] / (r['devices'] * b1):.0%}" if b1 else "-"
-        unit = "plans" if r["kind"] == "plan" else "env steps"
+        unit = {"plan": "plans", "planned": "env-frames"}.get(r["kind"], "env steps")
         out.append(
             f"| {r['kind']} | {r['case']} | {r['batch']} | {r['devices']} | {r['ms']:.2f} | "
             f"{r['per_s']:.0f} {unit} | {r['compile_s']:.1f} | {eff} |"
@@ -73,6 +75,12 @@ def main(argv=None):
     p.add_argument("--reps", type=int, default=5)
     p.add_argument("--skip-plan", action="store_true")
     p.add_argument("--skip-rollout", action="store_true")
+    p.add_argument(
+        "--planned-frames",
+        type=int,
+        default=0,
+        help="> 0: also time the DiPPeST closed loop (mjx_env.planned), this many frames",
+    )
     p.add_argument("--out", default="out/bench_scaling.json")
     p.add_argument("--report", nargs="+", default=None, help="print the table of JSON files")
     args = p.parse_args(argv)
@@ -161,6 +169,40 @@ def main(argv=None):
                         devices=n,
                         ms=med * 1e3,
                         per_s=b * rc.n_steps / med,
+                        compile_s=first - med,
+                    )
+                )
+                print(json.dumps(rows[-1]), flush=True)
+    if args.planned_frames > 0:
+        from dippest_jax.local.dippest import DiPPeSTConfig
+        from mjx_env.planned import PlannedConfig, make_planned_rollout
+
+        w, h = (int(v) for v in args.res.split("x"))
+        ecfg = EnvConfig(scene=make_scene_config("static_medium"), camera=d435i(w, h))
+        planner = load_planner(args.checkpoint)
+        dcfg = DiPPeSTConfig(model=planner.cfg, frame_hw=(h, w))
+        pc = PlannedConfig(planner=dcfg, n_frames=args.planned_frames, steps_per_frame=5)
+        for b in batches:
+            for n in counts:
+                if b % n:
+                    continue
+                mesh = env_mesh(n)
+                reset, _, _ = make_batched(ecfg, mesh=mesh)
+                states = reset(shard_batch(mesh, jax.random.split(jax.random.key(1), b)))
+                keys = shard_batch(mesh, jax.random.split(jax.random.key(2), b))
+                roll = make_planned_rollout(ecfg, pc, mesh=mesh)
+                go = lambda roll=roll, states=states, keys=keys: (
+                    roll(planner.params, states, keys)[0].env.pose
+                )
+                first, med = _timed(go, args.reps)
+                rows.append(
+                    dict(
+                        kind="planned",
+                        case=f"DiPPeST closed loop {args.res}",
+                        batch=b,
+                        devices=n,
+                        ms=med * 1e3,
+                        per_s=b * pc.n_frames / med,
                         compile_s=first - med,
                     )
                 )

@@ -146,14 +146,16 @@ def frame(env_cfg: EnvConfig, pcfg: PlannedConfig, params, s: PlannedState):
     return PlannedState(env=env, planner=ps, path_xy=xy, path_ok=ok), log
 
 
-def make_planned_rollout(env_cfg: EnvConfig, pcfg: PlannedConfig):
+def make_planned_rollout(env_cfg: EnvConfig, pcfg: PlannedConfig, mesh=None):
     """rollout_fn(params, envs [E] (``kinematic.reset`` vmapped), keys [E]) -> (final
     PlannedState [E], FrameLog [E, n_frames]): every environment plans from its own camera and
     walks its own plan, ``pcfg.n_frames`` frames, in one jitted call.
 
     The planner's ``conv_impl`` / ``encoder_conv_impl`` "auto" are resolved for the whole batch
     when the function is traced (:func:`dippest_jax.local.dippest.for_batch`), as
-    ``dippest.make_batched`` does."""
+    ``dippest.make_batched`` does. ``mesh`` (a :func:`dippest_jax.parallel.env_mesh`): the
+    environments (a multiple of its devices) are split over its devices, the weights
+    replicated; each device runs the same code on its slice (and resolves "auto" for it)."""
     check_configs(env_cfg, pcfg)
 
     def rollout(params, envs: EnvState, keys):
@@ -169,7 +171,11 @@ def make_planned_rollout(env_cfg: EnvConfig, pcfg: PlannedConfig):
 
         return jax.vmap(one)(envs, keys)
 
-    return jax.jit(rollout)
+    if mesh is None:
+        return jax.jit(rollout)
+    from dippest_jax.parallel import shard_envs
+
+    return shard_envs(rollout, mesh, (False, True, True))
 
 
 def episode_states(final: PlannedState, log: FrameLog, env: int = 0):

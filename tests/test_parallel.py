@@ -62,6 +62,26 @@ np.testing.assert_allclose(np.asarray(r1.pose), np.asarray(r0.pose), atol=1e-5)
 for f in ("collided", "reached", "path_length"):
     np.testing.assert_allclose(np.asarray(getattr(r1, f)), np.asarray(getattr(r0, f)), atol=1e-5)
 assert float(np.asarray(r0.path_length).max()) > 0.1  # the robots moved
+
+# the closed loop with DiPPeST in it (mjx_env.planned), tiny planner, one environment a device
+from dippest_jax.local.dippest import DiPPeSTConfig
+from dippest_jax.local.lk import LKConfig
+from mjx_env.planned import PlannedConfig, make_planned_rollout
+
+pcam = EnvConfig(scene=make_scene_config("static_medium"), camera=d435i(32, 24))
+dcfg = DiPPeSTConfig(model=cfg, lk=LKConfig(win_size=7, max_level=1), n_waypoints=4,
+                     horizon_buckets=(16,), global_horizon=16, steps=2, replans=1,
+                     frame_hw=(24, 32))
+pc = PlannedConfig(planner=dcfg, n_frames=2, steps_per_frame=2)
+e0 = reset0(keys[:4])
+pk = jax.random.split(jax.random.key(5), 4)
+f0, l0 = make_planned_rollout(pcam, pc)(planner.params, e0, pk)
+f1, l1 = make_planned_rollout(pcam, pc, mesh=mesh)(planner.params, shard_batch(mesh, e0),
+                                                   shard_batch(mesh, pk))
+assert len(f1.env.pose.sharding.device_set) == 4
+np.testing.assert_array_equal(np.asarray(l1.valid), np.asarray(l0.valid))
+np.testing.assert_allclose(np.asarray(l1.path_xy), np.asarray(l0.path_xy), atol=1e-3)
+np.testing.assert_allclose(np.asarray(f1.env.pose), np.asarray(f0.env.pose), atol=1e-3)
 print("PARALLEL OK")
 """
 
