@@ -199,6 +199,19 @@ def _cmd_train(args) -> int:
     return 0
 
 
+def _write_sheet(path, frames, n: int = 4) -> None:
+    """``--sheet``: ``n`` frames of the episode, evenly spaced, one above the other, as a PNG."""
+    if not path:
+        return
+    import cv2
+    import numpy as np
+
+    idx = np.linspace(0, len(frames) - 1, min(n, len(frames))).round().astype(int)
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    sheet = np.concatenate([frames[i] for i in idx], axis=0)
+    cv2.imwrite(str(path), cv2.cvtColor(np.ascontiguousarray(sheet), cv2.COLOR_RGB2BGR))
+
+
 def _planned_video(args, cfg) -> int:
     """``dippest video --planner dippest``: one robot plans with DiPPeST from its head camera
     every frame and walks the plan (``mjx_env.planned``); each frame draws its own plan."""
@@ -229,7 +242,8 @@ def _planned_video(args, cfg) -> int:
     envs = jax.vmap(partial(reset, cfg))(k_env[None])
     final, log = make_planned_rollout(cfg, pcfg)(planner.params, envs, k_plan[None])
     states, paths, oks = episode_states(final, log)
-    write_episode(cfg, states, args.out, path_xy=paths, path_ok=oks, fps=args.fps)
+    frames = write_episode(cfg, states, args.out, path_xy=paths, path_ok=oks, fps=args.fps)
+    _write_sheet(args.sheet, frames)
     last = states[-1]
     n_valid = int(log.valid.sum())
     print(
@@ -283,7 +297,8 @@ def _cmd_video(args) -> int:
     except ValueError as e:
         print(f"dippest video: {e}", file=sys.stderr)
         return 2
-    write_episode(cfg, states, args.out, path_xy=path, fps=args.fps)
+    frames = write_episode(cfg, states, args.out, path_xy=path, fps=args.fps)
+    _write_sheet(args.sheet, frames)
     last = states[-1]
     print(
         f"{len(states)} frames -> {args.out}; reached={bool(last.reached)} "
@@ -371,6 +386,7 @@ def build_parser() -> argparse.ArgumentParser:
     vi.add_argument("--fps", type=int, default=10)
     vi.add_argument("--seed", type=int, default=0)
     vi.add_argument("--out", default="out/episode.mp4", help="MP4 (default out/episode.mp4)")
+    vi.add_argument("--sheet", help="also write 4 evenly spaced frames, stacked, to this PNG")
     vi.set_defaults(func=_cmd_video)
 
     tr = sub.add_parser("train", help="train a DiPPeR checkpoint on generated maps")
