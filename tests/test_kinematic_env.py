@@ -206,8 +206,11 @@ def test_cli_video_writes_an_episode(tmp_path):
     from dippest_jax.cli import main
 
     out = tmp_path / "ep.mp4"
-    rc = main(["video", "--res", "32x24", "--seconds", "0.4", "--fps", "5", "--out", str(out)])
-    assert rc == 0
+    sheet = tmp_path / "sheet.png"
+    args = ["video", "--res", "32x24", "--seconds", "0.4", "--fps", "5", "--out", str(out)]
+    assert main([*args, "--sheet", str(sheet)]) == 0
+    # the sheet: the episode's 3 frames (fewer than 4) one above the other
+    assert cv2.imread(str(sheet)).shape == (3 * 3 * 24, 2 * 3 * 32, 3)
     cap = cv2.VideoCapture(str(out))
     n = 0
     while True:
