@@ -45,6 +45,33 @@ def _timed(fn, reps):
     return first, statistics.median(ts)
 
 
+def _env_rows(kind, case, ecfg, batches, counts, run, per_env, reps) -> list:
+    """Rows of a closed-loop workload: for each global batch and device count, reset the
+    environments on an ``env_mesh`` of that many devices, then time ``run(mesh)(states, keys)``
+    (an array out); ``per_env``: units of work per environment per call (steps or frames)."""
+    import jax
+
+    from dippest_jax.parallel import env_mesh, shard_batch
+    from mjx_env.kinematic import make_batched
+
+    rows = []
+    for b in batches:
+        for n in counts:
+            if b % n:
+                continue
+            mesh = env_mesh(n)
+            reset, _, _ = make_batched(ecfg, mesh=mesh)
+            states = reset(shard_batch(mesh, jax.random.split(jax.random.key(1), b)))
+            keys = shard_batch(mesh, jax.random.split(jax.random.key(2), b))
+            fn = run(mesh)
+            first, med = _timed(lambda fn=fn, st=states, k=keys: fn(st, k), reps)
+            row = dict(kind=kind, case=case, batch=b, devices=n, ms=med * 1e3)
+            row.update(per_s=b * per_env / med, compile_s=first - med)
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+    return rows
+
+
 def report(rows, info) -> str:
     base = {(r["kind"], r["case"], r["batch"]): r["per_s"] for r in rows if r["devices"] == 1}
     out = [
@@ -94,10 +121,10 @@ def main(argv=None):
     import numpy as np
 
     from dippest_jax.data import make_problems, to_rgb
-    from dippest_jax.parallel import env_mesh, initialize_distributed, shard_batch
+    from dippest_jax.parallel import env_mesh, initialize_distributed
     from dippest_jax.planner import load_planner
     from mjx_env.camera import d435i
-    from mjx_env.kinematic import EnvConfig, RolloutConfig, make_batched, make_rollout
+    from mjx_env.kinematic import EnvConfig, RolloutConfig, make_rollout
     from mjx_env.scene import make_scene_config
 
     initialize_distributed()  # several hosts: $DIPPEST_COORDINATOR etc. (no-op on one)
@@ -152,27 +179,13 @@ def main(argv=None):
         w, h = (int(v) for v in args.res.split("x"))
         ecfg = EnvConfig(scene=make_scene_config("static_medium"), camera=d435i(w, h))
         rc = RolloutConfig(n_steps=args.rollout_steps)
-        for b in batches:
-            for n in counts:
-                if b % n:
-                    continue
-                mesh = env_mesh(n)
-                reset, _, _ = make_batched(ecfg, mesh=mesh)
-                states = reset(shard_batch(mesh, jax.random.split(jax.random.key(1), b)))
-                roll = make_rollout(ecfg, rc, mesh=mesh)
-                first, med = _timed(lambda roll=roll, states=states: roll(states).pose, args.reps)
-                rows.append(
-                    dict(
-                        kind="rollout",
-                        case=f"closed loop {args.res}",
-                        batch=b,
-                        devices=n,
-                        ms=med * 1e3,
-                        per_s=b * rc.n_steps / med,
-                        compile_s=first - med,
-                    )
-                )
-                print(json.dumps(rows[-1]), flush=True)
+
+        def run(mesh):
+            f = make_rollout(ecfg, rc, mesh=mesh)
+            return lambda st, _: f(st).pose
+
+        case = f"closed loop {args.res}"
+        rows += _env_rows("rollout", case, ecfg, batches, counts, run, rc.n_steps, args.reps)
     if args.planned_frames > 0:
         from dippest_jax.local.dippest import DiPPeSTConfig
         from mjx_env.planned import PlannedConfig, make_planned_rollout
@@ -182,31 +195,13 @@ def main(argv=None):
         planner = load_planner(args.checkpoint)
         dcfg = DiPPeSTConfig(model=planner.cfg, frame_hw=(h, w))
         pc = PlannedConfig(planner=dcfg, n_frames=args.planned_frames, steps_per_frame=5)
-        for b in batches:
-            for n in counts:
-                if b % n:
-                    continue
-                mesh = env_mesh(n)
-                reset, _, _ = make_batched(ecfg, mesh=mesh)
-                states = reset(shard_batch(mesh, jax.random.split(jax.random.key(1), b)))
-                keys = shard_batch(mesh, jax.random.split(jax.random.key(2), b))
-                roll = make_planned_rollout(ecfg, pc, mesh=mesh)
-                go = lambda roll=roll, states=states, keys=keys: (
-                    roll(planner.params, states, keys)[0].env.pose
-                )
-                first, med = _timed(go, args.reps)
-                rows.append(
-                    dict(
-                        kind="planned",
-                        case=f"DiPPeST closed loop {args.res}",
-                        batch=b,
-                        devices=n,
-                        ms=med * 1e3,
-                        per_s=b * pc.n_frames / med,
-                        compile_s=first - med,
-                    )
-                )
-                print(json.dumps(rows[-1]), flush=True)
+
+        def run(mesh):
+            f = make_planned_rollout(ecfg, pc, mesh=mesh)
+            return lambda st, keys: f(planner.params, st, keys)[0].env.pose
+
+        case = f"DiPPeST closed loop {args.res}"
+        rows += _env_rows("planned", case, ecfg, batches, counts, run, pc.n_frames, args.reps)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({"info": info, "rows": rows}, indent=1) + "\n")
