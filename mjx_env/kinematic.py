@@ -106,11 +106,17 @@ def step(cfg: EnvConfig, state: EnvState, twist) -> EnvState:
     )
 
 
+def head_camera_pose(cfg: EnvConfig, state: EnvState):
+    """The head camera's world pose (R, t) for the base pose ``state.pose`` (x, y, yaw) at
+    ``cfg.base_height``."""
+    base = jnp.array([state.pose[0], state.pose[1], cfg.base_height])
+    return camera_pose(base, state.pose[2], cfg.camera_mount, cfg.camera_pitch_deg)
+
+
 def observe(cfg: EnvConfig, state: EnvState):
     """Head-camera (rgb [H, W, 3] uint8, depth [H, W] float32) of the current state."""
-    base = jnp.array([state.pose[0], state.pose[1], cfg.base_height])
-    pose = camera_pose(base, state.pose[2], cfg.camera_mount, cfg.camera_pitch_deg)
     scene = scene_at(state.scene, state.time)
+    pose = head_camera_pose(cfg, state)
     return render(cfg.camera, pose, scene, goal_radius=cfg.scene.goal_radius)
 
 

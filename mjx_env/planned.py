@@ -32,9 +32,9 @@ import jax.numpy as jnp
 
 from dippest_jax.local import dippest
 from dippest_jax.local.dippest import DiPPeSTConfig, DiPPeSTState
-from mjx_env.camera import cam_to_world, camera_pose, deproject, project, world_to_cam
+from mjx_env.camera import cam_to_world, deproject, project, world_to_cam
 from mjx_env.follower import FollowerConfig, follow
-from mjx_env.kinematic import EnvConfig, EnvState, observe, step
+from mjx_env.kinematic import EnvConfig, EnvState, head_camera_pose, observe, step
 
 
 @dataclass(frozen=True)
@@ -55,8 +55,6 @@ class PlannedConfig:
 class PlannedState:
     env: EnvState
     planner: DiPPeSTState
-    path_xy: jax.Array  # [t_max, 2] the current plan on the floor (world frame)
-    path_ok: jax.Array  # [t_max] bool: points with a valid depth
 
 
 @flax.struct.dataclass
@@ -82,20 +80,16 @@ def check_configs(env_cfg: EnvConfig, pcfg: PlannedConfig) -> None:
         )
 
 
-def _camera(env_cfg: EnvConfig, env: EnvState):
-    base = jnp.array([env.pose[0], env.pose[1], env_cfg.base_height])
-    return camera_pose(base, env.pose[2], env_cfg.camera_mount, env_cfg.camera_pitch_deg)
-
-
 def goal_pixel(env_cfg: EnvConfig, env: EnvState) -> jax.Array:
     """The global goal (on the floor) in the head camera's frame pixels [2] (u, v), clamped into
     the frame; behind the camera: the top corner on the goal's side."""
     w, h = env_cfg.camera.width, env_cfg.camera.height
     g = jnp.array([env.scene.goal[0], env.scene.goal[1], 0.0])
-    p = world_to_cam(_camera(env_cfg, env), g)
-    uv, z = project(env_cfg.camera, jnp.where(p[2] > 1e-3, p, jnp.array([0.0, 0.0, 1.0])))
+    p = world_to_cam(head_camera_pose(env_cfg, env), g)
+    front = p[2] > 1e-3
+    uv, _ = project(env_cfg.camera, jnp.where(front, p, jnp.array([0.0, 0.0, 1.0])))
     side = jnp.where(p[0] >= 0, w - 1.0, 0.0)  # camera x points right
-    uv = jnp.where(p[2] > 1e-3, uv, jnp.stack([side, 0.0]))
+    uv = jnp.where(front, uv, jnp.stack([side, 0.0]))
     return jnp.clip(uv, 0.0, jnp.array([w - 1.0, h - 1.0]))
 
 
@@ -108,17 +102,16 @@ def floor_path(env_cfg: EnvConfig, env: EnvState, path_px, depth):
     d = depth[row, col]
     ok = jnp.isfinite(d) & (d > 0)
     p_cam = deproject(env_cfg.camera, path_px, jnp.where(ok, d, 1.0))
-    xy = cam_to_world(_camera(env_cfg, env), p_cam)[:, :2]
+    xy = cam_to_world(head_camera_pose(env_cfg, env), p_cam)[:, :2]
     return jnp.where(ok[:, None], xy, env.pose[:2]), ok
 
 
 def start(env_cfg: EnvConfig, pcfg: PlannedConfig, params, env: EnvState, key) -> PlannedState:
     """One environment's first frame: the global plan from the head camera toward the goal."""
     dcfg = pcfg.planner
-    rgb, depth = observe(env_cfg, env)
+    rgb, _ = observe(env_cfg, env)
     ps = dippest.init(dcfg, params, rgb, dcfg.current, goal_pixel(env_cfg, env), key)
-    xy, ok = floor_path(env_cfg, env, ps.last_path, depth)
-    return PlannedState(env=env, planner=ps, path_xy=xy, path_ok=ok)
+    return PlannedState(env=env, planner=ps)
 
 
 def frame(env_cfg: EnvConfig, pcfg: PlannedConfig, params, s: PlannedState):
@@ -143,7 +136,7 @@ def frame(env_cfg: EnvConfig, pcfg: PlannedConfig, params, s: PlannedState):
         n_replans=plan.n_replans,
         horizon=plan.horizon,
     )
-    return PlannedState(env=env, planner=ps, path_xy=xy, path_ok=ok), log
+    return PlannedState(env=env, planner=ps), log
 
 
 def make_planned_rollout(env_cfg: EnvConfig, pcfg: PlannedConfig, mesh=None):
@@ -192,10 +185,10 @@ def episode_states(final: PlannedState, log: FrameLog, env: int = 0):
 
 
 __all__ = [
-    "episode_states",
     "FrameLog",
     "PlannedConfig",
     "PlannedState",
+    "episode_states",
     "floor_path",
     "frame",
     "goal_pixel",

@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjx_env.camera import camera_pose, project, rot_z, world_to_cam
-from mjx_env.kinematic import EnvConfig, EnvState, observe
+from mjx_env.kinematic import EnvConfig, EnvState, head_camera_pose, observe
 from mjx_env.render import render
 from mjx_env.scene import BOX, scene_at
 
@@ -91,8 +91,7 @@ def write_episode(
             p = np.asarray(path_xy[i] if per_frame else path_xy)
             if path_ok is not None:
                 p = p[np.asarray(path_ok[i] if np.ndim(path_ok) == 2 else path_ok, bool)]
-            base = jnp.array([st.pose[0], st.pose[1], cfg.base_height])
-            hp = camera_pose(base, st.pose[2], cfg.camera_mount, cfg.camera_pitch_deg)
+            hp = head_camera_pose(cfg, st)
             _draw_path(head, cfg.camera, hp, p, (40, 200, 60), scale)
             _draw_path(chase, chase_intr, chase_pose(st), p, (40, 200, 60), scale)
         frames.append(np.concatenate([chase, head], axis=1))
