@@ -1,17 +1,21 @@
 """One U-Net denoising step (the hoisted-FiLM call the sampler's loop makes) per way of computing
 it: XLA's convolutions ("xla"), stacked-tap GEMMs ("matmul") and the fused Pallas kernels
-("pallas", ``dippest_jax.model.fused``), for N paths of T points of the shipped checkpoint.
+("pallas", ``dippest_jax.model.fused``), for N paths of T points of the shipped checkpoint
+(or, with ``--networks``, of randomly initialised U-Nets of other depths and widths: a step's
+time does not depend on the weights' values).
 
 Checks each against "xla" in float32 (max |eps difference|) and times it: the median of
 synchronised repeats of a jitted loop of ``--inner`` steps, divided by ``--inner`` (so launch
 overhead of the Python call is not counted). Prints a table and writes JSON.
 
     python experiments/bench_unet_step.py --paths 4 --horizons 32,64,128 --out out/unet_step.json
+    python experiments/bench_unet_step.py --networks "64,128,256;64,128;256" --impls pallas
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import time
@@ -33,6 +37,13 @@ def main(argv=None):
         "fused.NUM_WARPS, CHUNK_ELEMS, NUM_STAGES, SPLIT_K, PATHS_PER_PROGRAM, SPLIT_MIN_TERMS, "
         "SPLIT_FUSE 0/1), e.g. 8:8192,4:2048:2:4,4:2048:2:8:1:256,4:2048:2:8:1:1024:1",
     )
+    p.add_argument(
+        "--networks",
+        default="",
+        help="U-Nets to time instead of the checkpoint's, ';'-separated down_dims, each "
+        "optionally with /kK for the kernel size, e.g. '64,128,256;64,128;256/k9' (randomly "
+        "initialised; the rest of the checkpoint's config kept)",
+    )
     p.add_argument("--inner", type=int, default=50, help="steps per timed call")
     p.add_argument("--reps", type=int, default=10)
     p.add_argument("--out", default="out/unet_step.json")
@@ -43,22 +54,56 @@ def main(argv=None):
         print(report(runs[0]["info"], [r for run in runs for r in run["rows"]]))
         return
     os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
+    nets = [parse_network(v) for v in args.networks.split(";") if v.strip()] or [None]
+    import jax
+
+    from dippest_jax.model import init_params
+    from dippest_jax.planner import load_planner
+
+    planner = load_planner(args.checkpoint)
+    info = dict(device=jax.devices()[0].device_kind, jax=jax.__version__, paths=args.paths)
+    rows = []
+    for net in nets:
+        cfg = planner.cfg.replace(compute_dtype=args.dtype)
+        params = planner.params
+        label = None
+        if net is not None:
+            dims, k = net
+            cfg = cfg.replace(unet=dataclasses.replace(cfg.unet, down_dims=dims, kernel_size=k))
+            params = init_params(cfg, jax.random.key(0))
+            label = f"{','.join(map(str, dims))}/k{k}"
+        time_network(args, cfg, params, label, info, rows)
+    print()
+    print(report(info, rows))
+
+
+def parse_network(spec: str) -> tuple[tuple[int, ...], int]:
+    """'64,128' or '64,128/k9' -> (down_dims, kernel_size)."""
+    dims, _, k = spec.strip().partition("/k")
+    try:
+        out = tuple(int(d) for d in dims.split(",")), int(k or 5)
+    except ValueError:
+        out = ((), 0)
+    if not out[0] or min(out[0]) < 1 or out[1] < 1:
+        raise SystemExit(
+            f"--networks: expected down_dims like '64,128' or '64,128/k9', got {spec!r}"
+        )
+    return out
+
+
+def time_network(args, cfg, params, label, info, rows) -> None:
+    """Append the table's rows for one network (``label`` None: the checkpoint's) to ``rows``,
+    writing ``args.out`` after each."""
     import jax
     import jax.numpy as jnp
 
     from dippest_jax.model import film_table, fused, predict_noise_from_film
-    from dippest_jax.planner import load_planner
 
-    planner = load_planner(args.checkpoint)
-    cfg = planner.cfg.replace(compute_dtype=args.dtype)
-    params = planner.params
     n = args.paths
     ts = jnp.arange(args.inner, dtype=jnp.int32) % 100
     cond = jax.random.normal(jax.random.key(1), (1, cfg.unet.global_cond_dim))
     film = film_table(cfg, params, ts, jnp.broadcast_to(cond, (args.inner, cond.shape[1])))
     fp = fused.prepare_params(params["unet"])
-    info = dict(device=jax.devices()[0].device_kind, jax=jax.__version__, paths=n)
-    rows = []
     for t in [int(v) for v in args.horizons.split(",")]:
         x0 = jax.random.normal(jax.random.key(t), (n, t, 2))
 
@@ -97,10 +142,12 @@ def main(argv=None):
                 med = sorted(times)[len(times) // 2] / args.inner
             except Exception as e:  # noqa: BLE001
                 msg = str(e).strip().splitlines()[0][:160] if str(e).strip() else type(e).__name__
-                rows.append(dict(impl=name, dtype=args.dtype, horizon=t, paths=n, error=msg))
+                err = dict(impl=name, dtype=args.dtype, horizon=t, paths=n, error=msg)
+                rows.append(dict(network=label, **err))
                 print(f"{info['device']} T={t:4d} {name}: failed: {msg}", flush=True)
                 continue
             row = dict(
+                network=label,
                 impl=name,
                 dtype=args.dtype,
                 horizon=t,
@@ -118,28 +165,34 @@ def main(argv=None):
             )
             Path(args.out).parent.mkdir(parents=True, exist_ok=True)
             Path(args.out).write_text(json.dumps({"info": info, "rows": rows}, indent=1))
-    print()
-    print(report(info, rows))
 
 
 def report(info, rows) -> str:
+    nets = any(r.get("network") for r in rows)
+    what = (
+        "the network given (down_dims/kernel size; randomly initialised)"
+        if nets
+        else ("the shipped checkpoint's network")
+    )
     lines = [
         f"Card: {info['device']}; jax {info['jax']}. One U-Net denoising step for "
-        f"{info['paths']} paths (the shipped checkpoint's network); max |diff| against the "
-        "first implementation listed.",
+        f"{info['paths']} paths ({what}); max |diff| against the first implementation listed "
+        "for that network.",
         "",
-        "| implementation | dtype | T | us / step | max abs diff | compile s |",
-        "|---|---|---:|---:|---:|---:|",
+        ("| network " if nets else "") + "| implementation | dtype | T | us / step | max abs diff "
+        "| compile s |",
+        ("|---" if nets else "") + "|---|---|---:|---:|---:|---:|",
     ]
     for r in rows:
+        head = (f"| {r.get('network') or 'checkpoint'} " if nets else "") + (
+            f"| {r['impl']} | {r['dtype']} | {r['horizon']} "
+        )
         if "error" in r:
-            lines.append(
-                f"| {r['impl']} | {r['dtype']} | {r['horizon']} | failed: {r['error']} | - | - |"
-            )
+            lines.append(head + f"| failed: {r['error']} | - | - |")
             continue
         lines.append(
-            f"| {r['impl']} | {r['dtype']} | {r['horizon']} | {r['us_per_step']:.1f} | "
-            f"{r['max_abs_diff_vs_first']:.1e} | {r['compile_s']:.1f} |"
+            head + f"| {r['us_per_step']:.1f} | {r['max_abs_diff_vs_first']:.1e} | "
+            f"{r['compile_s']:.1f} |"
         )
     return "\n".join(lines)
 

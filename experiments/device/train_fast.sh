@@ -1,0 +1,27 @@
+#!/usr/bin/env bash
+# One device call (<= 9.5 min): train a shallower DiPPeR from scratch on the b/w recipe
+# (experiments/configs/dipper_fast_NAME.json: dipper_bw.json's data, batch and optimiser, 16,000
+# cosine steps, another down_dims), stopped by the call's time if it has not finished; then, if
+# the call's time allows, the 1-env frame with it. OUTDIR gets dipper_fast_NAME.tgz (config.json,
+# params.msgpack, loss.jsonl), the log and the frame's JSON:
+#   bash experiments/device/train_fast.sh NAME OUTDIR [TRAIN_WALL_S]
+set -u
+name=${1:?network name, e.g. 256}; out=${2:?outdir}; wall=${3:-400}
+limit=${CALL_LIMIT_S:-585}
+export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false PYTHONPATH=$PWD:${PYTHONPATH:-}
+nvidia-smi --query-gpu=name --format=csv,noheader
+run=/tmp/run_dipper_fast_$name
+echo "== train dipper_fast_$name (max wall ${wall}s, call at ${SECONDS}s)"
+python -m dippest_jax.cli train --config experiments/configs/dipper_fast_$name.json \
+  --run-dir $run --max-wall-s "$wall" --max-total-s $((limit - SECONDS - 100)) \
+  --problems-cache /tmp/problems.npz > "$out/train_fast_$name.log" 2>&1
+echo "== rc $? at ${SECONDS}s"; tr '\r' '\n' < "$out/train_fast_$name.log" | grep -v '^train ' | tail -n 6
+tail -n 2 $run/loss.jsonl
+cp $run/loss.jsonl $run/model/
+tar czf "$out/dipper_fast_$name.tgz" -C $run/model .
+left=$((limit - SECONDS - 5))
+echo "== 1-env frame (${left}s left)"
+[ $left -gt 40 ] && timeout $left python experiments/bench_local.py --envs 1 \
+  --schedulers ddim10,ddpm100 --reps 20 --budget $((left - 40)) --checkpoint $run/model \
+  --out "$out/bench_local_1env_fast_$name.json"
+echo "== done at ${SECONDS}s"
