@@ -19,6 +19,7 @@ import dataclasses
 import json
 import os
 import time
+from functools import partial
 from pathlib import Path
 
 
@@ -43,6 +44,12 @@ def main(argv=None):
         help="U-Nets to time instead of the checkpoint's, ';'-separated down_dims, each "
         "optionally with /kK for the kernel size, e.g. '64,128,256;64,128;256/k9' (randomly "
         "initialised; the rest of the checkpoint's config kept)",
+    )
+    p.add_argument(
+        "--count-only",
+        action="store_true",
+        help="do not time: only count the Pallas kernels of each fused row's sampler step "
+        "(works without a GPU)",
     )
     p.add_argument("--inner", type=int, default=50, help="steps per timed call")
     p.add_argument("--reps", type=int, default=10)
@@ -70,7 +77,12 @@ def main(argv=None):
         if net is not None:
             dims, k = net
             cfg = cfg.replace(unet=dataclasses.replace(cfg.unet, down_dims=dims, kernel_size=k))
-            params = init_params(cfg, jax.random.key(0))
+            init = partial(init_params, cfg, jax.random.key(0))
+            if args.count_only:  # the values do not matter: zeros of the right shapes, at once
+                zeros = lambda a: jax.numpy.zeros(a.shape, a.dtype)
+                params = jax.tree.map(zeros, jax.eval_shape(init))
+            else:
+                params = init()
             label = f"{','.join(map(str, dims))}/k{k}"
         time_network(args, cfg, params, label, info, rows)
     print()
@@ -118,6 +130,24 @@ def time_network(args, cfg, params, label, info, rows) -> None:
         variants += [("pallas", v) for v in args.pallas_variants.split(",") if v]
         for impl, variant in variants:
             name = impl if not variant else f"pallas {variant}"
+            kernels = None
+            if impl == "pallas":
+                with fused.launch(variant):
+                    kernels = fused_kernels(cfg, fp, film, t, n, jnp.dtype(args.dtype))
+            if args.count_only:
+                if kernels is not None:
+                    rows.append(
+                        dict(
+                            network=label,
+                            impl=name,
+                            dtype=args.dtype,
+                            horizon=t,
+                            paths=n,
+                            kernels=kernels,
+                        )
+                    )
+                    print(f"T={t:4d} {label or 'checkpoint'} {name}: {kernels} kernels / step")
+                continue
             try:  # a variant Triton cannot launch (e.g. too much shared memory) is a row too
                 with fused.launch(variant):  # the knobs are read while tracing: compile inside
                     single = jax.jit(lambda x, i, impl=impl: one(impl, x, i))
@@ -152,6 +182,7 @@ def time_network(args, cfg, params, label, info, rows) -> None:
                 dtype=args.dtype,
                 horizon=t,
                 paths=n,
+                kernels=kernels,
                 us_per_step=med * 1e6,
                 max_abs_diff_vs_first=diff,
                 max_abs_eps=float(jnp.max(jnp.abs(ref))),
@@ -163,8 +194,49 @@ def time_network(args, cfg, params, label, info, rows) -> None:
                 f"max|diff| {diff:.2e}  compile {t_compile:.1f} s",
                 flush=True,
             )
-            Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-            Path(args.out).write_text(json.dumps({"info": info, "rows": rows}, indent=1))
+            write(args.out, info, rows)
+    if args.count_only:
+        write(args.out, info, rows)
+
+
+def write(path, info, rows) -> None:
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    Path(path).write_text(json.dumps({"info": info, "rows": rows}, indent=1))
+
+
+def fused_kernels(cfg, fp, film, t: int, n: int, dtype) -> int:
+    """Pallas kernels that one step of the sampler's fused loop launches
+    (``fused.denoise_step``: the U-Net, then the tail kernel) for n paths of t points, counted
+    in its jaxpr under the launch knobs in force (no GPU needed)."""
+    import jax
+    import jax.numpy as jnp
+
+    from dippest_jax.model import fused
+
+    xb = fused.to_layout(jnp.zeros((n, t, cfg.unet.input_dim)), fused.IN_PAD)
+    coef = jnp.zeros((1, 8), jnp.float32)
+    pins = jnp.zeros((n, 2, fused.IN_PAD), jnp.float32)
+    s_idx = jnp.zeros((1,), jnp.int32)
+
+    def step(xb):
+        return fused.denoise_step(
+            cfg.unet, fp, xb, t, film, s_idx, coef, pins, dtype=dtype, interpret=False
+        )
+
+    def count(jaxpr) -> int:
+        total = 0
+        for eqn in jaxpr.eqns:
+            if eqn.primitive.name == "pallas_call":
+                total += 1
+                continue
+            for v in eqn.params.values():
+                for sub in v if isinstance(v, (list, tuple)) else (v,):
+                    inner = getattr(sub, "jaxpr", sub)
+                    if hasattr(inner, "eqns"):
+                        total += count(inner)
+        return total
+
+    return count(jax.make_jaxpr(step)(xb).jaxpr)
 
 
 def report(info, rows) -> str:
@@ -179,16 +251,19 @@ def report(info, rows) -> str:
         f"{info['paths']} paths ({what}); max |diff| against the first implementation listed "
         "for that network.",
         "",
-        ("| network " if nets else "") + "| implementation | dtype | T | us / step | max abs diff "
-        "| compile s |",
-        ("|---" if nets else "") + "|---|---|---:|---:|---:|---:|",
+        ("| network " if nets else "") + "| implementation | dtype | T | kernels / step "
+        "| us / step | max abs diff | compile s |",
+        ("|---" if nets else "") + "|---|---|---:|---:|---:|---:|---:|",
     ]
     for r in rows:
         head = (f"| {r.get('network') or 'checkpoint'} " if nets else "") + (
-            f"| {r['impl']} | {r['dtype']} | {r['horizon']} "
+            f"| {r['impl']} | {r['dtype']} | {r['horizon']} | {r.get('kernels') or '-'} "
         )
         if "error" in r:
             lines.append(head + f"| failed: {r['error']} | - | - |")
+            continue
+        if "us_per_step" not in r:
+            lines.append(head + "| - | - | - |")
             continue
         lines.append(
             head + f"| {r['us_per_step']:.1f} | {r['max_abs_diff_vs_first']:.1e} | "

@@ -78,3 +78,26 @@ def test_bench_local_rows_name_their_launch_and_xla_flags():
     assert line.startswith(
         "| ddim10, launch 4:2048:2:8, XLA_FLAGS=--xla_gpu_graph_min_graph_size=1 | pallas |"
     )
+
+
+def test_unet_step_counts_the_fused_steps_kernels(tmp_path):
+    """The fused sampler step of the shipped (64, 128, 256) network launches 54 Pallas kernels
+    (39 with the old split rule); a one-level network a third of that. Counted from the jaxpr,
+    so no GPU is needed."""
+    import json
+
+    from experiments.bench_unet_step import main, report
+
+    out = tmp_path / "k.json"
+    main(["--count-only", "--networks", "64,128,256;256", "--impls", "pallas", "--horizons",
+          "64", "--pallas-variants", "4:2048:2:8:1:1024", "--out", str(out)])  # fmt: skip
+    run = json.loads(out.read_text())
+    got = {(r["network"], r["impl"]): r["kernels"] for r in run["rows"]}
+    assert got == {
+        ("64,128,256/k5", "pallas"): 54,
+        ("64,128,256/k5", "pallas 4:2048:2:8:1:1024"): 39,
+        ("256/k5", "pallas"): 18,
+        ("256/k5", "pallas 4:2048:2:8:1:1024"): 18,
+    }
+    table = report(run["info"], run["rows"]).splitlines()
+    assert table[4] == "| 64,128,256/k5 | pallas | float32 | 64 | 54 | - | - | - |"

@@ -73,7 +73,9 @@ SHARD_SCRIPT = """
 import json, sys
 import jax, numpy as np
 from dippest_jax.training import tiny_train_config, train
-tc = tiny_train_config(steps=2, buckets=(64,), batch_size=8)
+# a one-level U-Net and a two-stage encoder: the same data-parallel step, half the compile time
+small = dict(width=16, blocks=(1, 1), down_dims=(16,), kernel_size=3, step_embed_dim=16)
+tc = tiny_train_config(model=small, steps=2, buckets=(64,), batch_size=8)
 with np.load(sys.argv[2]) as z:
     problems = {k: z[k] for k in z.files}
 st = train(tc, sys.argv[1], problems, progress=False)
