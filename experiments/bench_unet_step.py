@@ -134,18 +134,11 @@ def time_network(args, cfg, params, label, info, rows) -> None:
             if impl == "pallas":
                 with fused.launch(variant):
                     kernels = fused_kernels(cfg, fp, film, t, n, jnp.dtype(args.dtype))
+            base = dict(network=label, impl=name, dtype=args.dtype, horizon=t, paths=n)
+            base["kernels"] = kernels
             if args.count_only:
                 if kernels is not None:
-                    rows.append(
-                        dict(
-                            network=label,
-                            impl=name,
-                            dtype=args.dtype,
-                            horizon=t,
-                            paths=n,
-                            kernels=kernels,
-                        )
-                    )
+                    rows.append(base)
                     print(f"T={t:4d} {label or 'checkpoint'} {name}: {kernels} kernels / step")
                 continue
             try:  # a variant Triton cannot launch (e.g. too much shared memory) is a row too
@@ -172,17 +165,11 @@ def time_network(args, cfg, params, label, info, rows) -> None:
                 med = sorted(times)[len(times) // 2] / args.inner
             except Exception as e:  # noqa: BLE001
                 msg = str(e).strip().splitlines()[0][:160] if str(e).strip() else type(e).__name__
-                err = dict(impl=name, dtype=args.dtype, horizon=t, paths=n, error=msg)
-                rows.append(dict(network=label, **err))
+                rows.append(dict(base, error=msg))
                 print(f"{info['device']} T={t:4d} {name}: failed: {msg}", flush=True)
                 continue
             row = dict(
-                network=label,
-                impl=name,
-                dtype=args.dtype,
-                horizon=t,
-                paths=n,
-                kernels=kernels,
+                base,
                 us_per_step=med * 1e6,
                 max_abs_diff_vs_first=diff,
                 max_abs_eps=float(jnp.max(jnp.abs(ref))),
@@ -241,11 +228,9 @@ def fused_kernels(cfg, fp, film, t: int, n: int, dtype) -> int:
 
 def report(info, rows) -> str:
     nets = any(r.get("network") for r in rows)
-    what = (
-        "the network given (down_dims/kernel size; randomly initialised)"
-        if nets
-        else ("the shipped checkpoint's network")
-    )
+    what = "the shipped checkpoint's network"
+    if nets:
+        what = "the network given (down_dims/kernel size; randomly initialised)"
     lines = [
         f"Card: {info['device']}; jax {info['jax']}. One U-Net denoising step for "
         f"{info['paths']} paths ({what}); max |diff| against the first implementation listed "
