@@ -81,8 +81,8 @@ def main(argv=None):
             if args.count_only:  # the values do not matter: zeros of the right shapes, at once
                 zeros = lambda a: jax.numpy.zeros(a.shape, a.dtype)
                 params = jax.tree.map(zeros, jax.eval_shape(init))
-            else:
-                params = init()
+            else:  # one compiled program: eager init dispatches hundreds of small ops
+                params = jax.jit(init)()
             label = f"{','.join(map(str, dims))}/k{k}"
         time_network(args, cfg, params, label, info, rows)
     print()

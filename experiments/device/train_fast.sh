@@ -2,8 +2,9 @@
 # One device call (<= 9.5 min): train a shallower DiPPeR from scratch on the b/w recipe
 # (experiments/configs/dipper_fast_NAME.json: dipper_bw.json's data, batch and optimiser, 16,000
 # cosine steps, another down_dims), stopped by the call's time if it has not finished; then, if
-# the call's time allows, the 1-env frame with it. OUTDIR gets dipper_fast_NAME.tgz (config.json,
-# params.msgpack, loss.jsonl), the log and the frame's JSON:
+# the call's time allows, the 1-env frame with it and one U-Net step of other depths. OUTDIR
+# gets dipper_fast_NAME.tgz (config.json, params.msgpack, loss.jsonl), the log and the JSONs:
+# (NETS, ';'-separated down_dims[/kK], names the networks of the last part):
 #   bash experiments/device/train_fast.sh NAME OUTDIR [TRAIN_WALL_S]
 set -u
 name=${1:?network name, e.g. 256}; out=${2:?outdir}; wall=${3:-400}
@@ -22,6 +23,11 @@ tar czf "$out/dipper_fast_$name.tgz" -C $run/model .
 left=$((limit - SECONDS - 5))
 echo "== 1-env frame (${left}s left)"
 [ $left -gt 40 ] && timeout $left python experiments/bench_local.py --envs 1 \
-  --schedulers ddim10,ddpm100 --reps 20 --budget $((left - 40)) --checkpoint $run/model \
-  --out "$out/bench_local_1env_fast_$name.json"
+  --schedulers ddim10,ddpm100 --reps 20 --budget $(( left > 130 ? 90 : left - 40 )) \
+  --checkpoint $run/model --out "$out/bench_local_1env_fast_$name.json"
+left=$((limit - SECONDS - 5))
+echo "== U-Net steps of other depths (${left}s left)"
+[ $left -gt 60 ] && timeout $left python experiments/bench_unet_step.py --paths 4 --horizons 64 \
+  --impls pallas --reps 5 --networks "${NETS:-64,128,256;64;64/k9;128;128/k9;256}" \
+  --out "$out/unet_step_nets.json"
 echo "== done at ${SECONDS}s"
