@@ -19,6 +19,7 @@ from dippest_jax.local.dippest import (
 )
 from dippest_jax.local.lk import LKConfig
 from dippest_jax.local.selection import horizon_bucket
+from dippest_jax.model import init_params, make_config
 
 H, W = 48, 64
 
@@ -83,6 +84,35 @@ def test_init_and_step_shapes_and_semantics(setup):
     moved = np.asarray(st2.waypoints - st.waypoints)[np.asarray(st2.kept)]
     if len(moved):
         assert np.median(moved[:, 1]) == pytest.approx(2.0, abs=0.5)
+
+
+def test_init_and_step_may_use_two_checkpoints(setup):
+    """The state holds no network: a global plan from one checkpoint, local plans from another
+    (here a one-level U-Net). The network enters only sampling, so tracking, selection, the
+    local goal and eq. (7) come out the same with either."""
+    cfg, params = setup
+    mcfg_b = make_config(
+        width=16, blocks=(1, 1, 1, 1), down_dims=(16,), kernel_size=3, step_embed_dim=16
+    )
+    cfg_b = dataclasses.replace(cfg, model=mcfg_b)
+    params_b = init_params(mcfg_b, jax.random.key(3))
+    init1, step1 = single(cfg)
+    st = init1(
+        params,
+        jnp.asarray(scene()),
+        jnp.array([31.5, 47.0]),
+        jnp.array([32.0, 2.0]),
+        jax.random.key(0),
+    )
+    f1 = jnp.asarray(scene(2.0))
+    st_a, pa = step1(params, st, f1)
+    st_b, pb = single(cfg_b)[1](params_b, st, f1)
+    for name in ("goal", "ps", "horizon", "waypoint"):
+        np.testing.assert_allclose(np.asarray(getattr(pb, name)), np.asarray(getattr(pa, name)))
+    np.testing.assert_allclose(np.asarray(st_b.waypoints), np.asarray(st_a.waypoints))
+    assert pb.path.shape == pa.path.shape == (cfg.t_max, 2)
+    assert np.isfinite(np.asarray(pb.path)).all()
+    assert 0 <= int(pb.n_replans) <= cfg.replans + 1
 
 
 @pytest.mark.parametrize("guided", [False, True])

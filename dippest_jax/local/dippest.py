@@ -29,6 +29,12 @@ validity check accepts (the ROI's pixels within tau of px_int; for the global pl
 pixels within tau of the start's intensity), so fewer candidates are rejected;
 ``tests/test_dippest_e2e.py`` measures it.
 
+Two checkpoints: the state holds no network, so ``init`` and ``step`` may take different
+checkpoints (each its own ``cfg.model`` and ``params``, every other field of the config the
+same), e.g. a deep network for the 128-point global plan and a shallow, faster one for the
+per-frame local plans. The network enters only sampling: tracking, selection, the local goal and
+ps are the same with either (``tests/test_dippest.py``).
+
 Recovery for what the world does: waypoints lost by the tracker are dropped; when all are lost
 the tracked goal is the waypoint; a lost goal keeps its last position.
 """
