@@ -3,11 +3,11 @@
 # (experiments/configs/dipper_fast_NAME.json: dipper_bw.json's data, batch and optimiser, 16,000
 # cosine steps, another down_dims), stopped by the call's time if it has not finished; then, if
 # the call's time allows, the 1-env frame with it and one U-Net step of other depths. OUTDIR
-# gets dipper_fast_NAME.tgz (config.json, params.msgpack, loss.jsonl), the log and the JSONs:
-# (NETS, ';'-separated down_dims[/kK], names the networks of the last part):
+# gets dipper_fast_NAME.tgz (config.json, params.msgpack, loss.jsonl), the log and the JSONs.
+# NETS (';'-separated down_dims[/kK]) names the networks of the last part:
 #   bash experiments/device/train_fast.sh NAME OUTDIR [TRAIN_WALL_S]
 set -u
-name=${1:?network name, e.g. 256}; out=${2:?outdir}; wall=${3:-400}
+name=${1:?network name, e.g. 64}; out=${2:?outdir}; wall=${3:-400}
 limit=${CALL_LIMIT_S:-585}
 export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false PYTHONPATH=$PWD:${PYTHONPATH:-}
 nvidia-smi --query-gpu=name --format=csv,noheader
