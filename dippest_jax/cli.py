@@ -128,6 +128,7 @@ def _cmd_local(args) -> int:
 
     frames = load_frames(args.frames, args.max_frames)
     planner = load_planner(args.checkpoint)
+    glob = load_planner(args.global_checkpoint) if args.global_checkpoint else None
     buckets = planner.horizon_buckets or (64, 128, 192, 256)
     h, w = frames.shape[1:3]
     cfg = DiPPeSTConfig(
@@ -155,6 +156,7 @@ def _cmd_local(args) -> int:
         jax.random.key(args.seed),
         args.out,
         progress=progress,
+        global_model=None if glob is None else (glob.cfg, glob.params),
     )
     ok = sum(r["valid"] for r in log)
     print(f"{len(log)} local plans, {ok} valid -> {args.out}")
@@ -349,6 +351,10 @@ def build_parser() -> argparse.ArgumentParser:
     lo.add_argument("--goal", type=_point, required=True, help="goal pixel 'x,y' in frame 0")
     lo.add_argument("--out", default="out/local.mp4", help="overlay MP4 (default out/local.mp4)")
     lo.add_argument("--checkpoint", help="checkpoint folder (default: the shipped checkpoint)")
+    lo.add_argument(
+        "--global-checkpoint",
+        help="another checkpoint folder for frame 0's global plan (default: --checkpoint's)",
+    )
     lo.add_argument("--steps", type=int, default=10, help="DDIM steps (default 10)")
     lo.add_argument("--max-frames", type=int, help="use only the first N frames")
     lo.add_argument("--guidance", type=_nonneg_float, default=0.0, help=guide)

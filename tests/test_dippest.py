@@ -216,6 +216,11 @@ def test_cli_local_writes_video(tiny, tmp_path):
 
     cfg, params = tiny
     checkpoint.save(tmp_path / "ck", cfg, params, metadata={"train_config": {"buckets": [16, 32]}})
+    # the global plan from a one-level U-Net, the local plans from the tiny two-level one
+    g_cfg = make_config(
+        width=16, blocks=(1, 1, 1, 1), down_dims=(16,), kernel_size=3, step_embed_dim=16
+    )
+    checkpoint.save(tmp_path / "g", g_cfg, init_params(g_cfg, jax.random.key(3)))
     frames = tmp_path / "frames"
     frames.mkdir()
     for i in range(3):
@@ -233,6 +238,8 @@ def test_cli_local_writes_video(tiny, tmp_path):
             str(out),
             "--checkpoint",
             str(tmp_path / "ck"),
+            "--global-checkpoint",
+            str(tmp_path / "g"),
             "--steps",
             "2",
             "--guidance",

@@ -4,6 +4,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import cv2
@@ -68,10 +69,19 @@ def run_on_frames(
     out_path=None,
     fps: float = 10.0,
     progress=None,
+    global_model=None,
 ):
     """DiPPeST over frames [F, H, W, 3] uint8; writes an MP4 to ``out_path`` if given.
-    Returns a list of per-frame dicts (valid, horizon, n_replans, goal)."""
-    init_j = jax.jit(lambda f, s, g, k: init(cfg, params, f, s, g, k))
+    Returns a list of per-frame dicts (valid, horizon, n_replans, goal). ``global_model``
+    (a ``(ModelConfig, params)`` pair) plans the first frame's global path with another
+    checkpoint than the local plans' (``cfg.model``, ``params``)."""
+    g_cfg, g_params = cfg, params
+    if global_model is not None:
+        if not (isinstance(global_model, tuple) and len(global_model) == 2):
+            raise ValueError("global_model: expected a (ModelConfig, params) pair or None")
+        g_cfg = dataclasses.replace(cfg, model=global_model[0])
+        g_params = global_model[1]
+    init_j = jax.jit(lambda f, s, g, k: init(g_cfg, g_params, f, s, g, k))
     step_j = jax.jit(lambda st, f: step(cfg, params, st, f))
     state = init_j(
         jnp.asarray(frames[0]),
