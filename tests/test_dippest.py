@@ -24,6 +24,13 @@ from dippest_jax.model import init_params, make_config
 H, W = 48, 64
 
 
+def one_level_model():
+    """A tiny one-level U-Net: another architecture than the ``tiny`` fixture's two levels."""
+    return make_config(
+        width=16, blocks=(1, 1, 1, 1), down_dims=(16,), kernel_size=3, step_embed_dim=16
+    )
+
+
 @functools.cache
 def single(cfg):
     """One environment's ``init`` and ``step``, jitted once per config: called eagerly, every
@@ -91,9 +98,7 @@ def test_init_and_step_may_use_two_checkpoints(setup):
     (here a one-level U-Net). The network enters only sampling, so tracking, selection, the
     local goal and eq. (7) come out the same with either."""
     cfg, params = setup
-    mcfg_b = make_config(
-        width=16, blocks=(1, 1, 1, 1), down_dims=(16,), kernel_size=3, step_embed_dim=16
-    )
+    mcfg_b = one_level_model()
     cfg_b = dataclasses.replace(cfg, model=mcfg_b)
     params_b = init_params(mcfg_b, jax.random.key(3))
     init1, step1 = single(cfg)
@@ -217,9 +222,7 @@ def test_cli_local_writes_video(tiny, tmp_path):
     cfg, params = tiny
     checkpoint.save(tmp_path / "ck", cfg, params, metadata={"train_config": {"buckets": [16, 32]}})
     # the global plan from a one-level U-Net, the local plans from the tiny two-level one
-    g_cfg = make_config(
-        width=16, blocks=(1, 1, 1, 1), down_dims=(16,), kernel_size=3, step_embed_dim=16
-    )
+    g_cfg = one_level_model()
     checkpoint.save(tmp_path / "g", g_cfg, init_params(g_cfg, jax.random.key(3)))
     frames = tmp_path / "frames"
     frames.mkdir()
