@@ -63,6 +63,11 @@ class TrainConfig:
     # warm start: a model checkpoint folder whose (EMA) weights initialise params and EMA; the
     # optimiser, its schedule and the step count start afresh (a fine-tuning run)
     init_from: str | None = None
+    # warm start of the image encoder only: a checkpoint folder whose encoder and layout match
+    # this model's; its encoder weights initialise the encoder, the U-Net starts from random
+    # weights (a new denoiser on a trained encoder, e.g. a shallower U-Net). Exclusive with
+    # init_from.
+    init_encoder_from: str | None = None
 
     def model_config(self) -> ModelConfig:
         kw = {k: tuple(v) if isinstance(v, list) else v for k, v in self.model.items()}
@@ -120,10 +125,14 @@ def make_optimizer(tc: TrainConfig) -> optax.GradientTransformation:
 def init_state(tc: TrainConfig) -> TrainState:
     cfg = tc.model_config()
     key = jax.random.key(tc.seed)
+    if tc.init_from and tc.init_encoder_from:
+        raise ValueError("init_from and init_encoder_from: give one warm start, not both")
     if tc.init_from:
         params = _warm_start_params(tc, cfg)
     else:
         params = init_params(cfg, jax.random.fold_in(key, 0))
+    if tc.init_encoder_from:
+        params = {**params, "encoder": _warm_start_encoder(tc, cfg)}
     return TrainState(
         step=jnp.zeros((), jnp.int32),
         params=params,
@@ -143,6 +152,18 @@ def _warm_start_params(tc: TrainConfig, cfg: ModelConfig) -> dict:
             f"but this TrainConfig's model is {mine}"
         )
     return params
+
+
+def _warm_start_encoder(tc: TrainConfig, cfg: ModelConfig) -> dict:
+    src_cfg, params = checkpoint.load(tc.init_encoder_from)
+    for part in ("encoder", "layout"):
+        mine, theirs = getattr(cfg, part), getattr(src_cfg, part)
+        if mine != theirs:
+            raise ValueError(
+                f"init_encoder_from: checkpoint {tc.init_encoder_from} has {part} {theirs}, "
+                f"but this TrainConfig's model has {mine}"
+            )
+    return params["encoder"]
 
 
 def bucket_data(problems: dict, buckets) -> dict[int, dict[str, np.ndarray]]:
@@ -354,6 +375,7 @@ def train(
         "data_wall_s": t_data,
         "devices": [d.device_kind for d in jax.devices()],
         "init_from_steps": _source_steps(tc.init_from),
+        "init_encoder_from_steps": _source_steps(tc.init_encoder_from),
         "jax": jax.__version__,
     }
     checkpoint.save(

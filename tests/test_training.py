@@ -65,8 +65,9 @@ def test_shipped_training_configs_load(path):
     tc = TrainConfig.from_dict(json.loads(path.read_text()))
     tc.model_config()
     assert tc.data_seed != tc.val_seed
-    if tc.init_from and not tc.init_from.startswith("/tmp/"):
-        assert (ROOT / tc.init_from / "config.json").is_file(), tc.init_from
+    for src in (tc.init_from, tc.init_encoder_from):
+        if src and not src.startswith("/tmp/"):
+            assert (ROOT / src / "config.json").is_file(), src
 
 
 SHARD_SCRIPT = """
@@ -138,3 +139,32 @@ def test_warm_start_loads_weights_and_checks_the_model(tmp_path):
     other = dataclasses.replace(tc, model={**tc.model, "down_dims": (16, 64)})
     with pytest.raises(ValueError, match="init_from"):
         init_state(dataclasses.replace(other, init_from=str(tmp_path / "src")))
+
+
+def test_encoder_warm_start_keeps_a_new_unet(tmp_path):
+    from dippest_jax import checkpoint
+    from dippest_jax.model import init_params
+    from dippest_jax.training import init_state
+
+    tc = tiny_train_config()
+    src = init_params(tc.model_config(), jax.random.key(42))
+    checkpoint.save(tmp_path / "src", tc.model_config(), src, metadata={"steps": 7})
+    shallow = dataclasses.replace(
+        tc, model={**tc.model, "down_dims": (16,)}, init_encoder_from=str(tmp_path / "src")
+    )
+    state = init_state(shallow)
+    for a, b in zip(
+        jax.tree.leaves(src["encoder"]), jax.tree.leaves(state.params["encoder"]), strict=True
+    ):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    fresh = init_state(dataclasses.replace(shallow, init_encoder_from=None))
+    assert jax.tree.structure(fresh.params) == jax.tree.structure(state.params)
+    for a, b in zip(
+        jax.tree.leaves(fresh.params["unet"]), jax.tree.leaves(state.params["unet"]), strict=True
+    ):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    deeper = dataclasses.replace(shallow, model={**shallow.model, "blocks": (1, 1, 1, 2)})
+    with pytest.raises(ValueError, match="init_encoder_from: .* has encoder"):
+        init_state(deeper)
+    with pytest.raises(ValueError, match="not both"):
+        init_state(dataclasses.replace(shallow, init_from=str(tmp_path / "src")))

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
-# One device call (<= 9.5 min): train a shallower DiPPeR from scratch on the b/w recipe
+# One device call (<= 9.5 min): train a shallower DiPPeR on the b/w recipe
 # (experiments/configs/dipper_fast_NAME.json: dipper_bw.json's data, batch and optimiser, 16,000
-# cosine steps, another down_dims), stopped by the call's time if it has not finished; then, if
+# cosine steps, another down_dims; a config may warm-start the encoder with init_encoder_from),
+# stopped by the call's time if it has not finished; then, if
 # the call's time allows, the 1-env frame with it and one U-Net step of other depths. OUTDIR
 # gets dipper_fast_NAME.tgz (config.json, params.msgpack, loss.jsonl), the log and the JSONs.
 # NETS (';'-separated down_dims[/kK]) names the networks of the last part:
