@@ -236,13 +236,26 @@ def _planned_video(args, cfg) -> int:
     except (FileNotFoundError, ValueError) as e:
         print(f"dippest video: --checkpoint: {e}", file=sys.stderr)
         return 2
+    glob = None
+    if args.global_checkpoint:
+        try:
+            glob = load_planner(args.global_checkpoint)
+        except (FileNotFoundError, ValueError) as e:
+            print(f"dippest video: --global-checkpoint: {e}", file=sys.stderr)
+            return 2
     hw = (cfg.camera.height, cfg.camera.width)
     dcfg = DiPPeSTConfig(model=planner.cfg, frame_hw=hw)
     sub = max(1, int(round(1.0 / (args.fps * cfg.dt))))
-    pcfg = PlannedConfig(planner=dcfg, n_frames=int(args.seconds * args.fps), steps_per_frame=sub)
+    pcfg = PlannedConfig(
+        planner=dcfg,
+        n_frames=int(args.seconds * args.fps),
+        steps_per_frame=sub,
+        global_model=None if glob is None else glob.cfg,
+    )
     k_env, k_plan = jax.random.split(jax.random.key(args.seed))
     envs = jax.vmap(partial(reset, cfg))(k_env[None])
-    final, log = make_planned_rollout(cfg, pcfg)(planner.params, envs, k_plan[None])
+    rollout = make_planned_rollout(cfg, pcfg)
+    final, log = rollout(planner.params, envs, k_plan[None], None if glob is None else glob.params)
     states, paths, oks = episode_states(final, log)
     frames = write_episode(cfg, states, args.out, path_xy=paths, path_ok=oks, fps=args.fps)
     _write_sheet(args.sheet, frames)
@@ -379,6 +392,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     vi.add_argument(
         "--checkpoint", help="DiPPeR checkpoint for --planner dippest (default: shipped)"
+    )
+    vi.add_argument(
+        "--global-checkpoint",
+        help="another checkpoint for --planner dippest's first-frame global plan "
+        "(default: --checkpoint's)",
     )
     vi.add_argument("--env", default="kinematic_static_medium", help="a name in ENV_NAMES")
     vi.add_argument(

@@ -32,6 +32,7 @@ import jax.numpy as jnp
 
 from dippest_jax.local import dippest
 from dippest_jax.local.dippest import DiPPeSTConfig, DiPPeSTState
+from dippest_jax.model import ModelConfig
 from mjx_env.camera import cam_to_world, deproject, project, world_to_cam
 from mjx_env.follower import FollowerConfig, follow
 from mjx_env.kinematic import EnvConfig, EnvState, head_camera_pose, observe, step
@@ -43,12 +44,19 @@ class PlannedConfig:
     n_frames: int = 10  # planning frames a rollout runs
     steps_per_frame: int = 5  # control steps walked on each frame's plan
     follower: FollowerConfig = field(default_factory=FollowerConfig)
+    # the first frame's global plan with another network than the local plans'
+    # (``planner.model``): its config here, its weights the rollout's ``global_params``
+    global_model: ModelConfig | None = None
 
     def __post_init__(self):
         for name in ("n_frames", "steps_per_frame"):
             v = getattr(self, name)
             if not isinstance(v, int) or v < 1:
                 raise ValueError(f"{name}: expected an int >= 1, got {v!r}")
+        if self.global_model is not None and not isinstance(self.global_model, ModelConfig):
+            raise ValueError(
+                f"global_model: expected a ModelConfig or None, got {type(self.global_model)}"
+            )
 
 
 @flax.struct.dataclass
@@ -107,8 +115,11 @@ def floor_path(env_cfg: EnvConfig, env: EnvState, path_px, depth):
 
 
 def start(env_cfg: EnvConfig, pcfg: PlannedConfig, params, env: EnvState, key) -> PlannedState:
-    """One environment's first frame: the global plan from the head camera toward the goal."""
+    """One environment's first frame: the global plan from the head camera toward the goal
+    (``params`` are ``pcfg.global_model``'s weights when it is set)."""
     dcfg = pcfg.planner
+    if pcfg.global_model is not None:
+        dcfg = dataclasses.replace(dcfg, model=pcfg.global_model)
     rgb, _ = observe(env_cfg, env)
     ps = dippest.init(dcfg, params, rgb, dcfg.current, goal_pixel(env_cfg, env), key)
     return PlannedState(env=env, planner=ps)
@@ -140,9 +151,11 @@ def frame(env_cfg: EnvConfig, pcfg: PlannedConfig, params, s: PlannedState):
 
 
 def make_planned_rollout(env_cfg: EnvConfig, pcfg: PlannedConfig, mesh=None):
-    """rollout_fn(params, envs [E] (``kinematic.reset`` vmapped), keys [E]) -> (final
-    PlannedState [E], FrameLog [E, n_frames]): every environment plans from its own camera and
-    walks its own plan, ``pcfg.n_frames`` frames, in one jitted call.
+    """rollout_fn(params, envs [E] (``kinematic.reset`` vmapped), keys [E], global_params=None)
+    -> (final PlannedState [E], FrameLog [E, n_frames]): every environment plans from its own
+    camera and walks its own plan, ``pcfg.n_frames`` frames, in one jitted call.
+    ``global_params``: the weights of ``pcfg.global_model`` (given if and only if it is set),
+    which plans the first frame's global path; ``params`` plan the local paths.
 
     The planner's ``conv_impl`` / ``encoder_conv_impl`` "auto" are resolved for the whole batch
     when the function is traced (:func:`dippest_jax.local.dippest.for_batch`), as
@@ -151,24 +164,37 @@ def make_planned_rollout(env_cfg: EnvConfig, pcfg: PlannedConfig, mesh=None):
     replicated; each device runs the same code on its slice (and resolves "auto" for it)."""
     check_configs(env_cfg, pcfg)
 
-    def rollout(params, envs: EnvState, keys):
+    def rollout(params, envs: EnvState, keys, global_params):
         n = keys.shape[0]
         d = pcfg.planner
-        c_init = dataclasses.replace(pcfg, planner=dippest.for_batch(d, n, d.global_horizon))
+        g = dataclasses.replace(d, model=pcfg.global_model or d.model)
+        c_init = dataclasses.replace(pcfg, planner=dippest.for_batch(g, n, d.global_horizon))
         c_step = dataclasses.replace(pcfg, planner=dippest.for_batch(d, n, d.horizon_buckets))
+        g_params = params if global_params is None else global_params
 
         def one(env, key):
-            s = start(env_cfg, c_init, params, env, key)
+            s = start(env_cfg, c_init, g_params, env, key)
             body = lambda s, _: frame(env_cfg, c_step, params, s)
             return jax.lax.scan(body, s, None, length=pcfg.n_frames)
 
         return jax.vmap(one)(envs, keys)
 
     if mesh is None:
-        return jax.jit(rollout)
-    from dippest_jax.parallel import shard_envs
+        fn = jax.jit(rollout)
+    else:
+        from dippest_jax.parallel import shard_envs
 
-    return shard_envs(rollout, mesh, (False, True, True))
+        fn = shard_envs(rollout, mesh, (False, True, True, False))
+
+    def call(params, envs: EnvState, keys, global_params=None):
+        if (global_params is None) != (pcfg.global_model is None):
+            raise ValueError(
+                "global_params: expected the weights of PlannedConfig.global_model if and only "
+                f"if it is set (global_model is {'set' if pcfg.global_model else 'None'})"
+            )
+        return fn(params, envs, keys, global_params)
+
+    return call
 
 
 def episode_states(final: PlannedState, log: FrameLog, env: int = 0):

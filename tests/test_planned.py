@@ -2,6 +2,7 @@
 camera: the plans come from each robot's own camera, land on the floor ahead of it, and the
 robots walk them."""
 
+import dataclasses
 from functools import partial
 
 import jax
@@ -9,10 +10,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from dippest_jax.local import dippest
 from dippest_jax.local.dippest import DiPPeSTConfig
 from dippest_jax.local.lk import LKConfig
+from dippest_jax.model import init_params, make_config
 from mjx_env.camera import d435i
-from mjx_env.kinematic import EnvConfig, reset
+from mjx_env.kinematic import EnvConfig, observe, reset
 from mjx_env.planned import (
     PlannedConfig,
     episode_states,
@@ -41,11 +44,33 @@ def _configs(tiny, **kw):
     return env_cfg, PlannedConfig(planner=dcfg, **kw)
 
 
+def one_level():
+    """A one-level U-Net: another network than the ``tiny`` fixture's, for the global plan."""
+    cfg = make_config(
+        width=16, blocks=(1, 1, 1, 1), down_dims=(16,), kernel_size=3, step_embed_dim=16
+    )
+    return cfg, init_params(cfg, jax.random.key(7))
+
+
 def test_rollout_plans_from_each_camera_and_walks_the_plans(tiny, tmp_path):
-    env_cfg, pcfg = _configs(tiny, n_frames=2, steps_per_frame=3)
+    """Two environments, two frames; the first frame's global plan comes from another network
+    (``PlannedConfig.global_model``, one level), exactly as ``dippest.init`` makes it alone.
+    (The one-network rollout is test_parallel.py's.)"""
+    g_cfg, g_params = one_level()
+    env_cfg, pcfg = _configs(tiny, n_frames=2, steps_per_frame=3, global_model=g_cfg)
     envs = jax.vmap(partial(reset, env_cfg))(jax.random.split(jax.random.key(4), 2))
+    keys = jax.random.split(jax.random.key(1), 2)
     roll = make_planned_rollout(env_cfg, pcfg)
-    final, log = roll(tiny[1], envs, jax.random.split(jax.random.key(1), 2))
+    final, log = roll(tiny[1], envs, keys, g_params)
+    env0 = jax.tree.map(lambda x: x[0], envs)
+    rgb, _ = observe(env_cfg, env0)
+    d = dataclasses.replace(pcfg.planner, model=g_cfg)
+    alone = jax.jit(partial(dippest.init, d, g_params))(
+        rgb, jnp.asarray(d.current, jnp.float32), goal_pixel(env_cfg, env0), keys[0]
+    )
+    np.testing.assert_allclose(
+        np.asarray(final.planner.global_path[0]), np.asarray(alone.global_path), atol=1e-3
+    )
     t_max = pcfg.planner.t_max
     assert log.path_xy.shape == (2, 2, t_max, 2) and log.valid.shape == (2, 2)
     for leaf in jax.tree.leaves(log):
@@ -102,6 +127,15 @@ def test_frame_size_must_match_the_camera(tiny):
         make_planned_rollout(env_cfg, pcfg)
     with pytest.raises(ValueError, match="steps_per_frame: expected an int >= 1"):
         PlannedConfig(planner=pcfg.planner, steps_per_frame=0)
+    with pytest.raises(ValueError, match="global_model: expected a ModelConfig"):
+        PlannedConfig(planner=pcfg.planner, global_model="dipper_bw")
+    env_cfg = EnvConfig(camera=d435i(width=W, height=H))
+    roll = make_planned_rollout(env_cfg, pcfg)
+    with pytest.raises(ValueError, match="global_params: expected the weights"):
+        roll(tiny[1], None, None, one_level()[1])  # no global_model: no global_params
+    two = make_planned_rollout(env_cfg, dataclasses.replace(pcfg, global_model=one_level()[0]))
+    with pytest.raises(ValueError, match="global_params: expected the weights"):
+        two(tiny[1], None, None)
     from dippest_jax.cli import main
 
     bad = ["video", "--planner", "dippest", "--env", "policy_static_medium", "--out", "x.mp4"]
