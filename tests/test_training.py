@@ -144,27 +144,35 @@ def test_warm_start_loads_weights_and_checks_the_model(tmp_path):
 def test_encoder_warm_start_keeps_a_new_unet(tmp_path):
     from dippest_jax import checkpoint
     from dippest_jax.model import init_params
-    from dippest_jax.training import init_state
+    from dippest_jax.training import _warm_start_encoder, init_state
 
     tc = tiny_train_config()
-    src = init_params(tc.model_config(), jax.random.key(42))
+    # source weights: random values of the tiny model's shapes (no init to compile)
+    shapes = jax.eval_shape(lambda: init_params(tc.model_config(), jax.random.key(0)))
+    rng = np.random.default_rng(0)
+    src = jax.tree.map(lambda a: rng.normal(size=a.shape).astype(np.float32), shapes)
     checkpoint.save(tmp_path / "src", tc.model_config(), src, metadata={"steps": 7})
     shallow = dataclasses.replace(
         tc, model={**tc.model, "down_dims": (16,)}, init_encoder_from=str(tmp_path / "src")
     )
     state = init_state(shallow)
-    for a, b in zip(
-        jax.tree.leaves(src["encoder"]), jax.tree.leaves(state.params["encoder"]), strict=True
+    for a, b, c in zip(
+        jax.tree.leaves(src["encoder"]),
+        jax.tree.leaves(state.params["encoder"]),
+        jax.tree.leaves(state.ema_params["encoder"]),
+        strict=True,
     ):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-    fresh = init_state(dataclasses.replace(shallow, init_encoder_from=None))
-    assert jax.tree.structure(fresh.params) == jax.tree.structure(state.params)
-    for a, b in zip(
-        jax.tree.leaves(fresh.params["unet"]), jax.tree.leaves(state.params["unet"]), strict=True
-    ):
-        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(c))
+    # the U-Net is the new (one-level) network's
+    want = jax.eval_shape(lambda: init_params(shallow.model_config(), jax.random.key(0)))
+    assert jax.tree.structure(want) == jax.tree.structure(state.params)
+    assert all(
+        a.shape == b.shape
+        for a, b in zip(jax.tree.leaves(want), jax.tree.leaves(state.params), strict=True)
+    )
     deeper = dataclasses.replace(shallow, model={**shallow.model, "blocks": (1, 1, 1, 2)})
     with pytest.raises(ValueError, match="init_encoder_from: .* has encoder"):
-        init_state(deeper)
+        _warm_start_encoder(deeper, deeper.model_config())
     with pytest.raises(ValueError, match="not both"):
         init_state(dataclasses.replace(shallow, init_from=str(tmp_path / "src")))
