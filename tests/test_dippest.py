@@ -21,6 +21,8 @@ from dippest_jax.local.lk import LKConfig
 from dippest_jax.local.selection import horizon_bucket
 from dippest_jax.model import init_params, make_config
 
+pytestmark = pytest.mark.usefixtures("fast_compile")  # one compile a test: see conftest
+
 H, W = 48, 64
 
 

@@ -11,6 +11,8 @@ from dippest_jax.local.dippest import DiPPeSTConfig, init, step
 from dippest_jax.planner import DEFAULT_CHECKPOINT, load_planner
 from dippest_jax.validity import densify
 
+pytestmark = pytest.mark.usefixtures("fast_compile")  # one compile a test: see conftest
+
 S = 100
 BOX = (slice(95, 125), slice(30, 58))  # rows, cols of the obstacle before the camera shift
 

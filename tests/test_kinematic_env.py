@@ -9,6 +9,8 @@ from mjx_env.camera import camera_pose, d435i, project, world_to_cam
 from mjx_env.kinematic import EnvConfig, integrate, make_batched, observe, reset, step
 from mjx_env.scene import BOX, SPHERE, Scene, make_scene_config
 
+pytestmark = pytest.mark.usefixtures("fast_compile")  # one compile a test: see conftest
+
 CFG = EnvConfig(camera=d435i(64, 48))
 
 

@@ -25,6 +25,8 @@ from mjx_env.planned import (
 )
 from mjx_env.video import write_episode
 
+pytestmark = pytest.mark.usefixtures("fast_compile")  # one compile a test: see conftest
+
 H, W = 48, 64
 
 

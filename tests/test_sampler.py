@@ -6,6 +6,8 @@ import pytest
 from dippest_jax.sampler import SamplerConfig, make_sample_fn, sample
 from tests.conftest import random_problem
 
+pytestmark = pytest.mark.usefixtures("fast_compile")  # one compile a test: see conftest
+
 
 def _inputs(rng, b):
     img, s, g, _, _ = random_problem(rng, b)
