@@ -167,7 +167,7 @@ def make_planned_rollout(env_cfg: EnvConfig, pcfg: PlannedConfig, mesh=None):
     def rollout(params, envs: EnvState, keys, global_params):
         n = keys.shape[0]
         d = pcfg.planner
-        g = dataclasses.replace(d, model=pcfg.global_model or d.model)
+        g = d if pcfg.global_model is None else dataclasses.replace(d, model=pcfg.global_model)
         c_init = dataclasses.replace(pcfg, planner=dippest.for_batch(g, n, d.global_horizon))
         c_step = dataclasses.replace(pcfg, planner=dippest.for_batch(d, n, d.horizon_buckets))
         g_params = params if global_params is None else global_params
