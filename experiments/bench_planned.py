@@ -5,7 +5,8 @@ head camera, plans a local path with DiPPeST on it, deprojects it onto the floor
 
 One rollout call = ``--frames`` frames of (render + DiPPeST step + ``--steps-per-frame`` control
 steps) for every environment, after the first frame's global plan (timed apart: ``init``). The
-shipped checkpoint (``--checkpoint``), DDIM-10 (``--scheduler``), R = 3, the default camera
+shipped checkpoint (``--checkpoint``; ``--global-checkpoint``: the global plan from another),
+DDIM-10 (``--scheduler``), R = 3, the default camera
 (100x100, the planner's frame), the ``kinematic_static_medium`` scenes. Compile time apart;
 then the median of ``--reps`` synchronised calls. Reports planned frames / s (environments x
 frames per second) and control steps / s.
@@ -26,7 +27,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 def report(rows, info) -> str:
     out = [
         f"Card: {info['device']}; jax {info['jax']}; checkpoint {info['checkpoint']}; "
-        f"{info['frames']} frames x {info['steps_per_frame']} control steps a rollout.",
+        + (f"global plan {info['global_checkpoint']}; " if info.get("global_checkpoint") else "")
+        + f"{info['frames']} frames x {info['steps_per_frame']} control steps a rollout.",
         "",
         "| scheduler | envs | ms / rollout | env-frames / s | control steps / s "
         "| valid plans | compile s |",
@@ -49,6 +51,10 @@ def main(argv=None):
     p.add_argument("--steps", type=int, default=10, help="denoising steps")
     p.add_argument("--env", default="kinematic_static_medium")
     p.add_argument("--checkpoint", default=None, help="default: the shipped checkpoint")
+    p.add_argument(
+        "--global-checkpoint",
+        help="another checkpoint for the first frame's global plan (default: --checkpoint's)",
+    )
     p.add_argument("--reps", type=int, default=5)
     p.add_argument("--out", default="out/bench_planned.json")
     p.add_argument("--report", help="print the table of this JSON file and stop")
@@ -73,7 +79,14 @@ def main(argv=None):
     env_cfg = make_env(a.env)
     hw = (env_cfg.camera.height, env_cfg.camera.width)
     dcfg = DiPPeSTConfig(model=planner.cfg, scheduler=a.scheduler, steps=a.steps, frame_hw=hw)
-    pcfg = PlannedConfig(planner=dcfg, n_frames=a.frames, steps_per_frame=a.steps_per_frame)
+    glob = load_planner(a.global_checkpoint) if a.global_checkpoint else None
+    pcfg = PlannedConfig(
+        planner=dcfg,
+        n_frames=a.frames,
+        steps_per_frame=a.steps_per_frame,
+        global_model=None if glob is None else glob.cfg,
+    )
+    g_params = None if glob is None else glob.params
     dev = jax.devices()[0]
     src = Path(planner.source).resolve()
     root = Path(__file__).resolve().parents[1]
@@ -82,6 +95,7 @@ def main(argv=None):
         device=dev.device_kind,
         jax=jax.__version__,
         checkpoint=str(src),
+        global_checkpoint=a.global_checkpoint,
         frames=a.frames,
         steps_per_frame=a.steps_per_frame,
         env=a.env,
@@ -93,13 +107,13 @@ def main(argv=None):
         envs = jax.jit(jax.vmap(partial(reset, env_cfg)))(jax.random.split(jax.random.key(0), n))
         keys = jax.random.split(jax.random.key(1), n)
         t0 = time.perf_counter()
-        compiled = roll.lower(planner.params, envs, keys).compile()
+        compiled = roll.lower(planner.params, envs, keys, g_params).compile()
         compile_s = time.perf_counter() - t0
-        _, log = jax.block_until_ready(compiled(planner.params, envs, keys))
+        _, log = jax.block_until_ready(compiled(planner.params, envs, keys, g_params))
         ts = []
         for _ in range(a.reps):
             t0 = time.perf_counter()
-            jax.block_until_ready(compiled(planner.params, envs, keys))
+            jax.block_until_ready(compiled(planner.params, envs, keys, g_params))
             ts.append(time.perf_counter() - t0)
         s = statistics.median(ts)
         row = dict(

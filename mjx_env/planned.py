@@ -180,21 +180,21 @@ def make_planned_rollout(env_cfg: EnvConfig, pcfg: PlannedConfig, mesh=None):
         return jax.vmap(one)(envs, keys)
 
     if mesh is None:
-        fn = jax.jit(rollout)
+        body = rollout
     else:
         from dippest_jax.parallel import shard_envs
 
-        fn = shard_envs(rollout, mesh, (False, True, True, False))
+        body = shard_envs(rollout, mesh, (False, True, True, False))
 
-    def call(params, envs: EnvState, keys, global_params=None):
+    def checked(params, envs: EnvState, keys, global_params=None):
         if (global_params is None) != (pcfg.global_model is None):
             raise ValueError(
                 "global_params: expected the weights of PlannedConfig.global_model if and only "
-                f"if it is set (global_model is {'set' if pcfg.global_model else 'None'})"
+                f"if it is set (global_model is {'None' if pcfg.global_model is None else 'set'})"
             )
-        return fn(params, envs, keys, global_params)
+        return body(params, envs, keys, global_params)
 
-    return call
+    return jax.jit(checked)
 
 
 def episode_states(final: PlannedState, log: FrameLog, env: int = 0):
