@@ -3,13 +3,13 @@ head camera, plans a local path with DiPPeST on it, deprojects it onto the floor
 
     python experiments/bench_planned.py --envs 1,64,1024 --frames 10 --out out/bench_planned.json
 
-One rollout call = ``--frames`` frames of (render + DiPPeST step + ``--steps-per-frame`` control
-steps) for every environment, after the first frame's global plan (timed apart: ``init``). The
-shipped checkpoint (``--checkpoint``; ``--global-checkpoint``: the global plan from another),
-DDIM-10 (``--scheduler``), R = 3, the default camera
-(100x100, the planner's frame), the ``kinematic_static_medium`` scenes. Compile time apart;
-then the median of ``--reps`` synchronised calls. Reports planned frames / s (environments x
-frames per second) and control steps / s.
+One rollout call = the first frame's global plan (``init``, inside the timed call) and then
+``--frames`` frames of (render + DiPPeST step + ``--steps-per-frame`` control steps) for every
+environment. The shipped checkpoint (``--checkpoint``; ``--global-checkpoint``: the global plan
+from another), DDIM-10 (``--scheduler``), R = 3, the default camera (100x100, the planner's
+frame), the ``kinematic_static_medium`` scenes. Compile time apart; then the median of
+``--reps`` synchronised calls. Reports planned frames / s (environments x frames per second)
+and control steps / s.
 """
 
 from __future__ import annotations
