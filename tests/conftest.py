@@ -22,6 +22,16 @@ def tiny():
     return cfg, M.init_params(cfg, jax.random.key(0))
 
 
+@pytest.fixture(scope="session")
+def one_level():
+    """A second tiny network, of one U-Net level (``tiny``'s has two): for the tests in which the
+    global and the local plans come from different checkpoints."""
+    cfg = M.make_config(
+        width=16, blocks=(1, 1, 1, 1), down_dims=(16,), kernel_size=3, step_embed_dim=16
+    )
+    return cfg, M.init_params(cfg, jax.random.key(3))
+
+
 @pytest.fixture
 def rng():
     return np.random.default_rng(1234)

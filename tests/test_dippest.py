@@ -19,18 +19,10 @@ from dippest_jax.local.dippest import (
 )
 from dippest_jax.local.lk import LKConfig
 from dippest_jax.local.selection import horizon_bucket
-from dippest_jax.model import init_params, make_config
 
 pytestmark = pytest.mark.usefixtures("fast_compile")  # one compile a test: see conftest
 
 H, W = 48, 64
-
-
-def one_level_model():
-    """A tiny one-level U-Net: another architecture than the ``tiny`` fixture's two levels."""
-    return make_config(
-        width=16, blocks=(1, 1, 1, 1), down_dims=(16,), kernel_size=3, step_embed_dim=16
-    )
 
 
 @functools.cache
@@ -95,14 +87,13 @@ def test_init_and_step_shapes_and_semantics(setup):
         assert np.median(moved[:, 1]) == pytest.approx(2.0, abs=0.5)
 
 
-def test_init_and_step_may_use_two_checkpoints(setup):
+def test_init_and_step_may_use_two_checkpoints(setup, one_level):
     """The state holds no network: a global plan from one checkpoint, local plans from another
     (here a one-level U-Net). The network enters only sampling, so tracking, selection, the
     local goal and eq. (7) come out the same with either."""
     cfg, params = setup
-    mcfg_b = one_level_model()
+    mcfg_b, params_b = one_level
     cfg_b = dataclasses.replace(cfg, model=mcfg_b)
-    params_b = init_params(mcfg_b, jax.random.key(3))
     init1, step1 = single(cfg)
     st = init1(
         params,
@@ -217,15 +208,14 @@ def test_bad_input(setup):
         DiPPeSTConfig(model=cfg.model, fallback="panic")
 
 
-def test_cli_local_writes_video(tiny, tmp_path):
+def test_cli_local_writes_video(tiny, one_level, tmp_path):
     from dippest_jax import checkpoint
     from dippest_jax.cli import main
 
     cfg, params = tiny
     checkpoint.save(tmp_path / "ck", cfg, params, metadata={"train_config": {"buckets": [16, 32]}})
     # the global plan from a one-level U-Net, the local plans from the tiny two-level one
-    g_cfg = one_level_model()
-    checkpoint.save(tmp_path / "g", g_cfg, init_params(g_cfg, jax.random.key(3)))
+    checkpoint.save(tmp_path / "g", *one_level)
     frames = tmp_path / "frames"
     frames.mkdir()
     for i in range(3):

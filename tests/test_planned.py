@@ -13,7 +13,6 @@ import pytest
 from dippest_jax.local import dippest
 from dippest_jax.local.dippest import DiPPeSTConfig
 from dippest_jax.local.lk import LKConfig
-from dippest_jax.model import init_params, make_config
 from mjx_env.camera import d435i
 from mjx_env.kinematic import EnvConfig, observe, reset
 from mjx_env.planned import (
@@ -46,19 +45,11 @@ def _configs(tiny, **kw):
     return env_cfg, PlannedConfig(planner=dcfg, **kw)
 
 
-def one_level():
-    """A one-level U-Net: another network than the ``tiny`` fixture's, for the global plan."""
-    cfg = make_config(
-        width=16, blocks=(1, 1, 1, 1), down_dims=(16,), kernel_size=3, step_embed_dim=16
-    )
-    return cfg, init_params(cfg, jax.random.key(7))
-
-
-def test_rollout_plans_from_each_camera_and_walks_the_plans(tiny, tmp_path):
+def test_rollout_plans_from_each_camera_and_walks_the_plans(tiny, one_level, tmp_path):
     """Two environments, two frames; the first frame's global plan comes from another network
     (``PlannedConfig.global_model``, one level), exactly as ``dippest.init`` makes it alone.
     (The one-network rollout is test_parallel.py's.)"""
-    g_cfg, g_params = one_level()
+    g_cfg, g_params = one_level
     env_cfg, pcfg = _configs(tiny, n_frames=2, steps_per_frame=3, global_model=g_cfg)
     envs = jax.vmap(partial(reset, env_cfg))(jax.random.split(jax.random.key(4), 2))
     keys = jax.random.split(jax.random.key(1), 2)
@@ -122,7 +113,7 @@ def test_goal_pixel_and_floor_path(tiny):
     assert 1.0 < float(jnp.linalg.norm(xy[0] - env.pose[:2])) < 2.5
 
 
-def test_frame_size_must_match_the_camera(tiny):
+def test_frame_size_must_match_the_camera(tiny, one_level):
     env_cfg, pcfg = _configs(tiny)
     env_cfg = EnvConfig(camera=d435i(width=100, height=100))
     with pytest.raises(ValueError, match=r"planner.frame_hw: expected the head camera's"):
@@ -134,8 +125,8 @@ def test_frame_size_must_match_the_camera(tiny):
     env_cfg = EnvConfig(camera=d435i(width=W, height=H))
     roll = make_planned_rollout(env_cfg, pcfg)
     with pytest.raises(ValueError, match="global_params: expected the weights"):
-        roll(tiny[1], None, None, one_level()[1])  # no global_model: no global_params
-    two = make_planned_rollout(env_cfg, dataclasses.replace(pcfg, global_model=one_level()[0]))
+        roll(tiny[1], None, None, one_level[1])  # no global_model: no global_params
+    two = make_planned_rollout(env_cfg, dataclasses.replace(pcfg, global_model=one_level[0]))
     with pytest.raises(ValueError, match="global_params: expected the weights"):
         two(tiny[1], None, None)
     from dippest_jax.cli import main
