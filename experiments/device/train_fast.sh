@@ -2,10 +2,10 @@
 # One device call (<= 9.5 min): train a shallower DiPPeR on the b/w recipe
 # (experiments/configs/dipper_fast_NAME.json: dipper_bw.json's data, batch and optimiser, 16,000
 # cosine steps, another down_dims; a config may warm-start the encoder with init_encoder_from),
-# stopped by the call's time if it has not finished; then, if
-# the call's time allows, the 1-env frame with it and one U-Net step of other depths. OUTDIR
-# gets dipper_fast_NAME.tgz (config.json, params.msgpack, loss.jsonl), the log and the JSONs.
-# NETS (';'-separated down_dims[/kK]) names the networks of the last part:
+# stopped by the call's time if it has not finished; then, as far as the call's time allows, the
+# 1-env frame with it and one U-Net step of other depths. OUTDIR gets dipper_fast_NAME.tgz
+# (config.json, params.msgpack, loss.jsonl), the log and the JSONs. NETS (';'-separated
+# down_dims[/kK]) names the networks of the last part; CALL_LIMIT_S the call's limit (585 s):
 #   bash experiments/device/train_fast.sh NAME OUTDIR [TRAIN_WALL_S]
 set -u
 name=${1:?network name, e.g. 64}; out=${2:?outdir}; wall=${3:-400}
