@@ -127,12 +127,14 @@ def init_state(tc: TrainConfig) -> TrainState:
     key = jax.random.key(tc.seed)
     if tc.init_from and tc.init_encoder_from:
         raise ValueError("init_from and init_encoder_from: give one warm start, not both")
+    # a warm start's checkpoint is loaded and checked before any weights are initialised
+    encoder = _warm_start_encoder(tc, cfg) if tc.init_encoder_from else None
     if tc.init_from:
         params = _warm_start_params(tc, cfg)
     else:
         params = init_params(cfg, jax.random.fold_in(key, 0))
-    if tc.init_encoder_from:
-        params = {**params, "encoder": _warm_start_encoder(tc, cfg)}
+    if encoder is not None:
+        params = {**params, "encoder": encoder}
     return TrainState(
         step=jnp.zeros((), jnp.int32),
         params=params,

@@ -114,12 +114,18 @@ def floor_path(env_cfg: EnvConfig, env: EnvState, path_px, depth):
     return jnp.where(ok[:, None], xy, env.pose[:2]), ok
 
 
+def global_planner(pcfg: PlannedConfig) -> DiPPeSTConfig:
+    """The planner config of the first frame's global plan: ``pcfg.planner`` with
+    ``pcfg.global_model`` as its network when that is set."""
+    if pcfg.global_model is None:
+        return pcfg.planner
+    return dataclasses.replace(pcfg.planner, model=pcfg.global_model)
+
+
 def start(env_cfg: EnvConfig, pcfg: PlannedConfig, params, env: EnvState, key) -> PlannedState:
     """One environment's first frame: the global plan from the head camera toward the goal
     (``params`` are ``pcfg.global_model``'s weights when it is set)."""
-    dcfg = pcfg.planner
-    if pcfg.global_model is not None:
-        dcfg = dataclasses.replace(dcfg, model=pcfg.global_model)
+    dcfg = global_planner(pcfg)
     rgb, _ = observe(env_cfg, env)
     ps = dippest.init(dcfg, params, rgb, dcfg.current, goal_pixel(env_cfg, env), key)
     return PlannedState(env=env, planner=ps)
@@ -167,8 +173,8 @@ def make_planned_rollout(env_cfg: EnvConfig, pcfg: PlannedConfig, mesh=None):
     def rollout(params, envs: EnvState, keys, global_params):
         n = keys.shape[0]
         d = pcfg.planner
-        g = d if pcfg.global_model is None else dataclasses.replace(d, model=pcfg.global_model)
-        c_init = dataclasses.replace(pcfg, planner=dippest.for_batch(g, n, d.global_horizon))
+        g = dippest.for_batch(global_planner(pcfg), n, d.global_horizon)
+        c_init = dataclasses.replace(pcfg, planner=g, global_model=None)  # g has its network
         c_step = dataclasses.replace(pcfg, planner=dippest.for_batch(d, n, d.horizon_buckets))
         g_params = params if global_params is None else global_params
 

@@ -144,7 +144,7 @@ def test_warm_start_loads_weights_and_checks_the_model(tmp_path):
 def test_encoder_warm_start_keeps_a_new_unet(tmp_path):
     from dippest_jax import checkpoint
     from dippest_jax.model import init_params
-    from dippest_jax.training import _warm_start_encoder, init_state
+    from dippest_jax.training import init_state
 
     tc = tiny_train_config()
     # source weights: random values of the tiny model's shapes (no init to compile)
@@ -164,15 +164,15 @@ def test_encoder_warm_start_keeps_a_new_unet(tmp_path):
     ):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
         np.testing.assert_array_equal(np.asarray(a), np.asarray(c))
-    # the U-Net is the new (one-level) network's
-    want = jax.eval_shape(lambda: init_params(shallow.model_config(), jax.random.key(0)))
-    assert jax.tree.structure(want) == jax.tree.structure(state.params)
-    assert all(
-        a.shape == b.shape
-        for a, b in zip(jax.tree.leaves(want), jax.tree.leaves(state.params), strict=True)
-    )
+    # the U-Net is the new (one-level) network's, initialised as without the warm start
+    fresh = init_params(shallow.model_config(), jax.random.fold_in(jax.random.key(tc.seed), 0))
+    assert jax.tree.structure(fresh) == jax.tree.structure(state.params)
+    for a, b in zip(
+        jax.tree.leaves(fresh["unet"]), jax.tree.leaves(state.params["unet"]), strict=True
+    ):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     deeper = dataclasses.replace(shallow, model={**shallow.model, "blocks": (1, 1, 1, 2)})
     with pytest.raises(ValueError, match="init_encoder_from: .* has encoder"):
-        _warm_start_encoder(deeper, deeper.model_config())
+        init_state(deeper)  # checked before any weights are initialised
     with pytest.raises(ValueError, match="not both"):
         init_state(dataclasses.replace(shallow, init_from=str(tmp_path / "src")))
