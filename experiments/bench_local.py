@@ -4,11 +4,12 @@ goal + DiPPeR sampling of R + 1 candidates + validity) for 1 and for many enviro
     python experiments/bench_local.py --envs 1,64,1024,4096 --schedulers ddim10,ddpm100 \
         --out out/bench_local.json
 
-Uses the shipped checkpoint (``--checkpoint``, default ``checkpoints/dipper_bw``) and the default
-``DiPPeSTConfig`` (100x100 frames, horizon buckets (32, 64, 128), R = 3, so 4 candidates per
-frame). Frames: colourised held-out maps from the project's generator, the next frame shifted
-one pixel (a robot moving forwards). One environment runs ``jax.jit(step)`` (only its own
-bucket is sampled); a batch runs ``make_batched`` (vmapped, every bucket sampled, see
+Uses a shipped checkpoint (``--checkpoint``, default ``checkpoints/dipper_bw``;
+``checkpoints/dipper_fast``, one U-Net level, is the one that meets the 1-env targets on an H100)
+and the default ``DiPPeSTConfig`` (100x100 frames, horizon buckets (32, 64, 128), R = 3, so 4
+candidates per frame). Frames: colourised held-out maps from the project's generator, the next
+frame shifted one pixel (a robot moving forwards). One environment runs ``jax.jit(step)`` (only
+its own bucket is sampled); a batch runs ``make_batched`` (vmapped, every bucket sampled, see
 ``dippest_jax.local.dippest``). Times: compile separately, then the median of repeats of one
 synchronised call. The paper's anchor is 0.42 s per frame on an RTX 3090.
 """

@@ -14,7 +14,8 @@ step) in one jitted scan, in env steps/s. DiPPeST closed loop (``--planned-frame
 5 control steps) after the global plan, in env-frames/s. Efficiency = throughput(n) / (n x
 throughput(1)). Compile time is excluded (first call), then the median of ``--reps``
 synchronised calls. Devices that are not there are skipped; batches that do not divide by n are
-skipped. On several hosts, start one process per host with ``DIPPEST_COORDINATOR=host:port``,
+skipped; a case that does not fit a device's memory is reported as "out of memory" and the run
+goes on. On several hosts, start one process per host with ``DIPPEST_COORDINATOR=host:port``,
 ``DIPPEST_NUM_PROCESSES`` and ``DIPPEST_PROCESS_ID`` set (``dippest_jax.parallel``).
 """
 
@@ -45,6 +46,25 @@ def _timed(fn, reps):
     return first, statistics.median(ts)
 
 
+def _row(kind, case, batch, devices, per_call, fn, reps) -> dict:
+    """Time ``fn`` (an array out) and make its row; ``per_call``: units of work per call. A case
+    that does not fit the device's memory gives a row with ``error`` (and no time) instead of
+    ending the run."""
+    import jax
+
+    row = dict(kind=kind, case=case, batch=batch, devices=devices)
+    try:
+        first, med = _timed(fn, reps)
+    except jax.errors.JaxRuntimeError as e:
+        if "RESOURCE_EXHAUSTED" not in str(e):
+            raise
+        row.update(ms=None, per_s=None, compile_s=None, error="out of memory")
+    else:
+        row.update(ms=med * 1e3, per_s=per_call / med, compile_s=first - med)
+    print(json.dumps(row), flush=True)
+    return row
+
+
 def _env_rows(kind, case, ecfg, batches, counts, run, per_env, reps) -> list:
     """Rows of a closed-loop workload: for each global batch and device count, reset the
     environments on an ``env_mesh`` of that many devices, then time ``run(mesh)(states, keys)``
@@ -64,16 +84,18 @@ def _env_rows(kind, case, ecfg, batches, counts, run, per_env, reps) -> list:
             states = reset(shard_batch(mesh, jax.random.split(jax.random.key(1), b)))
             keys = shard_batch(mesh, jax.random.split(jax.random.key(2), b))
             fn = run(mesh)
-            first, med = _timed(lambda fn=fn, st=states, k=keys: fn(st, k), reps)
-            row = dict(kind=kind, case=case, batch=b, devices=n, ms=med * 1e3)
-            row.update(per_s=b * per_env / med, compile_s=first - med)
-            rows.append(row)
-            print(json.dumps(row), flush=True)
+            call = lambda fn=fn, st=states, k=keys: fn(st, k)  # noqa: E731
+            rows.append(_row(kind, case, b, n, b * per_env, call, reps))
+            del states, keys
     return rows
 
 
 def report(rows, info) -> str:
-    base = {(r["kind"], r["case"], r["batch"]): r["per_s"] for r in rows if r["devices"] == 1}
+    base = {
+        (r["kind"], r["case"], r["batch"]): r["per_s"]
+        for r in rows
+        if r["devices"] == 1 and r.get("per_s")
+    }
     out = [
         f"Devices: {info['devices']}; jax {info['jax']}. Strong scaling (fixed global batch).",
         "",
@@ -81,6 +103,10 @@ def report(rows, info) -> str:
         "|---|---|---:|---:|---:|---:|---:|---:|",
     ]
     for r in rows:
+        if r.get("error"):
+            head = f"| {r['kind']} | {r['case']} | {r['batch']} | {r['devices']} |"
+            out.append(f"{head} {r['error']} | - | - | - |")
+            continue
         b1 = base.get((r["kind"], r["case"], r["batch"]))
         eff = f"{r['per_s'] / (r['devices'] * b1):.0%}" if b1 else "-"
         unit = {"plan": "plans", "planned": "env-frames"}.get(r["kind"], "env steps")
@@ -162,19 +188,8 @@ def main(argv=None):
                         inpaint=True,
                         mesh=env_mesh(n),
                     )
-                    first, med = _timed(lambda call=call: call().paths, args.reps)
-                    rows.append(
-                        dict(
-                            kind="plan",
-                            case=case,
-                            batch=b,
-                            devices=n,
-                            ms=med * 1e3,
-                            per_s=b / med,
-                            compile_s=first - med,
-                        )
-                    )
-                    print(json.dumps(rows[-1]), flush=True)
+                    fn = lambda call=call: call().paths  # noqa: E731
+                    rows.append(_row("plan", case, b, n, b, fn, args.reps))
     if not args.skip_rollout:
         w, h = (int(v) for v in args.res.split("x"))
         ecfg = EnvConfig(scene=make_scene_config("static_medium"), camera=d435i(w, h))

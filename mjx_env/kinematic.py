@@ -120,14 +120,21 @@ def observe(cfg: EnvConfig, state: EnvState):
     return render(cfg.camera, pose, scene, goal_radius=cfg.scene.goal_radius)
 
 
-def chunked_vmap(fn, chunk: int | None):
-    """``fn`` over a batch, ``chunk`` elements at a time (``lax.map`` over chunks, vmapped inside
-    each), to bound working memory; None: ``jax.vmap`` over the whole batch."""
-    if chunk is None:
-        return jax.vmap(fn)
-    if not isinstance(chunk, int) or chunk < 1:
-        raise ValueError(f"render_chunk: expected a positive int or None, got {chunk!r}")
-    return lambda xs: jax.lax.map(fn, xs, batch_size=chunk)
+def chunked_vmap(fn, chunk: int | None, name: str = "render_chunk"):
+    """``fn`` over a batch (the leading axis of its one pytree argument), ``chunk`` elements at a
+    time (``lax.map`` over chunks, vmapped inside each), to bound working memory; a batch of at
+    most ``chunk`` is one ``jax.vmap``, as is any batch when ``chunk`` is None. ``name``: the
+    argument named in the error for a bad ``chunk``."""
+    if chunk is not None and (isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1):
+        raise ValueError(f"{name}: expected a positive int or None, got {chunk!r}")
+
+    def run(xs):
+        n = jax.tree.leaves(xs)[0].shape[0]
+        if chunk is None or n <= chunk:
+            return jax.vmap(fn)(xs)
+        return jax.lax.map(fn, xs, batch_size=chunk)
+
+    return run
 
 
 def make_batched(cfg: EnvConfig, render_chunk: int | None = 1024, mesh=None):
@@ -176,15 +183,22 @@ def closed_loop_step(cfg: EnvConfig, rc: RolloutConfig, state: EnvState) -> EnvS
     return step(cfg, state, twist)
 
 
-def make_rollout(cfg: EnvConfig, rc: RolloutConfig = RolloutConfig(), mesh=None):
+def make_rollout(
+    cfg: EnvConfig, rc: RolloutConfig = RolloutConfig(), mesh=None, env_chunk: int | None = 4096
+):
     """rollout_fn(states [E]) -> states after ``rc.n_steps`` closed-loop steps (``lax.scan``),
-    jitted and vmapped (and split over ``mesh``'s devices when given)."""
+    jitted and vmapped (and split over ``mesh``'s devices when given).
+
+    ``env_chunk``: at most this many environments (on each device) run at once; a larger batch
+    runs its rollouts chunk after chunk (``lax.map``), with the same results. Every step renders
+    the head camera of every environment it runs, about 6 MB each at 100x100, so 16,384
+    environments at once asked for 95.8 GiB on an H100 (session 18). None: all at once."""
 
     def one(state):
         body = lambda s, _: (closed_loop_step(cfg, rc, s), None)
         return jax.lax.scan(body, state, None, length=rc.n_steps)[0]
 
-    fn = jax.vmap(one)
+    fn = chunked_vmap(one, env_chunk, "env_chunk")
     if mesh is None:
         return jax.jit(fn)
     from dippest_jax.parallel import shard_envs

@@ -35,7 +35,14 @@ from dippest_jax.local.dippest import DiPPeSTConfig, DiPPeSTState
 from dippest_jax.model import ModelConfig
 from mjx_env.camera import cam_to_world, deproject, project, world_to_cam
 from mjx_env.follower import FollowerConfig, follow
-from mjx_env.kinematic import EnvConfig, EnvState, head_camera_pose, observe, step
+from mjx_env.kinematic import (
+    EnvConfig,
+    EnvState,
+    chunked_vmap,
+    head_camera_pose,
+    observe,
+    step,
+)
 
 
 @dataclass(frozen=True)
@@ -156,7 +163,9 @@ def frame(env_cfg: EnvConfig, pcfg: PlannedConfig, params, s: PlannedState):
     return PlannedState(env=env, planner=ps), log
 
 
-def make_planned_rollout(env_cfg: EnvConfig, pcfg: PlannedConfig, mesh=None):
+def make_planned_rollout(
+    env_cfg: EnvConfig, pcfg: PlannedConfig, mesh=None, env_chunk: int | None = 1024
+):
     """rollout_fn(params, envs [E] (``kinematic.reset`` vmapped), keys [E], global_params=None)
     -> (final PlannedState [E], FrameLog [E, n_frames]): every environment plans from its own
     camera and walks its own plan, ``pcfg.n_frames`` frames, in one jitted call.
@@ -167,11 +176,18 @@ def make_planned_rollout(env_cfg: EnvConfig, pcfg: PlannedConfig, mesh=None):
     when the function is traced (:func:`dippest_jax.local.dippest.for_batch`), as
     ``dippest.make_batched`` does. ``mesh`` (a :func:`dippest_jax.parallel.env_mesh`): the
     environments (a multiple of its devices) are split over its devices, the weights
-    replicated; each device runs the same code on its slice (and resolves "auto" for it)."""
+    replicated; each device runs the same code on its slice (and resolves "auto" for it).
+    ``env_chunk``: at most this many environments (on each device) plan and walk at once; a
+    larger batch runs chunk after chunk (``lax.map``; "auto" is resolved for the chunk), with
+    the same results. None: all at once."""
     check_configs(env_cfg, pcfg)
+    if env_chunk is not None and (
+        isinstance(env_chunk, bool) or not isinstance(env_chunk, int) or env_chunk < 1
+    ):
+        raise ValueError(f"env_chunk: expected a positive int or None, got {env_chunk!r}")
 
     def rollout(params, envs: EnvState, keys, global_params):
-        n = keys.shape[0]
+        n = keys.shape[0] if env_chunk is None else min(keys.shape[0], env_chunk)
         d = pcfg.planner
         g = dippest.for_batch(global_planner(pcfg), n, d.global_horizon)
         c_init = dataclasses.replace(pcfg, planner=g, global_model=None)  # g has its network
@@ -183,7 +199,7 @@ def make_planned_rollout(env_cfg: EnvConfig, pcfg: PlannedConfig, mesh=None):
             body = lambda s, _: frame(env_cfg, c_step, params, s)
             return jax.lax.scan(body, s, None, length=pcfg.n_frames)
 
-        return jax.vmap(one)(envs, keys)
+        return chunked_vmap(lambda a: one(*a), env_chunk, "env_chunk")((envs, keys))
 
     if mesh is None:
         body = rollout

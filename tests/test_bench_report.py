@@ -101,3 +101,28 @@ def test_unet_step_counts_the_fused_steps_kernels(tmp_path):
     }
     table = report(run["info"], run["rows"]).splitlines()
     assert table[4] == "| 64,128,256/k5 | pallas | float32 | 64 | 54 | - | - | - |"
+
+
+def test_bench_scaling_reports_a_case_out_of_memory():
+    import jax.errors
+    import pytest
+
+    from experiments.bench_scaling import _row, report
+
+    def oom():
+        raise jax.errors.JaxRuntimeError("RESOURCE_EXHAUSTED: Out of memory allocating 95 GiB")
+
+    rows = [
+        _row("rollout", "closed loop", 4096, 1, 4096 * 20, lambda: jax.numpy.ones(3), 1),
+        _row("rollout", "closed loop", 16384, 1, 16384 * 20, oom, 1),
+    ]
+    assert rows[1]["error"] == "out of memory" and rows[1]["per_s"] is None
+    lines = report(rows, {"devices": "1 x cpu", "jax": "x"}).splitlines()
+    assert lines[4].endswith("| 100% |")
+    assert lines[5] == "| rollout | closed loop | 16384 | 1 | out of memory | - | - | - |"
+
+    def other():
+        raise jax.errors.JaxRuntimeError("INTERNAL: something else")
+
+    with pytest.raises(jax.errors.JaxRuntimeError, match="INTERNAL"):
+        _row("plan", "ddim10", 8, 1, 8, other, 1)

@@ -1,4 +1,4 @@
-"""End to end on a synthetic camera sequence, with the shipped checkpoint: the global plan passes
+"""End to end on a synthetic camera sequence, with the shipped checkpoints: the global plan passes
 close to an obstacle, and the local plans go around it."""
 
 import cv2
@@ -14,6 +14,7 @@ from dippest_jax.validity import densify
 pytestmark = pytest.mark.usefixtures("fast_compile")  # one compile a test: see conftest
 
 S = 100
+FAST_CHECKPOINT = DEFAULT_CHECKPOINT.parent / "dipper_fast"  # one U-Net level (its README)
 BOX = (slice(95, 125), slice(30, 58))  # rows, cols of the obstacle before the camera shift
 
 
@@ -44,9 +45,11 @@ def _init(cfg, params, f0):
     return go(jnp.asarray(f0))
 
 
-@pytest.mark.skipif(not DEFAULT_CHECKPOINT.is_dir(), reason="no shipped checkpoint")
-def test_local_plans_avoid_the_obstacle_the_global_plan_passes_close_to():
-    planner = load_planner()
+@pytest.mark.parametrize("checkpoint", [DEFAULT_CHECKPOINT, FAST_CHECKPOINT], ids=lambda p: p.name)
+def test_local_plans_avoid_the_obstacle_the_global_plan_passes_close_to(checkpoint):
+    if not checkpoint.is_dir():
+        pytest.skip(f"no shipped checkpoint {checkpoint.name}")
+    planner = load_planner(checkpoint)
     cfg = DiPPeSTConfig(model=planner.cfg, replans=15)
     f0, box0 = frame(0.0)
     st = _init(cfg, planner.params, f0)

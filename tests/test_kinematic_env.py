@@ -6,7 +6,16 @@ import numpy as np
 import pytest
 
 from mjx_env.camera import camera_pose, d435i, project, world_to_cam
-from mjx_env.kinematic import EnvConfig, integrate, make_batched, observe, reset, step
+from mjx_env.kinematic import (
+    EnvConfig,
+    RolloutConfig,
+    integrate,
+    make_batched,
+    make_rollout,
+    observe,
+    reset,
+    step,
+)
 from mjx_env.scene import BOX, SPHERE, Scene, make_scene_config
 
 pytestmark = pytest.mark.usefixtures("fast_compile")  # one compile a test: see conftest
@@ -116,6 +125,15 @@ def test_batched_equals_single_and_presets():
     np.testing.assert_allclose(np.asarray(depth_c), np.asarray(depth_b), rtol=1e-5)
     with pytest.raises(ValueError, match="render_chunk"):
         make_batched(cfg, render_chunk=0)
+    # a rollout chunk after chunk (2 + 1 environments) equals all at once
+    rc = RolloutConfig(n_steps=3)
+    np.testing.assert_allclose(
+        np.asarray(make_rollout(cfg, rc, env_chunk=2)(sb).pose),
+        np.asarray(make_rollout(cfg, rc, env_chunk=None)(sb).pose),
+        atol=1e-6,
+    )
+    with pytest.raises(ValueError, match="env_chunk: expected a positive int or None, got 0"):
+        make_rollout(cfg, rc, env_chunk=0)
     with pytest.raises(ValueError, match="unknown scene preset"):
         make_scene_config("dense_jungle")
 

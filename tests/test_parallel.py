@@ -62,6 +62,9 @@ np.testing.assert_allclose(np.asarray(r1.pose), np.asarray(r0.pose), atol=1e-5)
 for f in ("collided", "reached", "path_length"):
     np.testing.assert_allclose(np.asarray(getattr(r1, f)), np.asarray(getattr(r0, f)), atol=1e-5)
 assert float(np.asarray(r0.path_length).max()) > 0.1  # the robots moved
+# chunk after chunk on the mesh (1 + 1 environments a device): the same rollouts
+r2 = make_rollout(ecfg, rc, mesh, env_chunk=1)(s1)
+np.testing.assert_allclose(np.asarray(r2.pose), np.asarray(r0.pose), atol=1e-5)
 
 # the closed loop with DiPPeST in it (mjx_env.planned), tiny planner, one environment a device
 from dippest_jax.local.dippest import DiPPeSTConfig

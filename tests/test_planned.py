@@ -48,12 +48,13 @@ def _configs(tiny, **kw):
 def test_rollout_plans_from_each_camera_and_walks_the_plans(tiny, one_level, tmp_path):
     """Two environments, two frames; the first frame's global plan comes from another network
     (``PlannedConfig.global_model``, one level), exactly as ``dippest.init`` makes it alone.
-    (The one-network rollout is test_parallel.py's.)"""
+    The environments run one at a time (``env_chunk=1``); the one-network rollout of all at
+    once is test_parallel.py's."""
     g_cfg, g_params = one_level
     env_cfg, pcfg = _configs(tiny, n_frames=2, steps_per_frame=3, global_model=g_cfg)
     envs = jax.vmap(partial(reset, env_cfg))(jax.random.split(jax.random.key(4), 2))
     keys = jax.random.split(jax.random.key(1), 2)
-    roll = make_planned_rollout(env_cfg, pcfg)
+    roll = make_planned_rollout(env_cfg, pcfg, env_chunk=1)
     final, log = roll(tiny[1], envs, keys, g_params)
     env0 = jax.tree.map(lambda x: x[0], envs)
     rgb, _ = observe(env_cfg, env0)
@@ -118,6 +119,8 @@ def test_frame_size_must_match_the_camera(tiny, one_level):
     env_cfg = EnvConfig(camera=d435i(width=100, height=100))
     with pytest.raises(ValueError, match=r"planner.frame_hw: expected the head camera's"):
         make_planned_rollout(env_cfg, pcfg)
+    with pytest.raises(ValueError, match="env_chunk: expected a positive int or None, got 0"):
+        make_planned_rollout(EnvConfig(camera=d435i(width=W, height=H)), pcfg, env_chunk=0)
     with pytest.raises(ValueError, match="steps_per_frame: expected an int >= 1"):
         PlannedConfig(planner=pcfg.planner, steps_per_frame=0)
     with pytest.raises(ValueError, match="global_model: expected a ModelConfig"):
