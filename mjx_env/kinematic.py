@@ -120,13 +120,18 @@ def observe(cfg: EnvConfig, state: EnvState):
     return render(cfg.camera, pose, scene, goal_radius=cfg.scene.goal_radius)
 
 
+def check_chunk(chunk, name: str) -> None:
+    """A batch chunk size must be a positive int or None; ``name``: the argument it came from."""
+    if chunk is not None and (isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1):
+        raise ValueError(f"{name}: expected a positive int or None, got {chunk!r}")
+
+
 def chunked_vmap(fn, chunk: int | None, name: str = "render_chunk"):
     """``fn`` over a batch (the leading axis of its one pytree argument), ``chunk`` elements at a
     time (``lax.map`` over chunks, vmapped inside each), to bound working memory; a batch of at
     most ``chunk`` is one ``jax.vmap``, as is any batch when ``chunk`` is None. ``name``: the
     argument named in the error for a bad ``chunk``."""
-    if chunk is not None and (isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1):
-        raise ValueError(f"{name}: expected a positive int or None, got {chunk!r}")
+    check_chunk(chunk, name)
 
     def run(xs):
         n = jax.tree.leaves(xs)[0].shape[0]

@@ -38,6 +38,7 @@ from mjx_env.follower import FollowerConfig, follow
 from mjx_env.kinematic import (
     EnvConfig,
     EnvState,
+    check_chunk,
     chunked_vmap,
     head_camera_pose,
     observe,
@@ -181,10 +182,7 @@ def make_planned_rollout(
     larger batch runs chunk after chunk (``lax.map``; "auto" is resolved for the chunk), with
     the same results. None: all at once."""
     check_configs(env_cfg, pcfg)
-    if env_chunk is not None and (
-        isinstance(env_chunk, bool) or not isinstance(env_chunk, int) or env_chunk < 1
-    ):
-        raise ValueError(f"env_chunk: expected a positive int or None, got {env_chunk!r}")
+    check_chunk(env_chunk, "env_chunk")
 
     def rollout(params, envs: EnvState, keys, global_params):
         n = keys.shape[0] if env_chunk is None else min(keys.shape[0], env_chunk)
