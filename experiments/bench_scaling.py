@@ -86,7 +86,6 @@ def _env_rows(kind, case, ecfg, batches, counts, run, per_env, reps) -> list:
             fn = run(mesh)
             call = lambda fn=fn, st=states, k=keys: fn(st, k)  # noqa: E731
             rows.append(_row(kind, case, b, n, b * per_env, call, reps))
-            del states, keys
     return rows
 
 
