@@ -184,18 +184,31 @@ def _cmd_train(args) -> int:
         from dippest_jax.data import make_problems
 
         cache = Path(args.problems_cache)
-        key = f"seed{tc.data_seed}_n{tc.n_train}"
+        key = f"seed{tc.data_seed}_n{tc.n_train}_c{tc.clearance}_f{int(tc.wants_fields())}"
+        key += f"_s{tc.map_size}"
         if cache.is_file():
             with np.load(cache) as z:
                 if z["key"].item() == key:
                     problems = {k: z[k] for k in z.files if k != "key"}
         if problems is None:
-            problems = make_problems(tc.data_seed, tc.n_train)
+            problems = make_problems(
+                tc.data_seed,
+                tc.n_train,
+                clearance=tc.clearance,
+                fields=tc.wants_fields(),
+                **tc.problem_kw(),
+            )
             cache.parent.mkdir(parents=True, exist_ok=True)
             np.savez(cache, key=np.array(key), **problems)
     total = None if args.max_total_s is None else args.max_total_s - (time.perf_counter() - t0)
     state = train(
-        tc, args.run_dir, problems=problems, max_wall_s=args.max_wall_s, max_total_s=total
+        tc,
+        args.run_dir,
+        problems=problems,
+        max_wall_s=args.max_wall_s,
+        max_total_s=total,
+        resume_from=args.resume_from,
+        state_out=args.state_out,
     )
     print(f"trained to step {int(state.step)}; model checkpoint in {Path(args.run_dir) / 'model'}")
     return 0
@@ -432,6 +445,16 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument(
         "--init-from",
         help="warm start from this model checkpoint folder's weights (fresh optimiser)",
+    )
+    tr.add_argument(
+        "--resume-from",
+        help="continue a run from a compact state folder (written by --state-out) when the "
+        "run folder holds no state of its own",
+    )
+    tr.add_argument(
+        "--state-out",
+        help="also write the final training state here as a few files under 16 MiB "
+        "(params, EMA, optimiser), for --resume-from on another machine",
     )
     tr.set_defaults(func=_cmd_train)
     return p

@@ -30,9 +30,10 @@ from dippest_jax._checks import check_array, check_batch, check_range
 from dippest_jax.guidance import GuidanceConfig, check_guidance_config, gradient_field, guide_eps
 from dippest_jax.model import (
     ModelConfig,
+    encode_problem,
     film_table,
     fused,
-    global_cond,
+    local_features,
     net_to_pixels,
     pixels_to_net,
     predict_noise_from_cond,
@@ -120,6 +121,11 @@ def check_sampler_config(model_cfg: ModelConfig, scfg: SamplerConfig) -> None:
             f"conv_impl: expected 'auto' or one of {CONV_IMPLS}, got {scfg.conv_impl!r}"
         )
     if scfg.conv_impl == "pallas":
+        if model_cfg.unet.local_dim:
+            raise ValueError(
+                "conv_impl: 'pallas' (the fused step) does not read local map features; "
+                "this model has them (cfg.local): use 'auto', 'matmul' or 'xla'"
+            )
         if not scfg.hoist_film:
             raise ValueError("conv_impl: 'pallas' needs hoist_film=True (it reads the FiLM table)")
         fused.check_config(model_cfg.unet, scfg.horizon)
@@ -174,7 +180,8 @@ def pallas_ok(model_cfg: ModelConfig, horizons, hoist_film: bool = True) -> bool
     hs = (horizons,) if isinstance(horizons, int) else tuple(horizons)
     unet = model_cfg.unet
     narrow = max(unet.down_dims) <= AUTO_PALLAS_MAX_WIDTH
-    return hoist_film and narrow and all(fused.supports(unet, h) for h in hs)
+    plain = not unet.local_dim  # the fused step reads no local map features
+    return hoist_film and narrow and plain and all(fused.supports(unet, h) for h in hs)
 
 
 def _step_film(model_cfg, scfg, sched, params, cond):
@@ -239,9 +246,12 @@ def _draw(scfg, key):
     return jax.random.normal(key, (scfg.horizon, 2), jnp.float32)
 
 
-def _denoise_one(model_cfg, scfg, sched, params, cond, film, start, goal, field, key):
+def _denoise_one(
+    model_cfg, scfg, sched, params, cond, film, start, goal, field, key, local_map=None
+):
     """cond [D], film (from ``_step_film``), start/goal [2], field [H, W, 2] (the gradient of
-    guidance's cost map, or None), key -> path [T, 2] (network frame). ``params`` are the
+    guidance's cost map, or None), key, local_map [h, w, C] (models with local map features:
+    sampled at the waypoints every step) -> path [T, 2] (network frame). ``params`` are the
     loop's weights (``_loop_params`` when FiLM is hoisted)."""
     impl = scfg.conv_impl  # resolved for the whole call in sample_from_cond
     x, step_keys = _init_noise(scfg, start, goal, key, sched.timesteps.shape[0])
@@ -249,12 +259,13 @@ def _denoise_one(model_cfg, scfg, sched, params, cond, film, start, goal, field,
     def step(x, inp):
         t, k, f = inp
         z = None if k is None else _draw(scfg, k)
+        loc = None if local_map is None else local_features(model_cfg, local_map[None], x[None])
         if f is None:
-            eps = predict_noise_from_cond(model_cfg, params, x[None], t[None], cond[None])[0]
+            eps = predict_noise_from_cond(model_cfg, params, x[None], t[None], cond[None], loc)[0]
         else:
             f = {name: v[None] for name, v in f.items()}
             eps = predict_noise_from_film(
-                model_cfg, params, x[None], f, impl, scfg.upsample_impl, scfg.fast_norm
+                model_cfg, params, x[None], f, impl, scfg.upsample_impl, scfg.fast_norm, loc
             )[0]
         return _update(model_cfg, scfg, sched, start, goal, field, x, eps, t, z), None
 
@@ -323,19 +334,41 @@ def sample(
     check_sampler_config(model_cfg, scfg)
     check_array("keys", keys, 1)
     check_batch(("images", "starts", "goals", "keys"), images, starts, goals, keys)
-    cond = global_cond(model_cfg, params, images, starts, goals)
-    return sample_from_cond(model_cfg, scfg, params, cond, starts, goals, keys, costs)
+    cond, local_maps = encode_problem(model_cfg, params, images, starts, goals)
+    return sample_from_cond(
+        model_cfg, scfg, params, cond, starts, goals, keys, costs, local_maps=local_maps
+    )
 
 
 def sample_from_cond(
-    model_cfg: ModelConfig, scfg: SamplerConfig, params, cond, starts, goals, keys, costs=None
+    model_cfg: ModelConfig,
+    scfg: SamplerConfig,
+    params,
+    cond,
+    starts,
+    goals,
+    keys,
+    costs=None,
+    local_maps=None,
 ):
-    """:func:`sample` with the conditioning given: cond [B, global_cond_dim] (from
-    ``model.global_cond``), starts/goals [B, 2] network frame (used for inpainting), keys [B],
-    costs as in :func:`sample` -> paths [B, num_samples, T, 2]. For callers that encode an image
-    once and plan several times."""
+    """:func:`sample` with the conditioning given: cond [B, global_cond_dim] and, for models
+    with local map features, local_maps [B, h, w, C] (both from ``model.encode_problem``),
+    starts/goals [B, 2] network frame (used for inpainting), keys [B], costs as in
+    :func:`sample` -> paths [B, num_samples, T, 2]. For callers that encode an image once and
+    plan several times."""
     check_sampler_config(model_cfg, scfg)
     check_batch(("cond", "starts", "goals", "keys"), cond, starts, goals, keys)
+    if model_cfg.unet.local_dim and local_maps is None:
+        raise ValueError(
+            "local_maps: this model reads local map features (cfg.local); pass the maps "
+            "from model.encode_problem"
+        )
+    if not model_cfg.unet.local_dim and local_maps is not None:
+        raise ValueError("local_maps: this model has no local map features (cfg.local is None)")
+    if local_maps is not None:
+        check_array(
+            "local_maps", local_maps, 4, (cond.shape[0], None, None, model_cfg.unet.local_dim)
+        )
     if scfg.guidance.on:
         if costs is None:
             raise ValueError(
@@ -352,7 +385,7 @@ def sample_from_cond(
     if scfg.conv_impl == "pallas":
         fparams = fused.prepare_params(loop_params["unet"])
 
-    def one_problem(cond, start, goal, field, key):
+    def one_problem(cond, start, goal, field, key, local_map):
         keys_s = jax.random.split(key, scfg.num_samples)
         film = _step_film(model_cfg, scfg, sched, params, cond)
         if scfg.conv_impl == "pallas":
@@ -360,10 +393,10 @@ def sample_from_cond(
         fn = partial(
             _denoise_one, model_cfg, scfg, sched, loop_params, cond, film, start, goal, field
         )
-        return jax.vmap(fn)(keys_s)
+        return jax.vmap(fn, (0, None))(keys_s, local_map)
 
     fields = jax.vmap(gradient_field)(costs) if scfg.guidance.on else None  # once per call
-    return jax.vmap(one_problem)(cond, starts, goals, fields, keys)
+    return jax.vmap(one_problem)(cond, starts, goals, fields, keys, local_maps)
 
 
 def make_sample_fn(model_cfg: ModelConfig, scfg: SamplerConfig):

@@ -31,7 +31,17 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from dippest_jax import checkpoint
 from dippest_jax.data import augment, make_problems
 from dippest_jax.data.colour import colourise
-from dippest_jax.model import ModelConfig, init_params, make_config, pixels_to_net, predict_noise
+from dippest_jax.data.dataset import FIELD_NONE, FIELD_SCALE
+from dippest_jax.model import (
+    LayoutConfig,
+    ModelConfig,
+    encode_problem,
+    init_params,
+    local_features,
+    make_config,
+    pixels_to_net,
+    predict_noise_from_cond,
+)
 from dippest_jax.schedulers import add_noise, make_ddpm
 
 
@@ -68,10 +78,38 @@ class TrainConfig:
     # weights (a new denoiser on a trained encoder, e.g. a shallower U-Net). Exclusive with
     # init_from.
     init_encoder_from: str | None = None
+    # training paths keep this many px off obstacles where there is room (make_problems'
+    # clearance; 0 = the plain shortest paths of the paper)
+    clearance: float = 0.0
+    # weight of the distance-field loss of models with LocalConfig.fields (cost / FIELD_NORM px)
+    field_weight: float = 1.0
+    # a call that resumes a run at step s draws its problems from data_seed + s (new problems
+    # for every continuation) instead of data_seed
+    fresh_data_on_resume: bool = False
+    # held-out success (DDIM-10, 1 sample, inpainting) on n_val problems of val_seed, logged
+    # every val_every steps and at the end (0 = never)
+    val_every: int = 0
+    # maps of map_size x map_size px (the network's input size too); other than 100 only for
+    # scaled-down experiments: endpoint distances and path lengths scale with it
+    map_size: int = 100
 
     def model_config(self) -> ModelConfig:
         kw = {k: tuple(v) if isinstance(v, list) else v for k, v in self.model.items()}
+        if self.map_size != 100:
+            kw["layout"] = LayoutConfig(image_size=(self.map_size, self.map_size))
         return make_config(**kw, compute_dtype=self.compute_dtype)
+
+    def problem_kw(self) -> dict:
+        """make_problems' size arguments for this config's maps."""
+        if self.map_size == 100:
+            return {}
+        f = self.map_size / 100
+        return dict(
+            size=self.map_size,
+            min_dist=20.0 * f,
+            max_len=int(round(250 * f)),
+            max_points=max(self.buckets),
+        )
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -84,6 +122,10 @@ class TrainConfig:
             raise ValueError(f"config: unknown TrainConfig field(s) {sorted(bad)}")
         d = {k: tuple(v) if k == "buckets" else v for k, v in d.items()}
         return cls(**d)
+
+    def wants_fields(self) -> bool:
+        loc = self.model_config().local
+        return loc is not None and loc.fields and self.field_weight > 0
 
 
 def tiny_train_config(**changes) -> TrainConfig:
@@ -183,6 +225,10 @@ def bucket_data(problems: dict, buckets) -> dict[int, dict[str, np.ndarray]]:
                 "goal": problems["goal"][sel],
                 "path": problems["path"][sel, :t],
             }
+            if "dist_goal" in problems:
+                out[t]["fields"] = np.stack(
+                    [problems["dist_start"][sel], problems["dist_goal"][sel]], axis=-1
+                )
     return out
 
 
@@ -194,7 +240,8 @@ def bucket_for_step(tc: TrainConfig, sizes: dict[int, int], step: int) -> int:
 
 def make_batch(tc: TrainConfig, data: dict, key):
     """Gather and augment a batch: -> (images [B, 100, 100, 3] in [0, 1], start, goal [B, 2],
-    path [B, T, 2] in pixels)."""
+    path [B, T, 2] in pixels, fields [B, 100, 100, 2] uint16 or None: the stored distance
+    fields from the start and to the goal, under the same symmetry)."""
     k_idx, k_aug, k_col = jax.random.split(key, 3)
     n = data["free"].shape[0]
     idx = jax.random.randint(k_idx, (tc.batch_size,), 0, n)
@@ -202,22 +249,49 @@ def make_batch(tc: TrainConfig, data: dict, key):
     free, s, g, p = jax.vmap(augment)(
         data["free"][idx], data["start"][idx], data["goal"][idx], data["path"][idx], sym
     )
+    fields = None
+    if "fields" in data:  # the same symmetry (augment moves the map's first two axes)
+        none = jnp.zeros((tc.batch_size, 2))
+        fields = jax.vmap(augment)(data["fields"][idx], none, none, none[:, None], sym)[0]
     if tc.colour:
         img = jax.vmap(colourise)(free, jax.random.split(k_col, tc.batch_size))
     else:
         img = jnp.repeat(free[..., None].astype(jnp.float32), 3, axis=-1)
-    return img, s, g, p
+    return img, s, g, p, fields
 
 
-def loss_fn(cfg: ModelConfig, sched, params, img, s, g, path, key):
+FIELD_NORM = 100.0  # px: the distance-field head predicts cost / FIELD_NORM
+
+
+def field_loss(pred, stored) -> jax.Array:
+    """pred [B, h, w, 2] (the head's output at the feature map's resolution), stored [B, H, W,
+    2] uint16 fields -> mean squared error of cost / FIELD_NORM over the pixels whose cost is
+    known (the head's output resized, bilinear, to H x W)."""
+    b, h, w, _ = stored.shape
+    up = jax.image.resize(pred, (b, h, w, 2), "linear")
+    known = stored != FIELD_NONE
+    target = stored.astype(jnp.float32) / (FIELD_SCALE * FIELD_NORM)
+    err = jnp.where(known, (up - target) ** 2, 0.0)
+    return jnp.sum(err) / jnp.maximum(jnp.sum(known), 1)
+
+
+def loss_fn(cfg: ModelConfig, sched, params, img, s, g, path, fields, key, field_weight=0.0):
+    """-> (total loss, (noise MSE, field loss)): epsilon-prediction MSE, plus ``field_weight``
+    times :func:`field_loss` for models with a distance-field head when ``fields`` are given."""
     k_t, k_n = jax.random.split(key)
     b = path.shape[0]
     x0 = pixels_to_net(cfg, path)
     t = jax.random.randint(k_t, (b,), 0, sched.num_train_timesteps)
     noise = jax.random.normal(k_n, x0.shape)
     x_t = add_noise(sched, x0, noise, t)
-    eps = predict_noise(cfg, params, img, pixels_to_net(cfg, s), pixels_to_net(cfg, g), x_t, t)
-    return jnp.mean((eps - noise) ** 2)
+    s_net, g_net = pixels_to_net(cfg, s), pixels_to_net(cfg, g)
+    use_fields = fields is not None and field_weight > 0
+    cond, local_map, pred = encode_problem(cfg, params, img, s_net, g_net, with_fields=True)
+    local = None if local_map is None else local_features(cfg, local_map, x_t)
+    eps = predict_noise_from_cond(cfg, params, x_t, t, cond, local)
+    mse = jnp.mean((eps - noise) ** 2)
+    f_loss = field_loss(pred, fields) if use_fields and pred is not None else jnp.zeros(())
+    return mse + field_weight * f_loss, (mse, f_loss)
 
 
 def make_train_step(tc: TrainConfig, mesh: Mesh):
@@ -232,14 +306,18 @@ def make_train_step(tc: TrainConfig, mesh: Mesh):
         k_batch, k_loss = jax.random.split(key)
         batch = make_batch(tc, data, k_batch)
         batch = jax.lax.with_sharding_constraint(batch, batch_sharding)
-        loss, grads = jax.value_and_grad(partial(loss_fn, cfg, sched))(state.params, *batch, k_loss)
+        fw = tc.field_weight if tc.wants_fields() else 0.0
+        lf = partial(loss_fn, cfg, sched, field_weight=fw)
+        (_, (loss, f_loss)), grads = jax.value_and_grad(lf, has_aux=True)(
+            state.params, *batch, k_loss
+        )
         updates, opt_state = opt.update(grads, state.opt_state, state.params)
         params = optax.apply_updates(state.params, updates)
         d = tc.ema_decay
         ema = jax.tree.map(lambda e, p: d * e + (1 - d) * p, state.ema_params, params)
         new = state.replace(step=state.step + 1, params=params, ema_params=ema, opt_state=opt_state)
         gnorm = jnp.sqrt(sum(jnp.sum(g * g) for g in jax.tree.leaves(grads)))
-        return new, {"loss": loss, "grad_norm": gnorm}
+        return new, {"loss": loss, "field_loss": f_loss, "grad_norm": gnorm}
 
     return train_step
 
@@ -293,6 +371,105 @@ def restore_state(run_dir: Path, step: int, template: TrainState) -> TrainState:
         return ckptr.restore(path, abstract)
 
 
+COMPACT_META = "state.json"
+COMPACT_MAX_BYTES = 15 * 2**20  # each file of a compact state stays under this
+
+
+def save_compact_state(directory, state: TrainState, max_bytes: int = COMPACT_MAX_BYTES):
+    """Write ``state`` as a few files of at most ``max_bytes`` each (``state.json`` and
+    ``state_NNN.npz``), small enough to carry between machines: the EMA in float32, the params
+    and the optimiser's float moments in bfloat16 (stored as their uint16 bits), counters as
+    they are: 10 bytes a parameter. :func:`load_compact_state` restores it (params and moments
+    rounded to bfloat16; the EMA, which becomes the model, exactly). Returns the files
+    written."""
+    d = Path(directory)
+    d.mkdir(parents=True, exist_ok=True)
+    parts = {
+        "step": state.step,
+        "params": state.params,
+        "ema_params": state.ema_params,
+        "opt_state": state.opt_state,
+        "key": state.key,
+    }
+    files, chunk, size, index = [], {}, 0, []
+
+    def flush():
+        nonlocal chunk, size
+        if chunk:
+            path = d / f"state_{len(files):03d}.npz"
+            np.savez(path, **chunk)
+            files.append(path)
+        chunk, size = {}, 0
+
+    for part in ("step", "params", "ema_params", "opt_state", "key"):
+        for i, leaf in enumerate(jax.tree.leaves(parts[part])):
+            a = np.asarray(jax.device_get(leaf))
+            low = part in ("opt_state", "params")
+            bf16 = low and a.dtype == np.float32 and a.ndim >= 1
+            if bf16:
+                a = np.asarray(jnp.asarray(a, jnp.bfloat16)).view(np.uint16)
+            if size + a.nbytes > max_bytes:
+                flush()
+            name = f"{part}_{i}"
+            chunk[name] = a
+            size += a.nbytes
+            index.append({"name": name, "file": len(files), "bf16": bool(bf16)})
+    flush()
+    meta = {"step": int(state.step), "leaves": index, "files": [f.name for f in files]}
+    (d / COMPACT_META).write_text(json.dumps(meta) + "\n")
+    return [d / COMPACT_META, *files]
+
+
+def load_compact_state(directory, template: TrainState) -> TrainState:
+    """Inverse of :func:`save_compact_state` into the structure of ``template`` (an
+    :func:`init_state` of the same TrainConfig); a file or leaf that does not fit raises
+    ``ValueError``."""
+    d = Path(directory)
+    meta_path = d / COMPACT_META
+    if not meta_path.is_file():
+        raise FileNotFoundError(f"state: no {COMPACT_META} in {d}")
+    meta = json.loads(meta_path.read_text())
+    data = {}
+    for name in meta["files"]:
+        if not (d / name).is_file():
+            raise FileNotFoundError(f"state: {d / name} is missing")
+        with np.load(d / name) as z:
+            data.update({k: z[k] for k in z.files})
+    info = {e["name"]: e for e in meta["leaves"]}
+    out = {}
+    for part in ("step", "params", "ema_params", "opt_state", "key"):
+        leaves, tree = jax.tree.flatten(getattr(template, part))
+        new = []
+        for i, ref in enumerate(leaves):
+            name = f"{part}_{i}"
+            if name not in data:
+                raise ValueError(f"state: {name} missing from {d} (another model or optimiser?)")
+            a = data[name]
+            if info[name]["bf16"]:
+                a = np.asarray(jnp.asarray(a.view(jnp.bfloat16), jnp.float32))
+            if a.shape != ref.shape:
+                raise ValueError(f"state: {name} has shape {a.shape}, expected {ref.shape}")
+            new.append(jnp.asarray(a, ref.dtype))
+        out[part] = jax.tree.unflatten(tree, new)
+    return TrainState(**out)
+
+
+def validation_success(tc: TrainConfig, params, problems: dict, planner=None) -> dict:
+    """Held-out summary (:func:`dippest_jax.evaluate.summarize`) of ``params`` with DDIM-10, 1
+    sample, endpoint inpainting and the planner's default horizon on ``problems``: the
+    evaluation protocol of ``docs/eval_global.md``. ``planner``: a Planner of this model to
+    reuse (its compiled sampler is kept between calls; its params are replaced)."""
+    from dippest_jax.evaluate import evaluate
+    from dippest_jax.planner import Planner
+
+    if planner is None:
+        cfg = tc.model_config().replace(compute_dtype="float32")
+        planner = Planner(cfg, params, "<training>", tuple(tc.buckets))
+    planner.params = params
+    r = evaluate(planner, problems, scheduler="ddim", steps=10, num_samples=1, inpaint=True)
+    return r["summary"]
+
+
 def train(
     tc: TrainConfig,
     run_dir,
@@ -300,23 +477,44 @@ def train(
     progress: bool = True,
     max_wall_s: float | None = None,
     max_total_s: float | None = None,
+    resume_from: str | None = None,
+    state_out: str | None = None,
 ):
-    """Train (resuming from ``run_dir/state`` if present). Writes ``run_dir/train_config.json``,
+    """Train (resuming from ``run_dir/state`` if present, or from a compact state folder
+    ``resume_from``, see :func:`save_compact_state`). Writes ``run_dir/train_config.json``,
     ``run_dir/loss.jsonl`` and, at the end, the EMA weights as a model checkpoint in
-    ``run_dir/model``. Each bucket's step is compiled before the loop; ``max_wall_s`` stops early
-    (after a state checkpoint) once training (not compiling) has run that long; the schedule
-    still spans ``tc.steps``, so a later call resumes the same run. ``max_total_s`` does the same
-    once this call as a whole (data, compiling and training) has run that long, for callers with
-    a hard time limit. Returns the final state."""
+    ``run_dir/model`` (and, with ``state_out``, the compact state there). Each bucket's step is
+    compiled before the loop; ``max_wall_s`` stops early (after a state checkpoint) once
+    training (not compiling) has run that long; the schedule still spans ``tc.steps``, so a
+    later call resumes the same run. ``max_total_s`` does the same once this call as a whole
+    (data, compiling and training) has run that long, for callers with a hard time limit.
+    Held-out success is logged every ``tc.val_every`` steps and at the end (``val_success``
+    records in loss.jsonl). Returns the final state."""
     t_call = time.perf_counter()
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "train_config.json").write_text(json.dumps(tc.to_dict(), indent=2) + "\n")
+    state = init_state(tc)
+    last = latest_state_step(run_dir)
+    if last is not None:
+        state = restore_state(run_dir, last, state)
+    elif resume_from:
+        state = load_compact_state(resume_from, state)
+    start_step = int(state.step)
     t0 = time.perf_counter()
     if problems is None:
+        seed = tc.data_seed + (start_step if tc.fresh_data_on_resume else 0)
         problems = make_problems(
-            tc.data_seed, tc.n_train, progress=_bar("data") if progress else None
+            seed,
+            tc.n_train,
+            progress=_bar("data") if progress else None,
+            clearance=tc.clearance,
+            fields=tc.wants_fields(),
+            **tc.problem_kw(),
         )
+    val = None
+    if tc.n_val and tc.val_every:
+        val = make_problems(tc.val_seed, tc.n_val, **tc.problem_kw())
     t_data = time.perf_counter() - t0
     mesh = make_mesh()
     repl = NamedSharding(mesh, PartitionSpec())
@@ -325,10 +523,6 @@ def train(
         for t, d in bucket_data(problems, tc.buckets).items()
     }
     sizes = {t: int(d["free"].shape[0]) for t, d in buckets.items()}
-    state = init_state(tc)
-    last = latest_state_step(run_dir)
-    if last is not None:
-        state = restore_state(run_dir, last, state)
     state = jax.device_put(state, repl)
     # compile every bucket's step ahead of time, so max_wall_s and the logged wall times count
     # training alone (a later call in this process with the same config reuses them)
@@ -338,37 +532,72 @@ def train(
     log = (run_dir / "loss.jsonl").open("a")
     bar = _bar("train") if progress else None
     t_train = time.perf_counter()
-    start_step = int(state.step)
-    losses = []
+    t_val = 0.0  # validation time, not counted as training
+    losses, f_losses = [], []
+
+    from dippest_jax.planner import Planner
+
+    val_planner = Planner(
+        tc.model_config().replace(compute_dtype="float32"), None, "<training>", tuple(tc.buckets)
+    )
+
+    def validate(step):
+        nonlocal t_val
+        t0 = time.perf_counter()
+        summ = validation_success(tc, state.ema_params, val, val_planner)
+        t_val += time.perf_counter() - t0
+        rec = {
+            "step": step,
+            "val_success": summ["all"]["success"],
+            "val_line_blocked": summ["line:blocked"]["success"],
+            "val_length_ratio": summ["all"]["length_ratio"],
+            "val_n": int(summ["all"]["n"]),
+            "val_s": time.perf_counter() - t0,
+        }
+        log.write(json.dumps(rec) + "\n")
+        log.flush()
+        if bar:
+            print(f"\nstep {step}: held-out success {rec['val_success']:.3f}", flush=True)
+        return rec
+
+    s = start_step
     for s in range(start_step, tc.steps):
         t = bucket_for_step(tc, sizes, s)
         state, m = compiled[t](state, buckets[t])
         losses.append(m["loss"])
+        f_losses.append(m["field_loss"])
         if (s + 1) % tc.log_every == 0 or s + 1 == tc.steps:
             vals = [float(v) for v in jax.device_get(losses)]
-            losses = []
+            fv = [float(v) for v in jax.device_get(f_losses)]
+            losses, f_losses = [], []
             rec = {
                 "step": s + 1,
                 "loss": float(np.mean(vals)),
                 "grad_norm": float(m["grad_norm"]),
-                "wall_s": time.perf_counter() - t_train,
+                "wall_s": time.perf_counter() - t_train - t_val,
             }
+            if tc.wants_fields():
+                rec["field_loss"] = float(np.mean(fv))
             log.write(json.dumps(rec) + "\n")
             log.flush()
             if bar:
                 bar(s + 1 - start_step, tc.steps - start_step, f"loss {rec['loss']:.4f}")
         now = time.perf_counter()
-        out_of_time = (max_wall_s is not None and now - t_train > max_wall_s) or (
+        out_of_time = (max_wall_s is not None and now - t_train - t_val > max_wall_s) or (
             max_total_s is not None and now - t_call > max_total_s
         )
+        periodic = tc.val_every and (s + 1) % tc.val_every == 0 and s + 1 < tc.steps
+        if val is not None and periodic and not out_of_time:
+            validate(s + 1)
         if (s + 1) % tc.ckpt_every == 0 or s + 1 == tc.steps or out_of_time:
             save_state(run_dir, state)
         if out_of_time:
             if bar:
                 print(f"\nstopping at step {s + 1}: out of time", flush=True)
             break
+    wall = time.perf_counter() - t_train - t_val
+    final_val = validate(int(state.step)) if val is not None else None
     log.close()
-    wall = time.perf_counter() - t_train
     meta = {
         "train_config": tc.to_dict(),
         "steps": int(state.step),
@@ -379,6 +608,8 @@ def train(
         "init_from_steps": _source_steps(tc.init_from),
         "init_encoder_from_steps": _source_steps(tc.init_encoder_from),
         "jax": jax.__version__,
+        "val_success": None if final_val is None else final_val["val_success"],
+        "schedule": schedule_record(tc),
     }
     checkpoint.save(
         run_dir / "model",
@@ -387,7 +618,36 @@ def train(
         weights_dtype="float16",
         metadata=meta,
     )
+    if state_out:
+        save_compact_state(state_out, state)
     return state
+
+
+def export_model(tc: TrainConfig, state_dir, out_dir, metadata: dict | None = None):
+    """The EMA weights of a compact state (:func:`save_compact_state`) as a model checkpoint
+    (float16) in ``out_dir``, its metadata recording the noise schedule."""
+    state = load_compact_state(state_dir, init_state(tc))
+    meta = {"train_config": tc.to_dict(), "steps": int(state.step), **(metadata or {})}
+    meta["schedule"] = schedule_record(tc)
+    return checkpoint.save(
+        out_dir,
+        tc.model_config().replace(compute_dtype="float32"),
+        jax.device_get(state.ema_params),
+        weights_dtype="float16",
+        metadata=meta,
+    )
+
+
+def schedule_record(tc: TrainConfig) -> dict:
+    """The noise schedule and horizons a model was trained with, as its checkpoint stores them
+    (the planner samples with them)."""
+    return {
+        "num_train_timesteps": tc.num_train_timesteps,
+        "beta_schedule": "squaredcos_cap_v2",
+        "clip_sample": True,
+        "prediction_type": "epsilon",
+        "horizon_buckets": list(tc.buckets),
+    }
 
 
 def _source_steps(path) -> int | None:

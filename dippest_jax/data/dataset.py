@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from functools import partial
 
+import cv2
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -22,25 +23,54 @@ MAX_LEN = 250  # maximum optimal path length, px (longer problems are redrawn)
 MAX_POINTS = 256
 
 
+FIELD_SCALE = 4.0  # stored distance fields: uint16 of round(cost * FIELD_SCALE)
+FIELD_NONE = np.iinfo(np.uint16).max  # ... and this where unreachable or an obstacle
+
+
 @partial(jax.jit, static_argnames=("max_len",))
-def _fields(free, goals, max_len):
-    return jax.vmap(distance_field, in_axes=(0, 0, None))(free, goals, max_len)
+def _fields(free, goals, max_len, weight=None):
+    return jax.vmap(distance_field, in_axes=(0, 0, None, 0))(free, goals, max_len, weight)
 
 
 @partial(jax.jit, static_argnames=("max_steps", "max_points"))
-def _paths(free, dist, starts, max_steps, max_points):
-    def one(f, d, s):
-        cells, n_cells = extract_path(f, d, s, max_steps)
+def _paths(free, dist, starts, max_steps, max_points, weight=None):
+    def one(f, d, s, w):
+        cells, n_cells = extract_path(f, d, s, max_steps, w)
         return resample(cells, n_cells, max_points)
 
-    return jax.vmap(one)(free, dist, starts)
+    return jax.vmap(one)(free, dist, starts, weight)
 
 
-def _draw(seed: int, index: int, families):
+def clearance_weight(free: np.ndarray, clearance: float) -> np.ndarray:
+    """free [N, H, W] bool -> [N, H, W] float32 cell weights in [1, 1.5]: 1.5 next to an obstacle,
+    falling linearly to 1 at ``clearance`` + 1 px from it (Euclidean distance transform), so a
+    shortest path under these weights keeps off obstacles where the map leaves room."""
+    out = np.ones(free.shape, np.float32)
+    for i, f in enumerate(free):
+        edt = cv2.distanceTransform(f.astype(np.uint8), cv2.DIST_L2, 5)
+        out[i] = 1.0 + 0.5 * np.clip((clearance + 1.0 - edt) / clearance, 0.0, 1.0)
+    return out
+
+
+def _store_field(d: np.ndarray) -> np.ndarray:
+    ok = np.isfinite(d)
+    q = np.round(np.where(ok, d, 0.0) * FIELD_SCALE)
+    return np.where(ok, np.minimum(q, FIELD_NONE - 1), FIELD_NONE).astype(np.uint16)
+
+
+def field_values(stored) -> tuple:
+    """Stored fields (uint16, see ``make_problems(fields=True)``) -> (cost float32, known bool)."""
+    known = stored != FIELD_NONE
+    return stored.astype(np.float32) / FIELD_SCALE, known
+
+
+def _draw(seed: int, index: int, families, size: int = SIZE):
     rng = np.random.default_rng([seed, index])
     fam = int(rng.integers(len(families)))
-    free = make_map(families[fam], rng)
+    free = make_map(families[fam], rng, size)
     ys, xs = np.nonzero(free)
+    if not len(xs):  # no free pixel (small maps only): a goal no start reaches, so redrawn
+        return fam, free, np.zeros(2, np.int32), rng
     g = int(rng.integers(len(xs)))
     return fam, free, np.array([xs[g], ys[g]], np.int32), rng
 
@@ -54,19 +84,31 @@ def make_problems(
     max_points: int = MAX_POINTS,
     chunk: int = 512,
     progress=None,
+    clearance: float = 0.0,
+    fields: bool = False,
+    size: int = SIZE,
 ) -> dict[str, np.ndarray]:
     """n problems -> dict of numpy arrays:
     free [n, 100, 100] bool; start, goal [n, 2] float32 pixels (x = column, y = row);
     path [n, max_points, 2] float32 pixels; n_points [n] int32; length [n] float32 (optimal
     cost, octile); family [n] int32 (index into ``families``); index [n] int64 (the draw that
-    produced the problem: problems are redrawn when no start lies in [min_dist, max_len])."""
+    produced the problem: problems are redrawn when no start lies in [min_dist, max_len]).
+
+    ``clearance`` > 0 (px; training data): the path is the shortest under
+    :func:`clearance_weight` cell weights instead of the plain octile one, so it keeps off
+    obstacles where there is room; the problems (maps, endpoints, ``length``) are the same as
+    with 0. ``fields``: also dist_start, dist_goal [n, 100, 100] uint16, the (weighted) cost
+    from the start and to the goal of every pixel, stored as round(cost * FIELD_SCALE) and
+    FIELD_NONE where unknown (:func:`field_values`). ``size``: maps of size x size px (the
+    default 100 is the project's; smaller maps are for scaled-down experiments)."""
     families = tuple(families)
-    out = {
-        k: [] for k in ("free", "start", "goal", "path", "n_points", "length", "family", "index")
-    }
+    keys = ["free", "start", "goal", "path", "n_points", "length", "family", "index"]
+    if fields:
+        keys += ["dist_start", "dist_goal"]
+    out = {k: [] for k in keys}
     have, index = 0, 0
     while have < n:
-        draws = [_draw(seed, index + i, families) for i in range(chunk)]
+        draws = [_draw(seed, index + i, families, size) for i in range(chunk)]
         free = np.stack([d[1] for d in draws])
         goals = np.stack([d[2] for d in draws])
         dist = np.asarray(_fields(jnp.asarray(free), jnp.asarray(goals), max_len))
@@ -81,13 +123,21 @@ def make_problems(
         keep = np.asarray(keep, np.int64)
         starts = np.asarray(starts, np.int32).reshape(-1, 2)
         if len(keep):
-            path, n_pts, length = _paths(
-                jnp.asarray(free[keep]),
-                jnp.asarray(dist[keep]),
-                jnp.asarray(starts),
-                max_len + 1,
-                max_points,
-            )
+            fk, gk = jnp.asarray(free[keep]), jnp.asarray(goals[keep])
+            sk = jnp.asarray(starts)
+            if clearance > 0:
+                weight = jnp.asarray(clearance_weight(free[keep], clearance))
+                # weighted costs are at most twice the plain ones: twice the sweeps stay exact
+                d_goal = _fields(fk, gk, 2 * max_len, weight)
+                path, n_pts, length = _paths(fk, d_goal, sk, 2 * max_len + 1, max_points, weight)
+            else:
+                weight, d_goal = None, jnp.asarray(dist[keep])
+                path, n_pts, length = _paths(fk, d_goal, sk, max_len + 1, max_points)
+            if fields:
+                sweeps = 2 * max_len if clearance > 0 else max_len
+                d_start = _fields(fk, sk, sweeps, weight)
+                out["dist_start"].append(_store_field(np.asarray(d_start)))
+                out["dist_goal"].append(_store_field(np.asarray(d_goal)))
             out["free"].append(free[keep])
             out["start"].append(starts.astype(np.float32))
             out["goal"].append(goals[keep].astype(np.float32))

@@ -46,11 +46,25 @@ def allowed_moves(free: jax.Array) -> jax.Array:
     return jnp.stack(out)
 
 
-def distance_field(free: jax.Array, goal: jax.Array, max_len: int) -> jax.Array:
+def _move_costs(weight, moves=MOVES):
+    """[8, H, W] cost of move k out of (y, x): its length times the mean of the two cells'
+    weights (1 everywhere when ``weight`` is None)."""
+    lens = jnp.array([c for *_, c in moves], jnp.float32)[:, None, None]
+    if weight is None:
+        return lens
+    w = weight.astype(jnp.float32)
+    return jnp.stack(
+        [lens[k] * 0.5 * (w + _shift(w, dy, dx, 1.0)) for k, (dy, dx, _) in enumerate(moves)]
+    )
+
+
+def distance_field(free: jax.Array, goal: jax.Array, max_len: int, weight=None) -> jax.Array:
     """free [H, W] bool, goal [2] int (x, y) -> [H, W] float32 cost to the goal (inf where
-    unreachable within max_len or an obstacle); exact wherever the result is <= max_len."""
+    unreachable within max_len or an obstacle); exact wherever the result is <= max_len.
+    weight [H, W] float >= 1 (optional): a move costs its length times the mean weight of the
+    cells it joins (clearance-aware paths; each move still costs >= 1, so exactness holds)."""
     ok = allowed_moves(free)
-    costs = jnp.array([c for *_, c in MOVES], jnp.float32)
+    costs = _move_costs(weight)
     d0 = jnp.full(free.shape, INF, jnp.float32).at[goal[1], goal[0]].set(0.0)
     d0 = jnp.where(free, d0, INF)
 
@@ -64,20 +78,21 @@ def distance_field(free: jax.Array, goal: jax.Array, max_len: int) -> jax.Array:
     return jax.lax.fori_loop(0, int(max_len) + 1, sweep, d0)
 
 
-def extract_path(free: jax.Array, dist: jax.Array, start: jax.Array, max_steps: int):
+def extract_path(free: jax.Array, dist: jax.Array, start: jax.Array, max_steps: int, weight=None):
     """Greedy descent of an exact distance field from ``start`` [2] int (x, y) -> (cells
     [max_steps + 1, 2] int32 (x, y), padded with the goal; n_cells int). Each move takes the
-    neighbour minimising cost + distance, which lies on a shortest path."""
+    neighbour minimising cost + distance, which lies on a shortest path (``weight``: the
+    field's cell weights, see :func:`distance_field`)."""
     ok = allowed_moves(free)
     moves = jnp.array([(dx, dy) for dy, dx, _ in MOVES], jnp.int32)
-    costs = jnp.array([c for *_, c in MOVES], jnp.float32)
+    costs = jnp.broadcast_to(_move_costs(weight), ok.shape)
     h, w = free.shape
 
     def step(p, _):
         x, y = p[0], p[1]
         nx = jnp.clip(x + moves[:, 0], 0, w - 1)
         ny = jnp.clip(y + moves[:, 1], 0, h - 1)
-        val = jnp.where(ok[:, y, x], costs + dist[ny, nx], INF)
+        val = jnp.where(ok[:, y, x], costs[:, y, x] + dist[ny, nx], INF)
         k = jnp.argmin(val)
         at_goal = dist[y, x] == 0
         nxt = jnp.where(at_goal | ~jnp.isfinite(val[k]), p, jnp.stack([nx[k], ny[k]]))

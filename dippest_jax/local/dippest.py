@@ -65,6 +65,7 @@ from dippest_jax.local.selection import (
 from dippest_jax.model import (
     ModelConfig,
     encode_image,
+    encode_problem,
     make_global_cond,
     net_to_pixels,
     pixels_to_net,
@@ -189,10 +190,11 @@ def _path_ok(allowed, path):
     return jnp.all(free_points(allowed, path))
 
 
-def _candidates(cfg: DiPPeSTConfig, params, feat, start_px, goal_px, key, horizon: int, allowed):
-    """R + 1 DiPPeR samples [R + 1, horizon, 2] in frame pixels from start to goal; feat [F] is
-    the frame's image feature (encoded once per frame, shared by every bucket); allowed [H, W]
-    bool: the pixels the validity check accepts (guidance's free space; unused when off)."""
+def _candidates(cfg: DiPPeSTConfig, params, enc, start_px, goal_px, key, horizon: int, allowed):
+    """R + 1 DiPPeR samples [R + 1, horizon, 2] in frame pixels from start to goal; enc is the
+    frame's encoding for this start and goal (:func:`_encode`: encoded once per frame, shared
+    by every bucket); allowed [H, W] bool: the pixels the validity check accepts (guidance's
+    free space; unused when off)."""
     scfg = SamplerConfig(
         cfg.scheduler,
         cfg.steps,
@@ -207,19 +209,31 @@ def _candidates(cfg: DiPPeSTConfig, params, feat, start_px, goal_px, key, horizo
     )
     s = pixels_to_net(cfg.model, start_px[None], cfg.frame_hw)
     g = pixels_to_net(cfg.model, goal_px[None], cfg.frame_hw)
-    cond = make_global_cond(cfg.model, feat[None], s, g)
+    cond, local_map = enc
+    local_maps = None if local_map is None else local_map[None]
     costs = None
     if cfg.guidance.on:
         ref = max(cfg.model.layout.image_size)
         costs = obstacle_cost(allowed, cfg.guidance.sigmas, ref)[None]
-    out = sample_from_cond(cfg.model, scfg, params, cond, s, g, key[None], costs)[0]
+    out = sample_from_cond(
+        cfg.model, scfg, params, cond[None], s, g, key[None], costs, local_maps=local_maps
+    )[0]
     return net_to_pixels(cfg.model, out, cfg.frame_hw)
 
 
-def _feature(cfg: DiPPeSTConfig, params, frame):
+def _encode(cfg: DiPPeSTConfig, params, frame, start_px, goal_px):
+    """The frame's conditioning for a plan from start_px to goal_px (frame pixels) -> (cond
+    [D], local map [h, w, C] or None): the image is encoded once; a model with local map
+    features (``cfg.model.local``) also reads the endpoints in its encoder."""
     img = prepare_images(cfg.model, frame[None])
     impl = resolve_encoder_conv_impl(cfg.encoder_conv_impl, 1)
-    return encode_image(cfg.model, params, img, impl, cfg.fast_norm)[0]
+    s = pixels_to_net(cfg.model, start_px[None], cfg.frame_hw)
+    g = pixels_to_net(cfg.model, goal_px[None], cfg.frame_hw)
+    if cfg.model.local is None:
+        feat = encode_image(cfg.model, params, img, impl, cfg.fast_norm)
+        return make_global_cond(cfg.model, feat, s, g)[0], None
+    cond, local_map = encode_problem(cfg.model, params, img, s, g, impl, cfg.fast_norm)
+    return cond[0], local_map[0]
 
 
 def resolve_encoder_conv_impl(impl: str, n_envs: int, backend: str | None = None) -> str:
@@ -251,12 +265,12 @@ def init(cfg: DiPPeSTConfig, params, first_frame, start_px, goal_px, key) -> DiP
             if a[0] < 0 or a[0] > w - 1 or a[1] < 0 or a[1] > h - 1:
                 raise ValueError(f"{name}: must lie inside the {w}x{h} frame, got {a.tolist()}")
     key, k_plan = jax.random.split(key)
-    feat = _feature(cfg, params, first_frame)
+    enc = _encode(cfg, params, first_frame, start_px, goal_px)
     grey = jnp.round(first_frame.astype(jnp.float32) @ LUMA)
     # the global plan keeps to the start pixel's intensity (tau), over the whole frame
     start_int = grey[jnp.round(start_px[1]).astype(int), jnp.round(start_px[0]).astype(int)]
     allowed = _allowed(grey, jnp.ones(cfg.frame_hw, bool), start_int, cfg.selection.tau)
-    cands = _candidates(cfg, params, feat, start_px, goal_px, k_plan, cfg.global_horizon, allowed)
+    cands = _candidates(cfg, params, enc, start_px, goal_px, k_plan, cfg.global_horizon, allowed)
     ok = jax.vmap(_path_ok, (None, 0))(allowed, cands)
     path, _, _ = _first_valid(cands, ok)
     idx = jnp.linspace(0, path.shape[0] - 1, cfg.n_waypoints).round().astype(jnp.int32)
@@ -289,7 +303,7 @@ class _Frame:
     px_int: jax.Array
     ps: jax.Array
     horizon: jax.Array
-    feat: jax.Array
+    enc: tuple  # (cond [D], local map [h, w, C] or None), see _encode
     grey: jax.Array
 
 
@@ -325,7 +339,7 @@ def _prepare(cfg: DiPPeSTConfig, params, state: DiPPeSTState, frame) -> _Frame:
         px_int=st.px_int,
         ps=ps,
         horizon=horizon_bucket(ps, cfg.horizon_buckets),
-        feat=_feature(cfg, params, frame),
+        enc=_encode(cfg, params, frame, cur, st.goal),
         grey=jnp.round(frame.astype(jnp.float32) @ LUMA),
     )
 
@@ -333,7 +347,7 @@ def _prepare(cfg: DiPPeSTConfig, params, state: DiPPeSTState, frame) -> _Frame:
 def _sample_local(cfg: DiPPeSTConfig, params, f: _Frame, t: int):
     """R + 1 candidates at horizon t, the first valid one -> (path [t_max, 2], valid, n)."""
     allowed = _allowed(f.grey, f.mask, f.px_int, cfg.selection.tau)
-    c = _candidates(cfg, params, f.feat, cfg.current, f.local_goal, f.k_plan, t, allowed)
+    c = _candidates(cfg, params, f.enc, cfg.current, f.local_goal, f.k_plan, t, allowed)
     ok = jax.vmap(_path_ok, (None, 0))(allowed, c)
     path, valid, n = _first_valid(c, ok)
     return _pad(path, cfg.t_max), valid, n

@@ -1,10 +1,15 @@
 """DiPPeR noise-prediction network: config, parameters and pure forward functions."""
 
 from dippest_jax.model.api import (
+    bilinear,
     encode_image,
+    encode_problem,
+    endpoint_heatmaps,
     film_table,
     global_cond,
+    image_channels,
     init_params,
+    local_features,
     make_global_cond,
     net_to_pixels,
     pixels_to_net,
@@ -15,6 +20,7 @@ from dippest_jax.model.api import (
 from dippest_jax.model.config import (
     EncoderConfig,
     LayoutConfig,
+    LocalConfig,
     ModelConfig,
     UNetConfig,
     default_config,
@@ -25,6 +31,12 @@ from dippest_jax.model.config import (
 __all__ = [
     "EncoderConfig",
     "LayoutConfig",
+    "LocalConfig",
+    "bilinear",
+    "encode_problem",
+    "endpoint_heatmaps",
+    "image_channels",
+    "local_features",
     "ModelConfig",
     "UNetConfig",
     "default_config",

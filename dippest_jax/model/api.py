@@ -13,19 +13,31 @@ import jax.numpy as jnp
 
 from dippest_jax._checks import check_array, check_batch, check_range, is_concrete
 from dippest_jax.model.config import ModelConfig, cond_dim
-from dippest_jax.model.networks import CONV_IMPLS, ConditionalUnet1D, ResNetEncoder
+from dippest_jax.model.networks import CONV_IMPLS, ConditionalUnet1D, LocalHead, ResNetEncoder
 
 
 def _dtype(cfg: ModelConfig):
     return jnp.dtype(cfg.compute_dtype)
 
 
-def _encoder(cfg: ModelConfig, conv_impl: str = "xla", fast_norm: bool = False) -> ResNetEncoder:
+def _encoder(
+    cfg: ModelConfig, conv_impl: str = "xla", fast_norm: bool = False, return_maps: bool = False
+) -> ResNetEncoder:
     if cfg.encoder is None:
         raise ValueError("cfg.encoder: this model has no image encoder")
     if conv_impl not in CONV_IMPLS:
         raise ValueError(f"conv_impl: expected one of {CONV_IMPLS}, got {conv_impl!r}")
-    return ResNetEncoder(cfg.encoder, _dtype(cfg), conv_impl, fast_norm)
+    return ResNetEncoder(cfg.encoder, _dtype(cfg), conv_impl, fast_norm, return_maps)
+
+
+def _local_head(cfg: ModelConfig, conv_impl: str = "xla") -> LocalHead:
+    return LocalHead(cfg.local, cfg.encoder.group_size, _dtype(cfg), conv_impl)
+
+
+def image_channels(cfg: ModelConfig) -> int:
+    """Channels of the encoder's input: RGB, plus the start and goal heatmaps when
+    ``cfg.local.endpoints``."""
+    return 3 + (2 if cfg.local is not None and cfg.local.endpoints else 0)
 
 
 def _unet(
@@ -55,13 +67,18 @@ def _init_params(cfg: ModelConfig, key: jax.Array) -> dict:
     h, w = cfg.layout.image_size
     params = {}
     if cfg.encoder is not None:
-        params["encoder"] = _encoder(cfg).init(k_enc, jnp.zeros((1, h, w, 3)))["params"]
+        img = jnp.zeros((1, h, w, image_channels(cfg)))
+        params["encoder"] = _encoder(cfg).init(k_enc, img)["params"]
+    if cfg.local is not None:
+        _, maps = _encoder(cfg, return_maps=True).apply({"params": params["encoder"]}, img)
+        k_loc = jax.random.fold_in(k_enc, 1)
+        params["local"] = _local_head(cfg).init(k_loc, maps)["params"]
     if cfg.unet is not None:
         u = cfg.unet
         t = 2 * u.downsample_factor
         params["unet"] = _unet(cfg).init(
             k_unet,
-            jnp.zeros((1, t, u.input_dim)),
+            jnp.zeros((1, t, u.input_dim + u.local_dim)),
             jnp.zeros((1,), jnp.int32),
             jnp.zeros((1, u.global_cond_dim)),
         )["params"]
@@ -83,7 +100,92 @@ def encode_image(
     h, w = cfg.layout.image_size
     check_array("image", image, 4, (None, h, w, 3), kind="float")
     check_range("image", image, 0.0, 1.0)
+    if cfg.local is not None:
+        raise ValueError(
+            "encode_image: this model has local map features; use encode_problem(cfg, params, "
+            "image, start, goal)"
+        )
     return _encoder(cfg, conv_impl, fast_norm).apply({"params": params["encoder"]}, image)
+
+
+def endpoint_heatmaps(cfg: ModelConfig, start, goal) -> jax.Array:
+    """start, goal [B, 2] network frame -> [B, H, W, 2] Gaussian heatmaps (``local.sigma`` px)
+    of the start and the goal on the network's input grid."""
+    h, w = cfg.layout.image_size
+    yy, xx = jnp.mgrid[0:h, 0:w]
+    xx, yy = xx.astype(jnp.float32), yy.astype(jnp.float32)
+    s2 = 2.0 * cfg.local.sigma**2
+
+    def heat(p):  # p [B, 2] net frame -> [B, H, W]
+        px = net_to_pixels(cfg, p)
+        d2 = (xx[None] - px[:, 0, None, None]) ** 2 + (yy[None] - px[:, 1, None, None]) ** 2
+        return jnp.exp(-d2 / s2)
+
+    return jnp.stack([heat(start), heat(goal)], axis=-1)
+
+
+def encode_problem(
+    cfg: ModelConfig,
+    params: dict,
+    image,
+    start,
+    goal,
+    conv_impl: str = "xla",
+    fast_norm: bool = False,
+    with_fields: bool = False,
+):
+    """image [B, H, W, 3] float in [0, 1], start/goal [B, 2] network frame -> (global_cond
+    [B, D], local_map [B, h, w, C] or None without ``cfg.local``); with ``with_fields`` also
+    the distance-field head's output [B, h, w, 2] (or None). Everything the sampler needs of a
+    problem, computed once per problem."""
+    h, w = cfg.layout.image_size
+    check_array("image", image, 4, (None, h, w, 3), kind="float")
+    check_range("image", image, 0.0, 1.0)
+    check_array("start", start, 2, (None, 2), kind="float")
+    check_array("goal", goal, 2, (None, 2), kind="float")
+    check_batch(("image", "start", "goal"), image, start, goal)
+    if cfg.local is None:
+        cond = make_global_cond(
+            cfg, encode_image(cfg, params, image, conv_impl, fast_norm), start, goal
+        )
+        return (cond, None, None) if with_fields else (cond, None)
+    x = image
+    if cfg.local.endpoints:
+        x = jnp.concatenate([image, endpoint_heatmaps(cfg, start, goal)], axis=-1)
+    enc = _encoder(cfg, conv_impl, fast_norm, return_maps=True)
+    pooled, maps = enc.apply({"params": params["encoder"]}, x)
+    local, fields = _local_head(cfg, conv_impl).apply({"params": params["local"]}, maps)
+    cond = make_global_cond(cfg, pooled, start, goal)
+    return (cond, local, fields) if with_fields else (cond, local)
+
+
+def bilinear(fmap, pts) -> jax.Array:
+    """fmap [h, w, C], pts [T, 2] (x = column, y = row, in cells of ``fmap``) -> [T, C]: the
+    bilinear interpolation of fmap at every point, points outside clamped to the border."""
+    h, w, _ = fmap.shape
+    x = jnp.clip(pts[:, 0], 0.0, w - 1.0)
+    y = jnp.clip(pts[:, 1], 0.0, h - 1.0)
+    x0 = jnp.clip(jnp.floor(x), 0, max(w - 2, 0)).astype(jnp.int32)
+    y0 = jnp.clip(jnp.floor(y), 0, max(h - 2, 0)).astype(jnp.int32)
+    x1 = jnp.minimum(x0 + 1, w - 1)
+    y1 = jnp.minimum(y0 + 1, h - 1)
+    fx = (x - x0)[:, None]
+    fy = (y - y0)[:, None]
+    top = fmap[y0, x0] * (1 - fx) + fmap[y0, x1] * fx
+    bot = fmap[y1, x0] * (1 - fx) + fmap[y1, x1] * fx
+    return top * (1 - fy) + bot * fy
+
+
+def local_features(cfg: ModelConfig, local_map, x) -> jax.Array:
+    """local_map [B, h, w, C] (from :func:`encode_problem`), x [B, T, 2] network frame ->
+    [B, T, C]: the map bilinearly sampled at every waypoint. A network-input pixel p lies at
+    cell (p + 0.5) * h / H - 0.5 of the map (pixel-centre alignment)."""
+    hh, ww = cfg.layout.image_size
+    h, w = local_map.shape[1:3]
+    px = net_to_pixels(cfg, x)
+    scale = jnp.array([w / ww, h / hh], jnp.float32)
+    cells = (px + 0.5) * scale - 0.5
+    return jax.vmap(bilinear)(local_map.astype(jnp.float32), cells)
 
 
 def make_global_cond(cfg: ModelConfig, image_feature, start, goal) -> jax.Array:
@@ -97,11 +199,32 @@ def global_cond(cfg: ModelConfig, params: dict, image, start, goal) -> jax.Array
     check_array("start", start, 2, (None, 2), kind="float")
     check_array("goal", goal, 2, (None, 2), kind="float")
     check_batch(("image", "start", "goal"), image, start, goal)
-    return make_global_cond(cfg, encode_image(cfg, params, image), start, goal)
+    return encode_problem(cfg, params, image, start, goal)[0]
 
 
-def predict_noise_from_cond(cfg: ModelConfig, params: dict, x_t, k, global_cond) -> jax.Array:
+def _check_local(cfg: ModelConfig, x_t, local) -> None:
+    want = cfg.unet.local_dim
+    if want and local is None:
+        raise ValueError(
+            f"local: this model reads {want} local map features per waypoint "
+            "(model.local_features); got none"
+        )
+    if not want and local is not None:
+        raise ValueError("local: this model has no local map features (cfg.local is None)")
+    if want:
+        check_array("local", local, 3, (x_t.shape[0], x_t.shape[1], want), kind="float")
+
+
+def _with_local(x_t, local):
+    return x_t if local is None else jnp.concatenate([x_t, local.astype(x_t.dtype)], axis=-1)
+
+
+def predict_noise_from_cond(
+    cfg: ModelConfig, params: dict, x_t, k, global_cond, local=None
+) -> jax.Array:
     """x_t [B, T, 2] network frame, k [B] int diffusion step, global_cond [B, D] -> eps [B, T, 2].
+    local [B, T, C]: the local map features at x_t (:func:`local_features`), for models with
+    ``cfg.local``.
 
     T must be a multiple of ``cfg.unet.downsample_factor``.
     """
@@ -118,7 +241,8 @@ def predict_noise_from_cond(cfg: ModelConfig, params: dict, x_t, k, global_cond)
     check_array("global_cond", global_cond, 2, (x_t.shape[0], u.global_cond_dim), kind="float")
     if is_concrete(k):
         check_range("k", k, 0, 10**6)
-    return _unet(cfg).apply({"params": params["unet"]}, x_t, k, global_cond)
+    _check_local(cfg, x_t, local)
+    return _unet(cfg).apply({"params": params["unet"]}, _with_local(x_t, local), k, global_cond)
 
 
 def film_table(cfg: ModelConfig, params: dict, k, global_cond) -> dict:
@@ -141,12 +265,14 @@ def predict_noise_from_film(
     conv_impl: str = "xla",
     upsample_impl: str = "xla",
     fast_norm: bool = False,
+    local=None,
 ) -> jax.Array:
     """x_t [B, T, 2] network frame, film from :func:`film_table` -> eps [B, T, 2] (unchecked: the
-    sampler's inner loop; use :func:`predict_noise_from_cond` for checked calls). The keyword
+    sampler's inner loop; use :func:`predict_noise_from_cond` for checked calls). local
+    [B, T, C]: the local map features at x_t, for models with ``cfg.local``. The keyword
     knobs change how, not what, is computed (see ``SamplerConfig``)."""
     unet = _unet(cfg, conv_impl, upsample_impl, fast_norm)
-    return unet.apply({"params": params["unet"]}, x_t, None, None, film)
+    return unet.apply({"params": params["unet"]}, _with_local(x_t, local), None, None, film)
 
 
 def predict_noise(cfg: ModelConfig, params: dict, image, start, goal, x_t, k) -> jax.Array:
@@ -157,9 +283,9 @@ def predict_noise(cfg: ModelConfig, params: dict, image, start, goal, x_t, k) ->
     check_array("x_t", x_t, 3, kind="float")
     check_array("k", k, 1, kind="int")
     check_batch(("image", "x_t", "k"), image, x_t, k)
-    return predict_noise_from_cond(
-        cfg, params, x_t, k, global_cond(cfg, params, image, start, goal)
-    )
+    cond, local_map = encode_problem(cfg, params, image, start, goal)
+    local = None if local_map is None else local_features(cfg, local_map, x_t)
+    return predict_noise_from_cond(cfg, params, x_t, k, cond, local)
 
 
 def pixels_to_net(cfg: ModelConfig, p, size_hw=None) -> jax.Array:
@@ -184,8 +310,13 @@ def net_to_pixels(cfg: ModelConfig, n, size_hw=None) -> jax.Array:
 
 
 __all__ = [
+    "bilinear",
     "cond_dim",
     "encode_image",
+    "encode_problem",
+    "endpoint_heatmaps",
+    "image_channels",
+    "local_features",
     "film_table",
     "global_cond",
     "init_params",

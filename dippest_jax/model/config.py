@@ -15,6 +15,7 @@ COORD_ORDERS = ("xy", "yx")
 COORD_NORMS = ("pm1", "01")
 DTYPES = ("float32", "bfloat16", "float16")
 POOLS = ("avg", "flatten")
+LOCAL_STRIDES = (2, 4)
 
 
 @dataclass(frozen=True)
@@ -45,6 +46,29 @@ class EncoderConfig:
 
 
 @dataclass(frozen=True)
+class LocalConfig:
+    """Per-waypoint local map features, this library's extension of DiPPeR (after Lao Beyer &
+    Karaman, arXiv 2409.17995): the encoder's stage outputs are fused top-down (FPN) into one
+    ``channels``-deep feature map at ``stride`` of the network input, computed once per
+    problem; at every denoising step it is bilinearly sampled at each noisy waypoint x_t and
+    the samples are concatenated to x_t as extra U-Net input channels
+    (``UNetConfig.local_dim``). The global FiLM conditioning is kept.
+
+    ``endpoints``: the encoder also sees the start and the goal, as two Gaussian heatmaps of
+    ``sigma`` px concatenated to the image channels, so its features can depend on where the
+    path must go. ``fields``: a 1x1 head on the feature map predicts the (scaled) geodesic
+    distance from the start and to the goal; :mod:`dippest_jax.training` supervises it with the
+    exact fields (``TrainConfig.field_weight``); sampling never evaluates it.
+    """
+
+    channels: int = 64
+    stride: int = 2
+    endpoints: bool = True
+    fields: bool = True
+    sigma: float = 2.0
+
+
+@dataclass(frozen=True)
 class UNetConfig:
     """Diffusion Policy's ConditionalUnet1D (FiLM-conditioned 1-D temporal U-Net)."""
 
@@ -55,6 +79,9 @@ class UNetConfig:
     n_groups: int = 8
     step_embed_dim: int = 256
     cond_predict_scale: bool = True  # FiLM: True = scale and bias, False = bias only
+    # extra input channels concatenated to x_t (the local map features, LocalConfig); the
+    # output stays input_dim wide. 0 = the paper's network.
+    local_dim: int = 0
 
     @property
     def downsample_factor(self) -> int:
@@ -86,6 +113,7 @@ class ModelConfig:
     unet: UNetConfig | None = field(default_factory=UNetConfig)
     layout: LayoutConfig = field(default_factory=LayoutConfig)
     compute_dtype: str = "float32"  # "bfloat16" for mixed precision; params stay float32
+    local: LocalConfig | None = None  # per-waypoint local map features (None = the paper)
 
     def __post_init__(self):
         validate_config(self)
@@ -116,6 +144,7 @@ class ModelConfig:
             unet=tup(d.get("unet"), UNetConfig),
             layout=tup(d.get("layout", {}), LayoutConfig),
             compute_dtype=d.get("compute_dtype", "float32"),
+            local=tup(d.get("local"), LocalConfig),
         )
 
 
@@ -160,8 +189,27 @@ def validate_config(cfg: ModelConfig) -> None:
                     f"encoder.width: every stage width must be divisible by group_size="
                     f"{e.group_size} (GroupNorm(C // {e.group_size})), got width {e.width}"
                 )
+    if cfg.local is not None:
+        loc = cfg.local
+        if cfg.encoder is None:
+            raise ValueError("local: local map features need an image encoder")
+        if loc.stride not in LOCAL_STRIDES:
+            raise ValueError(f"local.stride: expected one of {LOCAL_STRIDES}, got {loc.stride}")
+        if loc.channels < 1 or loc.channels % cfg.encoder.group_size:
+            raise ValueError(
+                f"local.channels: expected a positive multiple of encoder.group_size="
+                f"{cfg.encoder.group_size}, got {loc.channels}"
+            )
+        if not loc.sigma > 0:
+            raise ValueError(f"local.sigma: expected > 0 px, got {loc.sigma}")
     if cfg.unet is not None:
         u = cfg.unet
+        want = cfg.local.channels if cfg.local is not None else 0
+        if u.local_dim != want:
+            raise ValueError(
+                f"unet.local_dim: expected {want} (local.channels, 0 without local features), "
+                f"got {u.local_dim}"
+            )
         if not u.down_dims:
             raise ValueError("unet.down_dims: expected at least one level")
         if any(d % u.n_groups for d in u.down_dims):
@@ -191,9 +239,13 @@ def make_config(
     compute_dtype: str = "float32",
     pool: str = "avg",
     pool_dim: int = 0,
+    local: LocalConfig | dict | None = None,
 ) -> ModelConfig:
-    """A full model config with ``global_cond_dim`` derived from the encoder and layout."""
+    """A full model config with ``global_cond_dim`` derived from the encoder and layout, and
+    ``unet.local_dim`` from ``local`` (a :class:`LocalConfig`, or a dict of its fields)."""
     layout = layout or LayoutConfig()
+    if isinstance(local, dict):
+        local = LocalConfig(**local)
     enc = EncoderConfig(width=width, blocks=tuple(blocks), pool=pool, pool_dim=pool_dim)
     unet = UNetConfig(
         global_cond_dim=cond_dim(enc, layout),
@@ -202,8 +254,11 @@ def make_config(
         n_groups=n_groups,
         step_embed_dim=step_embed_dim,
         cond_predict_scale=cond_predict_scale,
+        local_dim=local.channels if local is not None else 0,
     )
-    return ModelConfig(encoder=enc, unet=unet, layout=layout, compute_dtype=compute_dtype)
+    return ModelConfig(
+        encoder=enc, unet=unet, layout=layout, compute_dtype=compute_dtype, local=local
+    )
 
 
 def default_config() -> ModelConfig:

@@ -13,7 +13,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from dippest_jax.model.config import EncoderConfig, UNetConfig
+from dippest_jax.model.config import EncoderConfig, LocalConfig, UNetConfig
 
 GN_EPS = 1e-5  # torch.nn.GroupNorm default
 
@@ -105,6 +105,7 @@ class ResNetEncoder(nn.Module):
     dtype: jnp.dtype = jnp.float32
     conv_impl: str = "xla"
     fast_norm: bool = False
+    return_maps: bool = False  # also return the stem's and every stage's feature map
 
     @nn.compact
     def __call__(self, x):
@@ -112,6 +113,7 @@ class ResNetEncoder(nn.Module):
         x = x.astype(self.dtype)
         x = Conv2D(c.width, 7, 2, 3, self.dtype, self.conv_impl, name="conv1")(x)
         x = nn.relu(_gn(c.width // c.group_size, self.dtype, "bn1", self.fast_norm)(x))
+        maps = [x]  # stride 2
         x = nn.max_pool(x, (3, 3), (2, 2), padding=((1, 1), (1, 1)))
         for i, n in enumerate(c.blocks):
             for j in range(n):
@@ -125,10 +127,46 @@ class ResNetEncoder(nn.Module):
                     self.fast_norm,
                     name=f"layer{i + 1}_{j}",
                 )(x)
+            maps.append(x)  # strides 4, 8, 16, 32
         x = x.astype(jnp.float32)
         if c.pool == "flatten":
-            return nn.Dense(c.out_dim, name="pool_proj")(x.reshape(x.shape[0], -1))
-        return jnp.mean(x, axis=(1, 2))
+            pooled = nn.Dense(c.out_dim, name="pool_proj")(x.reshape(x.shape[0], -1))
+        else:
+            pooled = jnp.mean(x, axis=(1, 2))
+        return (pooled, maps) if self.return_maps else pooled
+
+
+class LocalHead(nn.Module):
+    """The encoder's feature maps (stride 2, 4, ... 32) -> one local feature map [B, h, w, C]
+    at ``cfg.stride`` (:class:`~dippest_jax.model.config.LocalConfig`), fused top-down as in a
+    feature pyramid: each map projected to C channels by a 1x1 convolution, the coarser sum
+    resized (bilinear) to the finer map and added, then a 3x3 convolution, GroupNorm and ReLU.
+    With ``cfg.fields`` also returns the distance-field head's output [B, h, w, 2]
+    (else None)."""
+
+    cfg: LocalConfig
+    group_size: int
+    dtype: jnp.dtype = jnp.float32
+    conv_impl: str = "xla"
+
+    @nn.compact
+    def __call__(self, maps):
+        c = self.cfg
+        first = {2: 0, 4: 1}[c.stride]
+        conv = lambda f, k, name: Conv2D(f, k, 1, k // 2, self.dtype, self.conv_impl, name=name)
+        top = None
+        for i in reversed(range(first, len(maps))):
+            m = maps[i].astype(self.dtype)
+            lat = conv(c.channels, 1, f"lateral{i}")(m)
+            if top is not None:
+                b, h, w, _ = lat.shape
+                top = jax.image.resize(top, (b, h, w, c.channels), "linear").astype(self.dtype)
+                lat = lat + top
+            top = lat
+        y = conv(c.channels, 3, "smooth")(top)
+        y = nn.relu(_gn(c.channels // self.group_size, self.dtype, "smooth_norm")(y))
+        fields = nn.Dense(2, name="fields")(y.astype(jnp.float32)) if c.fields else None
+        return y.astype(jnp.float32), fields
 
 
 def sinusoidal_embedding(k, dim: int):

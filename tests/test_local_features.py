@@ -1,0 +1,216 @@
+"""Per-waypoint local map features (``LocalConfig``): the gather, the sampler, checkpoints,
+gradients, clearance-aware data and the compact training state."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from dippest_jax import checkpoint
+from dippest_jax import model as M
+from dippest_jax.data import make_problems
+from dippest_jax.data.dataset import FIELD_NONE, clearance_weight, field_values
+from dippest_jax.sampler import SamplerConfig, make_sample_fn
+from tests.conftest import random_problem
+
+pytestmark = pytest.mark.usefixtures("fast_compile")  # one compile a test: see conftest
+
+
+def _cfg(**local):
+    return M.make_config(
+        width=16,
+        blocks=(1, 1, 1, 1),
+        down_dims=(16, 32),
+        kernel_size=3,
+        step_embed_dim=16,
+        local=dict(channels=16, **local),
+    )
+
+
+@pytest.fixture(scope="module")
+def local_model():
+    cfg = _cfg()
+    return cfg, M.init_params(cfg, jax.random.key(5))
+
+
+def _bilinear_reference(fmap, cells):
+    """NumPy bilinear interpolation with border clamping, one point at a time."""
+    h, w, _ = fmap.shape
+    out = []
+    for x, y in cells:
+        x, y = min(max(x, 0.0), w - 1.0), min(max(y, 0.0), h - 1.0)
+        x0, y0 = min(int(np.floor(x)), w - 2), min(int(np.floor(y)), h - 2)
+        fx, fy = x - x0, y - y0
+        v = (
+            fmap[y0, x0] * (1 - fx) * (1 - fy)
+            + fmap[y0, x0 + 1] * fx * (1 - fy)
+            + fmap[y0 + 1, x0] * (1 - fx) * fy
+            + fmap[y0 + 1, x0 + 1] * fx * fy
+        )
+        out.append(v)
+    return np.stack(out)
+
+
+def test_sampled_features_equal_bilinear_interpolation(local_model, rng):
+    cfg, params = local_model
+    img, s, g, x, _ = random_problem(rng, 2, t=16)
+    x = x * 1.3  # some waypoints off the map: clamped to the border
+    _, local_map = M.encode_problem(cfg, params, jnp.asarray(img), s, g)
+    assert local_map.shape == (2, 50, 50, 16)
+    got = np.asarray(M.local_features(cfg, local_map, jnp.asarray(x)))
+    px = np.asarray(M.net_to_pixels(cfg, x))
+    cells = (px + 0.5) * 0.5 - 0.5  # pixel centres on the stride-2 map
+    for b in range(2):
+        want = _bilinear_reference(np.asarray(local_map[b], np.float64), cells[b])
+        np.testing.assert_allclose(got[b], want, rtol=1e-5, atol=1e-5)
+    # a waypoint on a cell centre reads that cell exactly
+    centre = M.pixels_to_net(cfg, jnp.array([[[2 * 7 + 0.5, 2 * 3 + 0.5]]]))
+    np.testing.assert_allclose(
+        M.local_features(cfg, local_map[:1], centre)[0, 0], local_map[0, 3, 7], atol=1e-5
+    )
+
+
+def test_endpoints_reach_the_encoder(local_model, rng):
+    cfg, params = local_model
+    img, s, g, _, _ = random_problem(rng, 1)
+    _, a = M.encode_problem(cfg, params, jnp.asarray(img), s, g)
+    _, b = M.encode_problem(cfg, params, jnp.asarray(img), s, -g)
+    assert float(jnp.max(jnp.abs(a - b))) > 1e-4
+    heat = M.endpoint_heatmaps(cfg, jnp.asarray(s), jnp.asarray(g))
+    px = np.round(np.asarray(M.net_to_pixels(cfg, g))[0]).astype(int)
+    assert heat.shape == (1, 100, 100, 2)
+    assert float(heat[0, px[1], px[0], 1]) > 0.85
+
+
+def test_batched_equals_single(local_model, rng):
+    cfg, params = local_model
+    img, s, g, _, _ = random_problem(rng, 3)
+    img, s, g = jnp.asarray(img), jnp.asarray(s), jnp.asarray(g)
+    keys = jax.random.split(jax.random.key(2), 3)
+    fn = make_sample_fn(cfg, SamplerConfig("ddim", steps=3, horizon=16, num_samples=2))
+    batched = np.asarray(fn(params, img, s, g, keys))
+    for i in range(3):
+        one = np.asarray(fn(params, img[i : i + 1], s[i : i + 1], g[i : i + 1], keys[i : i + 1]))
+        np.testing.assert_allclose(batched[i], one[0], rtol=1e-5, atol=1e-5)
+
+
+def test_round_trip_through_save_and_load(local_model, tmp_path, rng):
+    cfg, params = local_model
+    checkpoint.save(tmp_path / "m", cfg, params)
+    cfg2, params2 = checkpoint.load(tmp_path / "m")
+    assert cfg2 == cfg and cfg2.local == cfg.local and cfg2.unet.local_dim == 16
+    img, s, g, x, k = random_problem(rng, 2)
+    a = M.predict_noise(cfg, params, img, s, g, x, k)
+    b = M.predict_noise(cfg2, params2, img, s, g, x, k)
+    np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_gradients_reach_the_encoder_through_the_gather(rng):
+    # no global image feature in the conditioning: the only path from the encoder to the
+    # noise prediction is the local map sampled at the waypoints
+    cfg = _cfg(fields=False)
+    cfg = cfg.replace(
+        layout=cfg.layout.__class__(cond_order=("start", "goal", "image")),
+    )
+    params = M.init_params(cfg, jax.random.key(1))
+    img, s, g, x, k = random_problem(rng, 2)
+
+    def loss(enc, via_gather: bool):
+        p = {**params, "encoder": enc}
+        cond, local_map = M.encode_problem(cfg, p, img, s, g)
+        cond = jax.lax.stop_gradient(cond)  # cut the global (FiLM) route
+        if not via_gather:
+            local_map = jax.lax.stop_gradient(local_map)
+        feats = M.local_features(cfg, local_map, jnp.asarray(x))
+        return jnp.sum(M.predict_noise_from_cond(cfg, p, x, k, cond, feats) ** 2)
+
+    grads = jax.grad(loss)(params["encoder"], True)
+    norm = sum(float(jnp.sum(v**2)) for v in jax.tree.leaves(grads))
+    assert norm > 0 and np.isfinite(norm)
+    stem = np.asarray(grads["conv1"]["kernel"])
+    assert np.abs(stem).max() > 0
+    cut = jax.grad(loss)(params["encoder"], False)
+    assert sum(float(jnp.sum(v**2)) for v in jax.tree.leaves(cut)) == 0.0
+
+
+def test_bad_inputs_name_the_argument(local_model, tiny, rng):
+    cfg, params = local_model
+    img, s, g, x, k = random_problem(rng, 1)
+    cond, _ = M.encode_problem(cfg, params, img, s, g)
+    with pytest.raises(ValueError, match="local"):
+        M.predict_noise_from_cond(cfg, params, x, k, cond)  # no local features given
+    with pytest.raises(ValueError, match="encode_problem"):
+        M.encode_image(cfg, params, img)
+    with pytest.raises(ValueError, match="pallas"):
+        from dippest_jax.sampler import check_sampler_config
+
+        check_sampler_config(cfg, SamplerConfig(horizon=16, conv_impl="pallas"))
+    with pytest.raises(ValueError, match="local.stride"):
+        _cfg(stride=3)
+    tcfg, tparams = tiny  # the paper's network takes no local features
+    with pytest.raises(ValueError, match="no local map features"):
+        M.predict_noise_from_cond(tcfg, tparams, x, k, cond[:, : tcfg.unet.global_cond_dim], x)
+
+
+def test_clearance_paths_keep_off_obstacles_and_keep_the_problems():
+    plain = make_problems(7, 24)
+    clear = make_problems(7, 24, clearance=2.0, fields=True)
+    for k in ("free", "start", "goal", "length", "family"):
+        np.testing.assert_array_equal(plain[k], clear[k])
+    w = clearance_weight(plain["free"], 2.0)
+    assert w.min() >= 1.0 and w.max() <= 1.5
+
+    def mean_weight(p):
+        out = []
+        for i in range(24):
+            q = np.round(p["path"][i, : p["n_points"][i]]).astype(int)
+            assert plain["free"][i][q[:, 1], q[:, 0]].all()  # every cell of the path is free
+            out.append(w[i][q[:, 1], q[:, 0]].mean())
+        return np.mean(out)
+
+    assert mean_weight(clear) < mean_weight(plain)
+    # the stored fields: 0 at their own endpoint, unknown on obstacles
+    ds, known = field_values(clear["dist_start"])
+    dg, _ = field_values(clear["dist_goal"])
+    for i in range(24):
+        sx, sy = clear["start"][i].astype(int)
+        gx, gy = clear["goal"][i].astype(int)
+        assert ds[i, sy, sx] == 0 and dg[i, gy, gx] == 0
+        assert abs(ds[i, gy, gx] - dg[i, sy, sx]) <= 0.5  # the same weighted cost both ways
+    assert (clear["dist_goal"][~clear["free"]] == FIELD_NONE).all()
+
+
+def test_compact_state_round_trip(tmp_path):
+    from dippest_jax.training import (
+        init_state,
+        load_compact_state,
+        save_compact_state,
+        tiny_train_config,
+    )
+
+    tc = tiny_train_config(
+        model=dict(width=16, blocks=(1, 1, 1, 1), down_dims=(16,), kernel_size=3, step_embed_dim=16)
+    )
+    state = init_state(tc)
+    # moments of a realistic size, so that bfloat16 storage is exercised
+    state = state.replace(
+        step=jnp.asarray(7, jnp.int32),
+        opt_state=jax.tree.map(
+            lambda a: a + 1e-3 if a.dtype == jnp.float32 and a.ndim else a, state.opt_state
+        ),
+    )
+    files = save_compact_state(tmp_path, state, max_bytes=1_200_000)
+    assert len(files) > 2 and all(f.stat().st_size < 1_300_000 for f in files)
+    back = load_compact_state(tmp_path, init_state(tc))
+    assert int(back.step) == 7
+    for a, b in zip(
+        jax.tree.leaves(state.ema_params), jax.tree.leaves(back.ema_params), strict=True
+    ):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    for a, b in zip(jax.tree.leaves(state.params), jax.tree.leaves(back.params), strict=True):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-2, atol=1e-6)
+    for a, b in zip(jax.tree.leaves(state.opt_state), jax.tree.leaves(back.opt_state), strict=True):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-2)
+    (tmp_path / files[-1].name).unlink()
+    with pytest.raises(FileNotFoundError, match="missing"):
+        load_compact_state(tmp_path, init_state(tc))
