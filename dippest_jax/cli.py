@@ -184,8 +184,8 @@ def _cmd_train(args) -> int:
         from dippest_jax.data import make_problems
 
         cache = Path(args.problems_cache)
-        key = f"seed{tc.data_seed}_n{tc.n_train}_c{tc.clearance}_f{int(tc.wants_fields())}"
-        key += f"_s{tc.map_size}"
+        fields = int(tc.wants_fields())
+        key = f"seed{tc.data_seed}_n{tc.n_train}_c{tc.clearance}_f{fields}_s{tc.map_size}"
         if cache.is_file():
             with np.load(cache) as z:
                 if z["key"].item() == key:

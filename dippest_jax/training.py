@@ -535,11 +535,12 @@ def train(
     t_val = 0.0  # validation time, not counted as training
     losses, f_losses = [], []
 
-    from dippest_jax.planner import Planner
+    val_planner = None
+    if val is not None:  # one planner: its compiled sampler serves every validation
+        from dippest_jax.planner import Planner
 
-    val_planner = Planner(
-        tc.model_config().replace(compute_dtype="float32"), None, "<training>", tuple(tc.buckets)
-    )
+        cfg_val = tc.model_config().replace(compute_dtype="float32")
+        val_planner = Planner(cfg_val, None, "<training>", tuple(tc.buckets))
 
     def validate(step):
         nonlocal t_val

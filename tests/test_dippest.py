@@ -9,6 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from dippest_jax import model as M
 from dippest_jax.guidance import GuidanceConfig
 from dippest_jax.local.dippest import (
     DiPPeSTConfig,
@@ -111,6 +112,38 @@ def test_init_and_step_may_use_two_checkpoints(setup, one_level):
     assert pb.path.shape == pa.path.shape == (cfg.t_max, 2)
     assert np.isfinite(np.asarray(pb.path)).all()
     assert 0 <= int(pb.n_replans) <= cfg.replans + 1
+
+
+def test_step_with_local_map_features(setup):
+    """A model with local map features (``LocalConfig``) plans the local path: the frame is
+    encoded with the frame's start and local goal, and everything before sampling is the same
+    as with the paper's network."""
+    cfg, params = setup
+    mcfg = M.make_config(
+        width=16,
+        blocks=(1, 1, 1, 1),
+        down_dims=(16, 32),
+        kernel_size=3,
+        step_embed_dim=16,
+        local=dict(channels=16),
+    )
+    cfg_l = dataclasses.replace(cfg, model=mcfg)
+    params_l = M.init_params(mcfg, jax.random.key(4))
+    init1, step1 = single(cfg)
+    st = init1(
+        params,
+        jnp.asarray(scene()),
+        jnp.array([31.5, 47.0]),
+        jnp.array([32.0, 2.0]),
+        jax.random.key(0),
+    )
+    f1 = jnp.asarray(scene(2.0))
+    _, pa = step1(params, st, f1)
+    _, pl = single(cfg_l)[1](params_l, st, f1)
+    for name in ("goal", "ps", "horizon", "waypoint"):
+        np.testing.assert_allclose(np.asarray(getattr(pl, name)), np.asarray(getattr(pa, name)))
+    assert pl.path.shape == (cfg.t_max, 2) and np.isfinite(np.asarray(pl.path)).all()
+    assert 0 <= int(pl.n_replans) <= cfg.replans + 1
 
 
 @pytest.mark.parametrize("guided", [False, True])

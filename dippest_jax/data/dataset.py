@@ -127,7 +127,7 @@ def make_problems(
             sk = jnp.asarray(starts)
             if clearance > 0:
                 weight = jnp.asarray(clearance_weight(free[keep], clearance))
-                # weighted costs are at most twice the plain ones: twice the sweeps stay exact
+                # weighted costs are at most 1.5 times the plain ones: twice the sweeps are exact
                 d_goal = _fields(fk, gk, 2 * max_len, weight)
                 path, n_pts, length = _paths(fk, d_goal, sk, 2 * max_len + 1, max_points, weight)
             else:

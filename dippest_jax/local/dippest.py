@@ -64,9 +64,7 @@ from dippest_jax.local.selection import (
 )
 from dippest_jax.model import (
     ModelConfig,
-    encode_image,
     encode_problem,
-    make_global_cond,
     net_to_pixels,
     pixels_to_net,
 )
@@ -229,11 +227,8 @@ def _encode(cfg: DiPPeSTConfig, params, frame, start_px, goal_px):
     impl = resolve_encoder_conv_impl(cfg.encoder_conv_impl, 1)
     s = pixels_to_net(cfg.model, start_px[None], cfg.frame_hw)
     g = pixels_to_net(cfg.model, goal_px[None], cfg.frame_hw)
-    if cfg.model.local is None:
-        feat = encode_image(cfg.model, params, img, impl, cfg.fast_norm)
-        return make_global_cond(cfg.model, feat, s, g)[0], None
     cond, local_map = encode_problem(cfg.model, params, img, s, g, impl, cfg.fast_norm)
-    return cond[0], local_map[0]
+    return cond[0], None if local_map is None else local_map[0]
 
 
 def resolve_encoder_conv_impl(impl: str, n_envs: int, backend: str | None = None) -> str:

@@ -196,9 +196,6 @@ def make_global_cond(cfg: ModelConfig, image_feature, start, goal) -> jax.Array:
 
 def global_cond(cfg: ModelConfig, params: dict, image, start, goal) -> jax.Array:
     """image [B, H, W, 3] in [0, 1], start/goal [B, 2] network frame -> [B, global_cond_dim]."""
-    check_array("start", start, 2, (None, 2), kind="float")
-    check_array("goal", goal, 2, (None, 2), kind="float")
-    check_batch(("image", "start", "goal"), image, start, goal)
     return encode_problem(cfg, params, image, start, goal)[0]
 
 

@@ -58,7 +58,7 @@ class LocalConfig:
     ``sigma`` px concatenated to the image channels, so its features can depend on where the
     path must go. ``fields``: a 1x1 head on the feature map predicts the (scaled) geodesic
     distance from the start and to the goal; :mod:`dippest_jax.training` supervises it with the
-    exact fields (``TrainConfig.field_weight``); sampling never evaluates it.
+    exact fields (``TrainConfig.field_weight``); sampling discards it (compiled away under jit).
     """
 
     channels: int = 64
