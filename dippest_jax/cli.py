@@ -133,6 +133,7 @@ def _cmd_local(args) -> int:
     h, w = frames.shape[1:3]
     cfg = DiPPeSTConfig(
         model=planner.cfg,
+        schedule=planner.schedule,
         horizon_buckets=tuple(buckets),
         global_horizon=max(buckets),
         steps=args.steps,
@@ -156,7 +157,7 @@ def _cmd_local(args) -> int:
         jax.random.key(args.seed),
         args.out,
         progress=progress,
-        global_model=None if glob is None else (glob.cfg, glob.params),
+        global_model=None if glob is None else (glob.cfg, glob.params, glob.schedule),
     )
     ok = sum(r["valid"] for r in log)
     print(f"{len(log)} local plans, {ok} valid -> {args.out}")
@@ -257,13 +258,14 @@ def _planned_video(args, cfg) -> int:
             print(f"dippest video: --global-checkpoint: {e}", file=sys.stderr)
             return 2
     hw = (cfg.camera.height, cfg.camera.width)
-    dcfg = DiPPeSTConfig(model=planner.cfg, frame_hw=hw)
+    dcfg = DiPPeSTConfig(model=planner.cfg, frame_hw=hw, schedule=planner.schedule)
     sub = max(1, int(round(1.0 / (args.fps * cfg.dt))))
     pcfg = PlannedConfig(
         planner=dcfg,
         n_frames=int(args.seconds * args.fps),
         steps_per_frame=sub,
         global_model=None if glob is None else glob.cfg,
+        global_schedule=None if glob is None else glob.schedule,
     )
     k_env, k_plan = jax.random.split(jax.random.key(args.seed))
     envs = jax.vmap(partial(reset, cfg))(k_env[None])

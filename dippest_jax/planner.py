@@ -25,6 +25,7 @@ from dippest_jax._checks import check_array, check_batch
 from dippest_jax.guidance import GuidanceConfig, obstacle_cost
 from dippest_jax.model import ModelConfig, net_to_pixels, pixels_to_net
 from dippest_jax.sampler import SamplerConfig, check_sampler_config, sample
+from dippest_jax.schedulers import NoiseSchedule
 from dippest_jax.validity import free_mask_from_image, score_paths, select_best
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -111,6 +112,8 @@ class Planner:
     params: dict = field(repr=False)  # a weight tree: too long to print
     source: str = "<memory>"
     horizon_buckets: tuple[int, ...] = ()  # training horizons, from the checkpoint's record
+    # the noise schedule the network was trained with (the checkpoint's record, else the paper's)
+    schedule: NoiseSchedule = NoiseSchedule()
     _cache: dict = field(default_factory=dict, repr=False)
 
     def plan(
@@ -169,6 +172,7 @@ class Planner:
                     f"guidance: expected a number >= 0 or a GuidanceConfig, got {guidance!r}"
                 )
             guidance = GuidanceConfig(scale=float(guidance))
+        sched = self.schedule
         scfg = SamplerConfig(
             scheduler=scheduler,
             steps=steps,
@@ -176,6 +180,9 @@ class Planner:
             num_samples=num_samples,
             inpaint=inpaint,
             guidance=guidance,
+            num_train_timesteps=sched.num_train_timesteps,
+            beta_schedule=sched.beta_schedule,
+            clip_sample=sched.clip_sample,
         )
         check_sampler_config(self.cfg, scfg)
         if mesh is not None:
@@ -205,12 +212,37 @@ class Planner:
         )
 
 
-def load_planner(path=None) -> Planner:
+def checkpoint_schedule(side: dict) -> NoiseSchedule:
+    """The noise schedule a checkpoint's sidecar records: ``metadata.schedule`` (written by
+    training), else the training config's step count, else the paper's schedule (converted
+    torch checkpoints)."""
+    meta = side.get("metadata", {})
+    if "schedule" in meta:
+        return NoiseSchedule.from_record(meta["schedule"])
+    tc = meta.get("train_config", {})
+    if "num_train_timesteps" in tc:
+        return NoiseSchedule(num_train_timesteps=tc["num_train_timesteps"])
+    return NoiseSchedule()
+
+
+def load_planner(path=None, schedule: NoiseSchedule | dict | None = None) -> Planner:
     """A :class:`Planner` from a checkpoint folder; None = ``$DIPPEST_CHECKPOINT`` or the
-    shipped default checkpoint."""
+    shipped default checkpoint. It samples with the noise schedule the checkpoint records
+    (:func:`checkpoint_schedule`); ``schedule`` overrides it: a :class:`NoiseSchedule`, or a
+    dict of the fields to change."""
     if path is None:
         path = os.environ.get(CHECKPOINT_ENV) or DEFAULT_CHECKPOINT
     cfg, params = checkpoint.load(path)
     _, side = checkpoint.load_config(path)
-    buckets = side.get("metadata", {}).get("train_config", {}).get("buckets", ())
-    return Planner(cfg, params, str(path), tuple(buckets))
+    meta = side.get("metadata", {})
+    sched = checkpoint_schedule(side)
+    if isinstance(schedule, dict):
+        sched = NoiseSchedule.from_record({**sched.to_record(), **schedule})
+    elif schedule is not None:
+        if not isinstance(schedule, NoiseSchedule):
+            raise TypeError(f"schedule: expected a NoiseSchedule or a dict, got {schedule!r}")
+        sched = schedule
+    buckets = meta.get("schedule", {}).get("horizon_buckets") or meta.get("train_config", {}).get(
+        "buckets", ()
+    )
+    return Planner(cfg, params, str(path), tuple(buckets), sched)

@@ -10,12 +10,54 @@ alpha, gamma, sigma given by the schedule below.
 from __future__ import annotations
 
 import math
+from dataclasses import asdict, dataclass
 
 import flax.struct
 import jax.numpy as jnp
 import numpy as np
 
 BETA_SCHEDULES = ("linear", "scaled_linear", "squaredcos_cap_v2")
+PREDICTION_TYPES = ("epsilon",)
+
+
+@dataclass(frozen=True)
+class NoiseSchedule:
+    """The training noise schedule a network belongs with; the defaults are the paper's
+    (arXiv 2405.19232, Sec. III: Diffusion Policy's 100 squared-cosine steps, clipped x0, noise
+    prediction). Checkpoints record it (``metadata.schedule``) and the planners sample with it."""
+
+    num_train_timesteps: int = 100
+    beta_schedule: str = "squaredcos_cap_v2"
+    clip_sample: bool = True
+    prediction_type: str = "epsilon"
+
+    def __post_init__(self):
+        n = self.num_train_timesteps
+        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+            raise ValueError(f"num_train_timesteps: expected an int >= 1, got {n!r}")
+        if self.beta_schedule not in BETA_SCHEDULES:
+            raise ValueError(
+                f"beta_schedule: expected one of {BETA_SCHEDULES}, got {self.beta_schedule!r}"
+            )
+        if not isinstance(self.clip_sample, bool):
+            raise ValueError(f"clip_sample: expected a bool, got {self.clip_sample!r}")
+        if self.prediction_type not in PREDICTION_TYPES:
+            raise ValueError(
+                f"prediction_type: expected one of {PREDICTION_TYPES} (noise prediction, the "
+                f"paper's), got {self.prediction_type!r}"
+            )
+
+    @classmethod
+    def from_record(cls, record: dict) -> NoiseSchedule:
+        """From a checkpoint's ``schedule`` record (keys beyond the schedule's, such as
+        ``horizon_buckets``, are ignored; missing ones take the paper's values)."""
+        if not isinstance(record, dict):
+            raise TypeError(f"schedule: expected a dict of NoiseSchedule fields, got {record!r}")
+        names = cls.__dataclass_fields__
+        return cls(**{k: v for k, v in record.items() if k in names})
+
+    def to_record(self) -> dict:
+        return asdict(self)
 
 
 @flax.struct.dataclass

@@ -42,7 +42,7 @@ from dippest_jax.model import (
     pixels_to_net,
     predict_noise_from_cond,
 )
-from dippest_jax.schedulers import add_noise, make_ddpm
+from dippest_jax.schedulers import NoiseSchedule, add_noise, make_ddpm
 
 
 @dataclass(frozen=True)
@@ -464,7 +464,7 @@ def validation_success(tc: TrainConfig, params, problems: dict, planner=None) ->
 
     if planner is None:
         cfg = tc.model_config().replace(compute_dtype="float32")
-        planner = Planner(cfg, params, "<training>", tuple(tc.buckets))
+        planner = Planner(cfg, params, "<training>", tuple(tc.buckets), _planner_schedule(tc))
     planner.params = params
     r = evaluate(planner, problems, scheduler="ddim", steps=10, num_samples=1, inpaint=True)
     return r["summary"]
@@ -540,7 +540,7 @@ def train(
         from dippest_jax.planner import Planner
 
         cfg_val = tc.model_config().replace(compute_dtype="float32")
-        val_planner = Planner(cfg_val, None, "<training>", tuple(tc.buckets))
+        val_planner = Planner(cfg_val, None, "<training>", tuple(tc.buckets), _planner_schedule(tc))
 
     def validate(step):
         nonlocal t_val
@@ -642,13 +642,12 @@ def export_model(tc: TrainConfig, state_dir, out_dir, metadata: dict | None = No
 def schedule_record(tc: TrainConfig) -> dict:
     """The noise schedule and horizons a model was trained with, as its checkpoint stores them
     (the planner samples with them)."""
-    return {
-        "num_train_timesteps": tc.num_train_timesteps,
-        "beta_schedule": "squaredcos_cap_v2",
-        "clip_sample": True,
-        "prediction_type": "epsilon",
-        "horizon_buckets": list(tc.buckets),
-    }
+    rec = NoiseSchedule(num_train_timesteps=tc.num_train_timesteps).to_record()
+    return {**rec, "horizon_buckets": list(tc.buckets)}
+
+
+def _planner_schedule(tc: TrainConfig) -> NoiseSchedule:
+    return NoiseSchedule.from_record(schedule_record(tc))
 
 
 def _source_steps(path) -> int | None:

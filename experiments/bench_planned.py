@@ -78,13 +78,20 @@ def main(argv=None):
     planner = load_planner(a.checkpoint)
     env_cfg = make_env(a.env)
     hw = (env_cfg.camera.height, env_cfg.camera.width)
-    dcfg = DiPPeSTConfig(model=planner.cfg, scheduler=a.scheduler, steps=a.steps, frame_hw=hw)
+    dcfg = DiPPeSTConfig(
+        model=planner.cfg,
+        scheduler=a.scheduler,
+        steps=a.steps,
+        frame_hw=hw,
+        schedule=planner.schedule,
+    )
     glob = load_planner(a.global_checkpoint) if a.global_checkpoint else None
     pcfg = PlannedConfig(
         planner=dcfg,
         n_frames=a.frames,
         steps_per_frame=a.steps_per_frame,
         global_model=None if glob is None else glob.cfg,
+        global_schedule=None if glob is None else glob.schedule,
     )
     g_params = None if glob is None else glob.params
     dev = jax.devices()[0]

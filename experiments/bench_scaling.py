@@ -207,7 +207,7 @@ def main(argv=None):
         w, h = (int(v) for v in args.res.split("x"))
         ecfg = EnvConfig(scene=make_scene_config("static_medium"), camera=d435i(w, h))
         planner = load_planner(args.checkpoint)
-        dcfg = DiPPeSTConfig(model=planner.cfg, frame_hw=(h, w))
+        dcfg = DiPPeSTConfig(model=planner.cfg, frame_hw=(h, w), schedule=planner.schedule)
         pc = PlannedConfig(planner=dcfg, n_frames=args.planned_frames, steps_per_frame=5)
 
         def run(mesh):

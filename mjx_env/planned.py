@@ -33,6 +33,7 @@ import jax.numpy as jnp
 from dippest_jax.local import dippest
 from dippest_jax.local.dippest import DiPPeSTConfig, DiPPeSTState
 from dippest_jax.model import ModelConfig
+from dippest_jax.schedulers import NoiseSchedule
 from mjx_env.camera import cam_to_world, deproject, project, world_to_cam
 from mjx_env.follower import FollowerConfig, follow
 from mjx_env.kinematic import (
@@ -55,6 +56,8 @@ class PlannedConfig:
     # the first frame's global plan with another network than the local plans'
     # (``planner.model``): its config here, its weights the rollout's ``global_params``
     global_model: ModelConfig | None = None
+    # that network's noise schedule (None: the local planner's, ``planner.schedule``)
+    global_schedule: NoiseSchedule | None = None
 
     def __post_init__(self):
         for name in ("n_frames", "steps_per_frame"):
@@ -127,7 +130,8 @@ def global_planner(pcfg: PlannedConfig) -> DiPPeSTConfig:
     ``pcfg.global_model`` as its network when that is set."""
     if pcfg.global_model is None:
         return pcfg.planner
-    return dataclasses.replace(pcfg.planner, model=pcfg.global_model)
+    sched = pcfg.global_schedule or pcfg.planner.schedule
+    return dataclasses.replace(pcfg.planner, model=pcfg.global_model, schedule=sched)
 
 
 def start(env_cfg: EnvConfig, pcfg: PlannedConfig, params, env: EnvState, key) -> PlannedState:

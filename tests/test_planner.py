@@ -9,6 +9,7 @@ import pytest
 from dippest_jax import checkpoint
 from dippest_jax.cli import EXAMPLE_MAP, main
 from dippest_jax.planner import Planner, default_horizon, load_planner
+from dippest_jax.schedulers import NoiseSchedule
 from dippest_jax.validity import free_mask_from_image, score_path
 from dippest_jax.viz import load_rgb
 
@@ -195,3 +196,25 @@ def test_a_path_with_a_nan_point_is_never_valid():
     res = score_path(free, path, path[0], path[-1])
     assert not bool(res["valid"]) and not bool(res["collision_free"])
     assert bool(score_path(free, path[[0, 1, 3]], path[0], path[-1])["valid"])
+
+
+def test_the_planner_samples_with_the_checkpoints_noise_schedule(tiny, example, tmp_path):
+    cfg, params = tiny
+    checkpoint.save(tmp_path / "paper", cfg, params, metadata={"converted_from": "x.ckpt"})
+    rec = {"num_train_timesteps": 50, "beta_schedule": "linear", "horizon_buckets": [16]}
+    checkpoint.save(tmp_path / "own", cfg, params, metadata={"schedule": rec})
+    paper, own = load_planner(tmp_path / "paper"), load_planner(tmp_path / "own")
+    assert paper.schedule == NoiseSchedule()  # a converted checkpoint: the paper's schedule
+    assert own.schedule == NoiseSchedule(50, "linear") and own.horizon_buckets == (16,)
+    over = load_planner(tmp_path / "own", schedule={"num_train_timesteps": 100})
+    assert over.schedule == NoiseSchedule(100, "linear")
+    img, s, g = example
+    plan = lambda p: np.asarray(p.plan(img, s, g, jax.random.key(0), steps=5, horizon=16).paths)
+    # the same weights under another schedule give another path; the record decides which
+    same = Planner(cfg, params, "x", (16,), NoiseSchedule(50, "linear"))
+    np.testing.assert_array_equal(plan(own), plan(same))
+    assert not np.allclose(plan(own), plan(paper))
+    with pytest.raises(ValueError, match="prediction_type"):
+        load_planner(tmp_path / "own", schedule={"prediction_type": "v_prediction"})
+    with pytest.raises(ValueError, match="beta_schedule"):
+        NoiseSchedule(beta_schedule="cosine")

@@ -77,6 +77,7 @@ from dippest_jax.sampler import (
     resolve_conv_impl,
     sample_from_cond,
 )
+from dippest_jax.schedulers import NoiseSchedule
 from dippest_jax.validity import free_points
 
 
@@ -113,9 +114,13 @@ class DiPPeSTConfig:
     # the cost map is the complement of what the validity check accepts, the ROI's pixels within
     # tau of px_int (the whole frame within tau of the start's intensity for the global plan)
     guidance: GuidanceConfig = field(default_factory=GuidanceConfig)
+    # the noise schedule the network was trained with (Planner.schedule; the paper's by default)
+    schedule: NoiseSchedule = field(default_factory=NoiseSchedule)
 
     def __post_init__(self):
         check_guidance_config(self.guidance)
+        if not isinstance(self.schedule, NoiseSchedule):
+            raise TypeError(f"schedule: expected a NoiseSchedule, got {self.schedule!r}")
         if self.fallback not in ("keep", "stop"):
             raise ValueError(f"fallback: expected 'keep' or 'stop', got {self.fallback!r}")
         if self.batch_horizon not in ("own", "max"):
@@ -204,6 +209,9 @@ def _candidates(cfg: DiPPeSTConfig, params, enc, start_px, goal_px, key, horizon
         fast_norm=cfg.fast_norm,
         unroll=cfg.unroll,
         guidance=cfg.guidance,
+        num_train_timesteps=cfg.schedule.num_train_timesteps,
+        beta_schedule=cfg.schedule.beta_schedule,
+        clip_sample=cfg.schedule.clip_sample,
     )
     s = pixels_to_net(cfg.model, start_px[None], cfg.frame_hw)
     g = pixels_to_net(cfg.model, goal_px[None], cfg.frame_hw)

@@ -73,13 +73,18 @@ def run_on_frames(
 ):
     """DiPPeST over frames [F, H, W, 3] uint8; writes an MP4 to ``out_path`` if given.
     Returns a list of per-frame dicts (valid, horizon, n_replans, goal). ``global_model``
-    (a ``(ModelConfig, params)`` pair) plans the first frame's global path with another
-    checkpoint than the local plans' (``cfg.model``, ``params``)."""
+    (a ``(ModelConfig, params)`` pair, or with the network's ``NoiseSchedule`` third) plans
+    the first frame's global path with another checkpoint than the local plans' (``cfg.model``,
+    ``params``)."""
     g_cfg, g_params = cfg, params
     if global_model is not None:
-        if not (isinstance(global_model, tuple) and len(global_model) == 2):
-            raise ValueError("global_model: expected a (ModelConfig, params) pair or None")
-        g_cfg = dataclasses.replace(cfg, model=global_model[0])
+        if not (isinstance(global_model, tuple) and len(global_model) in (2, 3)):
+            raise ValueError(
+                "global_model: expected a (ModelConfig, params) pair, a (ModelConfig, params, "
+                "NoiseSchedule) triple or None"
+            )
+        sched = global_model[2] if len(global_model) == 3 else cfg.schedule
+        g_cfg = dataclasses.replace(cfg, model=global_model[0], schedule=sched)
         g_params = global_model[1]
     init_j = jax.jit(lambda f, s, g, k: init(g_cfg, g_params, f, s, g, k))
     step_j = jax.jit(lambda st, f: step(cfg, params, st, f))
