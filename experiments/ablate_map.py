@@ -39,7 +39,7 @@ VARIANTS = ("map", "map, other noise", "blank", "other map")
 
 def variant_images(free: np.ndarray, name: str) -> tuple[np.ndarray, int]:
     """free [N, H, W] bool -> (uint8 [N, H, W, 3] conditioning images, noise seed) of a variant."""
-    from dippest_jax.data import to_rgb
+    from dippest_jax.training.data import to_rgb
 
     if name not in VARIANTS:
         raise ValueError(f"variant: expected one of {VARIANTS}, got {name!r}")
@@ -65,8 +65,8 @@ def displacement(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def _picture(probs, line, paths_map, paths_blank, n=8):
     import cv2
 
-    from dippest_jax.data import to_rgb
-    from dippest_jax.viz import ORANGE, RED, overlay_paths
+    from dippest_jax.io.viz import ORANGE, RED, overlay_paths
+    from dippest_jax.training.data import to_rgb
 
     idx = np.flatnonzero(~line)[:n]
     tiles = [
@@ -102,10 +102,10 @@ def main(argv=None):
     except ValueError:
         p.error(f"--samples: expected a comma list of integers, got {args.samples!r}")
 
-    from dippest_jax.data import make_problems
-    from dippest_jax.evaluate import evaluate, straight_line_free
-    from dippest_jax.planner import load_planner
-    from dippest_jax.viz import save_png
+    from dippest_jax.io.viz import save_png
+    from dippest_jax.planning.planner import load_planner
+    from dippest_jax.training.data import make_problems
+    from dippest_jax.training.evaluate import evaluate, straight_line_free
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -6,10 +6,10 @@
         --md docs/benchmarks_inference.md
 
 A "plan" is one problem: encode the image once, then ``steps`` U-Net evaluations and scheduler
-updates on a [T=64, 2] path. JAX runs ``dippest_jax.sampler.make_sample_fn`` (one jitted call:
-lax.scan over steps, vmapped over problems); torch runs ``tests.torch_reference.TorchSampler``
+updates on a [T=64, 2] path. JAX runs ``dippest_jax.diffusion.sampler.make_sample_fn`` (one jitted
+call: lax.scan over steps, vmapped over problems); torch runs ``tests.torch_reference.TorchSampler``
 (a Python loop over steps, eager or with the U-Net under ``torch.compile``). Both use the same
-weights (``init_params(cfg, key(0))``, exported with ``dippest_jax.convert.to_state_dict``).
+weights (``init_params(cfg, key(0))``, exported with ``dippest_jax.io.convert.to_state_dict``).
 Timing: compile/first call reported separately, then warm-up and the median of repeats, each
 synchronised (``jax.block_until_ready`` / ``torch.cuda.synchronize``). FLOPs per plan come from
 XLA's cost analysis of one encoder call plus ``steps`` U-Net calls (no loops in either, so the
@@ -92,7 +92,7 @@ def run_jax(args) -> dict:
     import numpy as np
 
     from dippest_jax import model as M
-    from dippest_jax.sampler import SamplerConfig, make_sample_fn
+    from dippest_jax.diffusion.sampler import SamplerConfig, make_sample_fn
 
     dev = jax.devices()[0]
     info = {
@@ -192,7 +192,7 @@ def run_jax(args) -> dict:
 
 
 def _conv(impl: str, rows: int | None = None) -> str:
-    from dippest_jax.sampler import resolve_conv_impl
+    from dippest_jax.diffusion.sampler import resolve_conv_impl
 
     return resolve_conv_impl(impl, rows)
 
@@ -249,8 +249,8 @@ def run_torch(args) -> dict:
     import torch
 
     from dippest_jax import model as M
-    from dippest_jax.convert import to_state_dict
-    from dippest_jax.sampler import SamplerConfig, make_sampler_scheduler
+    from dippest_jax.diffusion.sampler import SamplerConfig, make_sampler_scheduler
+    from dippest_jax.io.convert import to_state_dict
     from tests.torch_reference import TorchSampler, make_torch_model
 
     torch.backends.cuda.matmul.allow_tf32 = True
@@ -363,7 +363,7 @@ def _knobs(row: dict, info: dict) -> tuple[str, str]:
 
 def _gpu_default_conv(batch: int) -> str:
     """The convolutions ``conv_impl="auto"`` picks on a GPU for a benchmark case."""
-    from dippest_jax.sampler import resolve_conv_impl
+    from dippest_jax.diffusion.sampler import resolve_conv_impl
 
     return resolve_conv_impl("auto", batch * HORIZON, backend="gpu")
 

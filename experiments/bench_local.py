@@ -10,7 +10,7 @@ and the default ``DiPPeSTConfig`` (100x100 frames, horizon buckets (32, 64, 128)
 candidates per frame). Frames: colourised held-out maps from the project's generator, the next
 frame shifted one pixel (a robot moving forwards). One environment runs ``jax.jit(step)`` (only
 its own bucket is sampled); a batch runs ``make_batched`` (vmapped, every bucket sampled, see
-``dippest_jax.local.dippest``). Times: compile separately, then the median of repeats of one
+``dippest_jax.planning.dippest``). Times: compile separately, then the median of repeats of one
 synchronised call. The paper's anchor is 0.42 s per frame on an RTX 3090.
 """
 
@@ -37,8 +37,8 @@ def frames(n: int, seed: int = 1000000):
     import jax
     import numpy as np
 
-    from dippest_jax.data.colour import colourise
-    from dippest_jax.data.dataset import make_problems
+    from dippest_jax.training.data.colour import colourise
+    from dippest_jax.training.data.dataset import make_problems
 
     m = min(n, 256)
     probs = make_problems(seed, m)
@@ -157,8 +157,9 @@ def main(argv=None):
     import jax
     import jax.numpy as jnp
 
-    from dippest_jax.guidance import GuidanceConfig
-    from dippest_jax.local.dippest import (
+    from dippest_jax.diffusion.guidance import GuidanceConfig
+    from dippest_jax.model import fused
+    from dippest_jax.planning.dippest import (
         DiPPeSTConfig,
         batch_conv_impl,
         init,
@@ -166,9 +167,8 @@ def main(argv=None):
         resolve_encoder_conv_impl,
         step,
     )
-    from dippest_jax.local.lk import LKConfig, resolve_impl
-    from dippest_jax.model import fused
-    from dippest_jax.planner import load_planner
+    from dippest_jax.planning.lk import LKConfig, resolve_impl
+    from dippest_jax.planning.planner import load_planner
 
     with fused.launch(args.fused_launch):  # a bad spec fails here, before any work
         pass
@@ -302,8 +302,8 @@ def _breakdown(cfg, params, st, fr, reps: int) -> dict:
     import jax
     import jax.numpy as jnp
 
-    from dippest_jax.local import dippest as dp
-    from dippest_jax.local.lk import build_pyramid, to_gray, track
+    from dippest_jax.planning import dippest as dp
+    from dippest_jax.planning.lk import build_pyramid, to_gray, track
 
     pts = jnp.concatenate([st.waypoints, st.goal[None]])
     nxt = jax.jit(lambda fr: build_pyramid(cfg.lk, to_gray(fr)))(fr)

@@ -1,5 +1,6 @@
-"""Closed-loop benchmark with DiPPeST in the loop (``mjx_env.planned``): every robot renders its
-head camera, plans a local path with DiPPeST on it, deprojects it onto the floor and walks it.
+"""Closed-loop benchmark with DiPPeST in the loop (``dippest_jax.sim.planned``): every robot
+renders its head camera, plans a local path with DiPPeST on it, deprojects it onto the floor and
+walks it.
 
     python experiments/bench_planned.py --envs 1,64,1024 --frames 10 --out out/bench_planned.json
 
@@ -69,10 +70,10 @@ def main(argv=None):
     import jax
     import numpy as np
 
-    from dippest_jax.local.dippest import DiPPeSTConfig
-    from dippest_jax.planner import load_planner
+    from dippest_jax.planning.dippest import DiPPeSTConfig
+    from dippest_jax.planning.planner import load_planner
+    from dippest_jax.sim.planned import PlannedConfig, make_planned_rollout
     from mjx_env.kinematic import reset
-    from mjx_env.planned import PlannedConfig, make_planned_rollout
     from mjx_env.registry import make_env
 
     planner = load_planner(a.checkpoint)

@@ -10,8 +10,8 @@ Planning: one ``Planner.plan`` call (shipped checkpoint, 100x100 held-out maps, 
 1 sample) for DDIM-10 and DDPM-100, in plans/s. Closed loop: ``--rollout-steps`` steps of
 ``mjx_env.kinematic.closed_loop_step`` (head-camera render at ``--res``, pure pursuit, kinematic
 step) in one jitted scan, in env steps/s. DiPPeST closed loop (``--planned-frames`` > 0):
-``mjx_env.planned.make_planned_rollout(mesh=...)``, that many frames of (render, DiPPeST step,
-5 control steps) after the global plan, in env-frames/s. Efficiency = throughput(n) / (n x
+``dippest_jax.sim.planned.make_planned_rollout(mesh=...)``, that many frames of (render, DiPPeST
+step, 5 control steps) after the global plan, in env-frames/s. Efficiency = throughput(n) / (n x
 throughput(1)). Compile time is excluded (first call), then the median of ``--reps``
 synchronised calls. Devices that are not there are skipped; batches that do not divide by n are
 skipped; a case that does not fit a device's memory is reported as "out of memory" and the run
@@ -131,7 +131,7 @@ def main(argv=None):
         "--planned-frames",
         type=int,
         default=0,
-        help="> 0: also time the DiPPeST closed loop (mjx_env.planned), this many frames",
+        help="> 0: also time the DiPPeST closed loop (dippest_jax.sim.planned), this many frames",
     )
     p.add_argument("--out", default="out/bench_scaling.json")
     p.add_argument("--report", nargs="+", default=None, help="print the table of JSON files")
@@ -145,9 +145,9 @@ def main(argv=None):
     import jax
     import numpy as np
 
-    from dippest_jax.data import make_problems, to_rgb
     from dippest_jax.parallel import env_mesh, initialize_distributed
-    from dippest_jax.planner import load_planner
+    from dippest_jax.planning.planner import load_planner
+    from dippest_jax.training.data import make_problems, to_rgb
     from mjx_env.camera import d435i
     from mjx_env.kinematic import EnvConfig, RolloutConfig, make_rollout
     from mjx_env.scene import make_scene_config
@@ -201,8 +201,8 @@ def main(argv=None):
         case = f"closed loop {args.res}"
         rows += _env_rows("rollout", case, ecfg, batches, counts, run, rc.n_steps, args.reps)
     if args.planned_frames > 0:
-        from dippest_jax.local.dippest import DiPPeSTConfig
-        from mjx_env.planned import PlannedConfig, make_planned_rollout
+        from dippest_jax.planning.dippest import DiPPeSTConfig
+        from dippest_jax.sim.planned import PlannedConfig, make_planned_rollout
 
         w, h = (int(v) for v in args.res.split("x"))
         ecfg = EnvConfig(scene=make_scene_config("static_medium"), camera=d435i(w, h))

@@ -65,7 +65,7 @@ def main(argv=None):
     import jax
 
     from dippest_jax.model import init_params
-    from dippest_jax.planner import load_planner
+    from dippest_jax.planning.planner import load_planner
 
     planner = load_planner(args.checkpoint)
     info = dict(device=jax.devices()[0].device_kind, jax=jax.__version__, paths=args.paths)

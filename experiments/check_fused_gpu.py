@@ -30,9 +30,9 @@ def main(argv=None):
     import jax.numpy as jnp
     import numpy as np
 
+    from dippest_jax.diffusion.sampler import SamplerConfig, sample
     from dippest_jax.model import fused
-    from dippest_jax.planner import load_planner
-    from dippest_jax.sampler import SamplerConfig, sample
+    from dippest_jax.planning.planner import load_planner
 
     planner = load_planner(args.checkpoint)
     cfg, params = planner.cfg, planner.params

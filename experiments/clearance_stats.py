@@ -39,7 +39,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=5)
     ap.add_argument("--clearance", type=float, nargs="+", default=[2.0])
     args = ap.parse_args(argv)
-    from dippest_jax.data import make_problems
+    from dippest_jax.training.data import make_problems
 
     plain = make_problems(args.seed, args.n)
     base = _lengths(plain)

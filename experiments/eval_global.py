@@ -7,11 +7,11 @@ Held-out problems come from ``make_problems(seed=--seed)``, a seed never used fo
 and DDIM-5/10/20, with and without endpoint inpainting, num_samples 1 and 8 (``--quick``:
 DDIM-10 only), and the colourised maps (floor/obstacle contrast 25-30 %, three colour pads).
 Summaries are broken down by map family, optimal length and whether the straight start-goal
-segment is free (``line:free`` / ``line:blocked``, see ``dippest_jax.evaluate``). Writes
+segment is free (``line:free`` / ``line:blocked``, see ``dippest_jax.training.evaluate``). Writes
 ``eval.json`` (summaries, and each problem's validity and length ratio for paired comparisons),
 ``eval.md`` and a contact sheet ``contact_sheet.png`` of successes and failures (DDIM-10,
 1 sample). ``--guidance S`` runs everything with obstacle-cost guidance of scale S
-(:mod:`dippest_jax.guidance`, an extension of the paper's sampler; 30 is the tuned value).
+(:mod:`dippest_jax.diffusion.guidance`, an extension of the paper's sampler; 30 is the tuned value).
 """
 
 from __future__ import annotations
@@ -89,8 +89,8 @@ def paired_table(results) -> list[str]:
 def contact_sheet(problems, paths, valid, n_each=8):
     import cv2
 
-    from dippest_jax.data import to_rgb
-    from dippest_jax.viz import ORANGE, RED, overlay_paths
+    from dippest_jax.io.viz import ORANGE, RED, overlay_paths
+    from dippest_jax.training.data import to_rgb
 
     size = problems["free"].shape[1] * 3
     blank = np.full((size, size, 3), 255, np.uint8)
@@ -124,17 +124,17 @@ def main(argv=None):
         "--guidance",
         type=float,
         default=0.0,
-        help="obstacle-cost guidance scale for every run (dippest_jax.guidance; 0 = off)",
+        help="obstacle-cost guidance scale for every run (dippest_jax.diffusion.guidance; 0 = off)",
     )
     p.add_argument("--out", default="out/eval")
     args = p.parse_args(argv)
     if not 0 <= args.guidance < float("inf"):
         p.error(f"--guidance: expected a finite number >= 0, got {args.guidance}")
 
-    from dippest_jax.data import make_problems
-    from dippest_jax.evaluate import colour_images, evaluate
-    from dippest_jax.planner import load_planner
-    from dippest_jax.viz import save_png
+    from dippest_jax.io.viz import save_png
+    from dippest_jax.planning.planner import load_planner
+    from dippest_jax.training.data import make_problems
+    from dippest_jax.training.evaluate import colour_images, evaluate
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

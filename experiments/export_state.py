@@ -24,7 +24,7 @@ def main(argv=None) -> int:
     p.add_argument("--record", help="a JSON file to keep in the checkpoint's metadata as 'runs'")
     args = p.parse_args(argv)
 
-    from dippest_jax.training import TrainConfig, export_model
+    from dippest_jax.training.train import TrainConfig, export_model
 
     tc = TrainConfig.from_dict(json.loads(Path(args.config).read_text()))
     meta = {"runs": json.loads(Path(args.record).read_text())} if args.record else {}

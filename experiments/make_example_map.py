@@ -12,8 +12,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from dippest_jax.data import make_problems, to_rgb  # noqa: E402
-from dippest_jax.viz import save_png  # noqa: E402
+from dippest_jax.io.viz import save_png  # noqa: E402
+from dippest_jax.training.data import make_problems, to_rgb  # noqa: E402
 
 ASSETS = Path(__file__).resolve().parents[1] / "dippest_jax" / "assets"
 

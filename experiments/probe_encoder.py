@@ -81,8 +81,8 @@ def fit_probe(x_tr, y_tr, x_va, y_va, lambdas=RIDGE_LAMBDAS):
 
 
 def _maps(seed: int, n: int):
-    from dippest_jax.data.dataset import _draw
-    from dippest_jax.data.maps import FAMILIES
+    from dippest_jax.training.data.dataset import _draw
+    from dippest_jax.training.data.maps import FAMILIES
 
     draws = [_draw(seed, i, FAMILIES) for i in range(n)]
     return np.stack([d[1] for d in draws]), np.array([d[0] for d in draws]), FAMILIES
@@ -154,8 +154,8 @@ def main(argv=None):
 
     import jax
 
-    from dippest_jax import checkpoint
-    from dippest_jax.planner import DEFAULT_CHECKPOINT
+    from dippest_jax.io import checkpoint
+    from dippest_jax.planning.planner import DEFAULT_CHECKPOINT
 
     ck = args.checkpoint or DEFAULT_CHECKPOINT
     cfg, params = checkpoint.load(ck)

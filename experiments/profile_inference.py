@@ -177,7 +177,7 @@ def _plan_call(args, kind, steps):
     import numpy as np
 
     from dippest_jax import model as M
-    from dippest_jax.sampler import SamplerConfig, make_sample_fn
+    from dippest_jax.diffusion.sampler import SamplerConfig, make_sample_fn
 
     cfg = M.make_config(**CONFIGS[args.config], compute_dtype=args.dtype)
     params = M.init_params(cfg, jax.random.key(0))
@@ -201,9 +201,9 @@ def _frame_call(args, kind, steps):
     import jax
     import jax.numpy as jnp
 
-    from dippest_jax.local.dippest import DiPPeSTConfig, init, step
-    from dippest_jax.local.lk import LKConfig
-    from dippest_jax.planner import load_planner
+    from dippest_jax.planning.dippest import DiPPeSTConfig, init, step
+    from dippest_jax.planning.lk import LKConfig
+    from dippest_jax.planning.planner import load_planner
     from experiments.bench_local import frames
 
     planner = load_planner(None)

@@ -3,7 +3,7 @@
     python experiments/verify_shortest.py --n 1000 --out docs/results/verify_shortest.json
 
 networkx searches an 8-connected grid graph without corner cutting (built here independently of
-``dippest_jax.data.shortest``); a problem matches when the costs agree to 1e-4 relative.
+``dippest_jax.training.data.shortest``); a problem matches when the costs agree to 1e-4 relative.
 """
 
 import argparse
@@ -22,7 +22,7 @@ def main(argv=None):
     p.add_argument("--out", default="out/verify_shortest.json")
     args = p.parse_args(argv)
 
-    from dippest_jax.data import FAMILIES, make_problems
+    from dippest_jax.training.data import FAMILIES, make_problems
     from tests.test_data import networkx_cost
 
     t0 = time.perf_counter()

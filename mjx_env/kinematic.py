@@ -156,7 +156,7 @@ def make_batched(cfg: EnvConfig, render_chunk: int | None = 1024, mesh=None):
     fns = (jax.vmap(partial(reset, cfg)), jax.vmap(partial(step, cfg)), observe_b)
     if mesh is None:
         return tuple(jax.jit(f) for f in fns)
-    from dippest_jax.parallel import shard_envs
+    from mjx_env.sharding import shard_envs
 
     return tuple(shard_envs(f, mesh, (True,) * n) for f, n in zip(fns, (1, 2, 1), strict=True))
 
@@ -206,6 +206,6 @@ def make_rollout(
     fn = chunked_vmap(one, env_chunk, "env_chunk")
     if mesh is None:
         return jax.jit(fn)
-    from dippest_jax.parallel import shard_envs
+    from mjx_env.sharding import shard_envs
 
     return shard_envs(fn, mesh, (True,))

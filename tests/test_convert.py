@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 import torch
 
-from dippest_jax import checkpoint
 from dippest_jax import model as M
 from dippest_jax.cli import main as cli_main
-from dippest_jax.convert import from_torch
+from dippest_jax.io import checkpoint
+from dippest_jax.io.convert import from_torch
 from tests.conftest import random_problem
 from tests.torch_reference import make_torch_model, perturb_, torch_global_cond
 
@@ -161,7 +161,7 @@ def test_cli_convert_roundtrip(converted, tmp_path, rng):
 
 def test_export_to_torch_roundtrip(converted, rng):
     cfg, _, _, params, _ = converted
-    from dippest_jax.convert import from_state_dict, to_state_dict
+    from dippest_jax.io.convert import from_state_dict, to_state_dict
 
     sd = to_state_dict(params)
     fresh = make_torch_model(cfg)

@@ -8,8 +8,8 @@ import networkx as nx
 import numpy as np
 import pytest
 
-from dippest_jax.data import FAMILIES, augment, make_map, make_problems
-from dippest_jax.validity import free_fraction
+from dippest_jax.planning.validity import free_fraction
+from dippest_jax.training.data import FAMILIES, augment, make_map, make_problems
 
 
 def networkx_cost(free, start, goal):

@@ -10,16 +10,16 @@ import numpy as np
 import pytest
 
 from dippest_jax import model as M
-from dippest_jax.guidance import GuidanceConfig
-from dippest_jax.local.dippest import (
+from dippest_jax.diffusion.guidance import GuidanceConfig
+from dippest_jax.planning.dippest import (
     DiPPeSTConfig,
     init,
     make_batched,
     resolve_encoder_conv_impl,
     step,
 )
-from dippest_jax.local.lk import LKConfig
-from dippest_jax.local.selection import horizon_bucket
+from dippest_jax.planning.lk import LKConfig
+from dippest_jax.planning.selection import horizon_bucket
 
 pytestmark = pytest.mark.usefixtures("fast_compile")  # one compile a test: see conftest
 
@@ -242,8 +242,8 @@ def test_bad_input(setup):
 
 
 def test_cli_local_writes_video(tiny, one_level, tmp_path):
-    from dippest_jax import checkpoint
     from dippest_jax.cli import main
+    from dippest_jax.io import checkpoint
 
     cfg, params = tiny
     checkpoint.save(tmp_path / "ck", cfg, params, metadata={"train_config": {"buckets": [16, 32]}})

@@ -7,9 +7,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from dippest_jax.local.dippest import DiPPeSTConfig, init, step
-from dippest_jax.planner import DEFAULT_CHECKPOINT, load_planner
-from dippest_jax.validity import densify
+from dippest_jax.planning.dippest import DiPPeSTConfig, init, step
+from dippest_jax.planning.planner import DEFAULT_CHECKPOINT, load_planner
+from dippest_jax.planning.validity import densify
 
 pytestmark = pytest.mark.usefixtures("fast_compile")  # one compile a test: see conftest
 
@@ -79,7 +79,7 @@ def test_guided_local_plans_are_valid_at_the_first_candidate():
     """With obstacle-cost guidance on the validity mask (DiPPeSTConfig.guidance), the same scene
     needs almost no replanning (a one-off run of this scene with 4 candidates, 7 frames, found
     candidate 0 valid in 7 frames guided and a valid candidate in 1 frame unguided)."""
-    from dippest_jax.guidance import GuidanceConfig
+    from dippest_jax.diffusion.guidance import GuidanceConfig
 
     planner = load_planner()
     cfg = DiPPeSTConfig(model=planner.cfg, replans=1, guidance=GuidanceConfig(scale=30.0))

@@ -30,7 +30,7 @@ def test_paired_table_counts_and_ratios():
 
 
 def test_straight_line_split():
-    from dippest_jax.evaluate import straight_line_free, summarize
+    from dippest_jax.training.evaluate import straight_line_free, summarize
 
     free = np.ones((3, 20, 20), bool)
     free[1, :, 10] = False  # a wall across the middle column

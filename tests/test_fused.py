@@ -8,8 +8,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from dippest_jax.diffusion.sampler import SamplerConfig, make_sample_fn
 from dippest_jax.model import film_table, fused, predict_noise_from_film
-from dippest_jax.sampler import SamplerConfig, make_sample_fn
 
 
 def _film(cfg, params, steps):
@@ -103,7 +103,7 @@ def test_split_convolutions_and_paths_per_program_give_the_same_step(monkeypatch
 def test_fused_step_equals_the_network_for_the_shipped_checkpoint():
     """The shipped (64, 128, 256) U-Net, kernel 5: the 2-channel input padded to 16, the
     512-channel skip concatenation read as two inputs, 8 rows at the lowest level."""
-    from dippest_jax.planner import load_planner
+    from dippest_jax.planning.planner import load_planner
 
     planner = load_planner(None)
     cfg, params = planner.cfg, planner.params
@@ -164,7 +164,7 @@ def test_split_slices_halve_until_they_fit_and_launch_restores_the_knobs():
 def test_step_coefficients_give_the_schedulers_updates():
     """The tail kernel's update, A clip((x - Q eps) / P) + B x + C eps + D z with a row of
     ``step_coefficients``, is ``ddpm_step`` and ``ddim_step`` (eta 0 and 0.5) at every step."""
-    from dippest_jax.schedulers import ddim_step, ddpm_step, make_ddim, make_ddpm
+    from dippest_jax.diffusion.schedulers import ddim_step, ddpm_step, make_ddim, make_ddpm
 
     x, eps, z = jax.random.normal(jax.random.key(0), (3, 16, 2))
     for sched, ddpm, eta in ((make_ddpm(), True, 0.0), (make_ddim(), False, 0.0),
@@ -186,7 +186,7 @@ def test_fused_tail_gives_the_same_paths(monkeypatch):
     convolutions and update (as in ``test_sampler.py``'s speed knobs); so does the fused loop
     with the update in XLA kernels (``FUSED_TAIL = False``)."""
     from dippest_jax import model as M
-    from dippest_jax.sampler import sample
+    from dippest_jax.diffusion.sampler import sample
 
     cfg = M.make_config(
         width=16, blocks=(1, 1, 1, 1), down_dims=(16,), kernel_size=3, step_embed_dim=16

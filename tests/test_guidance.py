@@ -1,22 +1,23 @@
-"""Obstacle-cost guidance (dippest_jax.guidance): the cost map, the band step, the guided noise
-estimate, its wiring into the sampler and planner, and that it helps the shipped checkpoint."""
+"""Obstacle-cost guidance (dippest_jax.diffusion.guidance): the cost map, the band step, the guided
+noise estimate, its wiring into the sampler and planner, and that it helps the shipped
+checkpoint."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from dippest_jax.guidance import (
+from dippest_jax.diffusion.guidance import (
     GuidanceConfig,
     descend,
     gradient_field,
     guide_eps,
     obstacle_cost,
 )
-from dippest_jax.planner import Planner
-from dippest_jax.sampler import SamplerConfig, check_sampler_config, sample_from_cond
-from dippest_jax.schedulers import alphas_at, make_scheduler, pred_x0
-from dippest_jax.validity import score_path
+from dippest_jax.diffusion.sampler import SamplerConfig, check_sampler_config, sample_from_cond
+from dippest_jax.diffusion.schedulers import alphas_at, make_scheduler, pred_x0
+from dippest_jax.planning.planner import Planner
+from dippest_jax.planning.validity import score_path
 
 
 def _block_map():
@@ -121,9 +122,9 @@ def test_guided_planning_batched_equals_single_and_stays_finite(tiny):
 def test_guidance_helps_the_shipped_checkpoint_on_held_out_problems():
     """32 problems of a seed used nowhere else, DDIM-10, 1 sample, inpainting: measured 9
     unguided against 15 guided on this repository's CPU."""
-    from dippest_jax.data import make_problems
-    from dippest_jax.evaluate import evaluate
-    from dippest_jax.planner import load_planner
+    from dippest_jax.planning.planner import load_planner
+    from dippest_jax.training.data import make_problems
+    from dippest_jax.training.evaluate import evaluate
 
     probs = make_problems(4_000_000, 32)
     planner = load_planner()

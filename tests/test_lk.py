@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from dippest_jax.local.lk import (
+from dippest_jax.planning.lk import (
     LKConfig,
     build_pyramid,
     pyr_down,

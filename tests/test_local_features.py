@@ -6,11 +6,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from dippest_jax import checkpoint
 from dippest_jax import model as M
-from dippest_jax.data import make_problems
-from dippest_jax.data.dataset import FIELD_NONE, clearance_weight, field_values
-from dippest_jax.sampler import SamplerConfig, make_sample_fn
+from dippest_jax.diffusion.sampler import SamplerConfig, make_sample_fn
+from dippest_jax.io import checkpoint
+from dippest_jax.training.data import make_problems
+from dippest_jax.training.data.dataset import FIELD_NONE, clearance_weight, field_values
 from tests.conftest import random_problem
 
 pytestmark = pytest.mark.usefixtures("fast_compile")  # one compile a test: see conftest
@@ -142,7 +142,7 @@ def test_bad_inputs_name_the_argument(local_model, tiny, rng):
     with pytest.raises(ValueError, match="encode_problem"):
         M.encode_image(cfg, params, img)
     with pytest.raises(ValueError, match="pallas"):
-        from dippest_jax.sampler import check_sampler_config
+        from dippest_jax.diffusion.sampler import check_sampler_config
 
         check_sampler_config(cfg, SamplerConfig(horizon=16, conv_impl="pallas"))
     with pytest.raises(ValueError, match="local.stride"):
@@ -181,7 +181,7 @@ def test_clearance_paths_keep_off_obstacles_and_keep_the_problems():
 
 
 def test_compact_state_round_trip(tmp_path):
-    from dippest_jax.training import (
+    from dippest_jax.training.train import (
         init_state,
         load_compact_state,
         save_compact_state,

@@ -90,7 +90,7 @@ def test_init_is_seeded():
 
 
 def test_flatten_pool_keeps_where_and_round_trips(tmp_path):
-    from dippest_jax import checkpoint
+    from dippest_jax.io import checkpoint
 
     kw = dict(width=16, blocks=(1, 1, 1, 1), down_dims=(16, 32), kernel_size=3, step_embed_dim=16)
     cfg = M.make_config(**kw, pool="flatten", pool_dim=24)

@@ -19,7 +19,7 @@ SCRIPT = r"""
 import jax, numpy as np, pytest
 from dippest_jax import model as M
 from dippest_jax.parallel import env_mesh, shard_batch
-from dippest_jax.planner import Planner
+from dippest_jax.planning.planner import Planner
 from mjx_env.camera import d435i
 from mjx_env.kinematic import EnvConfig, RolloutConfig, make_batched, make_rollout
 from mjx_env.scene import make_scene_config
@@ -66,10 +66,11 @@ assert float(np.asarray(r0.path_length).max()) > 0.1  # the robots moved
 r2 = make_rollout(ecfg, rc, mesh, env_chunk=1)(s1)
 np.testing.assert_allclose(np.asarray(r2.pose), np.asarray(r0.pose), atol=1e-5)
 
-# the closed loop with DiPPeST in it (mjx_env.planned), tiny planner, one environment a device
-from dippest_jax.local.dippest import DiPPeSTConfig
-from dippest_jax.local.lk import LKConfig
-from mjx_env.planned import PlannedConfig, make_planned_rollout
+# the closed loop with DiPPeST in it (dippest_jax.sim.planned), tiny planner, one environment a
+# device
+from dippest_jax.planning.dippest import DiPPeSTConfig
+from dippest_jax.planning.lk import LKConfig
+from dippest_jax.sim.planned import PlannedConfig, make_planned_rollout
 
 pcam = EnvConfig(scene=make_scene_config("static_medium"), camera=d435i(32, 24))
 dcfg = DiPPeSTConfig(model=cfg, lk=LKConfig(win_size=7, max_level=1), n_waypoints=4,

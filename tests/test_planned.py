@@ -1,5 +1,5 @@
-"""The closed loop with DiPPeST in it (mjx_env.planned), on a tiny random planner and a small
-camera: the plans come from each robot's own camera, land on the floor ahead of it, and the
+"""The closed loop with DiPPeST in it (dippest_jax.sim.planned), on a tiny random planner and a
+small camera: the plans come from each robot's own camera, land on the floor ahead of it, and the
 robots walk them."""
 
 import dataclasses
@@ -10,18 +10,18 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from dippest_jax.local import dippest
-from dippest_jax.local.dippest import DiPPeSTConfig
-from dippest_jax.local.lk import LKConfig
-from mjx_env.camera import d435i
-from mjx_env.kinematic import EnvConfig, observe, reset
-from mjx_env.planned import (
+from dippest_jax.planning import dippest
+from dippest_jax.planning.dippest import DiPPeSTConfig
+from dippest_jax.planning.lk import LKConfig
+from dippest_jax.sim.planned import (
     PlannedConfig,
     episode_states,
     floor_path,
     goal_pixel,
     make_planned_rollout,
 )
+from mjx_env.camera import d435i
+from mjx_env.kinematic import EnvConfig, observe, reset
 from mjx_env.video import write_episode
 
 pytestmark = pytest.mark.usefixtures("fast_compile")  # one compile a test: see conftest

@@ -6,12 +6,12 @@ import jax
 import numpy as np
 import pytest
 
-from dippest_jax import checkpoint
 from dippest_jax.cli import EXAMPLE_MAP, main
-from dippest_jax.planner import Planner, default_horizon, load_planner
-from dippest_jax.schedulers import NoiseSchedule
-from dippest_jax.validity import free_mask_from_image, score_path
-from dippest_jax.viz import load_rgb
+from dippest_jax.diffusion.schedulers import NoiseSchedule
+from dippest_jax.io import checkpoint
+from dippest_jax.io.viz import load_rgb
+from dippest_jax.planning.planner import Planner, default_horizon, load_planner
+from dippest_jax.planning.validity import free_mask_from_image, score_path
 
 
 @pytest.fixture(scope="module")

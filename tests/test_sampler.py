@@ -3,7 +3,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from dippest_jax.sampler import SamplerConfig, make_sample_fn, sample
+from dippest_jax.diffusion.sampler import SamplerConfig, make_sample_fn, sample
 from tests.conftest import random_problem
 
 pytestmark = pytest.mark.usefixtures("fast_compile")  # one compile a test: see conftest
@@ -144,7 +144,7 @@ def test_bfloat16_loop_reads_precast_kernels_with_the_same_result(tiny, rng, mon
     """In bf16 the loop's kernels are cast once before it; the layers would cast them anyway."""
     import dataclasses
 
-    import dippest_jax.sampler as S
+    import dippest_jax.diffusion.sampler as S
 
     cfg, params = tiny
     cfg = dataclasses.replace(cfg, compute_dtype="bfloat16")
@@ -162,7 +162,7 @@ def test_bfloat16_loop_reads_precast_kernels_with_the_same_result(tiny, rng, mon
 
 
 def test_conv_impl_auto_resolves_per_backend(tiny, rng):
-    from dippest_jax.sampler import resolve_conv_impl
+    from dippest_jax.diffusion.sampler import resolve_conv_impl
 
     assert SamplerConfig().conv_impl == "auto"
     want = "matmul" if jax.default_backend() == "gpu" else "xla"
@@ -178,15 +178,15 @@ def test_conv_impl_auto_resolves_per_backend(tiny, rng):
 
 
 def test_conv_impl_auto_on_gpu_depends_on_the_call_size(monkeypatch):
-    import dippest_jax.sampler as S
-    from dippest_jax.local.dippest import DiPPeSTConfig, batch_conv_impl
-    from dippest_jax.model import make_config
-    from dippest_jax.sampler import (
+    import dippest_jax.diffusion.sampler as S
+    from dippest_jax.diffusion.sampler import (
         AUTO_MATMUL_MAX_ROWS,
         AUTO_PALLAS_MAX_ROWS,
         pallas_ok,
         resolve_conv_impl,
     )
+    from dippest_jax.model import make_config
+    from dippest_jax.planning.dippest import DiPPeSTConfig, batch_conv_impl
 
     monkeypatch.setattr(S.jax, "default_backend", lambda: "gpu")
     assert resolve_conv_impl("auto") == "matmul"

@@ -7,7 +7,7 @@ import pytest
 import torch
 from diffusers import DDIMScheduler, DDPMScheduler
 
-from dippest_jax import schedulers as S
+from dippest_jax.diffusion import schedulers as S
 
 SCHEDULES = ["squaredcos_cap_v2", "linear"]
 

@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from dippest_jax.local.selection import (
+from dippest_jax.planning.selection import (
     SelectionConfig,
     horizon_bucket,
     path_steps,

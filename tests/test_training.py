@@ -9,8 +9,8 @@ import jax
 import numpy as np
 import pytest
 
-from dippest_jax.data import make_problems
-from dippest_jax.training import TrainConfig, bucket_data, tiny_train_config, train
+from dippest_jax.training.data import make_problems
+from dippest_jax.training.train import TrainConfig, bucket_data, tiny_train_config, train
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -73,7 +73,7 @@ def test_shipped_training_configs_load(path):
 SHARD_SCRIPT = """
 import json, sys
 import jax, numpy as np
-from dippest_jax.training import tiny_train_config, train
+from dippest_jax.training.train import tiny_train_config, train
 # a one-level U-Net and a two-stage encoder: the same data-parallel step, half the compile time
 small = dict(width=16, blocks=(1, 1), down_dims=(16,), kernel_size=3, step_embed_dim=16)
 tc = tiny_train_config(model=small, steps=2, buckets=(64,), batch_size=8)
@@ -118,9 +118,9 @@ def test_data_parallel_on_two_cpu_devices_matches_one(problems, tmp_path):
 
 
 def test_warm_start_loads_weights_and_checks_the_model(tmp_path):
-    from dippest_jax import checkpoint
+    from dippest_jax.io import checkpoint
     from dippest_jax.model import init_params
-    from dippest_jax.training import init_state
+    from dippest_jax.training.train import init_state
 
     tc = tiny_train_config()
     cfg = tc.model_config()
@@ -142,9 +142,9 @@ def test_warm_start_loads_weights_and_checks_the_model(tmp_path):
 
 
 def test_encoder_warm_start_keeps_a_new_unet(tmp_path):
-    from dippest_jax import checkpoint
+    from dippest_jax.io import checkpoint
     from dippest_jax.model import init_params
-    from dippest_jax.training import init_state
+    from dippest_jax.training.train import init_state
 
     tc = tiny_train_config()
     # source weights: random values of the tiny model's shapes (no init to compile)

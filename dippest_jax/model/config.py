@@ -1,7 +1,7 @@
 """Static configuration of the DiPPeR noise-prediction network and its conditioning layout.
 
 Everything here drives Python control flow and array shapes; nothing is traced. A checkpoint
-stores a :class:`ModelConfig` as JSON beside its weights (see :mod:`dippest_jax.checkpoint`).
+stores a :class:`ModelConfig` as JSON beside its weights (see :mod:`dippest_jax.io.checkpoint`).
 """
 
 from __future__ import annotations
@@ -57,8 +57,8 @@ class LocalConfig:
     ``endpoints``: the encoder also sees the start and the goal, as two Gaussian heatmaps of
     ``sigma`` px concatenated to the image channels, so its features can depend on where the
     path must go. ``fields``: a 1x1 head on the feature map predicts the (scaled) geodesic
-    distance from the start and to the goal; :mod:`dippest_jax.training` supervises it with the
-    exact fields (``TrainConfig.field_weight``); sampling discards it (compiled away under jit).
+    distance from the start and to the goal; :mod:`dippest_jax.training.train` supervises it with
+    the exact fields (``TrainConfig.field_weight``); sampling discards it (compiled away under jit).
     """
 
     channels: int = 64

@@ -40,9 +40,9 @@ import jax.numpy as jnp
 from jax.experimental import pallas as pl
 from jax.experimental.pallas import triton as pltriton
 
+from dippest_jax.diffusion.schedulers import alphas_at
 from dippest_jax.model.config import UNetConfig
 from dippest_jax.model.networks import GN_EPS
-from dippest_jax.schedulers import alphas_at
 
 HALO = 8  # zero rows before the valid rows (>= the convolution's padding, even)
 TAIL = 24  # zero rows after the computed rows (room for the taps' and the pairs' reads)

@@ -2,7 +2,7 @@
 
 Layouts are channels-last (images NHWC, paths [B, T, C]); padding reproduces torch's
 (``Conv2d(padding=p)``, ``MaxPool2d(3, 2, 1)``, ``ConvTranspose1d(k=4, s=2, p=1)``), so weights
-converted from torch give the same numbers (see :mod:`dippest_jax.convert`).
+converted from torch give the same numbers (see :mod:`dippest_jax.io.convert`).
 """
 
 from __future__ import annotations

@@ -9,9 +9,9 @@ budget=${2:-40}
 python - <<'PY'
 import json
 import jax
-from dippest_jax import checkpoint
+from dippest_jax.io import checkpoint
 from dippest_jax.model import init_params
-from dippest_jax.training import TrainConfig
+from dippest_jax.training.train import TrainConfig
 tc = TrainConfig.from_dict(json.load(open("experiments/configs/dipper_fast_64.json")))
 cfg = tc.model_config()
 params = jax.jit(lambda: init_params(cfg, jax.random.key(0)))()

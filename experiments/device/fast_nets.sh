@@ -13,7 +13,7 @@ part 150 python experiments/bench_unet_step.py --paths 4 --horizons 64 --impls p
   --reps 5 --networks "64,128,256;64;64/k9;128;128/k9;256" --out $res/unet_step_nets.json
 python - <<'PY'
 import jax
-from dippest_jax import checkpoint
+from dippest_jax.io import checkpoint
 from dippest_jax.model import init_params
 from dippest_jax.model.config import make_config
 for k in (5, 9):

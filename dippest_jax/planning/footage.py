@@ -12,7 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from dippest_jax.local.dippest import DiPPeSTConfig, init, step
+from dippest_jax.planning.dippest import DiPPeSTConfig, init, step
 
 IMAGE_EXT = (".png", ".jpg", ".jpeg", ".bmp")
 

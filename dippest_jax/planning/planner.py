@@ -3,8 +3,8 @@
 ``load_planner(path=None).plan(images, starts, goals, key)`` resizes each uint8 image to the
 network's input size, maps start/goal pixels to the network frame, runs the jitted sampler,
 maps the paths back to the caller's pixels and scores every sample on the image (see
-:mod:`dippest_jax.validity`). One jitted function per (scheduler, steps, num_samples, horizon,
-inpaint, image size) is compiled and cached.
+:mod:`dippest_jax.planning.validity`). One jitted function per (scheduler, steps, num_samples,
+horizon, inpaint, image size) is compiled and cached.
 """
 
 from __future__ import annotations
@@ -20,15 +20,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from dippest_jax import checkpoint
 from dippest_jax._checks import check_array, check_batch
-from dippest_jax.guidance import GuidanceConfig, obstacle_cost
+from dippest_jax.diffusion.guidance import GuidanceConfig, obstacle_cost
+from dippest_jax.diffusion.sampler import SamplerConfig, check_sampler_config, sample
+from dippest_jax.diffusion.schedulers import NoiseSchedule
+from dippest_jax.io import checkpoint
 from dippest_jax.model import ModelConfig, net_to_pixels, pixels_to_net
-from dippest_jax.sampler import SamplerConfig, check_sampler_config, sample
-from dippest_jax.schedulers import NoiseSchedule
-from dippest_jax.validity import free_mask_from_image, score_paths, select_best
+from dippest_jax.planning.validity import free_mask_from_image, score_paths, select_best
 
-REPO_ROOT = Path(__file__).resolve().parents[1]
+REPO_ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_CHECKPOINT = REPO_ROOT / "checkpoints" / "dipper_bw"
 CHECKPOINT_ENV = "DIPPEST_CHECKPOINT"
 MIN_HORIZON, MAX_HORIZON = 16, 512
@@ -106,6 +106,25 @@ def _plan(cfg: ModelConfig, scfg: SamplerConfig, params, images_u8, free, starts
     )
 
 
+def problem_keys(key, b: int) -> jax.Array:
+    """[b] typed per-problem keys from ``key``: one typed key (split into b), [b] typed keys, or
+    a legacy ``jax.random.PRNGKey`` ([2] uint32, split into b; [b, 2]: one per problem)."""
+    key = jnp.asarray(key) if isinstance(key, np.ndarray) else key
+    if not hasattr(key, "dtype"):
+        raise TypeError(f"key: expected a jax.random.key or PRNGKey, got {type(key).__name__}")
+    if not jnp.issubdtype(key.dtype, jax.dtypes.prng_key):
+        if key.dtype != jnp.uint32 or key.ndim not in (1, 2) or key.shape[-1] != 2:
+            raise ValueError(
+                "key: expected a typed key (jax.random.key), [B] typed keys, or a legacy "
+                f"jax.random.PRNGKey ([2] or [B, 2] uint32), got {key.dtype}{list(key.shape)}"
+            )
+        key = jax.random.wrap_key_data(key)
+    if key.ndim == 0:
+        return jax.random.split(key, b)
+    check_array("key", key, 1, (b,))
+    return key
+
+
 @dataclass
 class Planner:
     cfg: ModelConfig
@@ -133,7 +152,8 @@ class Planner:
     ) -> PlanResult:
         """images [B, H, W, 3] uint8 (any H, W >= 2); starts, goals [B, 2] pixel coordinates of
         those images (x = column, y = row); key: one PRNG key (split into B per-problem keys
-        inside) or [B] per-problem keys (problem b's result depends only on its key).
+        inside) or [B] per-problem keys (problem b's result depends only on its key), typed
+        (``jax.random.key``) or legacy (``jax.random.PRNGKey``, see :func:`problem_keys`).
         horizon: None = :func:`default_horizon`, "max" = the largest training horizon, or an
         int (a multiple of 8). free_masks [B, H, W] bool: the occupancy to score paths on
         (default: luminance > 0.5 of the image). With num_samples > 1 the shortest valid
@@ -142,8 +162,8 @@ class Planner:
         in the same pixel coordinates. mesh: a :func:`dippest_jax.parallel.env_mesh`; the batch
         (a multiple of its devices) is split over them and the weights replicated, with the
         same result as without (see :mod:`dippest_jax.parallel`). guidance: obstacle-cost
-        guidance on the scoring mask (:mod:`dippest_jax.guidance`; a float is its ``scale``,
-        0 = off, the paper's sampler)."""
+        guidance on the scoring mask (:mod:`dippest_jax.diffusion.guidance`; a float is its
+        ``scale``, 0 = off, the paper's sampler)."""
         check_array("images", images, 4, (None, None, None, 3), kind="uint8")
         b, h, w, _ = images.shape
         if h < 2 or w < 2:
@@ -197,11 +217,7 @@ class Planner:
             else:
                 fn = shard_envs(body, mesh, (False, True, True, True, True, True))
             self._cache[(scfg, mesh)] = fn
-        if getattr(key, "ndim", None) == 1:
-            check_array("key", key, 1, (b,))
-            keys = key
-        else:
-            keys = jax.random.split(key, b)
+        keys = problem_keys(key, b)
         return fn(
             self.params,
             jnp.asarray(images),

@@ -39,7 +39,7 @@ class LKConfig:
     loop: str = "while"
     # "jax": track_point vmapped over points, in XLA (``loop`` picks its loop); "pallas": the
     # whole track in one Pallas kernel, a program per point with its own while loop on the device
-    # (dippest_jax.local.lk_pallas; the same result up to float summation order, ``loop``
+    # (dippest_jax.planning.lk_pallas; the same result up to float summation order, ``loop``
     # ignored); "auto": "pallas" on a GPU (where it measured faster, benchmarks.md), "jax"
     # elsewhere (Pallas' interpreter is slow)
     impl: str = "auto"
@@ -221,7 +221,7 @@ def resolve_impl(impl: str) -> str:
 def track(cfg: LKConfig, prev: Pyramid, nxt: Pyramid, points: jax.Array):
     """points [N, 2] -> (points [N, 2], kept [N] bool, error [N])."""
     if resolve_impl(cfg.impl) == "pallas":
-        from dippest_jax.local import lk_pallas
+        from dippest_jax.planning import lk_pallas
 
         return lk_pallas.track(cfg, prev, nxt, points)
     return jax.vmap(lambda p: track_point(cfg, prev, nxt, p))(points.astype(jnp.float32))

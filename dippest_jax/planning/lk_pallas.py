@@ -1,13 +1,13 @@
 """Pyramidal Lucas-Kanade as one Pallas kernel (``LKConfig(impl="pallas")``).
 
-:func:`dippest_jax.local.lk.track` in XLA is a few kernels per Newton iteration per level, and
+:func:`dippest_jax.planning.lk.track` in XLA is a few kernels per Newton iteration per level, and
 its while loop reads every iteration's stop test back to the host: at one environment the
 tracker took 1.7-1.9 ms of a 5.9 ms DiPPeST frame on an H100 (``docs/benchmarks.md``). Here a
 whole track -- every level, every Newton iteration, the final error -- is one program per point
 of one kernel; each program runs its own while loop on the GPU, so nothing waits for the host
 and a converged point stops at once.
 
-The arithmetic is :func:`dippest_jax.local.lk.track_point`'s, step for step (eq. 2 of the paper
+The arithmetic is :func:`dippest_jax.planning.lk.track_point`'s, step for step (eq. 2 of the paper
 solved as Bouguet's iterative scheme, the conventions of ``cv2.calcOpticalFlowPyrLK``); results
 equal it up to float summation order (``tests/test_lk.py``). A window of ``win_size`` pixels is
 read as four shifted ``block`` x ``block`` tiles (``block`` the power of two >= ``win_size``,
@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 from jax.experimental import pallas as pl
 
-from dippest_jax.local.lk import _FLT_SCALE
+from dippest_jax.planning.lk import _FLT_SCALE
 
 NUM_WARPS = 4  # Triton warps per program (one program tracks one point)
 _LANES = 8  # a point's row in the kernel's input and output: x, y (in); x, y, kept, err (out)
@@ -39,7 +39,7 @@ def _sum2(x):
 
 def _kernel(cfg, sizes, p_ref, *refs):
     """One program: track point ``program_id(0)`` through every level, coarse to fine (what
-    :func:`dippest_jax.local.lk.track_point` does for one point). refs: the previous pyramid's
+    :func:`dippest_jax.planning.lk.track_point` does for one point). refs: the previous pyramid's
     levels, dx, dy, the next pyramid's levels, out [N, _LANES]."""
     n_lvl = cfg.max_level + 1
     prev_l, prev_dx, prev_dy = refs[:n_lvl], refs[n_lvl : 2 * n_lvl], refs[2 * n_lvl : 3 * n_lvl]
@@ -144,8 +144,8 @@ def _kernel(cfg, sizes, p_ref, *refs):
 
 
 def track(cfg, prev, nxt, points, *, interpret: bool | None = None):
-    """:func:`dippest_jax.local.lk.track` in one kernel: points [N, 2] -> (points [N, 2], kept [N]
-    bool, error [N]). ``interpret`` None: Pallas' interpreter off the GPU."""
+    """:func:`dippest_jax.planning.lk.track` in one kernel: points [N, 2] -> (points [N, 2], kept
+    [N] bool, error [N]). ``interpret`` None: Pallas' interpreter off the GPU."""
     if interpret is None:
         interpret = jax.default_backend() != "gpu"
     n = points.shape[0]

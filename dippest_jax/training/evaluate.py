@@ -2,9 +2,9 @@
 
 Success (per problem) = every segment of the returned path stays in free pixels (dense
 sampling), its first point is within 2 px of the start and its last within 3 px of the goal
-(:func:`dippest_jax.validity.score_path`). Length ratio = returned length / optimal octile length,
-over successes. Results are broken down by map family, optimal length (< 50, 50-100, > 100) and
-whether the straight segment from start to goal is free ("line:free": a planner that ignored the
+(:func:`dippest_jax.planning.validity.score_path`). Length ratio = returned length / optimal octile
+length, over successes. Results are broken down by map family, optimal length (< 50, 50-100, > 100)
+and whether the straight segment from start to goal is free ("line:free": a planner that ignored the
 map would solve these) or blocked ("line:blocked": the path must detour around obstacles).
 """
 
@@ -15,8 +15,8 @@ import time
 import jax
 import numpy as np
 
-from dippest_jax.data import FAMILIES, to_rgb
-from dippest_jax.data.colour import colourise
+from dippest_jax.training.data import FAMILIES, to_rgb
+from dippest_jax.training.data.colour import colourise
 
 LENGTH_BINS = (("<50", 0, 50), ("50-100", 50, 100), (">100", 100, np.inf))
 
@@ -30,8 +30,8 @@ def colour_images(free: np.ndarray, seed: int) -> np.ndarray:
 
 
 def evaluate(planner, problems: dict, images=None, batch: int = 256, seed: int = 0, **plan_kw):
-    """Run ``planner.plan`` over ``problems`` (see :func:`dippest_jax.data.make_problems`) in
-    batches. images: uint8 [N, H, W, 3] (default: the black/white maps). Returns a dict with
+    """Run ``planner.plan`` over ``problems`` (see :func:`dippest_jax.training.data.make_problems`)
+    in batches. images: uint8 [N, H, W, 3] (default: the black/white maps). Returns a dict with
     per-problem arrays and a summary."""
     n = len(problems["free"])
     if images is None:
@@ -67,7 +67,7 @@ def evaluate(planner, problems: dict, images=None, batch: int = 256, seed: int =
 def straight_line_free(free: np.ndarray, starts: np.ndarray, goals: np.ndarray) -> np.ndarray:
     """free [N, H, W] bool, starts/goals [N, 2] pixels -> [N] bool: the straight segment from
     start to goal stays in free pixels (sampled every 1/8 px, each point rounded to its pixel,
-    as :func:`dippest_jax.validity.free_points` samples paths)."""
+    as :func:`dippest_jax.planning.validity.free_points` samples paths)."""
     n, h, w = free.shape
     out = np.zeros(n, bool)
     for i in range(n):

@@ -79,3 +79,28 @@ def select_best(valid, lengths, free_frac):
 
 
 score_paths = jax.vmap(score_path, in_axes=(None, 0, None, None, None, None))
+
+
+def diagnose_problem(free, start, goal) -> str | None:
+    """Why no valid path can exist for one problem, or None when one may: ``free`` [H, W] bool,
+    ``start``, ``goal`` (x, y) pixels, rounded as :func:`free_points` rounds them. A path is
+    proven impossible when the two pixels lie in different 4-connected free regions: those are
+    exactly the sets the exact planner (8 moves, no corner cutting) can reach."""
+    import cv2
+    import numpy as np
+
+    free = np.asarray(free, bool)
+    h, w = free.shape
+    cells = []
+    for name, p in (("start", start), ("goal", goal)):
+        x, y = (int(np.round(float(v))) for v in p)
+        if not (0 <= x < w and 0 <= y < h):
+            return f"the {name} ({x}, {y}) lies outside the {w}x{h} map"
+        if not free[y, x]:
+            return f"the {name} ({x}, {y}) lies on an obstacle pixel"
+        cells.append((y, x))
+    _, labels = cv2.connectedComponents(free.astype(np.uint8), connectivity=4)
+    (ys, xs), (yg, xg) = cells
+    if labels[ys, xs] != labels[yg, xg]:
+        return "no free path exists: the start and the goal lie in separate free regions"
+    return None

@@ -130,8 +130,8 @@ def descend(g: GuidanceConfig, field: jax.Array, p: jax.Array) -> jax.Array:
 def guide_eps(g: GuidanceConfig, field, x0, x_t, a_t, to_px, to_net):
     """The guided noise estimate eps' of the module docstring (network frame). field: the cost
     map's :func:`gradient_field`; x0: the scheduler's clean-path estimate at this step
-    (:func:`dippest_jax.schedulers.pred_x0`); to_px / to_net map [T, 2] between the network
-    frame and the field's pixels."""
+    (:func:`dippest_jax.diffusion.schedulers.pred_x0`); to_px / to_net map [T, 2] between the
+    network frame and the field's pixels."""
     x0_new = to_net(descend(g, field, to_px(x0)))
     return (x_t - jnp.sqrt(a_t) * x0_new) / jnp.sqrt(1.0 - a_t)
 

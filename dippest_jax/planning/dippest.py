@@ -24,7 +24,7 @@ of the tracked waypoints so that it stays on the same ground as the camera moves
 (a path that stays at the current position).
 
 Guidance (``guidance``, an extension, off by default): every candidate is drawn with
-obstacle-cost guidance (:mod:`dippest_jax.guidance`) whose free space is exactly what the
+obstacle-cost guidance (:mod:`dippest_jax.diffusion.guidance`) whose free space is exactly what the
 validity check accepts (the ROI's pixels within tau of px_int; for the global plan, the frame's
 pixels within tau of the start's intensity), so fewer candidates are rejected;
 ``tests/test_dippest_e2e.py`` measures it.
@@ -51,9 +51,25 @@ import jax.numpy as jnp
 import numpy as np
 
 from dippest_jax._checks import check_array
-from dippest_jax.guidance import GuidanceConfig, check_guidance_config, obstacle_cost
-from dippest_jax.local.lk import LKConfig, Pyramid, build_pyramid, to_gray, track
-from dippest_jax.local.selection import (
+from dippest_jax.diffusion.guidance import GuidanceConfig, check_guidance_config, obstacle_cost
+from dippest_jax.diffusion.sampler import (
+    CONV_IMPLS,
+    NET_CONV_IMPLS,
+    SamplerConfig,
+    pallas_ok,
+    resolve_conv_impl,
+    sample_from_cond,
+)
+from dippest_jax.diffusion.schedulers import NoiseSchedule
+from dippest_jax.model import (
+    ModelConfig,
+    encode_problem,
+    net_to_pixels,
+    pixels_to_net,
+)
+from dippest_jax.planning.lk import LKConfig, Pyramid, build_pyramid, to_gray, track
+from dippest_jax.planning.planner import prepare_images
+from dippest_jax.planning.selection import (
     LUMA,
     SelectionConfig,
     horizon_bucket,
@@ -62,23 +78,7 @@ from dippest_jax.local.selection import (
     roi_stats,
     select_waypoint,
 )
-from dippest_jax.model import (
-    ModelConfig,
-    encode_problem,
-    net_to_pixels,
-    pixels_to_net,
-)
-from dippest_jax.planner import prepare_images
-from dippest_jax.sampler import (
-    CONV_IMPLS,
-    NET_CONV_IMPLS,
-    SamplerConfig,
-    pallas_ok,
-    resolve_conv_impl,
-    sample_from_cond,
-)
-from dippest_jax.schedulers import NoiseSchedule
-from dippest_jax.validity import free_points
+from dippest_jax.planning.validity import free_points
 
 
 @dataclass(frozen=True)
@@ -110,9 +110,9 @@ class DiPPeSTConfig:
     # environment (where it measured faster, benchmarks.md), "xla" otherwise; make_batched
     # resolves it for the batch (a caller vmapping ``step`` itself should pick "xla")
     encoder_conv_impl: str = "auto"
-    # obstacle-cost guidance of every candidate (dippest_jax.guidance; scale 0 = off, the paper):
-    # the cost map is the complement of what the validity check accepts, the ROI's pixels within
-    # tau of px_int (the whole frame within tau of the start's intensity for the global plan)
+    # obstacle-cost guidance of every candidate (dippest_jax.diffusion.guidance; scale 0 = off, the
+    # paper): the cost map is the complement of what the validity check accepts, the ROI's pixels
+    # within tau of px_int (the whole frame within tau of the start's intensity for the global plan)
     guidance: GuidanceConfig = field(default_factory=GuidanceConfig)
     # the noise schedule the network was trained with (Planner.schedule; the paper's by default)
     schedule: NoiseSchedule = field(default_factory=NoiseSchedule)

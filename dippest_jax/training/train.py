@@ -4,7 +4,7 @@ Everything a step needs is derived from ``(TrainConfig, TrainState)``: the horiz
 step s is drawn from ``numpy.random.default_rng([seed, s])`` and every random array from
 ``fold_in(state.key, s)``, so a run resumed from a checkpoint reproduces the uninterrupted run.
 
-Data: problems from :func:`dippest_jax.data.make_problems` live on the device(s), split by
+Data: problems from :func:`dippest_jax.training.data.make_problems` live on the device(s), split by
 horizon bucket (the smallest bucket >= the path's point count; shorter paths are padded by
 repeating the goal). A step gathers a batch from one bucket, applies a random label-exact
 symmetry and (``colour=True``) colour augmentation, noises the path and regresses the noise.
@@ -28,10 +28,8 @@ import numpy as np
 import optax
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from dippest_jax import checkpoint
-from dippest_jax.data import augment, make_problems
-from dippest_jax.data.colour import colourise
-from dippest_jax.data.dataset import FIELD_NONE, FIELD_SCALE
+from dippest_jax.diffusion.schedulers import NoiseSchedule, add_noise, make_ddpm
+from dippest_jax.io import checkpoint
 from dippest_jax.model import (
     LayoutConfig,
     ModelConfig,
@@ -42,7 +40,9 @@ from dippest_jax.model import (
     pixels_to_net,
     predict_noise_from_cond,
 )
-from dippest_jax.schedulers import NoiseSchedule, add_noise, make_ddpm
+from dippest_jax.training.data import augment, make_problems
+from dippest_jax.training.data.colour import colourise
+from dippest_jax.training.data.dataset import FIELD_NONE, FIELD_SCALE
 
 
 @dataclass(frozen=True)
@@ -455,12 +455,12 @@ def load_compact_state(directory, template: TrainState) -> TrainState:
 
 
 def validation_success(tc: TrainConfig, params, problems: dict, planner=None) -> dict:
-    """Held-out summary (:func:`dippest_jax.evaluate.summarize`) of ``params`` with DDIM-10, 1
-    sample, endpoint inpainting and the planner's default horizon on ``problems``: the
+    """Held-out summary (:func:`dippest_jax.training.evaluate.summarize`) of ``params`` with
+    DDIM-10, 1 sample, endpoint inpainting and the planner's default horizon on ``problems``: the
     evaluation protocol of ``docs/eval_global.md``. ``planner``: a Planner of this model to
     reuse (its compiled sampler is kept between calls; its params are replaced)."""
-    from dippest_jax.evaluate import evaluate
-    from dippest_jax.planner import Planner
+    from dippest_jax.planning.planner import Planner
+    from dippest_jax.training.evaluate import evaluate
 
     if planner is None:
         cfg = tc.model_config().replace(compute_dtype="float32")
@@ -537,7 +537,7 @@ def train(
 
     val_planner = None
     if val is not None:  # one planner: its compiled sampler serves every validation
-        from dippest_jax.planner import Planner
+        from dippest_jax.planning.planner import Planner
 
         cfg_val = tc.model_config().replace(compute_dtype="float32")
         val_planner = Planner(cfg_val, None, "<training>", tuple(tc.buckets), _planner_schedule(tc))

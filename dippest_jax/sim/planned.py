@@ -30,10 +30,10 @@ import flax.struct
 import jax
 import jax.numpy as jnp
 
-from dippest_jax.local import dippest
-from dippest_jax.local.dippest import DiPPeSTConfig, DiPPeSTState
+from dippest_jax.diffusion.schedulers import NoiseSchedule
 from dippest_jax.model import ModelConfig
-from dippest_jax.schedulers import NoiseSchedule
+from dippest_jax.planning import dippest
+from dippest_jax.planning.dippest import DiPPeSTConfig, DiPPeSTState
 from mjx_env.camera import cam_to_world, deproject, project, world_to_cam
 from mjx_env.follower import FollowerConfig, follow
 from mjx_env.kinematic import (
@@ -178,7 +178,7 @@ def make_planned_rollout(
     which plans the first frame's global path; ``params`` plan the local paths.
 
     The planner's ``conv_impl`` / ``encoder_conv_impl`` "auto" are resolved for the whole batch
-    when the function is traced (:func:`dippest_jax.local.dippest.for_batch`), as
+    when the function is traced (:func:`dippest_jax.planning.dippest.for_batch`), as
     ``dippest.make_batched`` does. ``mesh`` (a :func:`dippest_jax.parallel.env_mesh`): the
     environments (a multiple of its devices) are split over its devices, the weights
     replicated; each device runs the same code on its slice (and resolves "auto" for it).

@@ -27,7 +27,20 @@ import jax
 import jax.numpy as jnp
 
 from dippest_jax._checks import check_array, check_batch, check_range
-from dippest_jax.guidance import GuidanceConfig, check_guidance_config, gradient_field, guide_eps
+from dippest_jax.diffusion.guidance import (
+    GuidanceConfig,
+    check_guidance_config,
+    gradient_field,
+    guide_eps,
+)
+from dippest_jax.diffusion.schedulers import (
+    SchedulerState,
+    alphas_at,
+    ddim_step,
+    ddpm_step,
+    make_scheduler,
+    pred_x0,
+)
 from dippest_jax.model import (
     ModelConfig,
     encode_problem,
@@ -40,14 +53,6 @@ from dippest_jax.model import (
     predict_noise_from_film,
 )
 from dippest_jax.model.networks import CONV_IMPLS as NET_CONV_IMPLS
-from dippest_jax.schedulers import (
-    SchedulerState,
-    alphas_at,
-    ddim_step,
-    ddpm_step,
-    make_scheduler,
-    pred_x0,
-)
 
 HORIZON_MULTIPLE = 8
 # the sampler's ways of computing the U-Net: the network's convolutions ("xla", "matmul") or the
@@ -81,7 +86,8 @@ class SamplerConfig:
     # (one reduction instead of two per norm). Both apply to the hoisted loop only.
     upsample_impl: str = "xla"
     fast_norm: bool = False
-    # obstacle-cost guidance (dippest_jax.guidance; scale 0 = off): needs cost maps in the call
+    # obstacle-cost guidance (dippest_jax.diffusion.guidance; scale 0 = off): needs cost maps in
+    # the call
     guidance: GuidanceConfig = GuidanceConfig()
 
     def replace(self, **changes) -> SamplerConfig:
@@ -328,8 +334,8 @@ def sample(
 
     images [B, H, W, 3] float32 in [0, 1] (H, W = layout.image_size); starts, goals [B, 2] in the
     network frame; keys [B] (``jax.random.split(key, B)``); costs [B, H', W'] guidance cost maps
-    (:func:`dippest_jax.guidance.obstacle_cost`, any size; required when ``scfg.guidance`` is
-    on) -> paths [B, num_samples, T, 2] in the network frame.
+    (:func:`dippest_jax.diffusion.guidance.obstacle_cost`, any size; required when
+    ``scfg.guidance`` is on) -> paths [B, num_samples, T, 2] in the network frame.
     """
     check_sampler_config(model_cfg, scfg)
     check_array("keys", keys, 1)

@@ -1,7 +1,7 @@
 """Planning problems with exact ground truth: random maps, start/goal pairs, shortest paths.
 
 ``make_problems(seed, n)`` is reproducible from ``seed``: maps and endpoint draws come from
-numpy generators seeded per problem, shortest paths from :mod:`dippest_jax.data.shortest`
+numpy generators seeded per problem, shortest paths from :mod:`dippest_jax.training.data.shortest`
 (vmapped, in chunks, on whatever device JAX uses). Paths are resampled to <= 1 px spacing and
 padded to ``max_points`` by repeating the goal; ``n_points`` says how many points are real.
 """
@@ -15,8 +15,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from dippest_jax.data.maps import FAMILIES, SIZE, make_map
-from dippest_jax.data.shortest import distance_field, extract_path, resample
+from dippest_jax.training.data.maps import FAMILIES, SIZE, make_map
+from dippest_jax.training.data.shortest import distance_field, extract_path, resample
 
 MIN_DIST = 20.0  # minimum Euclidean start-goal distance, px
 MAX_LEN = 250  # maximum optimal path length, px (longer problems are redrawn)

@@ -1,0 +1,70 @@
+"""``dippest`` command line: plan on a map image, run DiPPeST on footage, render an episode
+video, convert, train. One module per command (``dippest_jax.cli.plan``, ...).
+
+Compiled programs are kept in JAX's persistent compilation cache, so a repeated command skips
+most of its compiling: ``$DIPPEST_CACHE_DIR``, else ``$XDG_CACHE_HOME/dippest-jax/jax``, else
+``~/.cache/dippest-jax/jax``; ``DIPPEST_CACHE_DIR=off`` turns it off."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+from dippest_jax.cli import convert, local, plan, train, video
+from dippest_jax.cli._args import EXAMPLE_MAP
+
+__all__ = ["EXAMPLE_MAP", "build_parser", "cache_dir", "main"]
+CACHE_ENV = "DIPPEST_CACHE_DIR"
+
+
+def cache_dir() -> Path | None:
+    """The persistent compilation cache's folder (None: off), as the module docstring says."""
+    v = os.environ.get(CACHE_ENV)
+    if v is not None:
+        return None if v.strip().lower() in ("", "off", "none", "0") else Path(v).expanduser()
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base) / "dippest-jax" / "jax"
+
+
+def enable_compilation_cache() -> Path | None:
+    """Point JAX's persistent compilation cache at :func:`cache_dir` (every program that took
+    0.5 s or more to compile is kept)."""
+    d = cache_dir()
+    if d is None:
+        return None
+    import jax
+
+    d.mkdir(parents=True, exist_ok=True)
+    jax.config.update("jax_compilation_cache_dir", str(d))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    return d
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="dippest",
+        description=__doc__.split("\n\n")[0],
+        epilog=f"Compiled programs are cached in {cache_dir() or '(off)'} (${CACHE_ENV} moves "
+        f"the cache; {CACHE_ENV}=off turns it off).",
+    )
+    sub = p.add_subparsers(dest="command", required=True)
+    for cmd in (plan, convert, local, video, train):
+        cmd.add_parser(sub)
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    enable_compilation_cache()
+    try:
+        return args.func(args)
+    except (ValueError, FileNotFoundError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,33 @@
+"""Argument types and help texts the commands share."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+ASSETS = Path(__file__).resolve().parents[1] / "assets"
+EXAMPLE_MAP = ASSETS / "example_map.png"
+GUIDANCE_HELP = (
+    "obstacle-cost guidance scale (dippest_jax.diffusion.guidance; 0 = off, the paper's "
+    "sampler; 30 recommended)"
+)
+
+
+def nonneg_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        v = float("nan")
+    if not v >= 0 or v == float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {text!r}")
+    return v
+
+
+def point(text: str) -> tuple[float, float]:
+    try:
+        x, y = (float(v) for v in text.split(","))
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(
+            f"expected 'x,y' (x = column, y = row), got {text!r}"
+        ) from e
+    return x, y

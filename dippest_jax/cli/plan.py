@@ -1,0 +1,96 @@
+"""``dippest plan``: a global path on a map image, drawn on it."""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+from dippest_jax.cli._args import EXAMPLE_MAP, GUIDANCE_HELP, nonneg_float, point
+
+
+def run(args) -> int:
+    import jax
+    import numpy as np
+
+    from dippest_jax.io.viz import ORANGE, RED, load_rgb, overlay_paths, save_png
+    from dippest_jax.planning.planner import load_planner
+    from dippest_jax.planning.validity import diagnose_problem, free_mask_from_image
+
+    if args.image is None:
+        image_path = EXAMPLE_MAP
+        ex = json.loads(EXAMPLE_MAP.with_suffix(".json").read_text())
+        start = tuple(args.start or ex["start"])
+        goal = tuple(args.goal or ex["goal"])
+    else:
+        image_path = Path(args.image)
+        if args.start is None or args.goal is None:
+            print("error: --start and --goal are required with an IMAGE", file=sys.stderr)
+            return 2
+        start, goal = args.start, args.goal
+    image = load_rgb(image_path)
+    planner = load_planner(args.checkpoint)
+    t0 = time.perf_counter()
+    res = planner.plan(
+        image[None],
+        np.asarray([start], np.float32),
+        np.asarray([goal], np.float32),
+        jax.random.key(args.seed),
+        scheduler=args.scheduler,
+        steps=args.steps,
+        num_samples=args.samples,
+        horizon=args.horizon,
+        inpaint=args.inpaint,
+        guidance=args.guidance,
+    )
+    path = np.asarray(res.paths[0])
+    valid = bool(res.valid[0])
+    dt = time.perf_counter() - t0
+    why = None if valid else diagnose_problem(np.asarray(free_mask_from_image(image)), start, goal)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    save_png(out, overlay_paths(image, [path], start, goal, colors=[RED if valid else ORANGE]))
+    record = {
+        "image": str(image_path),
+        "checkpoint": planner.source,
+        "start": list(start),
+        "goal": list(goal),
+        "scheduler": args.scheduler,
+        "steps": args.steps,
+        "num_samples": args.samples,
+        "guidance": args.guidance,
+        "valid": valid,
+        "diagnosis": why,
+        "length_px": float(res.length[0]),
+        "path": path.round(3).tolist(),
+    }
+    if args.json:
+        Path(args.json).write_text(json.dumps(record, indent=1) + "\n")
+    print(
+        f"{'valid' if valid else 'INVALID'} path, {len(path)} points, length "
+        f"{record['length_px']:.1f} px, {args.scheduler}-{args.steps} x{args.samples} "
+        f"({dt:.2f} s incl. compile) -> {out}"
+    )
+    if why:
+        print(f"  {why}")
+    return 0
+
+
+def add_parser(sub) -> None:
+    pl = sub.add_parser("plan", help="plan a global path on a map image and write an overlay PNG")
+    pl.add_argument("image", nargs="?", help="map image (white = free); default: bundled example")
+    pl.add_argument("--start", type=point, help="start pixel 'x,y' (x = column, y = row)")
+    pl.add_argument("--goal", type=point, help="goal pixel 'x,y'")
+    pl.add_argument("--out", default="out/plan.png", help="overlay PNG (default: out/plan.png)")
+    pl.add_argument("--json", help="also write the path and its scores as JSON")
+    pl.add_argument("--checkpoint", help="checkpoint folder (default: the shipped checkpoint)")
+    pl.add_argument("--scheduler", choices=("ddim", "ddpm"), default="ddim")
+    pl.add_argument("--steps", type=int, default=10, help="denoising steps (default 10)")
+    pl.add_argument("--samples", type=int, default=8, help="samples, best valid kept (default 8)")
+    pl.add_argument("--horizon", type=int, help="path points T, a multiple of 8 (default: auto)")
+    no_pin = "do not pin the path's endpoints while sampling (pinned by default)"
+    pl.add_argument("--no-inpaint", dest="inpaint", action="store_false", help=no_pin)
+    pl.add_argument("--guidance", type=nonneg_float, default=0.0, help=GUIDANCE_HELP)
+    pl.add_argument("--seed", type=int, default=0)
+    pl.set_defaults(func=run)

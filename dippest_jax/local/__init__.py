@@ -1,1 +1,0 @@
-"""DiPPeST local planner (in progress): Lucas-Kanade waypoint tracking."""
