@@ -6,7 +6,7 @@ and the network weights are replicated. Work per problem is independent, so the 
 program is the one-device program on ``batch / n_devices`` problems (``jax.shard_map``): no
 communication inside the step, and the same code runs unchanged on one device (a mesh of one).
 
-Results equal the unsharded ones for the same keys up to float rounding (each device runs the
+Results equal the unsharded ones for the same keys up to float rounding (each GPU runs the
 same kernels on a smaller batch; the PRNG is counter-based, so the noise does not depend on
 where a problem runs). ``tests/test_parallel.py`` checks this on 4 CPU devices
 (``XLA_FLAGS=--xla_force_host_platform_device_count=4``).

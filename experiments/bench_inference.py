@@ -7,16 +7,17 @@
 
 A "plan" is one problem: encode the image once, then ``steps`` U-Net evaluations and scheduler
 updates on a [T=64, 2] path. JAX runs ``dippest_jax.diffusion.sampler.make_sample_fn`` (one jitted
-call: lax.scan over steps, vmapped over problems); torch runs ``tests.torch_reference.TorchSampler``
-(a Python loop over steps, eager or with the U-Net under ``torch.compile``). Both use the same
-weights (``init_params(cfg, key(0))``, exported with ``dippest_jax.io.convert.to_state_dict``).
-Timing: compile/first call reported separately, then warm-up and the median of repeats, each
-synchronised (``jax.block_until_ready`` / ``torch.cuda.synchronize``). FLOPs per plan come from
-XLA's cost analysis of one encoder call plus ``steps`` U-Net calls (no loops in either, so the
-counts are exact); MFU is against a measured bf16 matmul peak on the same card. "float32" means
-each framework's default float32 path with TF32 tensor cores enabled for convolutions and
-matmuls in both (torch: ``allow_tf32 = True``; XLA's default precision on Hopper).
-Each run stops starting new cases after ``--budget`` seconds and writes what it has.
+call: lax.scan over steps, vmapped over problems); torch runs
+``dippest_jax.io.torch_reference.TorchSampler`` (a Python loop over steps, eager or with the U-Net
+under ``torch.compile``). Both use the same weights (``init_params(cfg, key(0))``, exported with
+``dippest_jax.io.convert.to_state_dict``). Timing: compile/first call reported separately, then
+warm-up and the median of repeats, each synchronised (``jax.block_until_ready`` /
+``torch.cuda.synchronize``). FLOPs per plan come from XLA's cost analysis of one encoder call plus
+``steps`` U-Net calls (no loops in either, so the counts are exact); MFU is against a measured bf16
+matmul peak on the same card. "float32" means each framework's default float32 path with TF32
+tensor cores enabled for convolutions and matmuls in both (torch: ``allow_tf32 = True``; XLA's
+default precision on Hopper). Each run stops starting new cases after ``--budget`` seconds and
+writes what it has.
 """
 
 from __future__ import annotations
@@ -26,11 +27,10 @@ import json
 import os
 import platform
 import statistics
-import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from common import add_exec_args, exec_config
 
 CONFIGS = {
     # the paper's network: ResNet-18 (GroupNorm) + ConditionalUnet1D(256, 512, 1024), kernel 5
@@ -128,16 +128,7 @@ def run_jax(args) -> dict:
             params_by_cfg[cname] = M.init_params(cfg, jax.random.key(0))
         params = params_by_cfg[cname]
         kind, steps = SCHEDULERS[sname]
-        scfg = SamplerConfig(
-            kind,
-            steps=steps,
-            horizon=HORIZON,
-            unroll=args.unroll,
-            hoist_film=not args.no_hoist_film,
-            conv_impl=args.conv_impl,
-            upsample_impl=args.upsample_impl,
-            fast_norm=args.fast_norm,
-        )
+        scfg = SamplerConfig(kind, steps=steps, horizon=HORIZON, exec=exec_config(args))
         fn = make_sample_fn(cfg, scfg)
         img, s, g = (jnp.asarray(x) for x in _problem(np, b))
         keys = jax.random.split(jax.random.key(0), b)
@@ -173,7 +164,7 @@ def run_jax(args) -> dict:
             batch=b,
             framework="jax",
             variant=_variant(args),
-            conv_impl=_conv(args.conv_impl, b * HORIZON),
+            conv_impl=exec_config(args).resolve(rows=b * HORIZON, n_envs=b).conv,
             compile_s=t_compile,
             median_ms=med * 1e3,
             plans_per_s=b / med,
@@ -191,25 +182,19 @@ def run_jax(args) -> dict:
     return {"info": info, "rows": rows}
 
 
-def _conv(impl: str, rows: int | None = None) -> str:
-    from dippest_jax.diffusion.sampler import resolve_conv_impl
-
-    return resolve_conv_impl(impl, rows)
-
-
 def _variant(args) -> str:
-    """The sampler's speed knobs of this run ("" = the defaults)."""
+    """The run's execution choices away from the defaults ("" = the defaults)."""
     v = []
-    if args.no_hoist_film:
+    if args.film_in_loop:
         v.append("film-in-loop")
-    if args.conv_impl != "auto":
-        v.append(f"conv-{args.conv_impl}")
-    if args.upsample_impl != "xla":
-        v.append(f"upsample-{args.upsample_impl}")
-    if args.fast_norm:
-        v.append("fast-norm")
+    if args.conv != "auto":
+        v.append(f"conv-{args.conv}")
     if args.unroll != 1:
         v.append(f"unroll-{args.unroll}")
+    if args.kernels:
+        v.append(f"kernels-{args.kernels}")
+    if args.no_fused_tail:
+        v.append("no-fused-tail")
     if os.environ.get("XLA_FLAGS"):
         v.append(f"XLA_FLAGS='{os.environ['XLA_FLAGS']}'")
     return "+".join(v)
@@ -251,7 +236,7 @@ def run_torch(args) -> dict:
     from dippest_jax import model as M
     from dippest_jax.diffusion.sampler import SamplerConfig, make_sampler_scheduler
     from dippest_jax.io.convert import to_state_dict
-    from tests.torch_reference import TorchSampler, make_torch_model
+    from dippest_jax.io.torch_reference import TorchSampler, make_torch_model
 
     torch.backends.cuda.matmul.allow_tf32 = True
     torch.backends.cudnn.allow_tf32 = True
@@ -362,10 +347,10 @@ def _knobs(row: dict, info: dict) -> tuple[str, str]:
 
 
 def _gpu_default_conv(batch: int) -> str:
-    """The convolutions ``conv_impl="auto"`` picks on a GPU for a benchmark case."""
-    from dippest_jax.diffusion.sampler import resolve_conv_impl
+    """The convolutions ``ExecConfig(conv="auto")`` picks on a GPU for a benchmark case."""
+    from dippest_jax.exec import ExecConfig
 
-    return resolve_conv_impl("auto", batch * HORIZON, backend="gpu")
+    return ExecConfig().resolve(rows=batch * HORIZON, n_envs=batch, backend="gpu").conv
 
 
 def report(paths, md_path=None, default_conv="auto") -> str:
@@ -436,8 +421,9 @@ def report(paths, md_path=None, default_conv="auto") -> str:
     if knob_rows:
         lines += [
             "",
-            "Other sampler knobs (same result up to rounding; `--no-hoist-film`, "
-            "`--upsample-impl`, `--fast-norm`, `--unroll`, XLA flags), "
+            "Other execution choices (same result up to rounding; `--film-in-loop`, "
+            "`--unroll`, `--kernels`, XLA flags; rows before they were removed also measured "
+            "GEMM upsampling and one-pass GroupNorm), "
             "against the same convolutions with the defaults:",
             "",
             "| config | scheduler | dtype | batch | convolutions | variant | ms | default ms |",
@@ -468,28 +454,7 @@ def main(argv=None):
     p.add_argument("--batches", default="1,8,64,512,1024,4096")
     p.add_argument("--torch-modes", default="eager,compile")
     p.add_argument("--budget", type=float, default=400.0, help="seconds before no new case starts")
-    p.add_argument("--unroll", type=int, default=1, help="lax.scan unroll over steps (JAX)")
-    p.add_argument(
-        "--conv-impl",
-        default="auto",
-        choices=("auto", "xla", "matmul", "pallas"),
-        help="1-D convs in the U-Net (JAX; auto = the sampler's default; pallas = the fused "
-        "Pallas step, dippest_jax.model.fused)",
-    )
-    p.add_argument(
-        "--upsample-impl",
-        default="xla",
-        choices=("xla", "matmul"),
-        help="the U-Net's transposed convolutions (JAX)",
-    )
-    p.add_argument(
-        "--fast-norm", action="store_true", help="one-pass GroupNorm variance in the loop (JAX)"
-    )
-    p.add_argument(
-        "--no-hoist-film",
-        action="store_true",
-        help="evaluate the step embedding and FiLM layers inside the loop (JAX; the old way)",
-    )
+    add_exec_args(p)
     p.add_argument(
         "--cases",
         default="",

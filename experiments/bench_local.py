@@ -20,11 +20,10 @@ import argparse
 import json
 import os
 import statistics
-import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from common import add_common_args, add_exec_args, exec_config, run_info
 
 PAPER_S_PER_FRAME = 0.42
 SCHEDULERS = {"ddim10": ("ddim", 10), "ddpm100": ("ddpm", 100), "ddim5": ("ddim", 5)}
@@ -55,9 +54,7 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--envs", default="1,64,1024,4096")
     p.add_argument("--schedulers", default="ddim10,ddpm100")
-    p.add_argument("--checkpoint", default=None, help="default: the shipped checkpoint")
-    p.add_argument("--reps", type=int, default=20, help="at most this many timed repeats")
-    p.add_argument("--budget", type=float, default=300.0, help="seconds before no new case starts")
+    add_common_args(p, "out/bench_local.json", reps=20, budget=300.0)
     p.add_argument(
         "--batch-horizon",
         default="own",
@@ -65,69 +62,10 @@ def main(argv=None):
         help="batched step: each env its own bucket (every bucket computed) or the batch's max",
     )
     p.add_argument(
-        "--dtype",
-        default="float32",
-        choices=("float32", "bfloat16"),
-        help="network compute dtype (weights stay float32)",
-    )
-    p.add_argument(
-        "--conv-impl",
-        default="auto",
-        choices=("auto", "xla", "matmul", "pallas"),
-        help="the sampler's 1-D convolutions (auto: the sampler's pick for the batch's size; "
-        "pallas: the whole denoising step in fused Pallas kernels, GPU)",
-    )
-    p.add_argument(
         "--lk-loop",
         default="while",
         choices=("while", "fixed"),
-        help="LKConfig.loop: how the tracker's Newton iterations run (same result; --lk-impl jax)",
-    )
-    p.add_argument(
-        "--lk-impl",
-        default="auto",
-        choices=("auto", "jax", "pallas"),
-        help="LKConfig.impl: the tracker in XLA (jax) or as one Pallas kernel (pallas, GPU; "
-        "the same result up to float summation order; auto: pallas on a GPU)",
-    )
-    p.add_argument(
-        "--upsample-impl",
-        default="xla",
-        choices=("xla", "matmul"),
-        help="the U-Net's transposed convolutions (SamplerConfig.upsample_impl; same result)",
-    )
-    p.add_argument(
-        "--encoder-conv-impl",
-        default="auto",
-        choices=("auto", "xla", "matmul"),
-        help="the image encoder's 2-D convolutions (DiPPeSTConfig.encoder_conv_impl; xla: "
-        "cuDNN on GPU, matmul: one GEMM each, auto: matmul on a GPU for one environment; same "
-        "result up to rounding)",
-    )
-    p.add_argument(
-        "--fast-norm",
-        action="store_true",
-        help="one-pass GroupNorm variance in the U-Net and the encoder (DiPPeSTConfig.fast_norm; "
-        "same result up to rounding)",
-    )
-    p.add_argument(
-        "--unroll",
-        type=int,
-        default=1,
-        help="lax.scan unroll over denoising steps (SamplerConfig.unroll; same result)",
-    )
-    p.add_argument(
-        "--fused-launch",
-        default="",
-        help="the fused step's launch knobs, W:C[:S[:SPLIT[:PATHS[:MIN_TERMS[:FUSE]]]]] "
-        "(dippest_jax.model.fused.launch; conv pallas only; same result up to rounding)",
-    )
-    p.add_argument(
-        "--no-fused-tail",
-        action="store_true",
-        help="the fused loop's update in XLA kernels around each U-Net call instead of one kernel "
-        "a step (dippest_jax.model.fused.FUSED_TAIL = False; the default since session 12; conv "
-        "pallas only; same result up to rounding)",
+        help="LKConfig.loop: how the tracker's Newton iterations run (same result; tracker jax)",
     )
     p.add_argument(
         "--guidance",
@@ -141,45 +79,31 @@ def main(argv=None):
         help="1 env: also time the frame's parts alone (LK tracking with its pyramid, image "
         "encoder, everything before sampling)",
     )
-    p.add_argument("--out", default="out/bench_local.json")
+    add_exec_args(p)
     p.add_argument("--report", nargs="+", help="print the table of these JSON files and stop")
     args = p.parse_args(argv)
     if args.report:
         runs = [json.loads(Path(f).read_text()) for f in args.report]
         print(report(runs[0]["info"], [r for run in runs for r in run["rows"]]))
-        parts = [p for run in runs for p in _with_conv(run)]
+        parts = [p for run in runs for p in run.get("parts", [])]
         if parts:
             print()
             print(parts_report(parts))
         return
     os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
+    ex = exec_config(args)  # a bad choice fails here, before any work
 
     import jax
     import jax.numpy as jnp
 
     from dippest_jax.diffusion.guidance import GuidanceConfig
-    from dippest_jax.model import fused
-    from dippest_jax.planning.dippest import (
-        DiPPeSTConfig,
-        batch_conv_impl,
-        init,
-        make_batched,
-        resolve_encoder_conv_impl,
-        step,
-    )
-    from dippest_jax.planning.lk import LKConfig, resolve_impl
+    from dippest_jax.planning.dippest import DiPPeSTConfig, batch_exec, init, make_batched, step
+    from dippest_jax.planning.lk import LKConfig
     from dippest_jax.planning.planner import load_planner
 
-    with fused.launch(args.fused_launch):  # a bad spec fails here, before any work
-        pass
-    fused.FUSED_TAIL = not args.no_fused_tail
     planner = load_planner(args.checkpoint)
     mcfg, params = planner.cfg, planner.params
-    dev = jax.devices()[0]
-    src = Path(planner.source).resolve()
-    root = Path(__file__).resolve().parents[1]
-    src = src.relative_to(root) if src.is_relative_to(root) else src
-    info = dict(device=dev.device_kind, jax=jax.__version__, checkpoint=str(src))
+    info = run_info(planner.source)
     rows, parts = [], []
     t_start = time.perf_counter()
     envs = [int(v) for v in args.envs.split(",")]
@@ -187,21 +111,16 @@ def main(argv=None):
     for sname in args.schedulers.split(","):
         kind, steps = SCHEDULERS[sname]
         cfg = DiPPeSTConfig(
-            model=mcfg.replace(compute_dtype=args.dtype),
-            lk=LKConfig(loop=args.lk_loop, impl=args.lk_impl),
+            model=mcfg,
+            lk=LKConfig(loop=args.lk_loop),
             scheduler=kind,
             steps=steps,
             batch_horizon=args.batch_horizon,
-            conv_impl=args.conv_impl,
-            upsample_impl=args.upsample_impl,
-            fast_norm=args.fast_norm,
-            unroll=args.unroll,
-            encoder_conv_impl=args.encoder_conv_impl,
             guidance=GuidanceConfig(scale=args.guidance),
+            schedule=planner.schedule,
+            exec=ex,
         )
         init_b, step_b = make_batched(cfg)
-        step_1 = jax.jit(lambda prm, st, fr, cfg=cfg: step(cfg, prm, st, fr))
-        init_1 = jax.jit(lambda prm, fr, s, g, k, cfg=cfg: init(cfg, prm, fr, s, g, k))
         for n in envs:
             if time.perf_counter() - t_start > args.budget:
                 print("budget reached; stopping", flush=True)
@@ -210,16 +129,20 @@ def main(argv=None):
             goals = jnp.asarray(goals_all[:n])
             starts = jnp.broadcast_to(cfg.current, goals.shape)
             keys = jax.random.split(jax.random.key(0), n)
+            resolved = batch_exec(cfg, n, cfg.horizon_buckets)
             if n == 1:
-                st = init_1(params, f0[0], starts[0], goals[0], keys[0])
-                fn, a = step_1, (params, st, f1[0])
+                c1 = DiPPeSTConfig(**{**cfg.__dict__, "exec": resolved})
+                st = jax.jit(lambda prm, fr, s, g, k, c=c1: init(c, prm, fr, s, g, k))(
+                    params, f0[0], starts[0], goals[0], keys[0]
+                )
+                fn = jax.jit(lambda prm, st, fr, c=c1: step(c, prm, st, fr))
+                a = (params, st, f1[0])
             else:
                 st = init_b(params, f0, starts, goals, keys)
                 fn, a = step_b, (params, st, f1)
             jax.block_until_ready(st)
             t0 = time.perf_counter()
-            with fused.launch(args.fused_launch):  # read while tracing
-                compiled = fn.lower(*a).compile()
+            compiled = fn.lower(*a).compile()
             t_compile = time.perf_counter() - t0
             try:  # the compiled program's scratch memory (what XLA planned, per call)
                 temp_gib = compiled.memory_analysis().temp_size_in_bytes / 2**30
@@ -230,14 +153,9 @@ def main(argv=None):
             row = dict(
                 scheduler=sname,
                 lk_loop=args.lk_loop,
-                lk_impl=resolve_impl(args.lk_impl),
-                encoder_conv_impl=resolve_encoder_conv_impl(args.encoder_conv_impl, n),
                 guidance=args.guidance,
-                knobs=_knobs(args),
-                xla_flags=os.environ.get("XLA_FLAGS", ""),
                 batch_horizon=args.batch_horizon,
-                dtype=args.dtype,
-                conv_impl=batch_conv_impl(cfg, n, cfg.horizon_buckets),
+                exec=_exec_record(resolved),
                 temp_gib=temp_gib,
                 envs=n,
                 ms_per_frame=med * 1e3,
@@ -249,27 +167,17 @@ def main(argv=None):
             )
             rows.append(row)
             print(
-                f"{dev.device_kind} {sname:7s} envs={n:5d}: {med * 1e3:9.2f} ms/frame "
+                f"{info['device']} {sname:7s} envs={n:5d}: {med * 1e3:9.2f} ms/frame "
                 f"{n / med:10.0f} env-frames/s  compile {t_compile:5.1f} s"
                 + (f"  target {target:.0f} ms" if target else ""),
                 flush=True,
             )
             if args.breakdown and n == 1:
-                for part, ms in _breakdown(cfg, params, a[1], a[2], args.reps).items():
+                for part, ms in _breakdown(c1, params, a[1], a[2], args.reps).items():
                     parts.append(
-                        dict(
-                            scheduler=sname,
-                            dtype=args.dtype,
-                            lk_loop=args.lk_loop,
-                            lk_impl=row["lk_impl"],
-                            conv_impl=row["conv_impl"],
-                            knobs=row["knobs"],
-                            encoder_conv_impl=row["encoder_conv_impl"],
-                            part=part,
-                            ms=ms,
-                            frame_ms=med * 1e3,
-                        )
-                    )
+                        dict(scheduler=sname, exec=row["exec"], lk_loop=args.lk_loop, part=part,
+                             ms=ms, frame_ms=med * 1e3)
+                    )  # fmt: skip
                     print(f"  {part}: {ms:.3f} ms of {med * 1e3:.3f}", flush=True)
             Path(args.out).parent.mkdir(parents=True, exist_ok=True)
             out = {"info": info, "rows": rows, **({"parts": parts} if parts else {})}
@@ -281,20 +189,17 @@ def main(argv=None):
         print(parts_report(parts))
 
 
-def _knobs(args) -> str:
-    """The sampler speed knobs away from their defaults, as the report names them ('' if none)."""
-    on = []
-    if args.upsample_impl != "xla":
-        on.append(f"upsample {args.upsample_impl}")
-    if args.fast_norm:
-        on.append("fast norm")
-    if args.unroll != 1:
-        on.append(f"unroll {args.unroll}")
-    if args.fused_launch:
-        on.append(f"launch {args.fused_launch}")
-    if args.no_fused_tail:  # rows before session 12 named the tail kernel "fused tail"
-        on.append("no fused tail")
-    return ", ".join(on)
+def _exec_record(ex) -> dict:
+    """A resolved ExecConfig as a row records it."""
+    return dict(
+        conv=ex.conv,
+        encoder_conv=ex.encoder_conv,
+        tracker=ex.tracker,
+        dtype=ex.dtype or "model",
+        unroll=ex.unroll,
+        hoist_film=ex.hoist_film,
+        kernels=ex.kernels.__dict__,
+    )
 
 
 def _breakdown(cfg, params, st, fr, reps: int) -> dict:
@@ -307,16 +212,15 @@ def _breakdown(cfg, params, st, fr, reps: int) -> dict:
 
     pts = jnp.concatenate([st.waypoints, st.goal[None]])
     nxt = jax.jit(lambda fr: build_pyramid(cfg.lk, to_gray(fr)))(fr)
+    trk = cfg.exec.tracker
+    pyr = lambda fr: build_pyramid(cfg.lk, to_gray(fr))
     fns = {
-        "LK tracking + pyramid": (
-            lambda st, fr: track(cfg.lk, st.prev_pyr, build_pyramid(cfg.lk, to_gray(fr)), pts),
-            fr,
-        ),
+        "LK tracking + pyramid": (lambda st, fr: track(cfg.lk, st.prev_pyr, pyr(fr), pts, trk), fr),
         "of it: LK tracking (pyramids given)": (
-            lambda st, nxt: track(cfg.lk, st.prev_pyr, nxt, pts),
+            lambda st, nxt: track(cfg.lk, st.prev_pyr, nxt, pts, trk),
             nxt,
         ),
-        "image encoder": (lambda st, fr: dp._feature(cfg, params, fr), fr),
+        "image encoder": (lambda st, fr: dp._encode(cfg, params, fr, cfg.current, st.goal), fr),
         "all before sampling": (lambda st, fr: dp._prepare(cfg, params, st, fr), fr),
     }
     out = {}
@@ -342,56 +246,52 @@ def _median_time(compiled, a, reps: int):
     return statistics.median(ts), ts
 
 
-def _tracker(r) -> str:
-    """How a row's LK tracker ran: its loop ("while", "fixed") in XLA, or "pallas"."""
-    return "pallas" if r.get("lk_impl") == "pallas" else r.get("lk_loop", "while")
-
-
-def _encoder(r) -> str:
-    """A row's image-encoder convolutions (rows before session 10 ran cuDNN's; session 10's
-    first rows named GEMM convolutions in their knobs)."""
-    return r.get("encoder_conv_impl") or (
-        "matmul" if "encoder matmul" in r.get("knobs", "") else "xla"
+def _ex(r) -> dict:
+    """A row's execution record (rows from before ``exec`` was recorded as one: their fields)."""
+    if "exec" in r:
+        return r["exec"]
+    knobs = r.get("knobs", "")
+    return dict(
+        conv=r.get("conv_impl", "xla"),
+        encoder_conv=r.get("encoder_conv_impl")
+        or ("matmul" if "encoder matmul" in knobs else "xla"),
+        tracker="pallas" if r.get("lk_impl") == "pallas" else "jax",
+        dtype=r.get("dtype", "float32"),
+        label=knobs.replace("encoder matmul", "").strip(", "),
     )
 
 
-def _knob_label(r) -> str:
-    """ ", knobs" for a row's sampler knobs and XLA flags ('' if none; the encoder has a column
-    of its own)."""
-    knobs = r.get("knobs", "").replace("encoder matmul", "").strip(", ")
+def _label(r) -> str:
+    """The row's scheduler and whatever ran away from the defaults."""
+    e = _ex(r)
+    out = [r["scheduler"]]
+    if e.get("dtype") not in (None, "model", "float32"):
+        out[0] += f" {e['dtype']}"
+    if e.get("tracker") == "pallas":
+        out.append("LK pallas")
+    elif r.get("lk_loop", "while") != "while":
+        out.append(f"LK loop {r['lk_loop']}")
+    if r.get("guidance", 0.0):
+        out.append(f"guidance {r['guidance']:g}")
+    if e.get("unroll", 1) != 1:
+        out.append(f"unroll {e['unroll']}")
+    if e.get("label"):
+        out.append(e["label"])
     if r.get("xla_flags"):
-        knobs = ", ".join(k for k in (knobs, f"XLA_FLAGS={r['xla_flags']}") if k)
-    return f", {knobs}" if knobs else ""
-
-
-def _with_conv(run) -> list:
-    """A run's parts, each with the convolutions and knobs of its frame row (parts written
-    before they recorded them take them from the one-environment row of the same scheduler)."""
-    one = {r["scheduler"]: r for r in run["rows"] if r["envs"] == 1}
-    return [
-        {
-            "conv_impl": one.get(p["scheduler"], {}).get("conv_impl"),
-            "knobs": one.get(p["scheduler"], {}).get("knobs", ""),
-            "encoder_conv_impl": _encoder(one.get(p["scheduler"], {})),
-            **p,
-        }
-        for p in run.get("parts", [])
-    ]
+        out.append(f"XLA_FLAGS={r['xla_flags']}")
+    return ", ".join(out)
 
 
 def parts_report(parts) -> str:
     """The one-environment frame's parts, each jitted and timed alone (``--breakdown``), and
     what is left of the frame for sampling and validity."""
     lines = [
-        "| scheduler | convolutions | encoder | LK tracker | part (jitted alone) | ms "
-        "| of the frame's ms |",
-        "|---|---|---|---|---|---:|---:|",
+        "| scheduler | convolutions | encoder | part (jitted alone) | ms | of the frame's ms |",
+        "|---|---|---|---|---:|---:|",
     ]
     for r in parts:
-        dt = r.get("dtype", "float32")
-        sched = r["scheduler"] if dt == "float32" else f"{r['scheduler']} {dt}"
-        sched += _knob_label(r)
-        head = f"| {sched} | {r.get('conv_impl') or '-'} | {_encoder(r)} | {_tracker(r)} |"
+        e = _ex(r)
+        head = f"| {_label(r)} | {e.get('conv') or '-'} | {e.get('encoder_conv')} |"
         lines.append(f"{head} {r['part']} | {r['ms']:.3f} | {r['frame_ms']:.3f} |")
         if r["part"] == "all before sampling":
             rest = r["frame_ms"] - r["ms"]
@@ -414,19 +314,10 @@ def report(info, rows) -> str:
         t = r["target_ms"]
         ok = t is not None and r["ms_per_frame"] <= t
         verdict = "-" if t is None else f"<= {t:.0f} ms: {'met' if ok else 'missed'}"
-        dt = r.get("dtype", "float32")
-        sched = r["scheduler"] if dt == "float32" else f"{r['scheduler']} {dt}"
-        if _tracker(r) == "pallas":
-            sched += ", LK pallas"
-        elif r.get("lk_loop", "while") != "while":
-            sched += f", LK loop {r['lk_loop']}"
-        if r.get("guidance", 0.0):
-            sched += f", guidance {r['guidance']:g}"
-        sched += _knob_label(r)
+        e = _ex(r)
         lines.append(
-            f"| {sched} | {r.get('conv_impl', 'xla')}"  # rows before the GEMM default: xla
-            f" | {_encoder(r)} | {r.get('batch_horizon', 'own')} | {r['envs']} | "
-            f"{r['ms_per_frame']:.2f} | "
+            f"| {_label(r)} | {e.get('conv')} | {e.get('encoder_conv')} | "
+            f"{r.get('batch_horizon', 'own')} | {r['envs']} | {r['ms_per_frame']:.2f} | "
             f"{r['env_frames_per_s']:.0f} | {r['compile_s']:.1f} | "
             f"{r['speedup_vs_paper_per_env']:.0f}x | {verdict} |"
         )

@@ -13,13 +13,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from experiments.train_go1_policy import _jax_compat  # noqa: E402
+from train_go1_policy import _jax_compat  # noqa: E402
 
 
 def main(argv=None):

@@ -7,10 +7,7 @@ start/goal pair and its exact shortest path (stored in the JSON for reference).
 """
 
 import json
-import sys
 from pathlib import Path
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from dippest_jax.io.viz import save_png  # noqa: E402
 from dippest_jax.training.data import make_problems, to_rgb  # noqa: E402

@@ -26,13 +26,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 RIDGE_LAMBDAS = tuple(10.0**k for k in range(-2, 6))
 

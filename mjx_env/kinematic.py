@@ -197,7 +197,7 @@ def make_rollout(
     ``env_chunk``: at most this many environments (on each device) run at once; a larger batch
     runs its rollouts chunk after chunk (``lax.map``), with the same results. Every step renders
     the head camera of every environment it runs, about 6 MB each at 100x100, so 16,384
-    environments at once asked for 95.8 GiB on an H100 (session 18). None: all at once."""
+    environments at once asked for 95.8 GiB on an H100 (S18). None: all at once."""
 
     def one(state):
         body = lambda s, _: (closed_loop_step(cfg, rc, s), None)

@@ -1,4 +1,4 @@
-"""Converter parity against the torch reference in tests/torch_reference.py."""
+"""Converter parity against the torch reference in dippest_jax/io/torch_reference.py."""
 
 import jax
 import jax.numpy as jnp
@@ -10,8 +10,8 @@ from dippest_jax import model as M
 from dippest_jax.cli import main as cli_main
 from dippest_jax.io import checkpoint
 from dippest_jax.io.convert import from_torch
+from dippest_jax.io.torch_reference import make_torch_model, perturb_, torch_global_cond
 from tests.conftest import random_problem
-from tests.torch_reference import make_torch_model, perturb_, torch_global_cond
 
 CONFIGS = {
     # kernel 3, FiLM scale+bias, two levels, one block a stage

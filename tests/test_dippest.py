@@ -11,11 +11,11 @@ import pytest
 
 from dippest_jax import model as M
 from dippest_jax.diffusion.guidance import GuidanceConfig
+from dippest_jax.exec import ExecConfig
 from dippest_jax.planning.dippest import (
     DiPPeSTConfig,
     init,
     make_batched,
-    resolve_encoder_conv_impl,
     step,
 )
 from dippest_jax.planning.lk import LKConfig
@@ -204,13 +204,11 @@ def test_batch_horizon_max_equals_single_with_that_bucket(setup):
         DiPPeSTConfig(model=cfg.model, batch_horizon="min")
 
 
-def test_speed_knobs_give_the_same_plan(setup):
+def test_execution_choices_give_the_same_plan(setup):
     """The Pallas tracker (its interpreter here) and the encoder's GEMM convolutions change how
     a frame is computed, not the plan."""
     cfg, params = setup
-    fast = dataclasses.replace(
-        cfg, lk=dataclasses.replace(cfg.lk, impl="pallas"), encoder_conv_impl="matmul"
-    )
+    fast = dataclasses.replace(cfg, exec=cfg.exec.replace(tracker="pallas", encoder_conv="matmul"))
     args = (jnp.asarray(scene()), jnp.array([31.5, 47.0]), jnp.array([32.0, 2.0]))
     st = jax.jit(lambda *a: init(cfg, params, *a))(*args, jax.random.key(0))  # the same state
     runs = []
@@ -221,13 +219,16 @@ def test_speed_knobs_give_the_same_plan(setup):
     np.testing.assert_allclose(np.asarray(s_fast.waypoints), np.asarray(s_ref.waypoints), atol=1e-3)
     assert int(p_fast.horizon) == int(p_ref.horizon) and bool(p_fast.valid) == bool(p_ref.valid)
     np.testing.assert_allclose(np.asarray(p_fast.path), np.asarray(p_ref.path), atol=1e-2)
-    with pytest.raises(ValueError, match="encoder_conv_impl"):
-        DiPPeSTConfig(model=cfg.model, encoder_conv_impl="cudnn")
+    with pytest.raises(ValueError, match="exec.encoder_conv"):
+        ExecConfig(encoder_conv="cudnn")
+    with pytest.raises(TypeError, match="exec"):
+        DiPPeSTConfig(model=cfg.model, exec="xla")
     # "auto": GEMM convolutions for one environment on a GPU, cuDNN's for batches and elsewhere
-    assert resolve_encoder_conv_impl("auto", 1, "gpu") == "matmul"
-    assert resolve_encoder_conv_impl("auto", 2, "gpu") == "xla"
-    assert resolve_encoder_conv_impl("auto", 1, "cpu") == "xla"
-    assert resolve_encoder_conv_impl("matmul", 64, "gpu") == "matmul"
+    enc = lambda n, backend, ex=None: (ex or ExecConfig()).resolve(None, n, False, backend)
+    enc_conv = lambda *a: enc(*a).encoder_conv
+    assert enc_conv(1, "gpu") == "matmul" and enc_conv(2, "gpu") == "xla"
+    assert enc_conv(1, "cpu") == "xla"
+    assert enc_conv(64, "gpu", ExecConfig(encoder_conv="matmul")) == "matmul"
 
 
 def test_bad_input(setup):

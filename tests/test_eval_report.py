@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from experiments.eval_global import paired_table
+from dippest_jax.training.evaluate import paired_table
 
 
 def _row(ck, valid, ratio, maps="bw"):

@@ -8,7 +8,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 # lowest first; a module may import its own layer and the ones before it
 LAYERS = (
-    ("base", ("dippest_jax._checks", "dippest_jax.parallel")),
+    ("base", ("dippest_jax._checks", "dippest_jax.exec", "dippest_jax.parallel")),
     ("networks", ("dippest_jax.model",)),
     ("diffusion", ("dippest_jax.diffusion",)),
     ("io", ("dippest_jax.io",)),
@@ -74,3 +74,32 @@ def test_the_world_imports_nothing_of_dippest_jax():
         if imp == "dippest_jax" or imp.startswith("dippest_jax.")
     ]
     assert not bad, "\n".join(sorted(set(bad)))
+
+
+def test_no_module_global_is_assigned_after_import():
+    """Execution choices are static config (dippest_jax.exec), never module state: no function
+    declares a ``global``, calls ``globals()`` or assigns an attribute of an imported module."""
+    bad = []
+    for package in ("dippest_jax", "mjx_env"):
+        for mod, path in modules(package):
+            tree = ast.parse(path.read_text())
+            imported = {
+                (a.asname or a.name).split(".")[0]
+                for n in ast.walk(tree)
+                if isinstance(n, ast.Import | ast.ImportFrom)
+                for a in n.names
+            }
+            for node in ast.walk(tree):
+                if isinstance(node, ast.Global):
+                    bad.append(f"{mod}: global {', '.join(node.names)}")
+                elif isinstance(node, ast.Call) and getattr(node.func, "id", None) == "globals":
+                    bad.append(f"{mod}: globals()")
+                elif isinstance(node, ast.Assign | ast.AugAssign):
+                    targets = node.targets if isinstance(node, ast.Assign) else [node.target]
+                    for t in targets:
+                        if (
+                            isinstance(t, ast.Attribute)
+                            and getattr(t.value, "id", None) in imported
+                        ):
+                            bad.append(f"{mod}: assigns {t.value.id}.{t.attr}")
+    assert not bad, "\n".join(bad)

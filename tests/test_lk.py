@@ -143,7 +143,7 @@ def test_fixed_trip_loop_equals_while_loop():
 
 @pytest.mark.parametrize("motion", ["shift", "rotate", "scale"])
 def test_pallas_kernel_equals_xla_tracker(motion):
-    """LKConfig(impl="pallas") (Pallas' interpreter here) gives track()'s result: the same kept
+    """track(impl="pallas") (Pallas' interpreter here) gives track()'s result: the same kept
     flags, points and errors up to float summation order, for points inside, at the edge of and
     outside the frame, and under vmap over environments."""
     base = textured(1)
@@ -152,10 +152,11 @@ def test_pallas_kernel_equals_xla_tracker(motion):
     pts = cv2.goodFeaturesToTrack(base, 40, 0.01, 6).reshape(-1, 2).astype(np.float32)
     edge = [[w - 2.0, 60.0], [5.0, 5.0], [-30.0, 5.0], [w + 40.0, h + 40.0]]
     pts = np.concatenate([pts, edge]).astype(np.float32)
-    pal = LKConfig(impl="pallas")
     pp, pn = (build_pyramid(CFG, jnp.asarray(a, jnp.float32)) for a in (base, nxt))
     ref = [np.asarray(a) for a in track(CFG, pp, pn, pts)]
-    got = [np.asarray(a) for a in jax.jit(lambda a, b, p: track(pal, a, b, p))(pp, pn, pts)]
+    got = [
+        np.asarray(a) for a in jax.jit(lambda a, b, p: track(CFG, a, b, p, "pallas"))(pp, pn, pts)
+    ]
     np.testing.assert_array_equal(got[1], ref[1])
     assert ref[1].mean() >= 0.8 and not ref[1][-2:].any()
     np.testing.assert_allclose(got[0][ref[1]], ref[0][ref[1]], atol=1e-3)
@@ -163,14 +164,14 @@ def test_pallas_kernel_equals_xla_tracker(motion):
     if motion == "shift":  # vmapped over two environments (the kernel's grid gains an axis)
         pyrs = jax.tree.map(lambda a, b: jnp.stack([a, b]), pp, pn)
         few = jnp.stack([pts[:6], pts[-6:]])
-        many = lambda c: jax.vmap(lambda p, q: track(c, p, pn, q))(pyrs, few)
-        r2, g2 = jax.jit(lambda: many(CFG))(), jax.jit(lambda: many(pal))()
+        many = lambda impl: jax.vmap(lambda p, q: track(CFG, p, pn, q, impl))(pyrs, few)
+        r2, g2 = jax.jit(lambda: many("jax"))(), jax.jit(lambda: many("pallas"))()
         np.testing.assert_array_equal(np.asarray(g2[1]), np.asarray(r2[1]))
         k = np.asarray(r2[1])
         np.testing.assert_allclose(np.asarray(g2[0])[k], np.asarray(r2[0])[k], atol=1e-2)
     with pytest.raises(ValueError, match="build the pyramid with this LKConfig"):
-        track(LKConfig(win_size=15, impl="pallas"), pp, pn, pts)
+        track(LKConfig(win_size=15), pp, pn, pts, "pallas")
     with pytest.raises(ValueError, match="impl"):
-        LKConfig(impl="cuda")
+        track(CFG, pp, pn, pts, "cuda")
     with pytest.raises(ValueError, match="win_size"):
         LKConfig(win_size=64)

@@ -143,8 +143,9 @@ def test_bad_inputs_name_the_argument(local_model, tiny, rng):
         M.encode_image(cfg, params, img)
     with pytest.raises(ValueError, match="pallas"):
         from dippest_jax.diffusion.sampler import check_sampler_config
+        from dippest_jax.exec import ExecConfig
 
-        check_sampler_config(cfg, SamplerConfig(horizon=16, conv_impl="pallas"))
+        check_sampler_config(cfg, SamplerConfig(horizon=16, exec=ExecConfig(conv="pallas")))
     with pytest.raises(ValueError, match="local.stride"):
         _cfg(stride=3)
     tcfg, tparams = tiny  # the paper's network takes no local features

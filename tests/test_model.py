@@ -21,13 +21,13 @@ def test_shapes_and_cond_layout(tiny, rng):
 
 
 def test_encoder_gemm_convolutions_equal_xla(tiny, rng):
-    """encode_image's speed knobs (conv_impl="matmul", fast_norm) give the same features from
-    the same parameters; a bad conv_impl is named."""
+    """encode_image's GEMM convolutions (conv_impl="matmul") give the same features from the
+    same parameters; a bad conv_impl is named."""
     cfg, params = tiny
     img = jnp.asarray(random_problem(rng, 2)[0])
     ref = np.asarray(M.encode_image(cfg, params, img))
-    for impl, fast in (("matmul", False), ("matmul", True), ("xla", True)):
-        got = np.asarray(M.encode_image(cfg, params, img, impl, fast))
+    for impl in ("matmul",):
+        got = np.asarray(M.encode_image(cfg, params, img, impl))
         np.testing.assert_allclose(got, ref, rtol=1e-4, atol=1e-5)
     with pytest.raises(ValueError, match="conv_impl"):
         M.encode_image(cfg, params, img, "cudnn")

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from dippest_jax.diffusion.sampler import SamplerConfig, make_sample_fn, sample
+from dippest_jax.exec import ExecConfig, KernelConfig
 from tests.conftest import random_problem
 
 pytestmark = pytest.mark.usefixtures("fast_compile")  # one compile a test: see conftest
@@ -101,43 +102,51 @@ def test_bad_inputs_are_caught_outside_jit(tiny, rng):
 
 
 @pytest.mark.parametrize("scheduler", ["ddim", "ddpm"])
-def test_speed_knobs_keep_the_result(tiny, rng, scheduler):
+def test_execution_choices_keep_the_result(tiny, rng, scheduler):
     """Hoisting FiLM out of the loop, computing convolutions as GEMMs and the fused Pallas step
-    change no output."""
+    (with and without its fused tail) change no output."""
     cfg, params = tiny
     img, s, g = _inputs(rng, 2)
     keys = jax.random.split(jax.random.key(5), 2)
-    base = SamplerConfig(scheduler, steps=4, horizon=16, num_samples=2, hoist_film=False)
-    ref = np.asarray(sample(cfg, base, params, img, s, g, keys))
+    base = SamplerConfig(scheduler, steps=4, horizon=16, num_samples=2)
+    ex = lambda **k: base.replace(exec=ExecConfig(**k))
+    ref = np.asarray(sample(cfg, ex(hoist_film=False, conv="xla"), params, img, s, g, keys))
     knobs = [
-        dict(hoist_film=True, conv_impl="xla"),
-        dict(hoist_film=True, conv_impl="matmul"),
-        dict(hoist_film=False, conv_impl="matmul"),
-        dict(hoist_film=True, conv_impl="matmul", upsample_impl="matmul"),
-        dict(hoist_film=True, conv_impl="xla", fast_norm=True),
+        dict(hoist_film=True, conv="xla"),
+        dict(hoist_film=True, conv="matmul"),
+        dict(hoist_film=False, conv="matmul"),
+        dict(conv="xla", encoder_conv="matmul", unroll=2),
     ]
     if scheduler == "ddim":  # the update is shared; Pallas' interpreter off the GPU is slow
-        knobs.append(dict(hoist_film=True, conv_impl="pallas"))
+        knobs.append(dict(conv="pallas"))
+        knobs.append(dict(conv="pallas", kernels=KernelConfig(fused_tail=False)))
     for k in knobs:
-        out = np.asarray(sample(cfg, base.replace(**k), params, img, s, g, keys))
+        out = np.asarray(sample(cfg, ex(**k), params, img, s, g, keys))
         np.testing.assert_allclose(out, ref, rtol=1e-4, atol=1e-4, err_msg=str(k))
-    with pytest.raises(ValueError, match="conv_impl"):
-        make_sample_fn(cfg, base.replace(conv_impl="fft"))
-    with pytest.raises(ValueError, match="upsample_impl"):
-        make_sample_fn(cfg, base.replace(upsample_impl="fft"))
+    with pytest.raises(ValueError, match="exec.conv"):
+        ExecConfig(conv="fft")
+    with pytest.raises(ValueError, match="hoist_film"):
+        ExecConfig(conv="pallas", hoist_film=False)
+    with pytest.raises(TypeError, match="exec"):
+        make_sample_fn(cfg, base.replace(exec="xla"))
 
 
-def test_gemm_upsample_equals_the_transposed_convolution(rng):
-    """torch ConvTranspose1d(k=4, s=2, p=1) as one GEMM equals XLA's dilated convolution."""
-    from dippest_jax.model.networks import ConvTranspose1d
+def test_an_execution_choice_is_part_of_the_compiled_functions_key(tiny, rng):
+    """Planner.plan caches one compiled function per sampler config, exec included: changing an
+    execution choice compiles another function (nothing is read from module state)."""
+    from dippest_jax.planning.planner import Planner
 
-    x = jnp.asarray(rng.normal(size=(2, 8, 6)).astype(np.float32))
-    mod = ConvTranspose1d(5)
-    p = mod.init(jax.random.key(1), x)
-    ref = np.asarray(mod.apply(p, x))
-    out = np.asarray(ConvTranspose1d(5, impl="matmul").apply(p, x))
-    assert out.shape == (2, 16, 5)
-    np.testing.assert_allclose(out, ref, rtol=1e-5, atol=1e-5)
+    cfg, params = tiny
+    planner = Planner(cfg, params, "tiny", (16,))
+    img = (rng.random((1, 32, 32, 3)) * 255).astype(np.uint8)
+    s, g = np.float32([[2, 2]]), np.float32([[28, 28]])
+    kw = dict(steps=2, horizon=16)
+    a = planner.plan(img, s, g, jax.random.key(0), exec=ExecConfig(conv="xla"), **kw)
+    b = planner.plan(img, s, g, jax.random.key(0), exec=ExecConfig(conv="matmul"), **kw)
+    planner.plan(img, s, g, jax.random.key(0), exec=ExecConfig(conv="xla"), **kw)
+    execs = sorted(k[0].exec.conv for k in planner._cache)
+    assert execs == ["matmul", "xla"]
+    np.testing.assert_allclose(np.asarray(a.paths), np.asarray(b.paths), atol=1e-4)
 
 
 def test_bfloat16_loop_reads_precast_kernels_with_the_same_result(tiny, rng, monkeypatch):
@@ -161,44 +170,44 @@ def test_bfloat16_loop_reads_precast_kernels_with_the_same_result(tiny, rng, mon
     np.testing.assert_array_equal(out, ref)
 
 
-def test_conv_impl_auto_resolves_per_backend(tiny, rng):
-    from dippest_jax.diffusion.sampler import resolve_conv_impl
-
-    assert SamplerConfig().conv_impl == "auto"
-    want = "matmul" if jax.default_backend() == "gpu" else "xla"
-    assert resolve_conv_impl("auto") == want
-    assert resolve_conv_impl("xla") == "xla" and resolve_conv_impl("matmul") == "matmul"
+def test_exec_auto_resolves_per_backend(tiny, rng):
+    assert SamplerConfig().exec == ExecConfig() and ExecConfig().conv == "auto"
+    gpu = jax.default_backend() == "gpu"
+    want = "matmul" if gpu else "xla"
+    assert ExecConfig().resolve().conv == want
+    assert ExecConfig(conv="matmul").resolve().conv == "matmul"
     cfg, params = tiny
     img, s, g = _inputs(rng, 1)
     keys = jax.random.split(jax.random.key(3), 1)
     base = SamplerConfig("ddim", steps=2, horizon=16)
     auto = sample(cfg, base, params, img, s, g, keys)
-    explicit = sample(cfg, base.replace(conv_impl=want), params, img, s, g, keys)
+    explicit = sample(cfg, base.replace(exec=ExecConfig().resolve()), params, img, s, g, keys)
     np.testing.assert_array_equal(np.asarray(auto), np.asarray(explicit))
 
 
-def test_conv_impl_auto_on_gpu_depends_on_the_call_size(monkeypatch):
-    import dippest_jax.diffusion.sampler as S
-    from dippest_jax.diffusion.sampler import (
-        AUTO_MATMUL_MAX_ROWS,
-        AUTO_PALLAS_MAX_ROWS,
-        pallas_ok,
-        resolve_conv_impl,
-    )
+def test_exec_auto_on_gpu_depends_on_the_call_size():
+    from dippest_jax.diffusion.sampler import pallas_ok
+    from dippest_jax.exec import AUTO_MATMUL_MAX_ROWS, AUTO_PALLAS_MAX_ROWS
     from dippest_jax.model import make_config
-    from dippest_jax.planning.dippest import DiPPeSTConfig, batch_conv_impl
+    from dippest_jax.planning.dippest import DiPPeSTConfig, batch_exec
 
-    monkeypatch.setattr(S.jax, "default_backend", lambda: "gpu")
-    assert resolve_conv_impl("auto") == "matmul"
-    assert resolve_conv_impl("auto", 64) == "matmul"
-    assert resolve_conv_impl("auto", AUTO_MATMUL_MAX_ROWS) == "matmul"
-    assert resolve_conv_impl("auto", AUTO_MATMUL_MAX_ROWS + 1) == "xla"
-    assert resolve_conv_impl("matmul", 10**9) == "matmul"
+    conv = lambda rows=None, ok=False, ex=None: (
+        (ex or ExecConfig()).resolve(rows, 1, ok, "gpu").conv
+    )
+    assert conv() == "matmul" and conv(64) == "matmul"
+    assert conv(AUTO_MATMUL_MAX_ROWS) == "matmul"
+    assert conv(AUTO_MATMUL_MAX_ROWS + 1) == "xla"
+    assert conv(10**9, ex=ExecConfig(conv="matmul")) == "matmul"
     # the fused step for small calls that can take it
-    assert resolve_conv_impl("auto", AUTO_PALLAS_MAX_ROWS, pallas_ok=True) == "pallas"
-    assert resolve_conv_impl("auto", AUTO_PALLAS_MAX_ROWS + 1, pallas_ok=True) == "matmul"
-    assert resolve_conv_impl("auto", None, pallas_ok=True) == "matmul"
-    assert resolve_conv_impl("xla", 64, pallas_ok=True) == "xla"
+    assert conv(AUTO_PALLAS_MAX_ROWS, True) == "pallas"
+    assert conv(AUTO_PALLAS_MAX_ROWS + 1, True) == "matmul"
+    assert conv(None, True) == "matmul"
+    assert conv(64, True, ExecConfig(conv="xla")) == "xla"
+    gpu = ExecConfig().resolve(64, 1, False, "gpu")
+    assert (gpu.encoder_conv, gpu.tracker) == ("matmul", "pallas")
+    assert ExecConfig().resolve(64, 2, False, "gpu").encoder_conv == "xla"
+    cpu = ExecConfig().resolve(64, 1, True, "cpu")
+    assert (cpu.conv, cpu.encoder_conv, cpu.tracker) == ("xla", "xla", "jax")
     mcfg = make_config(width=32, down_dims=(64, 128, 256), step_embed_dim=64)  # the shipped size
     assert pallas_ok(mcfg, 64) and pallas_ok(mcfg, (32, 64, 128))
     assert not pallas_ok(mcfg, 192) and not pallas_ok(mcfg, (64, 96))  # not powers of two
@@ -207,12 +216,12 @@ def test_conv_impl_auto_on_gpu_depends_on_the_call_size(monkeypatch):
     # DiPPeST's batched functions count the whole batch: 4 candidates of 128 points per env,
     # and take the fused step only where every bucket (or the global horizon) can
     dcfg = DiPPeSTConfig(model=mcfg)
-    assert batch_conv_impl(dcfg, 1, dcfg.horizon_buckets) == "pallas"
-    assert batch_conv_impl(dcfg, 1, dcfg.global_horizon) == "pallas"  # 128
-    assert batch_conv_impl(dcfg, 1, (64, 96)) == "matmul"  # 96: not a power of two
-    assert batch_conv_impl(dcfg, 2, dcfg.horizon_buckets) == "matmul"
-    assert batch_conv_impl(dcfg, 1024, 128) == "xla"
-    assert batch_conv_impl(DiPPeSTConfig(mcfg, conv_impl="matmul"), 1024, 128) == "matmul"
-    assert batch_conv_impl(DiPPeSTConfig(make_config()), 1, (32, 64, 128)) == "matmul"
-    monkeypatch.setattr(S.jax, "default_backend", lambda: "cpu")
-    assert resolve_conv_impl("auto", 64) == "xla"
+    on_gpu = lambda d, n, h: batch_exec(d, n, h, "gpu").conv
+    assert on_gpu(dcfg, 1, dcfg.horizon_buckets) == "pallas"
+    assert on_gpu(dcfg, 1, dcfg.global_horizon) == "pallas"  # 128
+    assert on_gpu(dcfg, 1, (64, 96)) == "matmul"  # 96: not a power of two
+    assert on_gpu(dcfg, 2, dcfg.horizon_buckets) == "matmul"
+    assert on_gpu(dcfg, 1024, 128) == "xla"
+    assert on_gpu(DiPPeSTConfig(mcfg, exec=ExecConfig(conv="matmul")), 1024, 128) == "matmul"
+    assert on_gpu(DiPPeSTConfig(make_config()), 1, (32, 64, 128)) == "matmul"
+    assert batch_exec(dcfg, 1, 64, "cpu").conv == "xla"

@@ -166,7 +166,7 @@ def make_ddim(
 
 def alphas_at(state: SchedulerState, t):
     """(alphas_cumprod at step t, at the step the update goes to): the a_t and a_prev of the
-    updates below."""
+    coefficients below."""
     prev_t = t - state.step_ratio
     a_t = state.alphas_cumprod[t]
     a_prev = jnp.where(
@@ -175,13 +175,65 @@ def alphas_at(state: SchedulerState, t):
     return a_t, a_prev
 
 
-def pred_x0(state: SchedulerState, eps, t, x_t, a_t):
-    """The clean-sample estimate x0 from eps at step t (a_t = alphas_cumprod[t]), clipped as
-    the state says."""
-    x0 = (x_t - jnp.sqrt(1.0 - a_t) * eps) / jnp.sqrt(a_t)
+# The one table of the reverse update: every sampler path (the XLA loop, the fused Pallas tail,
+# guidance) reads these six coefficients of a step and nothing else of the schedule:
+#   x0 = clip((x_t - Q eps) / P),   x_prev = A x0 + B x_t + C eps + D z,   z ~ N(0, I)
+# which is the paper's eq. (1), A^{k-1} = alpha (A^k - gamma eps_theta + N(0, sigma^2 I)),
+# written through the clean-path estimate x0 as diffusers computes it.
+COEFFICIENTS = ("P", "Q", "A", "B", "C", "D")
+STEP_KINDS = ("ddpm", "ddim")
+
+
+def step_coefficients(state: SchedulerState, t, kind: str = "ddim", eta: float = 0.0):
+    """[..., 6] float32 (P, Q, A, B, C, D) of the reverse step from training step(s) ``t``:
+    ``kind`` "ddpm" (ancestral, variance "fixed_small") or "ddim" (``eta`` > 0 adds noise)."""
+    if kind not in STEP_KINDS:
+        raise ValueError(f"kind: expected one of {STEP_KINDS}, got {kind!r}")
+    t = jnp.asarray(t)
+    a_t, a_prev = alphas_at(state, t)
+    p, q = jnp.sqrt(a_t), jnp.sqrt(1.0 - a_t)
+    zero = jnp.zeros_like(a_t)
+    if kind == "ddpm":
+        b_t, b_prev = 1.0 - a_t, 1.0 - a_prev
+        cur_alpha = a_t / a_prev
+        cur_beta = 1.0 - cur_alpha
+        var = jnp.maximum(b_prev / b_t * cur_beta, 1e-20)  # "fixed_small"
+        a = jnp.sqrt(a_prev) * cur_beta / b_t  # the posterior mean's x0 and x_t weights
+        b = jnp.sqrt(cur_alpha) * b_prev / b_t
+        rows = (p, q, a, b, zero, jnp.where(t > 0, jnp.sqrt(var), 0.0))
+    else:
+        var = (1.0 - a_prev) / (1.0 - a_t) * (1.0 - a_t / a_prev)
+        std = eta * jnp.sqrt(var)
+        rows = (p, q, jnp.sqrt(a_prev), zero, jnp.sqrt(1.0 - a_prev - std**2), std)
+    return jnp.stack(rows, axis=-1).astype(jnp.float32)
+
+
+def coefficient_table(state: SchedulerState, kind: str = "ddim", eta: float = 0.0):
+    """[S, 6]: :func:`step_coefficients` at each of ``state.timesteps`` (the loop's rows)."""
+    return step_coefficients(state, state.timesteps, kind, eta)
+
+
+def x0_estimate(state: SchedulerState, coef, eps, x_t):
+    """The clean-path estimate x0 = clip((x_t - Q eps) / P) of a step's coefficients ``coef``
+    [6], clipped as the state says."""
+    x0 = (x_t - coef[1] * eps) / coef[0]
     if state.clip_sample:
         x0 = jnp.clip(x0, -state.clip_sample_range, state.clip_sample_range)
     return x0
+
+
+def apply_step(state: SchedulerState, coef, eps, x_t, noise=None):
+    """x_prev = A x0 + B x_t + C eps + D z of a step's coefficients ``coef`` [6]; ``noise`` z is
+    left out when None (steps that draw none: DDIM with eta 0)."""
+    x0 = x0_estimate(state, coef, eps, x_t)
+    y = coef[2] * x0 + coef[3] * x_t + coef[4] * eps
+    return y if noise is None else y + coef[5] * noise
+
+
+def pred_x0(state: SchedulerState, eps, t, x_t, a_t=None):
+    """The clean-sample estimate x0 from eps at step t, clipped as the state says (``a_t`` is
+    accepted for compatibility and unused: the table holds it)."""
+    return x0_estimate(state, step_coefficients(state, t), eps, x_t)
 
 
 def ddpm_step(state: SchedulerState, eps, t, x_t, noise):
@@ -190,29 +242,17 @@ def ddpm_step(state: SchedulerState, eps, t, x_t, noise):
     eps, x_t, noise: same shape, float32. ``noise`` is the standard-normal draw for the
     "fixed_small" variance term, unused at t = 0. Returns x_{t-1}.
     """
-    a_t, a_prev = alphas_at(state, t)  # a_prev = 1 before step 0, as diffusers' `one`
-    b_t, b_prev = 1.0 - a_t, 1.0 - a_prev
-    cur_alpha = a_t / a_prev
-    cur_beta = 1.0 - cur_alpha
-    x0 = pred_x0(state, eps, t, x_t, a_t)
-    mean = (jnp.sqrt(a_prev) * cur_beta / b_t) * x0 + (jnp.sqrt(cur_alpha) * b_prev / b_t) * x_t
-    var = jnp.maximum(b_prev / b_t * cur_beta, 1e-20)  # "fixed_small"
-    return mean + jnp.where(t > 0, jnp.sqrt(var), 0.0) * noise
+    return apply_step(state, step_coefficients(state, t, "ddpm"), eps, x_t, noise)
 
 
 def ddim_step(state: SchedulerState, eps, t, x_t, eta: float = 0.0, noise=None):
     """One DDIM step from ``t`` to ``t - step_ratio``; ``noise`` is required when eta > 0."""
-    a_t, a_prev = alphas_at(state, t)
-    b_t = 1.0 - a_t
-    x0 = pred_x0(state, eps, t, x_t, a_t)
-    var = (1.0 - a_prev) / b_t * (1.0 - a_t / a_prev)
-    std = eta * jnp.sqrt(var)
-    x_prev = jnp.sqrt(a_prev) * x0 + jnp.sqrt(1.0 - a_prev - std**2) * eps
     if not isinstance(eta, int | float) or eta > 0:
         if noise is None:
             raise ValueError("noise: required by ddim_step when eta > 0")
-        x_prev = x_prev + std * noise
-    return x_prev
+    else:
+        noise = None
+    return apply_step(state, step_coefficients(state, t, "ddim", eta), eps, x_t, noise)
 
 
 def add_noise(state: SchedulerState, x0, noise, t):

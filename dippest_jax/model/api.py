@@ -20,14 +20,12 @@ def _dtype(cfg: ModelConfig):
     return jnp.dtype(cfg.compute_dtype)
 
 
-def _encoder(
-    cfg: ModelConfig, conv_impl: str = "xla", fast_norm: bool = False, return_maps: bool = False
-) -> ResNetEncoder:
+def _encoder(cfg: ModelConfig, conv_impl: str = "xla", return_maps: bool = False) -> ResNetEncoder:
     if cfg.encoder is None:
         raise ValueError("cfg.encoder: this model has no image encoder")
     if conv_impl not in CONV_IMPLS:
         raise ValueError(f"conv_impl: expected one of {CONV_IMPLS}, got {conv_impl!r}")
-    return ResNetEncoder(cfg.encoder, _dtype(cfg), conv_impl, fast_norm, return_maps)
+    return ResNetEncoder(cfg.encoder, _dtype(cfg), conv_impl, return_maps)
 
 
 def _local_head(cfg: ModelConfig, conv_impl: str = "xla") -> LocalHead:
@@ -40,15 +38,12 @@ def image_channels(cfg: ModelConfig) -> int:
     return 3 + (2 if cfg.local is not None and cfg.local.endpoints else 0)
 
 
-def _unet(
-    cfg: ModelConfig, conv_impl: str = "xla", upsample_impl: str = "xla", fast_norm: bool = False
-) -> ConditionalUnet1D:
+def _unet(cfg: ModelConfig, conv_impl: str = "xla") -> ConditionalUnet1D:
     if cfg.unet is None:
         raise ValueError("cfg.unet: this model has no noise-prediction network")
-    for name, v in (("conv_impl", conv_impl), ("upsample_impl", upsample_impl)):
-        if v not in CONV_IMPLS:
-            raise ValueError(f"{name}: expected one of {CONV_IMPLS}, got {v!r}")
-    return ConditionalUnet1D(cfg.unet, _dtype(cfg), conv_impl, upsample_impl, bool(fast_norm))
+    if conv_impl not in CONV_IMPLS:
+        raise ValueError(f"conv_impl: expected one of {CONV_IMPLS}, got {conv_impl!r}")
+    return ConditionalUnet1D(cfg.unet, _dtype(cfg), conv_impl)
 
 
 def init_params(cfg: ModelConfig, key: jax.Array) -> dict:
@@ -90,13 +85,11 @@ def encode_image(
     params: dict,
     image: jax.Array,
     conv_impl: str = "xla",
-    fast_norm: bool = False,
 ) -> jax.Array:
     """image [B, H, W, 3] float32 in [0, 1] (H, W = layout.image_size) -> [B, encoder.out_dim].
 
-    ``conv_impl`` ("xla": cuDNN on GPU; "matmul": each convolution as one GEMM) and
-    ``fast_norm`` (one-pass GroupNorm variance) change how, not what, it computes (up to float
-    rounding); see ``networks.Conv2D``."""
+    ``conv_impl`` ("xla": cuDNN on GPU; "matmul": each convolution as one GEMM) changes how,
+    not what, it computes (up to float rounding); see ``networks.Conv2D``."""
     h, w = cfg.layout.image_size
     check_array("image", image, 4, (None, h, w, 3), kind="float")
     check_range("image", image, 0.0, 1.0)
@@ -105,7 +98,7 @@ def encode_image(
             "encode_image: this model has local map features; use encode_problem(cfg, params, "
             "image, start, goal)"
         )
-    return _encoder(cfg, conv_impl, fast_norm).apply({"params": params["encoder"]}, image)
+    return _encoder(cfg, conv_impl).apply({"params": params["encoder"]}, image)
 
 
 def endpoint_heatmaps(cfg: ModelConfig, start, goal) -> jax.Array:
@@ -131,7 +124,6 @@ def encode_problem(
     start,
     goal,
     conv_impl: str = "xla",
-    fast_norm: bool = False,
     with_fields: bool = False,
 ):
     """image [B, H, W, 3] float in [0, 1], start/goal [B, 2] network frame -> (global_cond
@@ -145,14 +137,12 @@ def encode_problem(
     check_array("goal", goal, 2, (None, 2), kind="float")
     check_batch(("image", "start", "goal"), image, start, goal)
     if cfg.local is None:
-        cond = make_global_cond(
-            cfg, encode_image(cfg, params, image, conv_impl, fast_norm), start, goal
-        )
+        cond = make_global_cond(cfg, encode_image(cfg, params, image, conv_impl), start, goal)
         return (cond, None, None) if with_fields else (cond, None)
     x = image
     if cfg.local.endpoints:
         x = jnp.concatenate([image, endpoint_heatmaps(cfg, start, goal)], axis=-1)
-    enc = _encoder(cfg, conv_impl, fast_norm, return_maps=True)
+    enc = _encoder(cfg, conv_impl, return_maps=True)
     pooled, maps = enc.apply({"params": params["encoder"]}, x)
     local, fields = _local_head(cfg, conv_impl).apply({"params": params["local"]}, maps)
     cond = make_global_cond(cfg, pooled, start, goal)
@@ -260,15 +250,13 @@ def predict_noise_from_film(
     x_t,
     film: dict,
     conv_impl: str = "xla",
-    upsample_impl: str = "xla",
-    fast_norm: bool = False,
     local=None,
 ) -> jax.Array:
     """x_t [B, T, 2] network frame, film from :func:`film_table` -> eps [B, T, 2] (unchecked: the
     sampler's inner loop; use :func:`predict_noise_from_cond` for checked calls). local
-    [B, T, C]: the local map features at x_t, for models with ``cfg.local``. The keyword
-    knobs change how, not what, is computed (see ``SamplerConfig``)."""
-    unet = _unet(cfg, conv_impl, upsample_impl, fast_norm)
+    [B, T, C]: the local map features at x_t, for models with ``cfg.local``. ``conv_impl``
+    changes how, not what, is computed (see ``networks.Conv1D``)."""
+    unet = _unet(cfg, conv_impl)
     return unet.apply({"params": params["unet"]}, _with_local(x_t, local), None, None, film)
 
 

@@ -1,4 +1,4 @@
-"""ConditionalUnet1D's denoising step in a few fused Pallas kernels (``conv_impl="pallas"``).
+"""ConditionalUnet1D's denoising step in a few fused Pallas kernels (``ExecConfig(conv="pallas")``).
 
 At one environment a denoising step is bound by how many kernels it launches, not by their work
 (``docs/benchmarks.md``): XLA runs each of the U-Net's residual blocks as ~12 kernels (tap
@@ -6,11 +6,15 @@ stacking, GEMM, two GroupNorm reductions, normalise + Mish + FiLM, ...). Here ea
 ``Conv1dBlock`` -- convolution, bias, GroupNorm, Mish and what follows it in the block (FiLM, or
 the residual branch and the add) -- is one kernel, and so is each down- and upsampling
 convolution: 29 Pallas kernels a step for the shipped (64, 128, 256) network instead of ~180.
-A block with a big convolution (``SPLIT_K``, ``SPLIT_MIN_TERMS``: all but the first block of the
-shipped network, so ~50 kernels a step) is two: the convolution split over input-channel slices,
-then the rest (``SPLIT_FUSE``: one). In the sampler's loop one more kernel ends the
-step (``FUSED_TAIL``, ``denoise_step``): the final 1x1 convolution, the scheduler's update and
-the inpainting, where XLA would run ~3 fusions.
+A block with a big convolution (``KernelConfig.split_k``, ``split_min_terms``: all but the first
+block of the shipped network, so ~50 kernels a step) is two: the convolution split over
+input-channel slices, then the rest. In the sampler's loop one more kernel ends the step
+(``KernelConfig.fused_tail``, ``denoise_step``): the final 1x1 convolution, the scheduler's
+update from its coefficient table and the inpainting, where XLA would run ~3 fusions.
+
+Launch and tiling come from a :class:`dippest_jax.exec.KernelConfig` passed down the calls (a
+static part of the sampler's config), never from module state. The U-Net's topology is
+:func:`dippest_jax.model.networks.unet_plan`, the same list the Flax module walks.
 
 The result equals :class:`dippest_jax.model.networks.ConditionalUnet1D`'s (``film`` given) up to
 float rounding (``tests/test_fused.py``). The kernels are written for Pallas' Triton backend (GPU);
@@ -32,7 +36,6 @@ per-step slicing kernels run.
 
 from __future__ import annotations
 
-from contextlib import contextmanager
 from functools import partial
 
 import jax
@@ -40,95 +43,15 @@ import jax.numpy as jnp
 from jax.experimental import pallas as pl
 from jax.experimental.pallas import triton as pltriton
 
-from dippest_jax.diffusion.schedulers import alphas_at
+from dippest_jax.exec import KernelConfig
 from dippest_jax.model.config import UNetConfig
-from dippest_jax.model.networks import GN_EPS
+from dippest_jax.model.networks import GN_EPS, unet_plan
 
 HALO = 8  # zero rows before the valid rows (>= the convolution's padding, even)
 TAIL = 24  # zero rows after the computed rows (room for the taps' and the pairs' reads)
 MIN_ROWS = 16  # Triton's dot needs >= 16 rows
 IN_PAD = 16  # the path's 2 input channels (and residual inputs) padded to this, for the dot
-# Triton launch and tiling knobs (read when a kernel is traced; same result): warps per program,
-# and the most elements of one input slice that a program multiplies at once (rows x channels)
-# (session 10, H100: 4 warps, 2,048-element chunks, 2 stages measured fastest of the variants
-# tried, 201 / 299 us a step at T = 32 / 128 against 215 / 364 with session 9's 4 : 8192 : 1;
-# 3 stages at 2,048 asked for more shared memory than the card has; docs/benchmarks.md)
-NUM_WARPS = 4
-CHUNK_ELEMS = 2048
-# > 1: the convolutions' input-channel chunks as a loop that Triton pipelines over this many
-# stages (loads of the next chunks in flight during the current dot); 1: a static chain of them
-# (what session 9 measured)
-NUM_STAGES = 2
-# > 1: a Conv1dBlock whose convolution sums at least SPLIT_MIN_TERMS input terms (taps x input
-# channels) runs as two kernels: the convolution split over slices of the input channels (each
-# program reads only its slice of the weights, that many more programs), then one that sums the
-# partial results and applies bias, GroupNorm, Mish and FiLM / the residual. The slices: SPLIT_K,
-# halved until every input's channels divide into slices of >= 16 (the dot's minimum). 1: one
-# kernel a block. The same result up to float summation order (tests/test_fused.py).
-# (session 11, H100, 4 paths: 8 took a step from 198.6 to 168.9 us at T = 32 and from 346.6 to
-# 235.7 us at T = 128, same call; docs/benchmarks.md). SPLIT_MIN_TERMS 256 splits the 64- and
-# 128-channel levels' convolutions too (session 13, H100, same call: 171.2 / 214.9 against
-# 180.9 / 230.6 us a step at T = 64 / 128 with 1,024; 167.8 against 167.5 at T = 32)
-SPLIT_K = 8
-SPLIT_MIN_TERMS = 256
-# True: a split block is one kernel instead of two: each program writes its slice's partial sum,
-# then counts itself done on an atomic counter of its (paths, channel tile); the program that
-# finds it was the last sums the slices in their fixed order (so the result does not depend on
-# which one it was) and applies the rest of the block. The counters are zero between kernels
-# (the last program subtracts what its tile added). The same sums in the same order as two
-# kernels (tests/test_fused.py; experiments/check_fused_gpu.py on the card). Slower on an H100
-# (session 12, same call: one U-Net step of 4 paths at T = 64 190.2 us against 182.8 split in
-# two kernels; the 1-env frame 3.46 against 3.07 ms DDIM-10), so off
-SPLIT_FUSE = False
-# > 1: each Conv1dBlock program computes this many paths (when the batch divides by it), so a
-# weight chunk is loaded once for all of them (fewer programs, as many dots); 1: a program per
-# path. The same result (tests/test_fused.py); slower on an H100 (session 11: 2 paths a program
-# with SPLIT_K 8, 230.5 us a step at T = 32 against 168.9; 4 paths asked for more shared memory
-# than the card has unsplit, and took 433.2 us split)
-PATHS_PER_PROGRAM = 1
-# True: the sampler's fused loop ends each step with one more kernel (``denoise_step``) that
-# applies the final 1x1 convolution, the scheduler's update and the inpainting and writes the
-# next step's input buffer, instead of the XLA kernels doing the same (the loop then carries the
-# layout buffer); not with guidance (its gradient needs the XLA path). The same result up to
-# float rounding (tests/test_fused.py; experiments/check_fused_gpu.py on the card). Session 12,
-# H100, the 1-env frame, same call: 3.21 against 3.45 ms DDIM-10, 18.12 against 18.45 ms
-# DDPM-100 (with split blocks in one kernel, the other call: 3.36 / 19.85 against 3.46 / 20.33)
-FUSED_TAIL = True
-# the launch knobs above, in the order a launch string gives them (see ``launch``)
-LAUNCH_KNOBS = (
-    "NUM_WARPS",
-    "CHUNK_ELEMS",
-    "NUM_STAGES",
-    "SPLIT_K",
-    "PATHS_PER_PROGRAM",
-    "SPLIT_MIN_TERMS",
-    "SPLIT_FUSE",
-)
-
-
-@contextmanager
-def launch(spec: str | None):
-    """Trace the kernels with other launch knobs: ``spec``
-    "W:C[:S[:SPLIT[:PATHS[:MIN[:FUSE]]]]]" (``LAUNCH_KNOBS`` in order: positive ints, FUSE 0 or
-    1; fewer fields leave the rest as they are; None or "" changes nothing). The knobs are read
-    when a kernel is traced, so jit (or lower) inside the ``with``; they are restored after
-    it."""
-    fields = spec.split(":") if spec else []
-    ok = len(fields) <= len(LAUNCH_KNOBS) and all(f.isdigit() for f in fields)
-    ok = ok and all(int(f) >= 1 for f in fields[:6]) and all(f in "01" for f in fields[6:])
-    if not ok:
-        raise ValueError(
-            "spec: expected up to 7 fields W:C[:S[:SPLIT[:PATHS[:MIN[:FUSE]]]]], positive ints "
-            f"and FUSE 0 or 1 ({', '.join(LAUNCH_KNOBS)}), got {spec!r}"
-        )
-    vals = [int(f) for f in fields[:6]] + [bool(int(f)) for f in fields[6:]]
-    mod = globals()
-    old = {k: mod[k] for k in LAUNCH_KNOBS}
-    mod.update(zip(LAUNCH_KNOBS, vals, strict=False))
-    try:
-        yield
-    finally:
-        mod.update(old)
+DEFAULT_KERNELS = KernelConfig()
 
 
 def rows_of(t: int) -> int:
@@ -162,11 +85,11 @@ def _mish(y):
     return y * jnp.tanh(sp)
 
 
-def _chunk(c: int, rows: int) -> int:
+def _chunk(c: int, rows: int, chunk_elems: int = DEFAULT_KERNELS.chunk_elems) -> int:
     """Input channels per dot: all of them where the slice is small (the deep, short levels),
-    fewer, down to 16, where it is long."""
+    fewer, down to 16, where it is long (at most ``chunk_elems`` rows x channels)."""
     ck = 16
-    while ck < c and 2 * ck * rows <= CHUNK_ELEMS and c % (2 * ck) == 0:
+    while ck < c and 2 * ck * rows <= chunk_elems and c % (2 * ck) == 0:
         ck *= 2
     return min(ck, c)
 
@@ -176,20 +99,20 @@ def _tile(c_out: int, group: int) -> int:
     return max(group, 16) if c_out % max(group, 16) == 0 else c_out
 
 
-def _dot_taps(x_refs, w_ref, bs, row0, n_rows: int, c0, ct: int, k: int, dt, splits=1, sl=None):
+def _dot_taps(x_refs, w_ref, bs, row0, n_rows: int, c0, ct: int, k: int, dt, kc, splits=1, sl=None):
     """For each path b of ``bs``: sum_j sum_inputs x[b, row0 + j : row0 + j + n_rows, channels]
     @ w[j, those channels, c0 : c0 + ct] -> a list of [n_rows, ct] float32, one a path. The
     weight chunks are loaded once for all of ``bs``. ``splits`` > 1: only slice ``sl`` (of
     ``splits``) of each input's channels.
 
-    With ``NUM_STAGES`` > 1 the input-channel chunks of each input are a ``fori_loop`` (so
+    With ``kc.num_stages`` > 1 the input-channel chunks of each input are a ``fori_loop`` (so
     Triton can pipeline their loads over that many stages); otherwise a static chain."""
     accs = tuple(jnp.zeros((n_rows, ct), jnp.float32) for _ in bs)
     off = 0
     for x_ref in x_refs:
         c_in = x_ref.shape[-1]
         cs = c_in // splits
-        ck = _chunk(cs, n_rows)
+        ck = _chunk(cs, n_rows, kc.chunk_elems)
         base = 0 if splits == 1 else pl.multiple_of(sl * cs, cs)
 
         def chunk(cc, accs, off=off, x_ref=x_ref, ck=ck, base=base):
@@ -201,7 +124,7 @@ def _dot_taps(x_refs, w_ref, bs, row0, n_rows: int, c0, ct: int, k: int, dt, spl
                     accs[q] += jnp.dot(xs, ws, preferred_element_type=jnp.float32)
             return tuple(accs)
 
-        if NUM_STAGES > 1 and cs // ck > 1:
+        if kc.num_stages > 1 and cs // ck > 1:
             body = lambda i, a, chunk=chunk, ck=ck: chunk(pl.multiple_of(i * ck, ck), a)
             accs = jax.lax.fori_loop(0, cs // ck, body, accs)
         else:
@@ -211,22 +134,21 @@ def _dot_taps(x_refs, w_ref, bs, row0, n_rows: int, c0, ct: int, k: int, dt, spl
     return list(accs)
 
 
-def _paths(n_paths: int) -> list:
-    """The paths of this program: ``n_paths`` from program_id(0) * n_paths on."""
-    b0 = pl.program_id(0) * n_paths
-    return [b0 + q for q in range(n_paths)]
+def _paths() -> list:
+    """The path of this program (one a program: several measured slower on an H100)."""
+    return [pl.program_id(0)]
 
 
-def _partial_kernel(*refs, n_in, t, k, ct, splits, n_paths, dt):
-    """One slice of a split convolution (``SPLIT_K``): for the program's paths, channel tile
+def _partial_kernel(*refs, n_in, t, k, ct, splits, dt, kc):
+    """One slice of a split convolution (``kc.split_k``): for the program's path, channel tile
     and slice s, sum_j sum_inputs x[:, slice s of the input's channels] @ w[j, those channels,
     tile] -> partials[s, path, :, tile]. refs: inputs (n_in), w, out [S, N, rows, C_out]."""
     xs, w_ref, o_ref = refs[:n_in], refs[n_in], refs[n_in + 1]
-    bs = _paths(n_paths)
+    bs = _paths()
     c0 = pl.program_id(1) * ct
     sl = pl.program_id(2)
     n = rows_of(t)
-    accs = _dot_taps(xs, w_ref, bs, HALO - k // 2, n, c0, ct, k, dt, splits, sl)
+    accs = _dot_taps(xs, w_ref, bs, HALO - k // 2, n, c0, ct, k, dt, kc, splits, sl)
     for b, acc in zip(bs, accs, strict=True):
         o_ref[sl, b, pl.ds(0, n), pl.ds(c0, ct)] = acc
 
@@ -243,9 +165,9 @@ def _pop_rest(refs: list, film: bool, res: int, res_proj: bool) -> dict:
     return r
 
 
-def _block_kernel(*refs, n_in, t, k, group, ct, film, res, res_proj, dt, splits=0, n_paths=1):
-    """Conv1d(k, 'same') + bias -> GroupNorm -> Mish [-> FiLM] [+ residual] for ``n_paths``
-    paths and one channel tile. refs: inputs (n_in), w, bias, gamma, beta, [film table, step
+def _block_kernel(*refs, n_in, t, k, group, ct, film, res, res_proj, dt, kc, splits=0):
+    """Conv1d(k, 'same') + bias -> GroupNorm -> Mish [-> FiLM] [+ residual] for one path and
+    one channel tile. refs: inputs (n_in), w, bias, gamma, beta, [film table, step
     index], [residual inputs..., [w_res, b_res]], out. ``splits`` > 0: the convolution is
     given, as that many partial sums (the single input [S, N, rows, C_out] of
     ``_partial_kernel``; w is then not among the refs)."""
@@ -254,7 +176,7 @@ def _block_kernel(*refs, n_in, t, k, group, ct, film, res, res_proj, dt, splits=
     w_ref = None if splits else refs.pop(0)
     rest = _pop_rest(refs, film, res, res_proj)
     (o_ref,) = refs
-    bs = _paths(n_paths)
+    bs = _paths()
     c0 = pl.program_id(1) * ct
     n = rows_of(t)
     if splits:
@@ -265,61 +187,18 @@ def _block_kernel(*refs, n_in, t, k, group, ct, film, res, res_proj, dt, splits=
                 acc += xs[0][sl, b, pl.ds(0, n), pl.ds(c0, ct)]
             accs.append(acc)
     else:
-        accs = _dot_taps(xs, w_ref, bs, HALO - k // 2, n, c0, ct, k, dt)
-    _epilogue(accs, bs, rest, o_ref, t=t, group=group, ct=ct, c0=c0, film=film, dt=dt)
+        accs = _dot_taps(xs, w_ref, bs, HALO - k // 2, n, c0, ct, k, dt, kc)
+    _epilogue(accs, bs, rest, o_ref, t=t, group=group, ct=ct, c0=c0, film=film, dt=dt, kc=kc)
 
 
-def _split_block_kernel(*refs, n_in, t, k, group, ct, film, res, res_proj, dt, splits, n_paths,
-                        gpu):  # fmt: skip
-    """A split block in one kernel (``SPLIT_FUSE``): program (paths, tile, slice) writes its
-    slice's partial sum, then adds 1 to its (paths, tile) counter; the program that finds the
-    counter at ``splits`` - 1 (the last to finish) sums the partials in slice order, applies
-    the rest of the block (``_epilogue``) and takes the counter back to zero. refs: inputs
-    (n_in), w, the rest as ``_block_kernel``'s, counters (aliased to the last output), then
-    the outputs partials [S, N, rows, C_out], out, counters."""
-    refs = list(refs)
-    xs = [refs.pop(0) for _ in range(n_in)]
-    w_ref = refs.pop(0)
-    rest = _pop_rest(refs, film, res, res_proj)
-    _, part_ref, o_ref, cnt_ref = refs
-    bs = _paths(n_paths)
-    tile = pl.program_id(1)
-    c0 = tile * ct
-    sl = pl.program_id(2)
-    n = rows_of(t)
-    accs = _dot_taps(xs, w_ref, bs, HALO - k // 2, n, c0, ct, k, dt, splits, sl)
-    for b, acc in zip(bs, accs, strict=True):
-        part_ref[sl, b, pl.ds(0, n), pl.ds(c0, ct)] = acc
-    if gpu:  # every thread's partial stored before the one atomic (acquire-release, GPU scope)
-        pltriton.debug_barrier()
-    idx = pl.program_id(0) * (o_ref.shape[-1] // ct) + tile
-    done = pltriton.atomic_add(cnt_ref, (idx,), jnp.int32(1))  # the count before this program's
-
-    def last():
-        sums = []
-        for b in bs:
-            acc = jnp.zeros((n, ct), jnp.float32)
-            for s in range(splits):
-                at = (s, b, pl.ds(0, n), pl.ds(c0, ct))
-                if gpu:  # past L1: the other programs' partials
-                    acc += pltriton.load(part_ref.at[at], volatile=True)
-                else:
-                    acc += part_ref[at]
-            sums.append(acc)
-        _epilogue(sums, bs, rest, o_ref, t=t, group=group, ct=ct, c0=c0, film=film, dt=dt)
-        pltriton.atomic_add(cnt_ref, (idx,), jnp.int32(-splits))
-
-    jax.lax.cond(done == splits - 1, last, lambda: None)
-
-
-def _epilogue(accs, bs, rest: dict, o_ref, *, t, group, ct, c0, film, dt):
+def _epilogue(accs, bs, rest: dict, o_ref, *, t, group, ct, c0, film, dt, kc):
     """The block after its convolution, for each path b of ``bs`` (accs: its [rows, ct] float32
     convolution): bias -> GroupNorm -> Mish [-> FiLM] [+ residual] -> o_ref's channel tile."""
     c_out = o_ref.shape[-1]
     n = rows_of(t)
     r_refs = rest["res"]
     if r_refs and "wr" in rest:
-        r_accs = _dot_taps(r_refs, rest["wr"], bs, HALO, n, c0, ct, 1, dt)
+        r_accs = _dot_taps(r_refs, rest["wr"], bs, HALO, n, c0, ct, 1, dt, kc)
     bias = rest["b"][pl.ds(c0, ct)].astype(jnp.float32)[None, :]
     gamma = rest["g"][pl.ds(c0, ct)].astype(jnp.float32)[None, :]
     beta = rest["be"][pl.ds(c0, ct)].astype(jnp.float32)[None, :]
@@ -358,7 +237,7 @@ def _epilogue(accs, bs, rest: dict, o_ref, *, t, group, ct, c0, film, dt):
         _zero_rows(o_ref, b, HALO + n, o_ref.shape[1] - HALO - n, c0, ct, o_ref.dtype)
 
 
-def _down_kernel(x_ref, w_ref, b_ref, o_ref, *, t_out, ct, dt):
+def _down_kernel(x_ref, w_ref, b_ref, o_ref, *, t_out, ct, dt, chunk_elems):
     """Conv1d(k=3, stride 2, padding 1) on the pairs view of the input ([R / 2, 2C]: row pair
     i = rows 2i, 2i + 1): output t reads rows 2t - 1, 2t, 2t + 1 of the valid rows."""
     c = x_ref.shape[-1] // 2
@@ -367,7 +246,7 @@ def _down_kernel(x_ref, w_ref, b_ref, o_ref, *, t_out, ct, dt):
     n = rows_of(t_out)
     q = HALO // 2  # the pair of the first valid row
     acc = jnp.zeros((n, ct), jnp.float32)
-    ck = _chunk(c, n)
+    ck = _chunk(c, n, chunk_elems)
     for j, (r0, half) in enumerate(((q - 1, 1), (q, 0), (q, 1))):
         for cc in range(0, c, ck):
             xs = x_ref[b, pl.ds(r0, n), pl.ds(half * c + cc, ck)].astype(dt)
@@ -380,7 +259,7 @@ def _down_kernel(x_ref, w_ref, b_ref, o_ref, *, t_out, ct, dt):
     _zero_rows(o_ref, b, HALO + n, o_ref.shape[1] - HALO - n, c0, ct, o_ref.dtype)
 
 
-def _up_kernel(x_ref, w_ref, b_ref, o_ref, *, t_in, ct, dt):
+def _up_kernel(x_ref, w_ref, b_ref, o_ref, *, t_in, ct, dt, chunk_elems):
     """torch ConvTranspose1d(k=4, stride 2, padding 1) into the pairs view of the output
     ([R' / 2, 2C]): y[2i] = x[i-1] w3 + x[i] w1, y[2i+1] = x[i] w2 + x[i+1] w0."""
     c_in = x_ref.shape[-1]
@@ -391,7 +270,7 @@ def _up_kernel(x_ref, w_ref, b_ref, o_ref, *, t_in, ct, dt):
     q = HALO // 2
     row_ok = jax.lax.broadcasted_iota(jnp.int32, (n, ct), 0) < t_in
     bias = b_ref[pl.ds(c0, ct)].astype(jnp.float32)[None, :]
-    ck = _chunk(c_in, n)
+    ck = _chunk(c_in, n, chunk_elems)
     for half, taps in ((0, ((-1, 3), (0, 1))), (1, ((0, 2), (1, 0)))):
         acc = jnp.zeros((n, ct), jnp.float32)
         for shift, tap in taps:
@@ -406,58 +285,37 @@ def _up_kernel(x_ref, w_ref, b_ref, o_ref, *, t_in, ct, dt):
         _zero_rows(o_ref, b, q + n, rest, half * c + c0, ct, o_ref.dtype)
 
 
-def _call(kernel, grid, out_shape, args, interpret: bool, aliases=None):
-    kw = {"input_output_aliases": aliases} if aliases else {}
+def _call(kernel, grid, out_shape, args, interpret: bool, kc: KernelConfig):
+    kw = {}
     if not interpret:
-        kw["compiler_params"] = pltriton.CompilerParams(num_warps=NUM_WARPS, num_stages=NUM_STAGES)
+        kw["compiler_params"] = pltriton.CompilerParams(
+            num_warps=kc.num_warps, num_stages=kc.num_stages
+        )
     return pl.pallas_call(kernel, out_shape=out_shape, grid=grid, interpret=interpret, **kw)(*args)
 
 
 def conv_block(
-    xs, p, t, group, *, film=None, residual=None, dtype=jnp.float32, interpret=False, out_dtype=None
-):
+    xs, p, t, group, *, film=None, residual=None, dtype=jnp.float32, interpret=False,
+    out_dtype=None, kernels: KernelConfig = DEFAULT_KERNELS,
+):  # fmt: skip
     """One fused Conv1dBlock on layout buffers. xs: inputs [N, R, C_i] (channels concatenated);
     p: {"conv": {kernel [K, sum C_i, C_out], bias}, "norm": {scale, bias}}; film: (table [S,
     2 C_out], step index [1] int32) or None; residual: (inputs, {kernel [1, C, C_out], bias} or
     None for the identity) or None -> [N, R, C_out]."""
-    kw = dict(film=film, residual=residual, dtype=dtype, interpret=interpret, out_dtype=out_dtype)
-    return _conv_block(xs, p, t, group, None, **kw)[0]
-
-
-def counters(n_paths: int, cfg: UNetConfig) -> jax.Array:
-    """Zeroed counters for ``SPLIT_FUSE``'s split blocks: one per (path, channel tile) of the
-    widest level (every split block of a step reuses them; each leaves them at zero)."""
-    tiles = max(f // _tile(f, f // cfg.n_groups) for f in cfg.down_dims)
-    return jnp.zeros((n_paths * tiles,), jnp.int32)
-
-
-def _conv_block(
-    xs, p, t, group, cnt, *, film=None, residual=None, dtype=jnp.float32, interpret=False,
-    out_dtype=None,
-):  # fmt: skip
-    """``conv_block`` threading ``SPLIT_FUSE``'s counters (``counters``; None: zeroed here
-    when needed) -> (out, counters)."""
+    kc = kernels
     w, bias = p["conv"]["kernel"], p["conv"]["bias"]
     c_out = w.shape[-1]
     ct = _tile(c_out, group)
     n_b, r = xs[0].shape[:2]
-    splits = _splits(xs, w.shape[0])
-    n_p = PATHS_PER_PROGRAM if n_b % PATHS_PER_PROGRAM == 0 else 1
+    splits = _splits(xs, w.shape[0], kc)
     out = jax.ShapeDtypeStruct((n_b, r, c_out), out_dtype or xs[0].dtype)
-    one_kernel = bool(splits) and SPLIT_FUSE
-    if splits and not one_kernel:
+    if splits:
         part = partial(
-            _partial_kernel,
-            n_in=len(xs),
-            t=t,
-            k=w.shape[0],
-            ct=ct,
-            splits=splits,
-            n_paths=n_p,
-            dt=dtype,
-        )
+            _partial_kernel, n_in=len(xs), t=t, k=w.shape[0], ct=ct, splits=splits, dt=dtype,
+            kc=kc,
+        )  # fmt: skip
         shape = jax.ShapeDtypeStruct((splits, n_b, rows_of(t), c_out), jnp.float32)
-        xs = [_call(part, (n_b // n_p, c_out // ct, splits), shape, [*xs, w], interpret)]
+        xs = [_call(part, (n_b, c_out // ct, splits), shape, [*xs, w], interpret, kc)]
         args = [*xs, bias, p["norm"]["scale"], p["norm"]["bias"]]
     else:
         args = [*xs, w, bias, p["norm"]["scale"], p["norm"]["bias"]]
@@ -481,57 +339,44 @@ def _conv_block(
         res=n_res,
         res_proj=proj,
         dt=dtype,
+        kc=kc,
         splits=splits,
-        n_paths=n_p,
     )
-    if not one_kernel:
-        return _call(
-            partial(_block_kernel, **kw), (n_b // n_p, c_out // ct), out, args, interpret
-        ), cnt
-    need = (n_b // n_p) * (c_out // ct)
-    if cnt is None or cnt.shape[0] < need:
-        cnt = jnp.zeros((need,), jnp.int32)
-    kern = partial(_split_block_kernel, **kw, gpu=not interpret)
-    shapes = (
-        jax.ShapeDtypeStruct((splits, n_b, rows_of(t), c_out), jnp.float32),
-        out,
-        jax.ShapeDtypeStruct(cnt.shape, jnp.int32),
-    )
-    grid = (n_b // n_p, c_out // ct, splits)
-    _, y, cnt = _call(kern, grid, shapes, [*args, cnt], interpret, aliases={len(args): 2})
-    return y, cnt
+    return _call(partial(_block_kernel, **kw), (n_b, c_out // ct), out, args, interpret, kc)
 
 
-def _splits(xs, k: int) -> int:
+def _splits(xs, k: int, kc: KernelConfig) -> int:
     """How many input-channel slices a block's convolution is split into (0: not split):
-    ``SPLIT_K``, halved until every input's channels divide into slices of >= 16."""
+    ``kc.split_k``, halved until every input's channels divide into slices of >= 16, for
+    convolutions of at least ``kc.split_min_terms`` terms."""
     chans = [x.shape[-1] for x in xs]
-    if SPLIT_K < 2 or k * sum(chans) < SPLIT_MIN_TERMS:
+    if kc.split_k < 2 or k * sum(chans) < kc.split_min_terms:
         return 0
-    s = SPLIT_K
+    s = kc.split_k
     while s > 1 and not all(c % s == 0 and c // s >= 16 for c in chans):
         s //= 2
     return s if s > 1 else 0
 
 
-def downsample(x, p, t_in, *, dtype=jnp.float32, interpret=False):
+def downsample(x, p, t_in, *, dtype=jnp.float32, interpret=False, kernels=DEFAULT_KERNELS):
     n_b, r, c = x.shape
     c_out = p["kernel"].shape[-1]
     ct = _tile(c_out, 32)
     pairs = x.reshape(n_b, r // 2, 2 * c)
-    kern = partial(_down_kernel, t_out=t_in // 2, ct=ct, dt=dtype)
+    kern = partial(_down_kernel, t_out=t_in // 2, ct=ct, dt=dtype, chunk_elems=kernels.chunk_elems)
     out = jax.ShapeDtypeStruct((n_b, buffer_rows(t_in // 2), c_out), x.dtype)
-    return _call(kern, (n_b, c_out // ct), out, [pairs, p["kernel"], p["bias"]], interpret)
+    args = [pairs, p["kernel"], p["bias"]]
+    return _call(kern, (n_b, c_out // ct), out, args, interpret, kernels)
 
 
-def upsample(x, p, t_in, *, dtype=jnp.float32, interpret=False):
+def upsample(x, p, t_in, *, dtype=jnp.float32, interpret=False, kernels=DEFAULT_KERNELS):
     n_b, _, _ = x.shape
     c_out = p["kernel"].shape[-1]
     ct = _tile(c_out, 32)
     r_out = buffer_rows(2 * t_in)
-    kern = partial(_up_kernel, t_in=t_in, ct=ct, dt=dtype)
+    kern = partial(_up_kernel, t_in=t_in, ct=ct, dt=dtype, chunk_elems=kernels.chunk_elems)
     out = jax.ShapeDtypeStruct((n_b, r_out // 2, 2 * c_out), x.dtype)
-    y = _call(kern, (n_b, c_out // ct), out, [x, p["kernel"], p["bias"]], interpret)
+    y = _call(kern, (n_b, c_out // ct), out, [x, p["kernel"], p["bias"]], interpret, kernels)
     return y.reshape(n_b, r_out, c_out)
 
 
@@ -572,15 +417,15 @@ def check_config(cfg: UNetConfig, horizon: int) -> None:
     """What the kernels need: power-of-two levels (Triton's tensor shapes), FiLM with scale and
     bias, and channel counts that split into whole GroupNorm groups."""
     if horizon & (horizon - 1):
-        raise ValueError(f"horizon: conv_impl='pallas' needs a power of two, got {horizon}")
+        raise ValueError(f"horizon: conv='pallas' needs a power of two, got {horizon}")
     if not cfg.cond_predict_scale:
-        raise ValueError("conv_impl: 'pallas' needs cond_predict_scale=True (FiLM scale and bias)")
+        raise ValueError("exec.conv: 'pallas' needs cond_predict_scale=True (FiLM scale and bias)")
     if cfg.input_dim > IN_PAD:
-        raise ValueError(f"conv_impl: 'pallas' needs input_dim <= {IN_PAD}, got {cfg.input_dim}")
+        raise ValueError(f"exec.conv: 'pallas' needs input_dim <= {IN_PAD}, got {cfg.input_dim}")
     for f in cfg.down_dims:
         if f % 16 or f & (f - 1):
             raise ValueError(
-                f"down_dims: conv_impl='pallas' needs powers of two >= 16, got {cfg.down_dims}"
+                f"down_dims: conv='pallas' needs powers of two >= 16, got {cfg.down_dims}"
             )
 
 
@@ -593,82 +438,61 @@ def supports(cfg: UNetConfig, horizon: int) -> bool:
     return True
 
 
-def unet_eps(cfg: UNetConfig, fp: dict, x, film: dict, s_idx, *, dtype=jnp.float32, interpret=None):
+def unet_eps(
+    cfg: UNetConfig, fp: dict, x, film: dict, s_idx, *, dtype=jnp.float32, interpret=None,
+    kernels: KernelConfig = DEFAULT_KERNELS,
+):  # fmt: skip
     """x [N, T, input_dim] (network frame), fp from :func:`prepare_params`, film {block: [S, n]}
     (the step table shared by the N paths, ``model.film_table``), s_idx [1] int32: the step's
     row of it -> eps [N, T, input_dim] float32."""
     t = x.shape[1]
     act = jnp.float32 if dtype == jnp.float32 else dtype
-    h = _trunk(cfg, fp, to_layout(x.astype(act), IN_PAD), t, film, s_idx, dtype, interpret)
+    buf = to_layout(x.astype(act), IN_PAD)
+    h = _trunk(cfg, fp, buf, t, film, s_idx, dtype, interpret, kernels)
     w, b = fp["final_conv"]["kernel"], fp["final_conv"]["bias"]
     y = from_layout(h, t).astype(jnp.float32) @ w[0].astype(jnp.float32) + b
     return y
 
 
-def _trunk(cfg: UNetConfig, fp: dict, h, t: int, film: dict, s_idx, dtype, interpret):
-    """The U-Net up to its final 1x1 convolution: the layout buffer [N, R, IN_PAD] of a step's
-    input -> the final block's output buffer [N, R, down_dims[0]]."""
+def _trunk(cfg: UNetConfig, fp: dict, h, t: int, film: dict, s_idx, dtype, interpret, kc):
+    """The U-Net up to its final 1x1 convolution, walking :func:`unet_plan`: the layout buffer
+    [N, R, IN_PAD] of a step's input -> the final block's output buffer [N, R, down_dims[0]]."""
     if interpret is None:
         interpret = jax.default_backend() != "gpu"
     check_config(cfg, t)
     g = lambda f: f // cfg.n_groups
-    kw = dict(dtype=dtype, interpret=interpret)
-    cnt = counters(h.shape[0], cfg) if SPLIT_FUSE else None
+    kw = dict(dtype=dtype, interpret=interpret, kernels=kc)
 
-    def res_block(inputs, name, t, cnt):
+    def res_block(inputs, name, t):
         p = fp[name]
         f = p["block0"]["conv"]["kernel"].shape[-1]
-        h, cnt = _conv_block(inputs, p["block0"], t, g(f), cnt, film=(film[name], s_idx), **kw)
-        res = (inputs, p.get("residual"))
-        return _conv_block([h], p["block1"], t, g(f), cnt, residual=res, **kw)
+        h = conv_block(inputs, p["block0"], t, g(f), film=(film[name], s_idx), **kw)
+        return conv_block([h], p["block1"], t, g(f), residual=(inputs, p.get("residual")), **kw)
 
     skips = []
-    n = len(cfg.down_dims)
-    for i in range(n):
-        h, cnt = res_block([h], f"down{i}_res0", t, cnt)
-        h, cnt = res_block([h], f"down{i}_res1", t, cnt)
-        skips.append(h)
-        if i < n - 1:
-            h = downsample(h, fp[f"down{i}_downsample"], t, **kw)
+    for op in unet_plan(cfg):
+        if op.kind == "res":
+            h = res_block([h], op.name, t)
+        elif op.kind == "res_skip":
+            h = res_block([h, skips.pop()], op.name, t)
+        elif op.kind == "skip":
+            skips.append(h)
+        elif op.kind == "down":
+            h = downsample(h, fp[op.name], t, **kw)
             t //= 2
-    for j in range(2):
-        h, cnt = res_block([h], f"mid{j}", t, cnt)
-    for i in range(n - 1):
-        h, cnt = res_block([h, skips.pop()], f"up{i}_res0", t, cnt)
-        h, cnt = res_block([h], f"up{i}_res1", t, cnt)
-        h = upsample(h, fp[f"up{i}_upsample"], t, **kw)
-        t *= 2
-    f0 = cfg.down_dims[0]
-    return _conv_block([h], fp["final_block"], t, g(f0), cnt, **kw)[0]
+        elif op.kind == "up":
+            h = upsample(h, fp[op.name], t, **kw)
+            t *= 2
+        else:  # "final"
+            h = conv_block([h], fp[op.name], t, g(op.features), **kw)
+    return h
 
 
-# the scheduler's update as ``denoise_step`` applies it, one row of coefficients a step:
-# x0 = clip((x - Q eps) / P), x_prev = A x0 + B x + C eps + D z (``step_coefficients``)
-COEFS = ("P", "Q", "A", "B", "C", "D")
-_COEF_PAD = 8  # a row's length in the table (a power of two, for Triton)
-
-
-def step_coefficients(sched, eta: float = 0.0, ddpm: bool = True):
-    """[S, 8] float32: for each of ``sched.timesteps`` the update's (P, Q, A, B, C, D) (then
-    zeros), equal to ``schedulers.ddpm_step`` (``ddpm``) or ``ddim_step`` with ``eta``."""
-    t = sched.timesteps
-    a_t, a_prev = alphas_at(sched, t)
-    p, q = jnp.sqrt(a_t), jnp.sqrt(1.0 - a_t)
-    zero = jnp.zeros_like(a_t)
-    if ddpm:
-        b_t, b_prev = 1.0 - a_t, 1.0 - a_prev
-        cur_alpha = a_t / a_prev
-        cur_beta = 1.0 - cur_alpha
-        var = jnp.maximum(b_prev / b_t * cur_beta, 1e-20)
-        a = jnp.sqrt(a_prev) * cur_beta / b_t  # the posterior mean's x0 and x_t weights
-        b = jnp.sqrt(cur_alpha) * b_prev / b_t
-        rows = (p, q, a, b, zero, jnp.where(t > 0, jnp.sqrt(var), 0.0))
-    else:
-        var = (1.0 - a_prev) / (1.0 - a_t) * (1.0 - a_t / a_prev)
-        std = eta * jnp.sqrt(var)
-        rows = (p, q, jnp.sqrt(a_prev), zero, jnp.sqrt(1.0 - a_prev - std**2), std)
-    rows = rows + (zero,) * (_COEF_PAD - len(rows))
-    return jnp.stack(rows, axis=1).astype(jnp.float32)
+# the scheduler's update as ``denoise_step`` applies it, one row of the scheduler's coefficient
+# table a step (dippest_jax.diffusion.schedulers.coefficient_table, passed in):
+# x0 = clip((x - Q eps) / P), x_prev = A x0 + B x + C eps + D z
+N_COEFS = 6
+_COEF_PAD = 8  # a row's length in the kernel's table (a power of two, for Triton)
 
 
 def _tail_kernel(*refs, t, d, clip, noise, inpaint):
@@ -689,7 +513,7 @@ def _tail_kernel(*refs, t, d, clip, noise, inpaint):
     x = x_ref[b, pl.ds(HALO, n), :].astype(jnp.float32)
     row = c_ref[s, pl.ds(0, _COEF_PAD)]
     idx = jax.lax.broadcasted_iota(jnp.int32, (_COEF_PAD,), 0)
-    k = [jnp.sum(jnp.where(idx == i, row, 0.0)) for i in range(len(COEFS))]
+    k = [jnp.sum(jnp.where(idx == i, row, 0.0)) for i in range(N_COEFS)]
     x0 = (x - k[1] * eps) / k[0]
     if clip is not None:
         x0 = jnp.clip(x0, -clip, clip)
@@ -722,21 +546,24 @@ def denoise_step(
     inpaint=True,
     dtype=jnp.float32,
     interpret=None,
+    kernels: KernelConfig = DEFAULT_KERNELS,
 ):
     """One whole reverse step on the layout buffer xb [N, R, IN_PAD] of N paths of T = ``t``
     points (``to_layout(x, IN_PAD)``): the U-Net, then one kernel for its final 1x1 convolution,
     the update x_prev = A clip((x - Q eps) / P) + B x + C eps + D z with row ``s_idx`` of
-    ``coef`` (:func:`step_coefficients`) and the inpainting (``pins`` [N, 2, IN_PAD]: each
-    path's first and last point, zero-padded) -> the next step's buffer. z [S, N, rows_of(t),
-    IN_PAD] (zero-padded noise of every step) or None; clip: the x0 clip range or None."""
+    ``coef`` [S, 6] (the scheduler's ``coefficient_table``) and the inpainting (``pins`` [N, 2,
+    IN_PAD]: each path's first and last point, zero-padded) -> the next step's buffer. z [S, N,
+    rows_of(t), IN_PAD] (zero-padded noise of every step) or None; clip: the x0 clip range or
+    None."""
     if interpret is None:
         interpret = jax.default_backend() != "gpu"
     act = jnp.float32 if dtype == jnp.float32 else dtype
-    h = _trunk(cfg, fp, xb.astype(act), t, film, s_idx, dtype, interpret)
+    h = _trunk(cfg, fp, xb.astype(act), t, film, s_idx, dtype, interpret, kernels)
     tail = fp["final_tail"]  # padded once, in prepare_params
+    coef = jnp.pad(coef.astype(jnp.float32), ((0, 0), (0, _COEF_PAD - coef.shape[-1])))
     args = [h, tail["kernel"], tail["bias"], xb, coef, s_idx] + ([z] if z is not None else [])
     args.append(pins)
     d = cfg.input_dim
     kern = partial(_tail_kernel, t=t, d=d, clip=clip, noise=z is not None, inpaint=inpaint)
     out = jax.ShapeDtypeStruct(xb.shape, xb.dtype)
-    return _call(kern, (xb.shape[0],), out, args, interpret)
+    return _call(kern, (xb.shape[0],), out, args, interpret, kernels)

@@ -8,6 +8,7 @@ converted from torch give the same numbers (see :mod:`dippest_jax.io.convert`).
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import flax.linen as nn
 import jax
@@ -22,11 +23,10 @@ def mish(x):
     return x * jnp.tanh(jax.nn.softplus(x))
 
 
-def _gn(groups: int, dtype, name: str, fast: bool = False) -> nn.GroupNorm:
-    """torch's GroupNorm. ``fast``: one-pass variance (E[x^2] - E[x]^2; one reduction instead of
-    two, the same up to float rounding for activations of moderate mean), a speed knob."""
+def _gn(groups: int, dtype, name: str) -> nn.GroupNorm:
+    """torch's GroupNorm (two-pass variance)."""
     return nn.GroupNorm(
-        num_groups=groups, epsilon=GN_EPS, dtype=dtype, use_fast_variance=fast, name=name
+        num_groups=groups, epsilon=GN_EPS, dtype=dtype, use_fast_variance=False, name=name
     )
 
 
@@ -68,7 +68,7 @@ class Conv2D(nn.Module):
         ]
         cols = jnp.concatenate(taps, axis=-1) if len(taps) > 1 else taps[0]
         # materialised before the GEMM: XLA 0.11's GPU GEMM fusion, fusing these (strided)
-        # slices into the dot's operand, fails a check in its tiling propagation (H100, session 10)
+        # slices into the dot's operand, fails a check in its tiling propagation (H100, S10)
         cols = jax.lax.optimization_barrier(cols)
         return cols @ w.reshape(k * k * c_in, self.features)
 
@@ -79,7 +79,6 @@ class BasicBlock(nn.Module):
     group_size: int
     dtype: jnp.dtype = jnp.float32
     conv_impl: str = "xla"
-    fast_norm: bool = False
 
     @nn.compact
     def __call__(self, x):
@@ -87,7 +86,7 @@ class BasicBlock(nn.Module):
         conv = lambda name, k, st, p: Conv2D(
             self.features, k, st, p, self.dtype, self.conv_impl, name=name
         )
-        gn = lambda name: _gn(g, self.dtype, name, self.fast_norm)
+        gn = lambda name: _gn(g, self.dtype, name)
         y = nn.relu(gn("bn1")(conv("conv1", 3, self.stride, 1)(x)))
         y = gn("bn2")(conv("conv2", 3, 1, 1)(y))
         if self.stride != 1 or x.shape[-1] != self.features:
@@ -98,13 +97,12 @@ class BasicBlock(nn.Module):
 class ResNetEncoder(nn.Module):
     """image [B, H, W, 3] float in [0, 1] -> feature [B, cfg.out_dim] (``EncoderConfig.pool``).
 
-    ``conv_impl`` / ``fast_norm``: how its convolutions and GroupNorms are computed (see
-    :class:`Conv2D` and ``_gn``), the same parameters and, up to float rounding, result."""
+    ``conv_impl``: how its convolutions are computed (see :class:`Conv2D`), the same parameters
+    and, up to float rounding, result."""
 
     cfg: EncoderConfig
     dtype: jnp.dtype = jnp.float32
     conv_impl: str = "xla"
-    fast_norm: bool = False
     return_maps: bool = False  # also return the stem's and every stage's feature map
 
     @nn.compact
@@ -112,7 +110,7 @@ class ResNetEncoder(nn.Module):
         c = self.cfg
         x = x.astype(self.dtype)
         x = Conv2D(c.width, 7, 2, 3, self.dtype, self.conv_impl, name="conv1")(x)
-        x = nn.relu(_gn(c.width // c.group_size, self.dtype, "bn1", self.fast_norm)(x))
+        x = nn.relu(_gn(c.width // c.group_size, self.dtype, "bn1")(x))
         maps = [x]  # stride 2
         x = nn.max_pool(x, (3, 3), (2, 2), padding=((1, 1), (1, 1)))
         for i, n in enumerate(c.blocks):
@@ -124,7 +122,6 @@ class ResNetEncoder(nn.Module):
                     c.group_size,
                     self.dtype,
                     self.conv_impl,
-                    self.fast_norm,
                     name=f"layer{i + 1}_{j}",
                 )(x)
             maps.append(x)  # strides 4, 8, 16, 32
@@ -227,7 +224,6 @@ class Conv1dBlock(nn.Module):
     n_groups: int
     dtype: jnp.dtype = jnp.float32
     conv_impl: str = "xla"
-    fast_norm: bool = False
 
     @nn.compact
     def __call__(self, x):
@@ -235,7 +231,7 @@ class Conv1dBlock(nn.Module):
         x = Conv1D(self.features, self.kernel_size, 1, p, self.dtype, self.conv_impl, name="conv")(
             x
         )
-        return mish(_gn(self.n_groups, self.dtype, "norm", self.fast_norm)(x))
+        return mish(_gn(self.n_groups, self.dtype, "norm")(x))
 
 
 class CondResBlock1D(nn.Module):
@@ -251,7 +247,6 @@ class CondResBlock1D(nn.Module):
     predict_scale: bool
     dtype: jnp.dtype = jnp.float32
     conv_impl: str = "xla"
-    fast_norm: bool = False
 
     @nn.compact
     def __call__(self, x, cond, film=None, film_only: bool = False):
@@ -266,7 +261,6 @@ class CondResBlock1D(nn.Module):
             self.n_groups,
             self.dtype,
             self.conv_impl,
-            self.fast_norm,
             name=name,
         )
         out = blk("block0")(x)
@@ -292,7 +286,6 @@ class ConvTranspose1d(nn.Module):
     stride: int = 2
     padding: int = 1
     dtype: jnp.dtype = jnp.float32
-    impl: str = "xla"
 
     @nn.compact
     def __call__(self, x):
@@ -302,42 +295,54 @@ class ConvTranspose1d(nn.Module):
         )
         b = self.param("bias", nn.initializers.zeros, (self.features,), jnp.float32)
         x, w = x.astype(self.dtype), w.astype(self.dtype)
-        # "matmul" covers the U-Net's (4, 2, 1) upsampling; other shapes use the convolution
-        if self.impl == "matmul" and (k, self.stride, self.padding) == (4, 2, 1):
-            y = _upsample_gemm(x, w)
-        elif self.impl in CONV_IMPLS:
-            pad = k - 1 - self.padding
-            y = jax.lax.conv_general_dilated(
-                x,
-                w[::-1],
-                window_strides=(1,),
-                padding=((pad, pad),),
-                lhs_dilation=(self.stride,),
-                dimension_numbers=("NWC", "WIO", "NWC"),
-            )
-        else:
-            raise ValueError(f"upsample_impl: expected one of {CONV_IMPLS}, got {self.impl!r}")
+        pad = k - 1 - self.padding
+        y = jax.lax.conv_general_dilated(
+            x,
+            w[::-1],
+            window_strides=(1,),
+            padding=((pad, pad),),
+            lhs_dilation=(self.stride,),
+            dimension_numbers=("NWC", "WIO", "NWC"),
+        )
         return y + b.astype(self.dtype)
 
 
-def _upsample_gemm(x, w):
-    """torch ConvTranspose1d(k=4, stride=2, padding=1) as GEMMs over stacked neighbours. Output
-    n = 2m - 1 + j takes x[m] w[j], so y[2i] = x[i-1] w3 + x[i] w1 and y[2i+1] = x[i] w2 +
-    x[i+1] w0; the taps are strided slices of the kernel (no copy of it is built)."""
-    xp = jnp.pad(x, ((0, 0), (1, 1), (0, 0)))
-    prev, nxt = xp[:, :-2], xp[:, 2:]
-    even = jnp.einsum("blkc,kcf->blf", jnp.stack([prev, x], 2), w[3::-2])  # taps (w3, w1)
-    odd = jnp.einsum("blkc,kcf->blf", jnp.stack([x, nxt], 2), w[2::-2])  # taps (w2, w0)
-    return jnp.stack([even, odd], 2).reshape(x.shape[0], 2 * x.shape[1], w.shape[-1])
+@dataclass(frozen=True)
+class UNetOp:
+    """One operation of the U-Net's block plan (:func:`unet_plan`), on the running activation h:
+    "res": a conditional residual block named ``name`` with ``features`` outputs ("res_skip":
+    the same on h concatenated with the skip popped last); "skip": push h; "down" / "up": the
+    stride-2 convolution / transposed convolution ``name``; "final": the last Conv1dBlock."""
+
+    kind: str
+    name: str = ""
+    features: int = 0
+
+
+def unet_plan(cfg: UNetConfig) -> tuple[UNetOp, ...]:
+    """ConditionalUnet1D's topology as one list of operations, the single description that the
+    Flax module (:class:`ConditionalUnet1D`) and the fused Pallas step
+    (:func:`dippest_jax.model.fused.unet_eps`) both walk. Diffusion Policy's up path has one
+    level fewer than the down path, so the first skip is never used. The final 1x1 convolution
+    to ``input_dim`` follows the plan."""
+    d, n = cfg.down_dims, len(cfg.down_dims)
+    ops = []
+    for i, f in enumerate(d):
+        ops += [UNetOp("res", f"down{i}_res0", f), UNetOp("res", f"down{i}_res1", f)]
+        ops.append(UNetOp("skip"))
+        if i < n - 1:
+            ops.append(UNetOp("down", f"down{i}_downsample", f))
+    ops += [UNetOp("res", f"mid{j}", d[-1]) for j in range(2)]
+    for i, f in enumerate(reversed(d[:-1])):
+        ops += [UNetOp("res_skip", f"up{i}_res0", f), UNetOp("res", f"up{i}_res1", f)]
+        ops.append(UNetOp("up", f"up{i}_upsample", f))
+    ops.append(UNetOp("final", "final_block", d[0]))
+    return tuple(ops)
 
 
 def unet_blocks(cfg: UNetConfig) -> list[tuple[str, int]]:
-    """(name, features) of the conditional residual blocks of ``ConditionalUnet1D``, in call
-    order."""
-    d = cfg.down_dims
-    blocks = [(f"down{i}_res{j}", f) for i, f in enumerate(d) for j in range(2)]
-    blocks += [(f"mid{j}", d[-1]) for j in range(2)]
-    return blocks + [(f"up{i}_res{j}", f) for i, f in enumerate(reversed(d[:-1])) for j in range(2)]
+    """(name, features) of the conditional residual blocks of the plan, in call order."""
+    return [(op.name, op.features) for op in unet_plan(cfg) if op.kind in ("res", "res_skip")]
 
 
 class ConditionalUnet1D(nn.Module):
@@ -346,13 +351,12 @@ class ConditionalUnet1D(nn.Module):
     With ``film`` (a dict block name -> [B, n], from ``model.film_table``) the step embedding and
     the blocks' FiLM layers are not evaluated: ``k`` and ``global_cond`` are then ignored. With
     ``film_only=True`` it returns that dict for ``k`` and ``global_cond`` instead (x unused).
+    The topology is :func:`unet_plan`'s.
     """
 
     cfg: UNetConfig
     dtype: jnp.dtype = jnp.float32
     conv_impl: str = "xla"
-    upsample_impl: str = "xla"
-    fast_norm: bool = False
 
     @nn.compact
     def __call__(self, x, k, global_cond, film=None, film_only: bool = False):
@@ -375,7 +379,6 @@ class ConditionalUnet1D(nn.Module):
                 c.cond_predict_scale,
                 self.dtype,
                 self.conv_impl,
-                self.fast_norm,
                 name=name,
             )
             return mod(x, cond, film.get(name), film_only)
@@ -385,31 +388,20 @@ class ConditionalUnet1D(nn.Module):
 
         x = x.astype(self.dtype)
         skips = []
-        n = len(c.down_dims)
-        for i, f in enumerate(c.down_dims):
-            x = block(f, f"down{i}_res0", x)
-            x = block(f, f"down{i}_res1", x)
-            skips.append(x)
-            if i < n - 1:
-                x = Conv1D(f, 3, 2, 1, self.dtype, self.conv_impl, name=f"down{i}_downsample")(x)
-        for j in range(2):
-            x = block(c.down_dims[-1], f"mid{j}", x)
-        # Diffusion Policy's up path: one level fewer than down; the first skip is never used.
-        for i, f in enumerate(reversed(c.down_dims[:-1])):
-            x = jnp.concatenate([x, skips.pop()], axis=-1)
-            x = block(f, f"up{i}_res0", x)
-            x = block(f, f"up{i}_res1", x)
-            x = ConvTranspose1d(
-                f, dtype=self.dtype, impl=self.upsample_impl, name=f"up{i}_upsample"
-            )(x)
-        x = Conv1dBlock(
-            c.down_dims[0],
-            c.kernel_size,
-            c.n_groups,
-            self.dtype,
-            self.conv_impl,
-            self.fast_norm,
-            name="final_block",
-        )(x)
+        for op in unet_plan(c):
+            if op.kind == "res":
+                x = block(op.features, op.name, x)
+            elif op.kind == "res_skip":
+                x = block(op.features, op.name, jnp.concatenate([x, skips.pop()], axis=-1))
+            elif op.kind == "skip":
+                skips.append(x)
+            elif op.kind == "down":
+                x = Conv1D(op.features, 3, 2, 1, self.dtype, self.conv_impl, name=op.name)(x)
+            elif op.kind == "up":
+                x = ConvTranspose1d(op.features, dtype=self.dtype, name=op.name)(x)
+            else:  # "final"
+                x = Conv1dBlock(
+                    op.features, c.kernel_size, c.n_groups, self.dtype, self.conv_impl, name=op.name
+                )(x)
         x = Conv1D(c.input_dim, 1, dtype=self.dtype, impl="matmul", name="final_conv")(x)
         return x.astype(jnp.float32)

@@ -53,14 +53,13 @@ import numpy as np
 from dippest_jax._checks import check_array
 from dippest_jax.diffusion.guidance import GuidanceConfig, check_guidance_config, obstacle_cost
 from dippest_jax.diffusion.sampler import (
-    CONV_IMPLS,
-    NET_CONV_IMPLS,
     SamplerConfig,
     pallas_ok,
-    resolve_conv_impl,
     sample_from_cond,
+    with_exec_dtype,
 )
 from dippest_jax.diffusion.schedulers import NoiseSchedule
+from dippest_jax.exec import ExecConfig
 from dippest_jax.model import (
     ModelConfig,
     encode_problem,
@@ -96,20 +95,11 @@ class DiPPeSTConfig:
     current_px: tuple[float, float] | None = None  # default: bottom-centre of the frame
     frame_hw: tuple[int, int] = (100, 100)
     batch_horizon: str = "own"  # batched step: "own" bucket per env, or the batch's "max"
-    # the sampler's 1-D convolutions (SamplerConfig.conv_impl). make_batched resolves "auto" for
-    # the whole batch; a caller vmapping ``step`` itself over many environments should pick
-    # "xla" here (inside its vmap the sampler sees one environment and would pick "matmul")
-    conv_impl: str = "auto"
-    # the sampler's other speed knobs, the same result up to float rounding (SamplerConfig's
-    # upsample_impl, fast_norm and unroll; benchmarks.md says what each measured)
-    upsample_impl: str = "xla"
-    fast_norm: bool = False  # also the image encoder's GroupNorms
-    unroll: int = 1
-    # the image encoder's 2-D convolutions ("xla": cuDNN on GPU; "matmul": one GEMM each,
-    # networks.Conv2D; the same result up to float rounding). "auto": "matmul" on a GPU for one
-    # environment (where it measured faster, benchmarks.md), "xla" otherwise; make_batched
-    # resolves it for the batch (a caller vmapping ``step`` itself should pick "xla")
-    encoder_conv_impl: str = "auto"
+    # how sampling, encoding and tracking are computed (dippest_jax.exec; the same result up to
+    # float rounding). make_batched resolves "auto" for the whole batch; a caller vmapping
+    # ``step`` itself over many environments should resolve it with :func:`for_batch` (inside
+    # its vmap the sampler sees one environment and would pick as for one)
+    exec: ExecConfig = field(default_factory=ExecConfig)
     # obstacle-cost guidance of every candidate (dippest_jax.diffusion.guidance; scale 0 = off, the
     # paper): the cost map is the complement of what the validity check accepts, the ROI's pixels
     # within tau of px_int (the whole frame within tau of the start's intensity for the global plan)
@@ -125,21 +115,8 @@ class DiPPeSTConfig:
             raise ValueError(f"fallback: expected 'keep' or 'stop', got {self.fallback!r}")
         if self.batch_horizon not in ("own", "max"):
             raise ValueError(f"batch_horizon: expected 'own' or 'max', got {self.batch_horizon!r}")
-        if self.conv_impl not in ("auto", *CONV_IMPLS):
-            raise ValueError(
-                f"conv_impl: expected 'auto' or one of {CONV_IMPLS}, got {self.conv_impl!r}"
-            )
-        if self.upsample_impl not in NET_CONV_IMPLS:
-            raise ValueError(
-                f"upsample_impl: expected one of {NET_CONV_IMPLS}, got {self.upsample_impl!r}"
-            )
-        if self.encoder_conv_impl not in ("auto", *NET_CONV_IMPLS):
-            raise ValueError(
-                f"encoder_conv_impl: expected 'auto' or one of {NET_CONV_IMPLS}, "
-                f"got {self.encoder_conv_impl!r}"
-            )
-        if not isinstance(self.unroll, int) or self.unroll < 1:
-            raise ValueError(f"unroll: expected an int >= 1, got {self.unroll!r}")
+        if not isinstance(self.exec, ExecConfig):
+            raise TypeError(f"exec: expected an ExecConfig, got {self.exec!r}")
         if not self.horizon_buckets or any(b % 8 for b in self.horizon_buckets):
             raise ValueError(
                 f"horizon_buckets: expected multiples of 8, got {self.horizon_buckets}"
@@ -204,14 +181,9 @@ def _candidates(cfg: DiPPeSTConfig, params, enc, start_px, goal_px, key, horizon
         horizon,
         cfg.replans + 1,
         inpaint=True,
-        conv_impl=cfg.conv_impl,
-        upsample_impl=cfg.upsample_impl,
-        fast_norm=cfg.fast_norm,
-        unroll=cfg.unroll,
+        schedule=cfg.schedule,
         guidance=cfg.guidance,
-        num_train_timesteps=cfg.schedule.num_train_timesteps,
-        beta_schedule=cfg.schedule.beta_schedule,
-        clip_sample=cfg.schedule.clip_sample,
+        exec=cfg.exec,
     )
     s = pixels_to_net(cfg.model, start_px[None], cfg.frame_hw)
     g = pixels_to_net(cfg.model, goal_px[None], cfg.frame_hw)
@@ -232,20 +204,12 @@ def _encode(cfg: DiPPeSTConfig, params, frame, start_px, goal_px):
     [D], local map [h, w, C] or None): the image is encoded once; a model with local map
     features (``cfg.model.local``) also reads the endpoints in its encoder."""
     img = prepare_images(cfg.model, frame[None])
-    impl = resolve_encoder_conv_impl(cfg.encoder_conv_impl, 1)
+    ex = cfg.exec.resolve(n_envs=1) if cfg.exec.encoder_conv == "auto" else cfg.exec
     s = pixels_to_net(cfg.model, start_px[None], cfg.frame_hw)
     g = pixels_to_net(cfg.model, goal_px[None], cfg.frame_hw)
-    cond, local_map = encode_problem(cfg.model, params, img, s, g, impl, cfg.fast_norm)
+    model = with_exec_dtype(cfg.model, ex)
+    cond, local_map = encode_problem(model, params, img, s, g, ex.encoder_conv)
     return cond[0], None if local_map is None else local_map[0]
-
-
-def resolve_encoder_conv_impl(impl: str, n_envs: int, backend: str | None = None) -> str:
-    """DiPPeSTConfig.encoder_conv_impl for ``n_envs`` environments: "auto" -> "matmul" on a
-    GPU for one environment, else "xla"."""
-    if impl != "auto":
-        return impl
-    gpu = (backend or jax.default_backend()) == "gpu"
-    return "matmul" if gpu and n_envs == 1 else "xla"
 
 
 def _first_valid(cands, ok):
@@ -315,7 +279,7 @@ def _prepare(cfg: DiPPeSTConfig, params, state: DiPPeSTState, frame) -> _Frame:
     key, k_plan = jax.random.split(state.key)
     pyr = build_pyramid(cfg.lk, to_gray(frame))
     pts = jnp.concatenate([state.waypoints, state.goal[None]])
-    q, ok_pts, _ = track(cfg.lk, state.prev_pyr, pyr, pts)  # eq. (2)
+    q, ok_pts, _ = track(cfg.lk, state.prev_pyr, pyr, pts, cfg.exec.tracker)  # eq. (2)
     kept = state.kept & ok_pts[:-1]
     goal = jnp.where(ok_pts[-1], q[-1], state.goal)
     cur = cfg.current
@@ -423,8 +387,8 @@ def make_batched(cfg: DiPPeSTConfig):
     ``step`` exactly, every bucket is computed) or "max" (the batch's largest bucket for all;
     one bucket is computed; equals single-environment ``step`` with that one bucket).
 
-    ``cfg.conv_impl`` "auto" is resolved per batch size when the functions are traced
-    (:func:`batch_conv_impl`): the sampler inside the vmap sees one environment only."""
+    ``cfg.exec``'s "auto" choices are resolved for the batch size when the functions are traced
+    (:func:`for_batch`): the sampler inside the vmap sees one environment only."""
 
     def init_all(params, frames, starts, goals, keys):
         c = for_batch(cfg, frames.shape[0], cfg.global_horizon)
@@ -448,23 +412,18 @@ def make_batched(cfg: DiPPeSTConfig):
     return jax.jit(init_all), jax.jit(step_own)
 
 
-def batch_conv_impl(cfg: DiPPeSTConfig, n_envs: int, horizons) -> str:
-    """The sampler's convolutions for ``n_envs`` environments sampling R + 1 candidates at each
-    of ``horizons`` (an int or a tuple of them; rows counted at the largest): ``sampler.
-    resolve_conv_impl`` on the whole batch's path points, "pallas" only where every horizon
-    can take the fused step."""
+def batch_exec(cfg: DiPPeSTConfig, n_envs: int, horizons, backend: str | None = None) -> ExecConfig:
+    """``cfg.exec`` resolved for ``n_envs`` environments sampling R + 1 candidates at each of
+    ``horizons`` (an int or a tuple of them; rows counted at the largest), "pallas" only where
+    every horizon can take the fused step; ``backend`` None: the default one."""
     hs = (horizons,) if isinstance(horizons, int) else tuple(horizons)
     rows = n_envs * (cfg.replans + 1) * max(hs)
-    ok = pallas_ok(cfg.model, hs)  # the sampler's FiLM is hoisted
-    return resolve_conv_impl(cfg.conv_impl, rows, pallas_ok=ok)
+    ok = pallas_ok(cfg.model, hs, cfg.exec.hoist_film)
+    return cfg.exec.resolve(rows=rows, n_envs=n_envs, pallas_ok=ok, backend=backend)
 
 
 def for_batch(cfg: DiPPeSTConfig, n_envs: int, horizons) -> DiPPeSTConfig:
-    """``cfg`` with ``conv_impl`` and ``encoder_conv_impl`` "auto" resolved for ``n_envs``
-    environments sampling at ``horizons`` (:func:`batch_conv_impl`): for callers that vmap
-    ``init`` / ``step`` themselves (inside a vmap the sampler sees one environment)."""
-    return dataclasses.replace(
-        cfg,
-        conv_impl=batch_conv_impl(cfg, n_envs, horizons),
-        encoder_conv_impl=resolve_encoder_conv_impl(cfg.encoder_conv_impl, n_envs),
-    )
+    """``cfg`` with ``exec``'s "auto" resolved for ``n_envs`` environments sampling at
+    ``horizons`` (:func:`batch_exec`): for callers that vmap ``init`` / ``step`` themselves
+    (inside a vmap the sampler sees one environment)."""
+    return dataclasses.replace(cfg, exec=batch_exec(cfg, n_envs, horizons))

@@ -37,18 +37,10 @@ class LKConfig:
     # iteration's stop test is a device-to-host copy); "fixed": always max_iters iterations, a
     # point's state frozen once it has converged (a loop of known trip count, no stop tests).
     loop: str = "while"
-    # "jax": track_point vmapped over points, in XLA (``loop`` picks its loop); "pallas": the
-    # whole track in one Pallas kernel, a program per point with its own while loop on the device
-    # (dippest_jax.planning.lk_pallas; the same result up to float summation order, ``loop``
-    # ignored); "auto": "pallas" on a GPU (where it measured faster, benchmarks.md), "jax"
-    # elsewhere (Pallas' interpreter is slow)
-    impl: str = "auto"
 
     def __post_init__(self):
         if self.loop not in LK_LOOPS:
             raise ValueError(f"loop: expected one of {LK_LOOPS}, got {self.loop!r}")
-        if self.impl not in LK_IMPLS:
-            raise ValueError(f"impl: expected one of {LK_IMPLS}, got {self.impl!r}")
         if not isinstance(self.win_size, int) or not 3 <= self.win_size <= 63:
             raise ValueError(f"win_size: expected an int in [3, 63], got {self.win_size!r}")
 
@@ -212,15 +204,22 @@ def track_point(cfg: LKConfig, prev: Pyramid, nxt: Pyramid, point: jax.Array):
 
 
 def resolve_impl(impl: str) -> str:
-    """LKConfig.impl with "auto" resolved for the default backend."""
+    """A tracker choice with "auto" resolved for the default backend ("pallas" on a GPU, where
+    it measured faster, benchmarks.md; "jax" elsewhere: Pallas' interpreter is slow)."""
+    if impl not in LK_IMPLS:
+        raise ValueError(f"impl: expected one of {LK_IMPLS}, got {impl!r}")
     if impl == "auto":
         return "pallas" if jax.default_backend() == "gpu" else "jax"
     return impl
 
 
-def track(cfg: LKConfig, prev: Pyramid, nxt: Pyramid, points: jax.Array):
-    """points [N, 2] -> (points [N, 2], kept [N] bool, error [N])."""
-    if resolve_impl(cfg.impl) == "pallas":
+def track(cfg: LKConfig, prev: Pyramid, nxt: Pyramid, points: jax.Array, impl: str = "auto"):
+    """points [N, 2] -> (points [N, 2], kept [N] bool, error [N]). ``impl`` (``ExecConfig.
+    tracker``): "jax", :func:`track_point` vmapped over points in XLA (``cfg.loop`` picks its
+    loop); "pallas", the whole track in one Pallas kernel, a program per point with its own
+    while loop on the device (:mod:`dippest_jax.planning.lk_pallas`; the same result up to
+    float summation order, ``cfg.loop`` ignored); "auto" (:func:`resolve_impl`)."""
+    if resolve_impl(impl) == "pallas":
         from dippest_jax.planning import lk_pallas
 
         return lk_pallas.track(cfg, prev, nxt, points)

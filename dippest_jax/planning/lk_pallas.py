@@ -1,4 +1,4 @@
-"""Pyramidal Lucas-Kanade as one Pallas kernel (``LKConfig(impl="pallas")``).
+"""Pyramidal Lucas-Kanade as one Pallas kernel (``ExecConfig(tracker="pallas")``).
 
 :func:`dippest_jax.planning.lk.track` in XLA is a few kernels per Newton iteration per level, and
 its while loop reads every iteration's stop test back to the host: at one environment the

@@ -24,6 +24,7 @@ from dippest_jax._checks import check_array, check_batch
 from dippest_jax.diffusion.guidance import GuidanceConfig, obstacle_cost
 from dippest_jax.diffusion.sampler import SamplerConfig, check_sampler_config, sample
 from dippest_jax.diffusion.schedulers import NoiseSchedule
+from dippest_jax.exec import ExecConfig, check_exec
 from dippest_jax.io import checkpoint
 from dippest_jax.model import ModelConfig, net_to_pixels, pixels_to_net
 from dippest_jax.planning.validity import free_mask_from_image, score_paths, select_best
@@ -149,6 +150,7 @@ class Planner:
         free_masks=None,
         mesh=None,
         guidance: float | GuidanceConfig = 0.0,
+        exec: ExecConfig | None = None,
     ) -> PlanResult:
         """images [B, H, W, 3] uint8 (any H, W >= 2); starts, goals [B, 2] pixel coordinates of
         those images (x = column, y = row); key: one PRNG key (split into B per-problem keys
@@ -163,7 +165,9 @@ class Planner:
         (a multiple of its devices) is split over them and the weights replicated, with the
         same result as without (see :mod:`dippest_jax.parallel`). guidance: obstacle-cost
         guidance on the scoring mask (:mod:`dippest_jax.diffusion.guidance`; a float is its
-        ``scale``, 0 = off, the paper's sampler)."""
+        ``scale``, 0 = off, the paper's sampler). exec: how it is computed
+        (:class:`dippest_jax.exec.ExecConfig`, "auto" by default; part of the compiled
+        function's cache key)."""
         check_array("images", images, 4, (None, None, None, 3), kind="uint8")
         b, h, w, _ = images.shape
         if h < 2 or w < 2:
@@ -192,7 +196,6 @@ class Planner:
                     f"guidance: expected a number >= 0 or a GuidanceConfig, got {guidance!r}"
                 )
             guidance = GuidanceConfig(scale=float(guidance))
-        sched = self.schedule
         scfg = SamplerConfig(
             scheduler=scheduler,
             steps=steps,
@@ -200,9 +203,8 @@ class Planner:
             num_samples=num_samples,
             inpaint=inpaint,
             guidance=guidance,
-            num_train_timesteps=sched.num_train_timesteps,
-            beta_schedule=sched.beta_schedule,
-            clip_sample=sched.clip_sample,
+            schedule=self.schedule,
+            exec=check_exec(ExecConfig() if exec is None else exec),
         )
         check_sampler_config(self.cfg, scfg)
         if mesh is not None:

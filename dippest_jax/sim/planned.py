@@ -177,11 +177,11 @@ def make_planned_rollout(
     ``global_params``: the weights of ``pcfg.global_model`` (given if and only if it is set),
     which plans the first frame's global path; ``params`` plan the local paths.
 
-    The planner's ``conv_impl`` / ``encoder_conv_impl`` "auto" are resolved for the whole batch
+    The planner's ``exec`` "auto" choices are resolved for the whole batch
     when the function is traced (:func:`dippest_jax.planning.dippest.for_batch`), as
     ``dippest.make_batched`` does. ``mesh`` (a :func:`dippest_jax.parallel.env_mesh`): the
     environments (a multiple of its devices) are split over its devices, the weights
-    replicated; each device runs the same code on its slice (and resolves "auto" for it).
+    replicated; each GPU runs the same code on its slice (and resolves "auto" for it).
     ``env_chunk``: at most this many environments (on each device) plan and walk at once; a
     larger batch runs chunk after chunk (``lax.map``; "auto" is resolved for the chunk), with
     the same results. None: all at once."""

@@ -11,6 +11,7 @@ map would solve these) or blocked ("line:blocked": the path must detour around o
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -98,3 +99,41 @@ def summarize(valid, ratio, problems) -> dict:
     out["line:free"] = stats(line)
     out["line:blocked"] = stats(~line)
     return out
+
+
+def paired_table(results) -> list[str]:
+    """Markdown rows comparing every later checkpoint with the first, setting by setting, on the
+    same problems: how many only one of them solved, and the length ratios where both did."""
+    first = results[0]["checkpoint"] if results else None
+    setting = lambda r: (r["maps"], r["scheduler"], r["inpaint"], r["num_samples"])
+    base = {setting(r): r for r in results if r["checkpoint"] == first}
+    rows = []
+    for r in results:
+        a = base.get(setting(r))
+        if r["checkpoint"] == first or a is None:
+            continue
+        va, vb = np.asarray(a["valid"]), np.asarray(r["valid"])
+        both = va & vb
+        ra = np.asarray([x for x, v in zip(a["ratio"], both, strict=True) if v], float)
+        rb = np.asarray([x for x, v in zip(r["ratio"], both, strict=True) if v], float)
+        if not len(ra):
+            continue
+        rows.append(
+            f"| {Path(first).name} vs {Path(r['checkpoint']).name} | {r['maps']} | "
+            f"{r['scheduler']} | {r['inpaint']} | {r['num_samples']} | {int((va & ~vb).sum())} | "
+            f"{int((vb & ~va).sum())} | {int(both.sum())} | {np.median(ra):.3f} / "
+            f"{np.median(rb):.3f} | {ra.mean():.3f} / {rb.mean():.3f} | "
+            f"{np.mean(rb < ra) * 100:.0f} % |"
+        )
+    if not rows:
+        return []
+    head = [
+        "",
+        "Paired, on the same problems (first checkpoint vs each other one):",
+        "",
+        "| checkpoints | maps | scheduler | inpaint | samples | only first solved | only other "
+        "solved | both solved | median length ratio, both solved | mean, both solved "
+        "| other shorter |",
+        "|---" * 11 + "|",
+    ]
+    return head + rows

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The DiPPeR inference table of docs/benchmarks.md in one device call (at most ~9 minutes):
+# The DiPPeR inference table of docs/benchmarks.md in one GPU run (at most ~9 minutes):
 #   bash experiments/device/bench_inference.sh OUTDIR
 source "$(dirname "$0")/_bench_common.sh"
 python -c "import jax, flax, torch; print('jax', jax.__version__, 'flax', flax.__version__, 'torch', torch.__version__)"

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The closed loop with DiPPeST in it (dippest_jax.sim.planned), written in session 13 and not yet run on
+# The closed loop with DiPPeST in it (dippest_jax.sim.planned), written in S13 and not yet run on
 # a GPU: rollouts of 10 frames x 5 control steps for 1 to 4096 environments, DDIM-10, then
 # 1,024 environments with DDPM-100 (~5 minutes; a cut call keeps what it finished):
 #   bash experiments/device/planned_loop.sh OUTDIR

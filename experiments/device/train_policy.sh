@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Train and evaluate the Go1 policy in one device call (~9.5 minutes). The GPU image lacks
+# Train and evaluate the Go1 policy in one GPU run (~9.5 minutes). The GPU image lacks
 # mujoco, mujoco-mjx and brax: first, here,
 #   ../shared/tools/device-wheels brax==0.14.2 jaxopt==0.8.5 ml-collections==1.1.0 \
 #       tensorboardx==2.6.2.2

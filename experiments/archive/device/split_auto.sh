@@ -1,12 +1,12 @@
 #!/usr/bin/env bash
-# Session 11's and 12's fused-step knobs on the card: one U-Net step at the 1-env frame's
+# S11's and 12's fused-step knobs on the card: one U-Net step at the 1-env frame's
 # bucket (T = 64) with split blocks as two kernels and as one (fused.SPLIT_FUSE, launch field 7;
 # its max |diff| against GEMMs is the on-card check), then the 1-env DiPPeST frame: "auto" (the
 # fused step, split) with its parts' breakdown, against GEMMs; with SPLIT_FUSE; with SPLIT_FUSE
 # and the update in a kernel of its own (fused.FUSED_TAIL); the same with more of it in CUDA
 # graphs; then a kernel profile of the default frame (~8-9 minutes; a cut call keeps what it
 # finished; split_steps.sh times the parts):
-# (Session 12's call 1 ran it when FUSED_TAIL was off by default and set by --fused-tail; the
+# (S12's run 1 ran it when FUSED_TAIL was off by default and set by --fused-tail; the
 # flags here give the same rows with today's default on.)
 #   bash experiments/device/split_auto.sh OUTDIR
 source "$(dirname "$0")/_bench_common.sh"

@@ -1,10 +1,10 @@
 #!/usr/bin/env bash
-# The one-environment DiPPeST frame with the speed knobs of developer session 10 (the Pallas LK
+# The one-environment DiPPeST frame with the speed knobs of S10 (the Pallas LK
 # tracker, the fused Pallas denoising step, the encoder's GEMM convolutions), the fused step's
 # launch variants, and the 1,024-env bf16 frame with and without the Pallas tracker (~5-6
 # minutes; a cut call keeps the parts it finished):
 #   bash experiments/device/bench_fast_frame.sh OUTDIR
-# (session 10's first call ran the default 1-env frame and the default 1,024-env bf16 frame.)
+# (S10's first call ran the default 1-env frame and the default 1,024-env bf16 frame.)
 source "$(dirname "$0")/_bench_common.sh"
 one="python experiments/bench_local.py --envs 1 --reps 20 --breakdown"
 fast="--lk-impl pallas --conv-impl pallas"

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Session 13's second call: the fused step's split rules around the new default (SPLIT_MIN_TERMS
+# S13's second call: the fused step's split rules around the new default (SPLIT_MIN_TERMS
 # 256) at the buckets' horizons, the 1-env frame with the new default against the old rule
 # (1,024), on-card correctness of the new default (check_fused_gpu.py), the frame in bf16, the
 # step in bf16 with the rules, and a kernel profile of the frame with today's defaults

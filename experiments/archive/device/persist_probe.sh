@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
-# Session 13's call: what a grid barrier costs against a kernel launch per stage
+# S13's call: what a grid barrier costs against a kernel launch per stage
 # (experiments/bench_grid_barrier.py: the case for one persistent kernel per U-Net step), the
-# 1-env frame in float32 and bf16 (same call), the fused step in bf16, then the parts of
-# split_steps.sh that session 12 did not reach (~8-9 minutes; a cut call keeps what it finished):
+# 1-env frame in float32 and bf16 (same run), the fused step in bf16, then the parts of
+# split_steps.sh that S12 did not reach (~8-9 minutes; a cut call keeps what it finished):
 #   bash experiments/device/persist_probe.sh OUTDIR
 source "$(dirname "$0")/_bench_common.sh"
 part 90 python experiments/bench_grid_barrier.py --programs 16,64,128 --stages 2000 \

@@ -5,7 +5,7 @@
 # baseline, then one level of 64 / 128 / 256 channels with kernels of 5 or 9; then the 1-env
 # frame (DDIM-10, DDPM-100) with random checkpoints of one level of 64 channels, kernel 5 and 9
 # (the frame samples its R + 1 candidates at once, so its time does not depend on the weights
-# either) (~4 minutes; session 15 ran an earlier version: five networks, cut by its 75 s
+# either) (~4 minutes; S15 ran an earlier version: five networks, cut by its 75 s
 # after two):
 #   bash experiments/device/fast_nets.sh OUTDIR
 source "$(dirname "$0")/_bench_common.sh"

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# One device call (<= 9.5 min): train a shallower DiPPeR on the b/w recipe
+# One GPU run (<= 9.5 min): train a shallower DiPPeR on the b/w recipe
 # (experiments/configs/dipper_fast_NAME.json: dipper_bw.json's data, batch and optimiser, 16,000
 # cosine steps, another down_dims; a config may warm-start the encoder with init_encoder_from),
 # stopped by the call's time if it has not finished; then, as far as the call's time allows, the

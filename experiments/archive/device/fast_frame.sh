@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The shortest device call that answers "does one level of 64 channels meet the 1-env targets?"
+# The shortest GPU run that answers "does one level of 64 channels meet the 1-env targets?"
 # (~2 minutes): the 1-env frame (DDIM-10, DDPM-100) with a random checkpoint of
 # experiments/configs/dipper_fast_64.json's network (the frame samples its R + 1 candidates at
 # once, so its time does not depend on the weights' values; fast_nets.sh does this and more):

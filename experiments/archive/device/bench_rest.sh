@@ -3,7 +3,7 @@
 # first (~8 minutes; a cut call keeps the parts it finished):
 #   bash experiments/device/bench_rest.sh OUTDIR     (carry [".whl"] for the policy-mode part)
 # 1-2: the 1,024-env target with the size-aware default (cuDNN convolutions at that size) in
-#      bf16 and float32, with the GEMM path in the same call for the A/B;
+#      bf16 and float32, with the GEMM path in the same run for the A/B;
 # 3: DDPM-100 for batches; 4: "own" buckets at 64 / 1024 envs; 5: the world tables.
 source "$(dirname "$0")/_bench_common.sh"
 part 100 python experiments/bench_local.py --envs 1024,4096 --schedulers ddim10 --reps 5 \

@@ -1,4 +1,5 @@
-"""A torch reference of DiPPeR's network, written for the tests and the benchmark.
+"""A torch reference of DiPPeR's network and sampler: what the converter is tested against and
+the inference benchmark's torch baseline. Needs torch (``pip install -e ".[test]"``).
 
 Module names follow torchvision's ResNet-18 (after Diffusion Policy's ``replace_bn_with_gn``,
 which keeps the ``bn*`` names) and Diffusion Policy's ``ConditionalUnet1D``, so a state_dict of

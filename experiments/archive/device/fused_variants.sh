@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# The fused step's knobs of session 10 (fused.SPLIT_K, fused.PATHS_PER_PROGRAM; what session 11's
-# call 1 ran, when the default launch was still unsplit: since then "pallas" is SPLIT_K = 8)
+# The fused step's knobs of S10 (fused.SPLIT_K, fused.PATHS_PER_PROGRAM; what S11's
+# run 1 ran, when the default launch was still unsplit: since then "pallas" is SPLIT_K = 8)
 # against its default launch, at the DiPPeST buckets' horizons, then the 1-env frame with the GEMM and
 # the fused convolutions and with more of it in CUDA graphs, then the 1,024-env float32 frame
 # with the Pallas tracker (~6-7 minutes; a cut call keeps the parts it finished):
@@ -13,7 +13,7 @@ part 150 python experiments/bench_unet_step.py --paths 4 --horizons 32,128 --imp
 one="python experiments/bench_local.py --envs 1 --schedulers ddim10,ddpm100 --reps 20 --budget 50"
 part 75 $one --out $res/bench_local_1env_defaults_ab.json
 part 75 $one --conv-impl pallas --out $res/bench_local_1env_pallas_ab.json
-# the bucket switch's host read (~100 us a frame in session 10's profile): with conditionals and
+# the bucket switch's host read (~100 us a frame in S10's profile): with conditionals and
 # while loops recorded into CUDA graphs (if XLA takes these flags; a bad flag ends only this part)
 XLA_FLAGS="--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL --xla_gpu_graph_min_graph_size=1" \
   part 75 $one --out $res/bench_local_1env_cmdbuf.json

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# Session 11's fused step alone (written in session 12, when SPLIT_MIN_TERMS was 1,024; session
-# 13 ran its parts in persist_probe.sh and made 256 the default): one U-Net step per split rule
+# S11's fused step alone (written in S12, when SPLIT_MIN_TERMS was 1,024;
+# S13 ran its parts in persist_probe.sh and made 256 the default): one U-Net step per split rule
 # at the buckets' horizons (the
 # default SPLIT_K = 8 with SPLIT_MIN_TERMS 1,024, then lowered so that the 128- and 64-channel
 # levels split too, and SPLIT_K = 4), in float32 and bf16; then the paper-size network's

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Session 10's third call: kernel profiles of the 1-env DiPPeST frame with the new defaults
+# S10's third call: kernel profiles of the 1-env DiPPeST frame with the new defaults
 # (Pallas tracker, the encoder's GEMM convolutions) and with the fused Pallas step; the 1-env
 # frame table with the new defaults; more fused-step launch variants, at T = 32 and 128
 # (~4 minutes; a cut call keeps the parts it finished):

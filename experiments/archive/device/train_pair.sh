@@ -1,12 +1,12 @@
 #!/usr/bin/env bash
-# One device call (<= 9.5 min): fine-tune the b/w checkpoint, then the colour-augmented one from
+# One GPU run (<= 9.5 min): fine-tune the b/w checkpoint, then the colour-augmented one from
 # it (a wall of 0 skips a run; both share one persistent compilation cache), then, if the call's time allows, the quick
 # held-out evaluation of both.
 #   [STAGE=stage3] bash experiments/device/train_pair.sh BW_WALL_S COLOUR_WALL_S OUTDIR [CALL_BUDGET_S]
 # STAGE (default stage2) picks experiments/configs/dipper_{bw,colour}_$STAGE.json. OUTDIR gets
 # dipper_bw_$STAGE.tgz and dipper_colour_$STAGE.tgz (config.json, params.msgpack, loss.jsonl of
 # each) and, when the evaluation ran, eval.tgz (eval.json, eval.md, contact sheet).
-# stage3: 28,000 b/w steps on fresh problems (data_seed 1) from checkpoints/dipper_bw. Session 6
+# stage3: 28,000 b/w steps on fresh problems (data_seed 1) from checkpoints/dipper_bw. S6
 # on an H100 measured ~45 s of data and start-up, 121 s of compiling (max_wall_s counts training
 # only) and 59 steps/s, so the call stopped at step 23,948 (CALL_LIMIT_S below):
 #   STAGE=stage3 CALL_LIMIT_S=585 bash experiments/device/train_pair.sh 430 0 OUTDIR 0

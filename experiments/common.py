@@ -1,0 +1,104 @@
+"""The flags every maintained benchmark and evaluation shares, and what each records about its
+run. Run the scripts from the repository root after ``pip install -e .``; this module is found
+beside them (Python puts a script's own folder on its path)."""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import os
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def add_common_args(p: argparse.ArgumentParser, out: str, reps: int = 10, budget: float = 300.0):
+    """--checkpoint, --reps, --budget and --out (the JSON file a run writes)."""
+    p.add_argument("--checkpoint", default=None, help="checkpoint folder (default: the shipped)")
+    p.add_argument("--reps", type=int, default=reps, help="at most this many timed repeats")
+    p.add_argument(
+        "--budget", type=float, default=budget, help="seconds after which no new case starts"
+    )
+    p.add_argument("--out", default=out, help=f"JSON file of the run (default {out})")
+
+
+def add_exec_args(p: argparse.ArgumentParser) -> None:
+    """The execution choices of ``dippest_jax.exec.ExecConfig`` (the same result up to float
+    rounding; "auto" resolves from the backend and the call's size)."""
+    g = p.add_argument_group("execution (dippest_jax.exec.ExecConfig; the same numbers)")
+    g.add_argument(
+        "--conv",
+        default="auto",
+        choices=("auto", "xla", "matmul", "pallas"),
+        help="the U-Net's 1-D convolutions, or the whole step in fused Pallas kernels (GPU)",
+    )
+    g.add_argument(
+        "--encoder-conv",
+        default="auto",
+        choices=("auto", "xla", "matmul"),
+        help="the image encoder's 2-D convolutions",
+    )
+    g.add_argument(
+        "--tracker",
+        default="auto",
+        choices=("auto", "jax", "pallas"),
+        help="Lucas-Kanade tracking in XLA or as one Pallas kernel (GPU)",
+    )
+    g.add_argument(
+        "--dtype",
+        default=None,
+        choices=("float32", "bfloat16"),
+        help="the networks' compute dtype (default: the checkpoint's)",
+    )
+    g.add_argument("--unroll", type=int, default=1, help="the denoising scan's unroll factor")
+    g.add_argument(
+        "--film-in-loop",
+        action="store_true",
+        help="compute FiLM vectors inside the loop instead of before it",
+    )
+    g.add_argument(
+        "--kernels",
+        default="",
+        help="the fused step's launch W:C[:S[:SPLIT[:MIN]]] (KernelConfig.parse; conv pallas)",
+    )
+    g.add_argument(
+        "--no-fused-tail",
+        action="store_true",
+        help="the fused loop's update in XLA kernels instead of one kernel a step",
+    )
+
+
+def exec_config(args):
+    """The ExecConfig of :func:`add_exec_args`' flags (a bad value fails here, before work)."""
+    from dippest_jax.exec import ExecConfig, KernelConfig
+
+    kc = KernelConfig.parse(args.kernels)
+    if args.no_fused_tail:
+        kc = KernelConfig(**{**kc.__dict__, "fused_tail": False})
+    return ExecConfig(
+        conv=args.conv,
+        encoder_conv=args.encoder_conv,
+        tracker=args.tracker,
+        dtype=args.dtype,
+        unroll=args.unroll,
+        hoist_film=not args.film_in_loop,
+        kernels=kc,
+    )
+
+
+def run_info(checkpoint_source: str | None = None, **extra) -> dict:
+    """What every run records: the date, the card, jax's version, the checkpoint (relative to
+    the repository) and the environment's XLA flags."""
+    import jax
+
+    info = dict(
+        date=datetime.date.today().isoformat(),
+        device=jax.devices()[0].device_kind,
+        jax=jax.__version__,
+    )
+    if checkpoint_source is not None:
+        src = Path(checkpoint_source).resolve()
+        info["checkpoint"] = str(src.relative_to(ROOT) if src.is_relative_to(ROOT) else src)
+    if os.environ.get("XLA_FLAGS"):
+        info["xla_flags"] = os.environ["XLA_FLAGS"]
+    return {**info, **extra}
