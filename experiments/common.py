@@ -66,13 +66,41 @@ def add_exec_args(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="the fused loop's update in XLA kernels instead of one kernel a step",
     )
+    # the names older commands in the docs use (the same choices)
+    hide = argparse.SUPPRESS
+    g.add_argument(
+        "--conv-impl", dest="conv", choices=("auto", "xla", "matmul", "pallas"), help=hide
+    )
+    enc = ("auto", "xla", "matmul")
+    g.add_argument("--encoder-conv-impl", dest="encoder_conv", choices=enc, help=hide)
+    g.add_argument("--lk-impl", dest="tracker", choices=("auto", "jax", "pallas"), help=hide)
+    g.add_argument("--no-hoist-film", dest="film_in_loop", action="store_true", help=hide)
+    g.add_argument("--fused-launch", dest="fused_launch", default="", help=hide)
+    for gone in ("--upsample-impl", "--fast-norm"):
+        g.add_argument(gone, dest="removed_" + gone[2:].replace("-", "_"), nargs="?", const="on",
+                       help=hide)  # fmt: skip
 
 
 def exec_config(args):
     """The ExecConfig of :func:`add_exec_args`' flags (a bad value fails here, before work)."""
     from dippest_jax.exec import ExecConfig, KernelConfig
 
-    kc = KernelConfig.parse(args.kernels)
+    for gone in ("upsample_impl", "fast_norm"):
+        if getattr(args, "removed_" + gone, None) is not None:
+            raise SystemExit(
+                f"--{gone.replace('_', '-')}: removed (never measured faster on a GPU; "
+                "docs/architecture.md); run the command from the commit of its date"
+            )
+    spec = args.kernels
+    if getattr(args, "fused_launch", ""):  # W:C[:S[:SPLIT[:PATHS[:MIN[:FUSE]]]]]
+        f = args.fused_launch.split(":")
+        if len(f) > 4 and f[4] != "1" or len(f) > 6 and f[6] != "0":
+            raise SystemExit(
+                "--fused-launch: several paths a program and one-kernel split blocks were "
+                "removed (measured slower); use --kernels W:C[:S[:SPLIT[:MIN]]]"
+            )
+        spec = ":".join(f[:4] + f[5:6])
+    kc = KernelConfig.parse(spec)
     if args.no_fused_tail:
         kc = KernelConfig(**{**kc.__dict__, "fused_tail": False})
     return ExecConfig(

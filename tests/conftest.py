@@ -37,15 +37,6 @@ def rng():
     return np.random.default_rng(1234)
 
 
-def random_problem(rng, b, t=16, size=100):
-    img = rng.uniform(size=(b, size, size, 3)).astype(np.float32)
-    start = rng.uniform(-1, 1, (b, 2)).astype(np.float32)
-    goal = rng.uniform(-1, 1, (b, 2)).astype(np.float32)
-    x = rng.normal(size=(b, t, 2)).astype(np.float32)
-    k = rng.integers(0, 100, size=(b,)).astype(np.int32)
-    return img, start, goal, x, k
-
-
 @pytest.fixture(scope="module")
 def fast_compile():
     """XLA with most optimisations off, for modules whose time is one large MJX compile (the

@@ -11,7 +11,7 @@ from dippest_jax.cli import main as cli_main
 from dippest_jax.io import checkpoint
 from dippest_jax.io.convert import from_torch
 from dippest_jax.io.torch_reference import make_torch_model, perturb_, torch_global_cond
-from tests.conftest import random_problem
+from tests.helpers import random_problem
 
 CONFIGS = {
     # kernel 3, FiLM scale+bias, two levels, one block a stage

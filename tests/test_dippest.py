@@ -297,3 +297,54 @@ def test_cli_local_writes_video(tiny, one_level, tmp_path):
         )
         == 2
     )
+
+
+def test_warm_started_replanning(setup):
+    """``warm_steps``: each frame starts from the previous plan moved with the image and runs
+    only the last steps; warm_steps = steps is the cold start (the same plan); fewer steps give
+    a plan from the current start, pinned at both ends like the cold one."""
+    cfg, params = setup
+    cfg = dataclasses.replace(cfg, steps=4)
+    args = (jnp.asarray(scene()), jnp.array([31.5, 47.0]), jnp.array([32.0, 2.0]))
+    st = jax.jit(lambda *a: init(cfg, params, *a))(*args, jax.random.key(0))
+    frame = jnp.asarray(scene(2.0))
+    plans = {}
+    for w in (None, 4, 2):
+        c = dataclasses.replace(cfg, warm_steps=w)
+        plans[w] = jax.jit(lambda s, f, c=c: step(c, params, s, f))(st, frame)[1]
+    np.testing.assert_array_equal(np.asarray(plans[4].path), np.asarray(plans[None].path))
+    assert int(plans[2].horizon) == int(plans[None].horizon)
+    assert np.isfinite(np.asarray(plans[2].path)).all()
+    # the candidates themselves: pinned at the start and the local goal, not the cold ones
+    from dippest_jax.planning.dippest import _candidates, _encode
+
+    start, goal = jnp.asarray(cfg.current), jnp.array([30.0, 10.0])
+    enc = _encode(cfg, params, frame, start, goal)
+    allowed = jnp.ones((H, W), bool)
+    prev = st.last_path
+    cand = lambda w: np.asarray(
+        _candidates(
+            dataclasses.replace(cfg, warm_steps=w),
+            params,
+            enc,
+            start,
+            goal,
+            jax.random.key(3),
+            16,
+            allowed,
+            prev,
+        )
+    )
+    cold, warm = cand(None), cand(2)
+    assert warm.shape == cold.shape == (cfg.replans + 1, 16, 2)
+    np.testing.assert_allclose(warm[:, 0], np.broadcast_to(start, (3, 2)), atol=1e-3)
+    np.testing.assert_allclose(warm[:, -1], np.broadcast_to(goal, (3, 2)), atol=1e-3)
+    assert not np.allclose(warm, cold)
+    # the warm path: the previous plan resampled and bent onto the new endpoints
+    from dippest_jax.planning.dippest import _warm_path
+
+    prev = jnp.stack([jnp.linspace(0, 10, 7), jnp.zeros(7)], -1)
+    wp = np.asarray(_warm_path(prev, jnp.array([1.0, 1.0]), jnp.array([12.0, -1.0]), 5))
+    np.testing.assert_allclose(wp[0], [1, 1], atol=1e-6)
+    np.testing.assert_allclose(wp[-1], [12, -1], atol=1e-6)
+    np.testing.assert_allclose(np.diff(wp[:, 0]), 2.75, atol=1e-5)  # evenly spaced

@@ -11,7 +11,7 @@ from dippest_jax.diffusion.sampler import SamplerConfig, make_sample_fn
 from dippest_jax.io import checkpoint
 from dippest_jax.training.data import make_problems
 from dippest_jax.training.data.dataset import FIELD_NONE, clearance_weight, field_values
-from tests.conftest import random_problem
+from tests.helpers import random_problem
 
 pytestmark = pytest.mark.usefixtures("fast_compile")  # one compile a test: see conftest
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from dippest_jax import model as M
-from tests.conftest import random_problem
+from tests.helpers import random_problem
 
 
 def test_shapes_and_cond_layout(tiny, rng):

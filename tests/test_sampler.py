@@ -5,7 +5,7 @@ import pytest
 
 from dippest_jax.diffusion.sampler import SamplerConfig, make_sample_fn, sample
 from dippest_jax.exec import ExecConfig, KernelConfig
-from tests.conftest import random_problem
+from tests.helpers import random_problem
 
 pytestmark = pytest.mark.usefixtures("fast_compile")  # one compile a test: see conftest
 

@@ -85,7 +85,12 @@ def add_parser(sub) -> None:
     pl.add_argument("--out", default="out/plan.png", help="overlay PNG (default: out/plan.png)")
     pl.add_argument("--json", help="also write the path and its scores as JSON")
     pl.add_argument("--checkpoint", help="checkpoint folder (default: the shipped checkpoint)")
-    pl.add_argument("--scheduler", choices=("ddim", "ddpm"), default="ddim")
+    pl.add_argument(
+        "--scheduler",
+        choices=("ddim", "ddpm", "dpm++2m"),
+        default="ddim",
+        help="the step rule (dippest_jax.diffusion.solvers; default ddim)",
+    )
     pl.add_argument("--steps", type=int, default=10, help="denoising steps (default 10)")
     pl.add_argument("--samples", type=int, default=8, help="samples, best valid kept (default 8)")
     pl.add_argument("--horizon", type=int, help="path points T, a multiple of 8 (default: auto)")

@@ -42,11 +42,10 @@ from dippest_jax.diffusion.guidance import (
 from dippest_jax.diffusion.schedulers import (
     NoiseSchedule,
     SchedulerState,
-    apply_step,
-    coefficient_table,
-    make_scheduler,
+    step_coefficients,
     x0_estimate,
 )
+from dippest_jax.diffusion.solvers import Solver, get_solver, solver_state
 from dippest_jax.exec import AUTO_PALLAS_MAX_WIDTH, ExecConfig
 from dippest_jax.model import (
     ModelConfig,
@@ -65,7 +64,8 @@ HORIZON_MULTIPLE = 8
 
 @dataclass(frozen=True)
 class SamplerConfig:
-    scheduler: str = "ddim"  # "ddim" or "ddpm"
+    # the step rule: "ddim", "ddpm", "dpm++2m" or a dippest_jax.diffusion.solvers.Solver
+    scheduler: str | Solver = "ddim"
     steps: int = 10  # inference steps (<= schedule.num_train_timesteps)
     horizon: int = 64  # T, a multiple of 8
     num_samples: int = 1
@@ -78,25 +78,40 @@ class SamplerConfig:
     guidance: GuidanceConfig = GuidanceConfig()
     # how it is computed, the same result up to float rounding (dippest_jax.exec)
     exec: ExecConfig = field(default_factory=ExecConfig)
+    # warm start (SDEdit-style partial reverse process): with init_paths given to the sampler,
+    # noise them to the timestep this many steps before the end and run only those steps;
+    # None or >= steps: the cold start from pure noise (init_paths ignored)
+    warm_steps: int | None = None
+
+    @property
+    def first_step(self) -> int:
+        """The index of the first reverse step run (0 unless warm-started)."""
+        if self.warm_steps is None or self.warm_steps >= self.steps:
+            return 0
+        return self.steps - self.warm_steps
 
     def replace(self, **changes) -> SamplerConfig:
         return dataclasses.replace(self, **changes)
 
 
+def sampler_solver(scfg: SamplerConfig) -> Solver:
+    return get_solver(scfg.scheduler, scfg.eta)
+
+
 def make_sampler_scheduler(scfg: SamplerConfig) -> SchedulerState:
+    """The schedule tables and the solver's timesteps of ``scfg``."""
     sch = scfg.schedule
-    return make_scheduler(
-        scfg.scheduler,
+    return solver_state(
+        sampler_solver(scfg),
         scfg.steps,
         sch.num_train_timesteps,
-        beta_schedule=sch.beta_schedule,
-        clip_sample=sch.clip_sample,
+        sch.beta_schedule,
+        sch.clip_sample,
     )
 
 
 def check_sampler_config(model_cfg: ModelConfig, scfg: SamplerConfig) -> None:
-    if scfg.scheduler not in ("ddim", "ddpm"):
-        raise ValueError(f"scheduler: expected 'ddim' or 'ddpm', got {scfg.scheduler!r}")
+    solver = sampler_solver(scfg)  # names an unknown scheduler
     if not isinstance(scfg.schedule, NoiseSchedule):
         raise TypeError(f"schedule: expected a NoiseSchedule, got {scfg.schedule!r}")
     n_train = scfg.schedule.num_train_timesteps
@@ -111,6 +126,11 @@ def check_sampler_config(model_cfg: ModelConfig, scfg: SamplerConfig) -> None:
         raise ValueError(f"eta: expected >= 0, got {scfg.eta}")
     if not isinstance(scfg.exec, ExecConfig):
         raise TypeError(f"exec: expected an ExecConfig, got {scfg.exec!r}")
+    w = scfg.warm_steps
+    if w is not None and (isinstance(w, bool) or not isinstance(w, int) or w < 1):
+        raise ValueError(f"warm_steps: expected None or an int >= 1, got {w!r}")
+    if scfg.eta > 0 and scfg.scheduler not in ("ddim",):
+        raise ValueError(f"eta: only DDIM takes eta > 0, got {scfg.eta} with {solver.name!r}")
     if scfg.exec.conv == "pallas":
         if model_cfg.unet.local_dim:
             raise ValueError(
@@ -144,11 +164,11 @@ def with_exec_dtype(model_cfg: ModelConfig, ex: ExecConfig) -> ModelConfig:
     return model_cfg if ex.dtype is None else model_cfg.replace(compute_dtype=ex.dtype)
 
 
-def denoise_loop(step_fn, x, n_steps: int, unroll: int = 1):
-    """The one denoising loop: ``x <- step_fn(x, i)`` for step index i = 0 .. n_steps - 1 (the
-    scheduler's timesteps in order), as one ``lax.scan``. ``x`` is any pytree."""
+def denoise_loop(step_fn, x, n_steps: int, unroll: int = 1, first: int = 0):
+    """The one denoising loop: ``x <- step_fn(x, i)`` for step index i = first .. n_steps - 1
+    (the solver's timesteps in order), as one ``lax.scan``. ``x`` is any pytree."""
     body = lambda x, i: (step_fn(x, i), None)
-    idx = jnp.arange(n_steps, dtype=jnp.int32)
+    idx = jnp.arange(first, n_steps, dtype=jnp.int32)
     return jax.lax.scan(body, x, idx, unroll=unroll)[0]
 
 
@@ -171,19 +191,23 @@ def _loop_params(model_cfg: ModelConfig, params: dict) -> dict:
     return {**params, "unet": jax.tree.map(cast, params["unet"])}
 
 
-def _update(model_cfg, scfg, sched, coef, start, goal, field, x, eps, i, noise):
-    """One reverse step of one sample after the network: guidance (when on), the scheduler's
-    update with row ``i`` of the coefficient table ``coef`` and inpainting. x, eps, noise [T, 2]
-    (noise: this step's; None when the scheduler draws none)."""
-    row = coef[i]
+def _update(model_cfg, scfg, solver, sched, coef, start, goal, field, xc, eps, i, noise):
+    """One reverse step of one sample after the network: guidance (when on), the solver's step
+    (for linear rules row ``i`` of the coefficient table ``coef``) and inpainting. xc: x [T, 2],
+    or (x, the solver's carry) for rules with a carry; eps, noise [T, 2] (noise: this step's;
+    None when the solver draws none)."""
+    x, carry = xc if solver.init is not None else (xc, None)
     if scfg.guidance.on:
         size = field.shape[:2]
         to_px = lambda n: net_to_pixels(model_cfg, n, size)
         to_net = lambda p: pixels_to_net(model_cfg, p, size)
-        a_t = sched.alphas_cumprod[sched.timesteps[i]]
-        x0 = x0_estimate(sched, row, eps, x)
+        t = sched.timesteps[i]
+        a_t = sched.alphas_cumprod[t]
+        x0 = x0_estimate(sched, step_coefficients(sched, t), eps, x)
         eps = guide_eps(scfg.guidance, field, x0, x, a_t, to_px, to_net)
-    return _pin(scfg, start, goal, apply_step(sched, row, eps, x, noise))
+    x, carry = solver.apply(sched, carry, i, x, eps, noise, coef)
+    x = _pin(scfg, start, goal, x)
+    return (x, carry) if solver.init is not None else x
 
 
 def _pin(scfg, start, goal, x):
@@ -191,16 +215,23 @@ def _pin(scfg, start, goal, x):
 
 
 def _draws_noise(scfg) -> bool:
-    return scfg.scheduler == "ddpm" or scfg.eta > 0
+    return sampler_solver(scfg).draws_noise
 
 
-def _init_noise(scfg, start, goal, key, n_steps: int, predraw: bool = False):
+def _init_noise(scfg, start, goal, key, n_steps: int, predraw: bool = False, sched=None,
+                init_path=None):  # fmt: skip
     """One sample's initial path and what its reverse steps draw their noise from, from its
     key: None when they draw none (DDIM with eta 0), else the steps' keys [n_steps], or with
     ``predraw`` their noise [n_steps, T, 2] drawn here, before the loop, in one call (the same
-    values; fewer kernels a step: the fused loop uses it)."""
+    values; fewer kernels a step: the fused loop uses it). Warm-started (``scfg.first_step`` >
+    0 and ``init_path`` [T, 2] given): the initial path is ``init_path`` noised to the first
+    step's timestep with the same draw (q(x_t | x_0), ``sched``'s tables)."""
     k_init, k_steps = jax.random.split(key)
-    x = _pin(scfg, start, goal, jax.random.normal(k_init, (scfg.horizon, 2), jnp.float32))
+    z = jax.random.normal(k_init, (scfg.horizon, 2), jnp.float32)
+    if scfg.first_step and init_path is not None:
+        a = sched.alphas_cumprod[sched.timesteps[scfg.first_step]]
+        z = jnp.sqrt(a) * init_path + jnp.sqrt(1.0 - a) * z
+    x = _pin(scfg, start, goal, z)
     if not _draws_noise(scfg):
         return x, None
     keys = jax.random.split(k_steps, n_steps)
@@ -215,7 +246,7 @@ def _draw(scfg, key):
 def _xla_step(model_cfg, scfg, sched, coef, params, cond, film, start, goal, field, local_map,
               step_keys):  # fmt: skip
     """The step function of one sample with the Flax U-Net as denoiser (XLA or GEMM
-    convolutions): step(x [T, 2], i) -> x."""
+    convolutions): step(x [T, 2], i) -> x (x with the solver's carry for rules that have one)."""
     impl = scfg.exec.conv
 
     def denoiser(x, i):
@@ -226,25 +257,32 @@ def _xla_step(model_cfg, scfg, sched, coef, params, cond, film, start, goal, fie
         f = {name: v[i][None] for name, v in film.items()}
         return predict_noise_from_film(model_cfg, params, x[None], f, impl, loc)[0]
 
-    def step(x, i):
+    solver = sampler_solver(scfg)
+
+    def step(xc, i):
+        x = xc[0] if solver.init is not None else xc
         z = None if step_keys is None else _draw(scfg, step_keys[i])
-        return _update(model_cfg, scfg, sched, coef, start, goal, field, x, denoiser(x, i), i, z)
+        eps = denoiser(x, i)
+        return _update(model_cfg, scfg, solver, sched, coef, start, goal, field, xc, eps, i, z)
 
     return step
 
 
 def _fused_step(model_cfg, scfg, sched, coef, fparams, film, start, goal, field, noise):
     """The step function of all of a problem's samples with the fused Pallas U-Net as denoiser:
-    step(x [S, T, 2], i) -> x; noise [steps, S, T, 2] or None."""
+    step(x [S, T, 2], i) -> x (with the solver's carry); noise [steps, S, T, 2] or None."""
     dt = jnp.dtype(model_cfg.compute_dtype)
     kc = scfg.exec.kernels
+    solver = sampler_solver(scfg)
     upd = jax.vmap(
-        partial(_update, model_cfg, scfg, sched, coef, start, goal, field), (0, 0, None, 0)
+        partial(_update, model_cfg, scfg, solver, sched, coef, start, goal, field),
+        (0, 0, None, 0),
     )
 
-    def step(x, i):
+    def step(xc, i):
+        x = xc[0] if solver.init is not None else xc
         eps = fused.unet_eps(model_cfg.unet, fparams, x, film, i[None], dtype=dt, kernels=kc)
-        return upd(x, eps, i, None if noise is None else noise[i])
+        return upd(xc, eps, i, None if noise is None else noise[i])
 
     return step
 
@@ -270,31 +308,36 @@ def _fused_tail_step(model_cfg, scfg, sched, coef, fparams, film, start, goal, n
 
 
 def _denoise_problem(model_cfg, scfg, sched, coef, params, loop_params, fparams, cond, start,
-                     goal, field, key, local_map):  # fmt: skip
-    """All of one problem's samples -> [S, T, 2] (network frame)."""
+                     goal, field, key, local_map, init_paths):  # fmt: skip
+    """All of one problem's samples -> [S, T, 2] (network frame); init_paths [S, T, 2] or None
+    (the warm start's paths)."""
     n = sched.timesteps.shape[0]
+    first = scfg.first_step if init_paths is not None else 0
     unroll = scfg.exec.unroll
     keys = jax.random.split(key, scfg.num_samples)
     film = _step_film(model_cfg, scfg, sched, params, cond)
+    solver = sampler_solver(scfg)
+    with_carry = lambda x: (x, solver.init_carry(x)) if solver.init is not None else x
+    path_of = lambda xc: xc[0] if solver.init is not None else xc
     if scfg.exec.conv != "pallas":
 
-        def one(key):
-            x, step_keys = _init_noise(scfg, start, goal, key, n)
+        def one(key, init_path):
+            x, step_keys = _init_noise(scfg, start, goal, key, n, sched=sched, init_path=init_path)
             step = _xla_step(model_cfg, scfg, sched, coef, loop_params, cond, film, start, goal,
                              field, local_map, step_keys)  # fmt: skip
-            return denoise_loop(step, x, n, unroll)
+            return path_of(denoise_loop(step, with_carry(x), n, unroll, first))
 
-        return jax.vmap(one)(keys)
-    init = partial(_init_noise, scfg, start, goal, n_steps=n, predraw=True)
-    x, noise = jax.vmap(init)(keys)
+        return jax.vmap(one)(keys, init_paths)
+    init = partial(_init_noise, scfg, start, goal, n_steps=n, predraw=True, sched=sched)
+    x, noise = jax.vmap(lambda k, p: init(k, init_path=p))(keys, init_paths)
     noise = None if noise is None else jnp.swapaxes(noise, 0, 1)  # [steps, samples, T, 2]
-    if scfg.exec.kernels.fused_tail and not scfg.guidance.on:
+    if scfg.exec.kernels.fused_tail and not scfg.guidance.on and solver.linear:
         step = _fused_tail_step(model_cfg, scfg, sched, coef, fparams, film, start, goal,
                                 x.shape[0], noise)  # fmt: skip
-        xb = denoise_loop(step, fused.to_layout(x, fused.IN_PAD), n, unroll)
+        xb = denoise_loop(step, fused.to_layout(x, fused.IN_PAD), n, unroll, first)
         return fused.from_layout(xb, scfg.horizon)[..., : x.shape[-1]]
     step = _fused_step(model_cfg, scfg, sched, coef, fparams, film, start, goal, field, noise)
-    return denoise_loop(step, x, n, unroll)
+    return path_of(denoise_loop(step, jax.vmap(with_carry)(x), n, unroll, first))
 
 
 def sample(
@@ -328,13 +371,20 @@ def sample_from_cond(
     keys,
     costs=None,
     local_maps=None,
+    init_paths=None,
 ):
     """:func:`sample` with the conditioning given: cond [B, global_cond_dim] and, for models
     with local map features, local_maps [B, h, w, C] (both from ``model.encode_problem``),
     starts/goals [B, 2] network frame (used for inpainting), keys [B], costs as in
     :func:`sample` -> paths [B, num_samples, T, 2]. For callers that encode an image once and
-    plan several times."""
+    plan several times. init_paths [B, num_samples, T, 2] (network frame): the warm start's
+    paths (``scfg.warm_steps``), e.g. the previous plan."""
     check_sampler_config(model_cfg, scfg)
+    if init_paths is not None:
+        check_array(
+            "init_paths", init_paths, 4, (cond.shape[0], scfg.num_samples, scfg.horizon, 2),
+            kind="float",
+        )  # fmt: skip
     check_batch(("cond", "starts", "goals", "keys"), cond, starts, goals, keys)
     if model_cfg.unet.local_dim and local_maps is None:
         raise ValueError(
@@ -357,12 +407,13 @@ def sample_from_cond(
     scfg = scfg.replace(exec=ex)
     model_cfg = with_exec_dtype(model_cfg, ex)
     sched = make_sampler_scheduler(scfg)
-    coef = coefficient_table(sched, scfg.scheduler, scfg.eta)
+    solver = sampler_solver(scfg)
+    coef = solver.table(sched) if solver.linear else None  # [S, 6]: linear rules
     loop_params = _loop_params(model_cfg, params) if ex.hoist_film else params
     fparams = fused.prepare_params(loop_params["unet"]) if ex.conv == "pallas" else None
     fields = jax.vmap(gradient_field)(costs) if scfg.guidance.on else None  # once per call
     one = partial(_denoise_problem, model_cfg, scfg, sched, coef, params, loop_params, fparams)
-    return jax.vmap(one)(cond, starts, goals, fields, keys, local_maps)
+    return jax.vmap(one)(cond, starts, goals, fields, keys, local_maps, init_paths)
 
 
 def make_sample_fn(model_cfg: ModelConfig, scfg: SamplerConfig):

@@ -164,10 +164,11 @@ def make_ddim(
     return state.replace(final_alpha_cumprod=final)
 
 
-def alphas_at(state: SchedulerState, t):
+def alphas_at(state: SchedulerState, t, t_prev=None):
     """(alphas_cumprod at step t, at the step the update goes to): the a_t and a_prev of the
-    coefficients below."""
-    prev_t = t - state.step_ratio
+    coefficients below. ``t_prev``: the step it goes to (default t - step_ratio, the "leading"
+    grid's; < 0: the end, alpha-bar 1)."""
+    prev_t = t - state.step_ratio if t_prev is None else t_prev
     a_t = state.alphas_cumprod[t]
     a_prev = jnp.where(
         prev_t >= 0, state.alphas_cumprod[jnp.maximum(prev_t, 0)], state.final_alpha_cumprod
@@ -184,13 +185,14 @@ COEFFICIENTS = ("P", "Q", "A", "B", "C", "D")
 STEP_KINDS = ("ddpm", "ddim")
 
 
-def step_coefficients(state: SchedulerState, t, kind: str = "ddim", eta: float = 0.0):
-    """[..., 6] float32 (P, Q, A, B, C, D) of the reverse step from training step(s) ``t``:
-    ``kind`` "ddpm" (ancestral, variance "fixed_small") or "ddim" (``eta`` > 0 adds noise)."""
+def step_coefficients(state: SchedulerState, t, kind: str = "ddim", eta: float = 0.0, t_prev=None):
+    """[..., 6] float32 (P, Q, A, B, C, D) of the reverse step from training step(s) ``t`` to
+    ``t_prev`` (default t - step_ratio; < 0: the end): ``kind`` "ddpm" (ancestral, variance
+    "fixed_small") or "ddim" (``eta`` > 0 adds noise)."""
     if kind not in STEP_KINDS:
         raise ValueError(f"kind: expected one of {STEP_KINDS}, got {kind!r}")
     t = jnp.asarray(t)
-    a_t, a_prev = alphas_at(state, t)
+    a_t, a_prev = alphas_at(state, t, t_prev)
     p, q = jnp.sqrt(a_t), jnp.sqrt(1.0 - a_t)
     zero = jnp.zeros_like(a_t)
     if kind == "ddpm":

@@ -88,7 +88,7 @@ class DiPPeSTConfig:
     n_waypoints: int = 16
     horizon_buckets: tuple[int, ...] = (32, 64, 128)
     global_horizon: int = 128
-    scheduler: str = "ddim"
+    scheduler: str = "ddim"  # or "ddpm", "dpm++2m" or a dippest_jax.diffusion.solvers.Solver
     steps: int = 10
     replans: int = 3  # R: candidates = R + 1
     fallback: str = "keep"  # or "stop"
@@ -104,6 +104,12 @@ class DiPPeSTConfig:
     # paper): the cost map is the complement of what the validity check accepts, the ROI's pixels
     # within tau of px_int (the whole frame within tau of the start's intensity for the global plan)
     guidance: GuidanceConfig = field(default_factory=GuidanceConfig)
+    # warm-started replanning (SDEdit-style): each frame's candidates start from the previous
+    # frame's plan moved with the image (the median LK flow of the kept waypoints), resampled to
+    # the bucket and bent onto this frame's start and local goal, noised to the timestep this
+    # many steps before the end; only those steps run. None (or >= steps): every frame denoises
+    # from pure noise, as the paper does
+    warm_steps: int | None = None
     # the noise schedule the network was trained with (Planner.schedule; the paper's by default)
     schedule: NoiseSchedule = field(default_factory=NoiseSchedule)
 
@@ -170,11 +176,30 @@ def _path_ok(allowed, path):
     return jnp.all(free_points(allowed, path))
 
 
-def _candidates(cfg: DiPPeSTConfig, params, enc, start_px, goal_px, key, horizon: int, allowed):
+def _resample(path, t: int):
+    """path [N, 2] -> [t, 2] evenly spaced along its arc length (repeated points are fine)."""
+    seg = jnp.linalg.norm(jnp.diff(path, axis=0), axis=-1)
+    d = jnp.concatenate([jnp.zeros(1), jnp.cumsum(seg)])
+    s = jnp.linspace(0.0, 1.0, t) * d[-1]
+    return jnp.stack([jnp.interp(s, d, path[:, k]) for k in range(2)], axis=-1)
+
+
+def _warm_path(prev_px, start_px, goal_px, t: int):
+    """The previous plan (frame pixels, already moved with the image) resampled to t points and
+    bent so it runs from start to goal: each point shifted by the endpoints' offsets, blended
+    along the path."""
+    p = _resample(prev_px, t)
+    w = jnp.linspace(0.0, 1.0, t)[:, None]
+    return p + (1.0 - w) * (start_px - p[0]) + w * (goal_px - p[-1])
+
+
+def _candidates(cfg: DiPPeSTConfig, params, enc, start_px, goal_px, key, horizon: int, allowed,
+                prev_px=None):  # fmt: skip
     """R + 1 DiPPeR samples [R + 1, horizon, 2] in frame pixels from start to goal; enc is the
     frame's encoding for this start and goal (:func:`_encode`: encoded once per frame, shared
     by every bucket); allowed [H, W] bool: the pixels the validity check accepts (guidance's
-    free space; unused when off)."""
+    free space; unused when off); prev_px [N, 2]: the warm start's previous plan (used when
+    ``cfg.warm_steps`` is set)."""
     scfg = SamplerConfig(
         cfg.scheduler,
         cfg.steps,
@@ -184,6 +209,7 @@ def _candidates(cfg: DiPPeSTConfig, params, enc, start_px, goal_px, key, horizon
         schedule=cfg.schedule,
         guidance=cfg.guidance,
         exec=cfg.exec,
+        warm_steps=cfg.warm_steps,
     )
     s = pixels_to_net(cfg.model, start_px[None], cfg.frame_hw)
     g = pixels_to_net(cfg.model, goal_px[None], cfg.frame_hw)
@@ -193,8 +219,14 @@ def _candidates(cfg: DiPPeSTConfig, params, enc, start_px, goal_px, key, horizon
     if cfg.guidance.on:
         ref = max(cfg.model.layout.image_size)
         costs = obstacle_cost(allowed, cfg.guidance.sigmas, ref)[None]
+    init = None
+    if scfg.first_step and prev_px is not None:
+        warm = pixels_to_net(
+            cfg.model, _warm_path(prev_px, start_px, goal_px, horizon), cfg.frame_hw
+        )
+        init = jnp.broadcast_to(warm, (1, cfg.replans + 1, horizon, 2))
     out = sample_from_cond(
-        cfg.model, scfg, params, cond[None], s, g, key[None], costs, local_maps=local_maps
+        cfg.model, scfg, params, cond[None], s, g, key[None], costs, local_maps, init
     )[0]
     return net_to_pixels(cfg.model, out, cfg.frame_hw)
 
@@ -272,6 +304,7 @@ class _Frame:
     horizon: jax.Array
     enc: tuple  # (cond [D], local map [h, w, C] or None), see _encode
     grey: jax.Array
+    prev_path: jax.Array  # [t_max, 2] the previous plan moved with the image
 
 
 def _prepare(cfg: DiPPeSTConfig, params, state: DiPPeSTState, frame) -> _Frame:
@@ -308,25 +341,32 @@ def _prepare(cfg: DiPPeSTConfig, params, state: DiPPeSTState, frame) -> _Frame:
         horizon=horizon_bucket(ps, cfg.horizon_buckets),
         enc=_encode(cfg, params, frame, cur, st.goal),
         grey=jnp.round(frame.astype(jnp.float32) @ LUMA),
+        prev_path=_moved(state, q, ok_pts),
     )
+
+
+def _moved(state: DiPPeSTState, q, ok_pts):
+    """The previous path moved with the image: the median LK displacement of the waypoints kept
+    in both frames (zero when none is), so a kept path stays on the ground it was planned on."""
+    moved = state.kept & ok_pts[:-1]
+    disp = jnp.where(moved[:, None], q[:-1] - state.waypoints, jnp.nan)
+    flow = jnp.where(jnp.any(moved), jnp.nanmedian(disp, axis=0), 0.0)
+    return state.last_path + flow
 
 
 def _sample_local(cfg: DiPPeSTConfig, params, f: _Frame, t: int):
     """R + 1 candidates at horizon t, the first valid one -> (path [t_max, 2], valid, n)."""
     allowed = _allowed(f.grey, f.mask, f.px_int, cfg.selection.tau)
-    c = _candidates(cfg, params, f.enc, cfg.current, f.local_goal, f.k_plan, t, allowed)
+    c = _candidates(
+        cfg, params, f.enc, cfg.current, f.local_goal, f.k_plan, t, allowed, f.prev_path
+    )
     ok = jax.vmap(_path_ok, (None, 0))(allowed, c)
     path, valid, n = _first_valid(c, ok)
     return _pad(path, cfg.t_max), valid, n
 
 
 def _finish(cfg: DiPPeSTConfig, state: DiPPeSTState, f: _Frame, path, valid, n_rep, horizon):
-    # the previous path, moved with the image: the median LK displacement of the waypoints kept
-    # in both frames (zero when none is), so a kept path stays on the ground it was planned on
-    moved = state.kept & f.ok_pts[:-1]
-    disp = jnp.where(moved[:, None], f.q[:-1] - state.waypoints, jnp.nan)
-    flow = jnp.where(jnp.any(moved), jnp.nanmedian(disp, axis=0), 0.0)
-    last_path = state.last_path + flow
+    last_path = f.prev_path  # the previous path, moved with the image (_moved)
     if cfg.fallback == "keep":
         fallback = last_path
     else:

@@ -230,6 +230,16 @@ class Planner:
         )
 
 
+def sweep_steps(planner: Planner, images, starts, goals, key, counts, **plan_kw) -> dict:
+    """``planner.plan`` at each of ``counts`` denoising steps on the same problems and the same
+    initial noise (the paths' first draw depends only on the key) -> {steps: PlanResult}. Each
+    count compiles once (the planner's cache keeps it for the next sweep)."""
+    counts = tuple(counts)
+    if not counts or any(isinstance(c, bool) or not isinstance(c, int) or c < 1 for c in counts):
+        raise ValueError(f"counts: expected positive ints, got {counts!r}")
+    return {c: planner.plan(images, starts, goals, key, steps=c, **plan_kw) for c in counts}
+
+
 def checkpoint_schedule(side: dict) -> NoiseSchedule:
     """The noise schedule a checkpoint's sidecar records: ``metadata.schedule`` (written by
     training), else the training config's step count, else the paper's schedule (converted

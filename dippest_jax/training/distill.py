@@ -1,0 +1,215 @@
+"""Progressive distillation of a DiPPeR checkpoint into a few-step student (Salimans & Ho 2022,
+"Progressive Distillation for Fast Sampling of Diffusion Models", arXiv 2202.00512).
+
+Each round halves the number of DDIM steps: the student (initialised from the teacher) learns
+to land, in one DDIM step from a timestep of its S-step grid, where two DDIM steps of the
+teacher (its 2S-step grid) land from the same noisy path. The grids are diffusers' "trailing"
+spacing, which nests (S's timesteps are every other one of 2S's), so the teacher's two steps
+go t -> mid -> t', and the student's one step t -> t' (t' < 0: the end). The target is the clean
+path x0~ that makes the student's deterministic DDIM step exact (the paper's Algorithm 2):
+
+    x0~ = (x_t' - (sigma_t' / sigma_t) x_t) / (alpha_t' - (sigma_t' / sigma_t) alpha_t)
+
+with alpha = sqrt(alpha-bar), sigma = sqrt(1 - alpha-bar) (at the end, alpha 1 and sigma 0, so
+x0~ is the teacher's result). The loss is the squared error between the student's clean-path
+estimate (from its eps) and x0~, weighted by max(SNR, 1) ("truncated SNR"). After the round
+the student becomes the next round's teacher. A student samples with
+``scheduler="ddim-trailing"`` and its step count, which its checkpoint records
+(``metadata.sampler``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from dippest_jax.diffusion.schedulers import NoiseSchedule, add_noise
+from dippest_jax.diffusion.solvers import ddim_trailing, solver_state, trailing_spacing
+from dippest_jax.io import checkpoint
+from dippest_jax.model import (
+    ModelConfig,
+    encode_problem,
+    local_features,
+    pixels_to_net,
+    predict_noise_from_cond,
+)
+from dippest_jax.training.data import make_problems
+from dippest_jax.training.train import TrainConfig, bucket_data, make_batch
+
+
+@dataclass(frozen=True)
+class DistillConfig:
+    teacher_steps: int = 16  # the first round's teacher (DDIM, trailing grid)
+    student_steps: int = 2  # the last round's student; a power-of-two fraction of the above
+    steps_per_round: int = 2000
+    batch_size: int = 256
+    lr: float = 1e-4
+    ema_decay: float = 0.999
+    grad_clip: float = 1.0
+    n_train: int = 20000
+    data_seed: int = 7  # not the held-out seed
+    seed: int = 0
+    log_every: int = 100
+
+    def __post_init__(self):
+        t, s = self.teacher_steps, self.student_steps
+        if not (isinstance(t, int) and isinstance(s, int) and 1 <= s < t):
+            raise ValueError(f"teacher_steps, student_steps: expected ints 1 <= {s} < {t}")
+        r = t // s
+        if t % s or r & (r - 1):
+            raise ValueError(
+                f"student_steps: expected teacher_steps / 2^k, got {s} for teacher_steps {t}"
+            )
+
+    @property
+    def rounds(self) -> tuple[int, ...]:
+        """The students' step counts, round by round (teacher_steps / 2, / 4, ...)."""
+        out, s = [], self.teacher_steps // 2
+        while s >= self.student_steps:
+            out.append(s)
+            s //= 2
+        return tuple(out)
+
+
+def _alpha_sigma(acp, t):
+    a = jnp.where(t >= 0, acp[jnp.maximum(t, 0)], 1.0)
+    return jnp.sqrt(a), jnp.sqrt(1.0 - a)
+
+
+def _ddim_to(x, eps, acp, t, t_to, clip: bool):
+    """One deterministic DDIM step x_t -> x_{t_to} (t_to < 0: the end) from eps."""
+    a_t, s_t = _alpha_sigma(acp, t)
+    a_to, s_to = _alpha_sigma(acp, t_to)
+    x0 = (x - s_t * eps) / a_t
+    if clip:
+        x0 = jnp.clip(x0, -1.0, 1.0)
+    return a_to * x0 + s_to * eps
+
+
+def _eps(cfg: ModelConfig, params, img, s, g, x, t):
+    cond, local_map = encode_problem(cfg, params, img, s, g)
+    local = None if local_map is None else local_features(cfg, local_map, x)
+    return predict_noise_from_cond(cfg, params, x, t, cond, local)
+
+
+def distill_loss(cfg, sched, ts_student, ts_teacher, student, teacher, img, s, g, path, key,
+                 clip: bool = True):  # fmt: skip
+    """The round's loss on one batch (module docstring). ts_student [S], ts_teacher [2S]: the
+    two trailing grids, descending; path [B, T, 2] pixels."""
+    k_j, k_n = jax.random.split(key)
+    b = path.shape[0]
+    n = ts_student.shape[0]
+    x0 = pixels_to_net(cfg, path)
+    j = jax.random.randint(k_j, (b,), 0, n)
+    t = ts_student[j]
+    mid = ts_teacher[2 * j + 1]
+    t_to = jnp.where(j + 1 < n, ts_student[jnp.minimum(j + 1, n - 1)], -1)
+    x_t = add_noise(sched, x0, jax.random.normal(k_n, x0.shape), t)
+    s_net, g_net = pixels_to_net(cfg, s), pixels_to_net(cfg, g)
+    acp = sched.alphas_cumprod
+    col = lambda v: v[:, None, None]
+    e1 = _eps(cfg, teacher, img, s_net, g_net, x_t, t)
+    x_mid = _ddim_to(x_t, e1, acp, col(t), col(mid), clip)
+    e2 = _eps(cfg, teacher, img, s_net, g_net, x_mid, mid)
+    x_tgt = jax.lax.stop_gradient(_ddim_to(x_mid, e2, acp, col(mid), col(t_to), clip))
+    a_t, s_t = _alpha_sigma(acp, col(t))
+    a_to, s_to = _alpha_sigma(acp, col(t_to))
+    ratio = s_to / s_t
+    target = (x_tgt - ratio * x_t) / (a_to - ratio * a_t)
+    eps_s = _eps(cfg, student, img, s_net, g_net, x_t, t)
+    x0_s = (x_t - s_t * eps_s) / a_t
+    w = jnp.maximum((a_t / s_t) ** 2, 1.0)
+    return jnp.mean(w * (x0_s - target) ** 2)
+
+
+def _make_step(cfg, sched, dc: DistillConfig, ts_s, ts_t, opt):
+    @jax.jit
+    def step(student, ema, opt_state, teacher, img, s, g, path, key):
+        loss, grads = jax.value_and_grad(
+            lambda p: distill_loss(cfg, sched, ts_s, ts_t, p, teacher, img, s, g, path, key)
+        )(student)
+        updates, opt_state = opt.update(grads, opt_state, student)
+        student = optax.apply_updates(student, updates)
+        ema = jax.tree.map(lambda e, p: dc.ema_decay * e + (1 - dc.ema_decay) * p, ema, student)
+        return student, ema, opt_state, loss
+
+    return step
+
+
+def distill(teacher_dir, out_dir, dc: DistillConfig = DistillConfig(), problems=None,
+            progress=print) -> dict:  # fmt: skip
+    """Distil the checkpoint ``teacher_dir`` round by round (:attr:`DistillConfig.rounds`) and
+    write the last student to ``out_dir`` (float16, metadata with the schedule, the sampler
+    ``{"scheduler": "ddim-trailing", "steps": S}`` and every round's losses). ``problems``:
+    training problems (default: ``make_problems(dc.data_seed, dc.n_train)`` at the teacher's
+    recorded map size and clearance). Returns the record written to ``distill.json``."""
+    cfg, params = checkpoint.load(teacher_dir)
+    cfg = cfg.replace(compute_dtype="float32")
+    _, side = checkpoint.load_config(teacher_dir)
+    meta = side.get("metadata", {})
+    tc = TrainConfig.from_dict(meta["train_config"]) if "train_config" in meta else TrainConfig()
+    tc = dataclasses.replace(tc, batch_size=dc.batch_size, colour=tc.colour)
+    sch = NoiseSchedule.from_record(meta.get("schedule", {}))
+    n_train = sch.num_train_timesteps
+    if problems is None:
+        problems = make_problems(
+            dc.data_seed, dc.n_train, clearance=tc.clearance, **tc.problem_kw()
+        )
+    buckets = {t: {k: jnp.asarray(v) for k, v in d.items()}
+               for t, d in bucket_data(problems, tc.buckets).items()}  # fmt: skip
+    sched = solver_state(ddim_trailing(), 1, n_train, sch.beta_schedule, sch.clip_sample)
+    key = jax.random.key(dc.seed)
+    teacher, record = params, {"config": dataclasses.asdict(dc), "rounds": []}
+    t0 = time.perf_counter()
+    for s_steps in dc.rounds:
+        ts_s = jnp.asarray(trailing_spacing(n_train, s_steps))
+        ts_t = jnp.asarray(trailing_spacing(n_train, 2 * s_steps))
+        opt = optax.chain(optax.clip_by_global_norm(dc.grad_clip), optax.adam(dc.lr))
+        student, ema = teacher, teacher
+        opt_state = opt.init(student)
+        step = _make_step(cfg, sched, dc, ts_s, ts_t, opt)
+        losses, log = [], []
+        for i in range(dc.steps_per_round):
+            key, k_b, k_l = jax.random.split(key, 3)
+            t = sorted(buckets)[i % len(buckets)]
+            img, s, g, path, _ = make_batch(tc, buckets[t], k_b)
+            student, ema, opt_state, loss = step(student, ema, opt_state, teacher, img, s, g,
+                                                 path, k_l)  # fmt: skip
+            losses.append(float(loss))
+            if (i + 1) % dc.log_every == 0 or i + 1 == dc.steps_per_round:
+                m = float(np.mean(losses[-dc.log_every :]))
+                log.append({"step": i + 1, "loss": m})
+                if progress:
+                    progress(f"distil {2 * s_steps} -> {s_steps} steps: {i + 1}/"
+                             f"{dc.steps_per_round} loss {m:.5f}")  # fmt: skip
+        record["rounds"].append({"student_steps": s_steps, "log": log})
+        teacher = ema
+    record["wall_s"] = time.perf_counter() - t0
+    record["devices"] = [d.device_kind for d in jax.devices()]
+    out = Path(out_dir)
+    checkpoint.save(
+        out,
+        cfg,
+        jax.device_get(teacher),
+        weights_dtype="float16",
+        metadata={
+            **{k: v for k, v in meta.items() if k in ("train_config", "schedule")},
+            "schedule": {**sch.to_record(), "horizon_buckets": list(tc.buckets)},
+            "sampler": {"scheduler": "ddim-trailing", "steps": dc.rounds[-1]},
+            "distilled_from": str(teacher_dir),
+            "distill": record,
+        },
+    )
+    (out / "distill.json").write_text(json.dumps(record, indent=1) + "\n")
+    return record
+
+
+__all__ = ["DistillConfig", "distill", "distill_loss"]

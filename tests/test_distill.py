@@ -1,0 +1,49 @@
+"""Progressive distillation (dippest_jax.training.distill): a few steps of a tiny round lower
+its loss, and the student's checkpoint samples with its recorded few-step sampler."""
+
+import jax
+import numpy as np
+import pytest
+
+from dippest_jax import model as M
+from dippest_jax.diffusion.solvers import trailing_spacing
+from dippest_jax.io import checkpoint
+from dippest_jax.planning.planner import load_planner
+from dippest_jax.training.data import make_problems
+from dippest_jax.training.distill import DistillConfig, distill
+from dippest_jax.training.train import tiny_train_config
+
+
+def test_the_trailing_grids_nest_and_the_config_checks_its_rounds():
+    for s in (2, 4, 8):
+        big, small = trailing_spacing(100, 2 * s), trailing_spacing(100, s)
+        np.testing.assert_array_equal(big[::2], small)
+    assert DistillConfig(teacher_steps=16, student_steps=2).rounds == (8, 4, 2)
+    with pytest.raises(ValueError, match="student_steps"):
+        DistillConfig(teacher_steps=12, student_steps=2)
+    with pytest.raises(ValueError, match="teacher_steps"):
+        DistillConfig(teacher_steps=2, student_steps=2)
+
+
+def test_a_distilled_student_lowers_its_loss_and_samples_in_two_steps(tmp_path):
+    tc = tiny_train_config(buckets=(64,))
+    cfg = tc.model_config()
+    params = M.init_params(cfg, jax.random.key(0))
+    sched = {"num_train_timesteps": 100, "horizon_buckets": [64]}
+    meta = {"train_config": tc.to_dict(), "schedule": sched}
+    checkpoint.save(tmp_path / "teacher", cfg, params, metadata=meta)
+    problems = make_problems(0, 48)
+    dc = DistillConfig(teacher_steps=4, student_steps=2, steps_per_round=40, batch_size=8,
+                       lr=1e-3, log_every=10)  # fmt: skip
+    rec = distill(tmp_path / "teacher", tmp_path / "student", dc, problems=problems, progress=None)
+    log = rec["rounds"][0]["log"]
+    assert [r["step"] for r in log] == [10, 20, 30, 40]
+    assert log[-1]["loss"] < log[0]["loss"]
+    planner = load_planner(tmp_path / "student")
+    _, side = checkpoint.load_config(tmp_path / "student")
+    assert side["metadata"]["sampler"] == {"scheduler": "ddim-trailing", "steps": 2}
+    assert planner.horizon_buckets == (64,)
+    img = np.repeat(problems["free"][:2, ..., None].astype(np.uint8) * 255, 3, axis=-1)
+    res = planner.plan(img, problems["start"][:2], problems["goal"][:2], jax.random.key(1),
+                       scheduler="ddim-trailing", steps=2, num_samples=2)  # fmt: skip
+    assert res.samples.shape == (2, 2, 64, 2) and np.isfinite(np.asarray(res.samples)).all()
