@@ -176,3 +176,25 @@ def test_encoder_warm_start_keeps_a_new_unet(tmp_path):
         init_state(deeper)  # checked before any weights are initialised
     with pytest.raises(ValueError, match="not both"):
         init_state(dataclasses.replace(shallow, init_from=str(tmp_path / "src")))
+
+
+def test_a_checkpoint_trained_with_its_own_schedule_samples_with_it(problems, tmp_path):
+    """Trained with 50 steps of a linear beta schedule, the checkpoint records that schedule and
+    load_planner samples with it; a bad schedule name is refused before training."""
+    from dippest_jax.diffusion.schedulers import NoiseSchedule
+    from dippest_jax.planning.planner import load_planner
+
+    tc = tiny_train_config(steps=2, buckets=(64,), num_train_timesteps=50, beta_schedule="linear")
+    train(tc, tmp_path / "run", problems, progress=False)
+    planner = load_planner(tmp_path / "run" / "model")
+    assert planner.schedule == NoiseSchedule(50, "linear")
+    assert planner.horizon_buckets == (64,)
+    img = np.repeat(problems["free"][:1, ..., None].astype(np.uint8) * 255, 3, axis=-1)
+    res = planner.plan(img, problems["start"][:1], problems["goal"][:1], jax.random.key(0),
+                       scheduler="ddpm", steps=50)  # fmt: skip
+    assert res.paths.shape == (1, 64, 2) and np.isfinite(np.asarray(res.paths)).all()
+    with pytest.raises(ValueError, match="steps"):  # 100 > the model's 50 training steps
+        planner.plan(img, problems["start"][:1], problems["goal"][:1], jax.random.key(0),
+                     scheduler="ddpm", steps=100)  # fmt: skip
+    with pytest.raises(ValueError, match="beta_schedule"):
+        train(tiny_train_config(beta_schedule="cosine"), tmp_path / "bad", problems, progress=False)

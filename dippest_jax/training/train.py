@@ -68,6 +68,7 @@ class TrainConfig:
     colour: bool = False
     compute_dtype: str = "float32"
     num_train_timesteps: int = 100
+    beta_schedule: str = "squaredcos_cap_v2"  # the noise schedule (the paper's: squared cosine)
     log_every: int = 100
     ckpt_every: int = 1000
     # warm start: a model checkpoint folder whose (EMA) weights initialise params and EMA; the
@@ -296,7 +297,7 @@ def loss_fn(cfg: ModelConfig, sched, params, img, s, g, path, fields, key, field
 
 def make_train_step(tc: TrainConfig, mesh: Mesh):
     cfg = tc.model_config()
-    sched = make_ddpm(tc.num_train_timesteps)
+    sched = make_ddpm(tc.num_train_timesteps, tc.beta_schedule)
     opt = make_optimizer(tc)
     batch_sharding = NamedSharding(mesh, PartitionSpec("data"))
 
@@ -642,7 +643,7 @@ def export_model(tc: TrainConfig, state_dir, out_dir, metadata: dict | None = No
 def schedule_record(tc: TrainConfig) -> dict:
     """The noise schedule and horizons a model was trained with, as its checkpoint stores them
     (the planner samples with them)."""
-    rec = NoiseSchedule(num_train_timesteps=tc.num_train_timesteps).to_record()
+    rec = NoiseSchedule(tc.num_train_timesteps, tc.beta_schedule).to_record()
     return {**rec, "horizon_buckets": list(tc.buckets)}
 
 
