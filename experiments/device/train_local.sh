@@ -6,10 +6,13 @@
 #   bash experiments/device/train_local.sh OUTDIR continue STATE   # continue from STATE (a folder
 #                                                                  # from an earlier run's OUTDIR/state)
 # OUTDIR gets state/ (state.json, state_NNN.npz), logs.tgz (loss.jsonl and logs of every run) and
-# the printed held-out success. CALL_LIMIT_S: the run's limit (585 s).
+# the printed held-out success. CALL_LIMIT_S: the run's limit (585 s). EVAL_S > 0 keeps that many
+# seconds at the end for the held-out evaluation of the trained model on the GPU
+# (eval_global.py --quick: DDIM-10, 1 and 8 samples; ablate_map.py: the blank-image ablation;
+# 200 problems each); its tables go into logs.tgz and its summary lines to the output.
 set -u
 out=${1:?outdir}; mode=${2:-continue}; state_in=${3:-}
-limit=${CALL_LIMIT_S:-585}; cmp_s=${CMP_S:-130}
+limit=${CALL_LIMIT_S:-585}; cmp_s=${CMP_S:-130}; eval_s=${EVAL_S:-0}
 export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false PYTHONPATH=$PWD:${PYTHONPATH:-}
 nvidia-smi --query-gpu=name --format=csv,noheader
 mkdir -p $out/state /tmp/runs
@@ -25,9 +28,23 @@ resume=()
 echo "== local design (at ${SECONDS}s)"
 python -m dippest_jax.cli train --config ${CONFIG_LOCAL:-experiments/configs/dipper_local.json} \
   --run-dir /tmp/runs/local "${resume[@]}" --state-out $out/state \
-  --max-total-s $((limit - SECONDS - 45)) > /tmp/runs/local.log 2>&1
+  --max-total-s $((limit - SECONDS - 45 - eval_s)) > /tmp/runs/local.log 2>&1
 echo "== rc $? at ${SECONDS}s"
 tr '\r' '\n' < /tmp/runs/local.log | grep -v '^train \|^data ' | tail -n 8
 grep -h val_success /tmp/runs/local/loss.jsonl; tail -n 1 /tmp/runs/local/loss.jsonl
-tar czf $out/logs.tgz -C /tmp/runs $(cd /tmp/runs && ls -d */loss.jsonl *.log */model/config.json)
+if [ "$eval_s" -gt 0 ]; then
+  echo "== held-out evaluation (at ${SECONDS}s)"
+  cfg=${CONFIG_LOCAL:-experiments/configs/dipper_local.json}
+  python experiments/export_state.py --config $cfg --state $out/state --out /tmp/runs/model_eval \
+    > /tmp/runs/export.log 2>&1
+  n=${EVAL_N:-200}
+  timeout $((limit - SECONDS - 20)) python experiments/eval_global.py --quick --n $n \
+    --checkpoint /tmp/runs/model_eval --out /tmp/runs/eval > /tmp/runs/eval.log 2>&1
+  grep -h "success" /tmp/runs/eval.log | tail -n 4
+  timeout $((limit - SECONDS - 15)) python experiments/ablate_map.py --n $n --samples 1,8 \
+    --checkpoint /tmp/runs/model_eval --out /tmp/runs/ablate > /tmp/runs/ablate.log 2>&1
+  tail -n 8 /tmp/runs/ablate.log
+fi
+tar czf $out/logs.tgz -C /tmp/runs $(cd /tmp/runs && ls -d */loss.jsonl *.log */model/config.json \
+  eval ablate 2>/dev/null)
 ls -la $out $out/state; echo "== done at ${SECONDS}s"
