@@ -179,6 +179,45 @@ def test_cli_help_runs():
     )
     for cmd in ("plan", "convert", "train"):
         assert cmd in r.stdout
+    assert "Compiled programs are cached in" in r.stdout  # where the cache lives
+
+
+def test_the_compilation_cache_folder(monkeypatch, tmp_path):
+    from dippest_jax.cli import cache_dir
+
+    monkeypatch.setenv("DIPPEST_CACHE_DIR", str(tmp_path / "c"))
+    assert cache_dir() == tmp_path / "c"
+    monkeypatch.setenv("DIPPEST_CACHE_DIR", "off")
+    assert cache_dir() is None
+    monkeypatch.delenv("DIPPEST_CACHE_DIR")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "x"))
+    assert cache_dir() == tmp_path / "x" / "dippest-jax" / "jax"
+
+
+def test_plan_says_why_a_problem_has_no_valid_path():
+    from dippest_jax.planning.validity import diagnose_problem
+
+    free = np.ones((20, 30), bool)
+    free[:, 14:16] = False  # a wall from top to bottom
+    free[5, 5] = False
+    assert "start (5, 5) lies on an obstacle" in diagnose_problem(free, (5, 5), (25, 5))
+    assert "goal (40, 5) lies outside" in diagnose_problem(free, (2, 2), (40, 5))
+    assert "separate free regions" in diagnose_problem(free, (2, 2), (25, 5))
+    free[10, 14:16] = True  # a door: the exact planner gets through
+    assert diagnose_problem(free, (2, 2), (25, 5)) is None
+    free[10, 14] = False
+    free[11, 15] = False  # only a diagonal gap is left: no corner cutting, so no path
+    free[10, 15], free[11, 14] = True, True
+    assert "separate free regions" in diagnose_problem(free, (2, 2), (25, 5))
+
+
+def test_a_legacy_prng_key_plans_like_a_typed_one(planner, example):
+    img, s, g = example
+    a = planner.plan(img, s, g, jax.random.key(3), steps=2, horizon=16)
+    b = planner.plan(img, s, g, jax.random.PRNGKey(3), steps=2, horizon=16)
+    np.testing.assert_array_equal(np.asarray(a.paths), np.asarray(b.paths))
+    with pytest.raises(ValueError, match="key"):
+        planner.plan(img, s, g, np.zeros(3, np.float32), steps=2, horizon=16)
 
 
 def test_default_plan_on_the_bundled_example_is_valid(tmp_path):

@@ -29,13 +29,17 @@ def cache_dir() -> Path | None:
 
 
 def enable_compilation_cache() -> Path | None:
-    """Point JAX's persistent compilation cache at :func:`cache_dir` (every program that took
-    0.5 s or more to compile is kept)."""
+    """Point JAX's persistent compilation cache at :func:`cache_dir`, keeping every program;
+    a cache the calling program already configured is left as it is (unless
+    ``$DIPPEST_CACHE_DIR`` is set)."""
     d = cache_dir()
     if d is None:
         return None
     import jax
 
+    current = jax.config.jax_compilation_cache_dir
+    if current and CACHE_ENV not in os.environ:  # the embedding program chose one: keep it
+        return Path(current)
     d.mkdir(parents=True, exist_ok=True)
     jax.config.update("jax_compilation_cache_dir", str(d))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
