@@ -1,7 +1,8 @@
 """MJX Go1 world (in progress): the Go1 model, camera model and deprojection, primitive scenes,
 a pure-JAX RGB-D ray caster, the kinematic locomotion mode (``mjx_env.kinematic``), the policy
 locomotion mode behind the same twist interface (``mjx_env.legged``, needs brax), and a
-pure-pursuit path follower."""
+pure-pursuit path follower; ``mjx_env.world`` is the one interface (reset / step / observe over
+one ``State``) both modes share."""
 
 from mjx_env.camera import Intrinsics, cam_to_world, camera_pose, d435i, deproject, project
 from mjx_env.follower import FollowerConfig, follow

@@ -15,7 +15,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from functools import partial
 
-import flax.struct
 import jax
 import jax.numpy as jnp
 
@@ -23,6 +22,7 @@ from mjx_env.camera import Intrinsics, camera_pose, d435i
 from mjx_env.follower import FollowerConfig, follow
 from mjx_env.render import render
 from mjx_env.scene import BOX, Scene, SceneConfig, random_scene, scene_at
+from mjx_env.world import State, initial_metrics, update_metrics
 
 
 @dataclass(frozen=True)
@@ -38,17 +38,8 @@ class EnvConfig:
     max_time: float = 60.0
 
 
-@flax.struct.dataclass
-class EnvState:
-    pose: jax.Array  # [3] (x, y, yaw)
-    scene: Scene
-    time: jax.Array
-    collided: jax.Array  # bool, sticky
-    reached: jax.Array  # bool, sticky
-    failed: jax.Array  # bool, sticky (non-finite command)
-    time_to_goal: jax.Array  # seconds, inf until reached
-    path_length: jax.Array  # metres travelled
-    done: jax.Array
+# the kinematic base's state is the world interface's one (physics and key unused)
+EnvState = State
 
 
 def integrate(pose, twist, dt):
@@ -78,10 +69,7 @@ def obstacle_clearance(scene: Scene, xy) -> jax.Array:
 
 def reset(cfg: EnvConfig, key, scene: Scene | None = None) -> EnvState:
     scene = random_scene(cfg.scene, key) if scene is None else scene
-    f = jnp.array(False)
-    return EnvState(
-        scene.start, scene, jnp.zeros(()), f, f, f, jnp.array(jnp.inf), jnp.zeros(()), f
-    )
+    return State(scene.start, scene, jnp.zeros(()), initial_metrics(), jnp.array(False))
 
 
 def step(cfg: EnvConfig, state: EnvState, twist) -> EnvState:
@@ -93,16 +81,14 @@ def step(cfg: EnvConfig, state: EnvState, twist) -> EnvState:
     t = state.time + jnp.where(frozen, 0.0, cfg.dt)
     hit = obstacle_clearance(scene_at(state.scene, t), pose[:2]) < cfg.robot_radius
     at_goal = jnp.linalg.norm(pose[:2] - state.scene.goal) <= cfg.goal_tol
-    reached = state.reached | at_goal
+    m = update_metrics(
+        state.metrics, pose=pose, prev_pose=state.pose, t=t, hit=hit, at_goal=at_goal, bad=bad
+    )
     return state.replace(
         pose=pose,
         time=t,
-        collided=state.collided | hit,
-        reached=reached,
-        failed=state.failed | bad,
-        time_to_goal=jnp.where(at_goal & ~state.reached, t, state.time_to_goal),
-        path_length=state.path_length + jnp.linalg.norm(pose[:2] - state.pose[:2]),
-        done=state.done | reached | bad | (t >= cfg.max_time),
+        metrics=m,
+        done=state.done | m["reached"] | bad | (t >= cfg.max_time),
     )
 
 

@@ -29,7 +29,6 @@ from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
 
-import flax.struct
 import jax
 import jax.numpy as jnp
 from brax.envs.base import State as TaskState
@@ -40,6 +39,7 @@ from mjx_env.kinematic import EnvConfig, chunked_vmap
 from mjx_env.policy import ACTION_SIZE, OBS_COMMAND, OBS_SIZE, Go1Joystick, JoystickConfig
 from mjx_env.render import render
 from mjx_env.scene import Scene, random_scene, scene_at
+from mjx_env.world import State, initial_metrics, update_metrics
 
 DEFAULT_POLICY = Path(__file__).resolve().parents[1] / "checkpoints" / "go1_policy"
 
@@ -52,20 +52,9 @@ class World:
     spheres: tuple = field(compare=False, default=())  # contact.robot_spheres of the Go1
 
 
-@flax.struct.dataclass
-class LeggedState:
-    task: TaskState  # the MJX physics and the task's own bookkeeping
-    pose: jax.Array  # [3] (x, y, yaw) of the trunk
-    scene: Scene
-    time: jax.Array
-    collided: jax.Array
-    reached: jax.Array
-    fell: jax.Array
-    failed: jax.Array
-    time_to_goal: jax.Array
-    path_length: jax.Array
-    done: jax.Array
-    key: jax.Array
+# the legged mode's state is the world interface's one: ``physics`` holds the MJX physics and
+# the task's bookkeeping (a brax ``State``), ``key`` the policy's PRNG key
+LeggedState = State
 
 
 def make_world(env_cfg: EnvConfig, policy, joystick: JoystickConfig | None = None) -> World:
@@ -130,10 +119,7 @@ def reset(world: World, key, scene: Scene | None = None) -> LeggedState:
     k_scene, k_task, key = jax.random.split(key, 3)
     scene = random_scene(world.env.scene, k_scene) if scene is None else scene
     ts = world.task.reset(k_task, command=jnp.zeros(3), base_pose=scene.start)
-    f = jnp.array(False)
-    return LeggedState(
-        ts, _pose(ts), scene, jnp.zeros(()), f, f, f, f, jnp.array(jnp.inf), jnp.zeros(()), f, key
-    )
+    return State(_pose(ts), scene, jnp.zeros(()), initial_metrics(), jnp.array(False), ts, key)
 
 
 def step(world: World, state: LeggedState, twist) -> LeggedState:
@@ -147,7 +133,7 @@ def step(world: World, state: LeggedState, twist) -> LeggedState:
     )
     cmd = jnp.where(bad_cmd, 0.0, cmd)
     key, k_act = jax.random.split(state.key)
-    ts = state.task
+    ts = state.physics
     ts = ts.replace(obs=ts.obs.at[OBS_COMMAND].set(cmd), info={**ts.info, "command": cmd})
     action, _ = world.policy(ts.obs, k_act)
     nxt = world.task.step(ts, action)
@@ -155,34 +141,37 @@ def step(world: World, state: LeggedState, twist) -> LeggedState:
     bad = bad_cmd | ~jnp.all(jnp.isfinite(q)) | ~jnp.all(jnp.isfinite(nxt.pipeline_state.qvel))
     frozen = state.done | bad
     # a frozen environment keeps its last state (its physics is not advanced past a failure)
-    nxt = jax.tree.map(lambda a, b: jnp.where(frozen, a, b), state.task, nxt)
+    nxt = jax.tree.map(lambda a, b: jnp.where(frozen, a, b), state.physics, nxt)
     pose = jnp.where(frozen, state.pose, _pose(nxt))
     t = state.time + jnp.where(frozen, 0.0, world.env.dt)
-    fell = state.fell | (~frozen & (nxt.done > 0))
+    fell = ~frozen & (nxt.done > 0)
     d = nxt.pipeline_state
     hit = robot_clearance(world.spheres, d.geom_xpos, d.geom_xmat, scene_at(state.scene, t)) < 0
     at_goal = jnp.linalg.norm(pose[:2] - state.scene.goal) <= world.env.goal_tol
-    reached = state.reached | at_goal
+    m = update_metrics(
+        state.metrics, pose=pose, prev_pose=state.pose, t=t, hit=hit, at_goal=at_goal, bad=bad,
+        fell=fell,
+    )  # fmt: skip
     return state.replace(
-        task=nxt,
+        physics=nxt,
         pose=pose,
         time=t,
-        collided=state.collided | hit,
-        reached=reached,
-        fell=fell,
-        failed=state.failed | bad,
-        time_to_goal=jnp.where(at_goal & ~state.reached, t, state.time_to_goal),
-        path_length=state.path_length + jnp.linalg.norm(pose[:2] - state.pose[:2]),
-        done=state.done | reached | bad | fell | (t >= world.env.max_time),
+        metrics=m,
+        done=state.done | m["reached"] | bad | m["fell"] | (t >= world.env.max_time),
         key=key,
     )
 
 
+def head_camera_pose(world: World, state: State):
+    """The head camera's world pose (R, t) from the trunk's pose and height."""
+    q = state.physics.pipeline_state.qpos
+    base = jnp.array([state.pose[0], state.pose[1], q[2]])
+    return camera_pose(base, state.pose[2], world.env.camera_mount, world.env.camera_pitch_deg)
+
+
 def observe(world: World, state: LeggedState):
     """Head camera (rgb [H, W, 3] uint8, depth [H, W] float32) from the trunk's pose."""
-    q = state.task.pipeline_state.qpos
-    base = jnp.array([state.pose[0], state.pose[1], q[2]])
-    pose = camera_pose(base, state.pose[2], world.env.camera_mount, world.env.camera_pitch_deg)
+    pose = head_camera_pose(world, state)
     scene = scene_at(state.scene, state.time)
     return render(world.env.camera, pose, scene, goal_radius=world.env.scene.goal_radius)
 

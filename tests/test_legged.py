@@ -35,10 +35,10 @@ def test_reset_places_the_go1_at_the_start_and_steps_advance_time(world, batched
     reset, step, observe = batched
     s = reset(jax.random.split(jax.random.key(1), 2))
     np.testing.assert_allclose(np.asarray(s.pose), np.asarray(s.scene.start), atol=1e-5)
-    z = np.asarray(s.task.pipeline_state.qpos)[:, 2]
+    z = np.asarray(s.physics.pipeline_state.qpos)[:, 2]
     assert np.all((z > 0.2) & (z < 0.45))  # standing trunk height
     # env 0: a box around its front-right foot (contact); env 1: no obstacles
-    foot = np.asarray(s.task.pipeline_state.geom_xpos)[0, world.task.mj_model.geom("FR_foot").id]
+    foot = np.asarray(s.physics.pipeline_state.geom_xpos)[0, world.task.mj_model.geom("FR_foot").id]
     sc = s.scene
     active = np.zeros(sc.active.shape, bool)
     active[0, 0] = True
@@ -57,7 +57,7 @@ def test_reset_places_the_go1_at_the_start_and_steps_advance_time(world, batched
     assert bool(s.collided[0]) and not bool(s.collided[1])
     assert np.all(np.isfinite(np.asarray(s.pose)))
     np.testing.assert_allclose(np.asarray(s.pose[1]), np.asarray(s.scene.start[1]), atol=1e-5)
-    assert np.asarray(s.task.obs)[0, 9:12].tolist() == pytest.approx([0.5, 0.0, 0.2])
+    assert np.asarray(s.physics.obs)[0, 9:12].tolist() == pytest.approx([0.5, 0.0, 0.2])
     rgb, depth = observe(s)
     assert rgb.shape == (2, 16, 24, 3) and rgb.dtype == np.uint8 and depth.shape == (2, 16, 24)
 

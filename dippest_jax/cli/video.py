@@ -19,9 +19,10 @@ def _write_sheet(path, frames, n: int = 4) -> None:
     cv2.imwrite(str(path), cv2.cvtColor(np.ascontiguousarray(sheet), cv2.COLOR_RGB2BGR))
 
 
-def _planned_video(args, cfg) -> int:
+def _planned_video(args, cfg, policy=None) -> int:
     """``dippest video --planner dippest``: one robot plans with DiPPeST from its head camera
-    every frame and walks the plan (``dippest_jax.sim.planned``); each frame draws its own plan."""
+    every frame and walks the plan (``dippest_jax.sim.planned``); each frame draws its own plan.
+    With ``policy`` the Go1 walks in MJX (``mjx_env.legged``), else the kinematic base moves."""
     from functools import partial
 
     import jax
@@ -29,7 +30,7 @@ def _planned_video(args, cfg) -> int:
     from dippest_jax.planning.dippest import DiPPeSTConfig
     from dippest_jax.planning.planner import load_planner
     from dippest_jax.sim.planned import PlannedConfig, episode_states, make_planned_rollout
-    from mjx_env.kinematic import reset
+    from mjx_env import world as W
     from mjx_env.video import write_episode
 
     if args.seconds <= 0 or args.fps <= 0:
@@ -58,9 +59,15 @@ def _planned_video(args, cfg) -> int:
         global_model=None if glob is None else glob.cfg,
         global_schedule=None if glob is None else glob.schedule,
     )
+    if policy is None:
+        world = cfg
+    else:
+        from mjx_env.legged import make_world
+
+        world = make_world(cfg, policy)
     k_env, k_plan = jax.random.split(jax.random.key(args.seed))
-    envs = jax.vmap(partial(reset, cfg))(k_env[None])
-    rollout = make_planned_rollout(cfg, pcfg)
+    envs = jax.vmap(partial(W.reset, world))(k_env[None])
+    rollout = make_planned_rollout(world, pcfg)
     final, log = rollout(planner.params, envs, k_plan[None], None if glob is None else glob.params)
     states, paths, oks = episode_states(final, log)
     frames = write_episode(cfg, states, args.out, path_xy=paths, path_ok=oks, fps=args.fps)
@@ -91,11 +98,6 @@ def run(args) -> int:
     except ValueError as e:
         print(f"dippest video: {e}", file=sys.stderr)
         return 2
-    if args.planner == "dippest":
-        if args.env.startswith("policy_"):
-            print("dippest video: --planner dippest: kinematic_* worlds only", file=sys.stderr)
-            return 2
-        return _planned_video(args, cfg)
     policy = None
     if args.env.startswith("policy_"):
         try:
@@ -111,6 +113,8 @@ def run(args) -> int:
         except FileNotFoundError as e:
             print(f"dippest video: --policy: {e}", file=sys.stderr)
             return 2
+    if args.planner == "dippest":
+        return _planned_video(args, cfg, policy)
     try:
         states, path = straight_line_episode(
             cfg, jax.random.key(args.seed), args.seconds, args.fps, policy=policy
@@ -135,7 +139,7 @@ def add_parser(sub) -> None:
         description="The follower tracks the straight start-goal line (--planner line, a "
         "visual check of the world, the camera and the follower) or DiPPeST's local plans, made "
         "every frame from the robot's camera with the shipped checkpoint (--planner dippest, "
-        "kinematic_* worlds). Third-person chase view on the left, the robot's camera on the "
+        "any world). Third-person chase view on the left, the robot's camera on the "
         "right, the path in green. kinematic_* worlds move the base exactly; policy_* worlds "
         "walk the trained Go1 policy in MJX (needs brax).",
     )
@@ -143,7 +147,7 @@ def add_parser(sub) -> None:
         "--planner",
         default="line",
         choices=("line", "dippest"),
-        help="line: the straight start-goal line; dippest: plan every frame (kinematic_*)",
+        help="line: the straight start-goal line; dippest: plan every frame from the head camera",
     )
     vi.add_argument(
         "--checkpoint", help="DiPPeR checkpoint for --planner dippest (default: shipped)"

@@ -18,7 +18,8 @@ the frame; a goal behind the camera (or level with it) maps to the top corner on
 the plan heads toward it. Path pixels whose depth is not a finite positive distance (nothing
 hit) are marked invalid and the follower skips them; with no valid point it stops.
 
-This is the kinematic world (:mod:`mjx_env.kinematic`); the legged world takes the same twist.
+Any world runs it (:mod:`mjx_env.world`): the kinematic base (an ``EnvConfig``) or the trained
+Go1 walking in MJX (an :class:`mjx_env.legged.World`), through the same reset / step / observe.
 """
 
 from __future__ import annotations
@@ -36,15 +37,9 @@ from dippest_jax.planning import dippest
 from dippest_jax.planning.dippest import DiPPeSTConfig, DiPPeSTState
 from mjx_env.camera import cam_to_world, deproject, project, world_to_cam
 from mjx_env.follower import FollowerConfig, follow
-from mjx_env.kinematic import (
-    EnvConfig,
-    EnvState,
-    check_chunk,
-    chunked_vmap,
-    head_camera_pose,
-    observe,
-    step,
-)
+from mjx_env.kinematic import check_chunk, chunked_vmap
+from mjx_env.world import State as EnvState
+from mjx_env.world import camera_pose, env_config, observe, step
 
 
 @dataclass(frozen=True)
@@ -90,7 +85,8 @@ class FrameLog:
     horizon: jax.Array
 
 
-def check_configs(env_cfg: EnvConfig, pcfg: PlannedConfig) -> None:
+def check_configs(world, pcfg: PlannedConfig) -> None:
+    env_cfg = env_config(world)
     cam = (env_cfg.camera.height, env_cfg.camera.width)
     if tuple(pcfg.planner.frame_hw) != cam:
         raise ValueError(
@@ -99,12 +95,13 @@ def check_configs(env_cfg: EnvConfig, pcfg: PlannedConfig) -> None:
         )
 
 
-def goal_pixel(env_cfg: EnvConfig, env: EnvState) -> jax.Array:
+def goal_pixel(world, env: EnvState) -> jax.Array:
     """The global goal (on the floor) in the head camera's frame pixels [2] (u, v), clamped into
     the frame; behind the camera: the top corner on the goal's side."""
+    env_cfg = env_config(world)
     w, h = env_cfg.camera.width, env_cfg.camera.height
     g = jnp.array([env.scene.goal[0], env.scene.goal[1], 0.0])
-    p = world_to_cam(head_camera_pose(env_cfg, env), g)
+    p = world_to_cam(camera_pose(world, env), g)
     front = p[2] > 1e-3
     uv, _ = project(env_cfg.camera, jnp.where(front, p, jnp.array([0.0, 0.0, 1.0])))
     side = jnp.where(p[0] >= 0, w - 1.0, 0.0)  # camera x points right
@@ -112,7 +109,7 @@ def goal_pixel(env_cfg: EnvConfig, env: EnvState) -> jax.Array:
     return jnp.clip(uv, 0.0, jnp.array([w - 1.0, h - 1.0]))
 
 
-def floor_path(env_cfg: EnvConfig, env: EnvState, path_px, depth):
+def floor_path(world, env: EnvState, path_px, depth):
     """Frame pixels [T, 2] (u, v) and the depth image [H, W] -> (world floor points [T, 2],
     valid [T]): each pixel deprojected with its depth (eq. 8), nearest pixel."""
     h, w = depth.shape
@@ -120,8 +117,8 @@ def floor_path(env_cfg: EnvConfig, env: EnvState, path_px, depth):
     row = jnp.clip(jnp.round(path_px[:, 1]).astype(jnp.int32), 0, h - 1)
     d = depth[row, col]
     ok = jnp.isfinite(d) & (d > 0)
-    p_cam = deproject(env_cfg.camera, path_px, jnp.where(ok, d, 1.0))
-    xy = cam_to_world(head_camera_pose(env_cfg, env), p_cam)[:, :2]
+    p_cam = deproject(env_config(world).camera, path_px, jnp.where(ok, d, 1.0))
+    xy = cam_to_world(camera_pose(world, env), p_cam)[:, :2]
     return jnp.where(ok[:, None], xy, env.pose[:2]), ok
 
 
@@ -134,25 +131,25 @@ def global_planner(pcfg: PlannedConfig) -> DiPPeSTConfig:
     return dataclasses.replace(pcfg.planner, model=pcfg.global_model, schedule=sched)
 
 
-def start(env_cfg: EnvConfig, pcfg: PlannedConfig, params, env: EnvState, key) -> PlannedState:
+def start(world, pcfg: PlannedConfig, params, env: EnvState, key) -> PlannedState:
     """One environment's first frame: the global plan from the head camera toward the goal
     (``params`` are ``pcfg.global_model``'s weights when it is set)."""
     dcfg = global_planner(pcfg)
-    rgb, _ = observe(env_cfg, env)
-    ps = dippest.init(dcfg, params, rgb, dcfg.current, goal_pixel(env_cfg, env), key)
+    rgb, _ = observe(world, env)
+    ps = dippest.init(dcfg, params, rgb, dcfg.current, goal_pixel(world, env), key)
     return PlannedState(env=env, planner=ps)
 
 
-def frame(env_cfg: EnvConfig, pcfg: PlannedConfig, params, s: PlannedState):
+def frame(world, pcfg: PlannedConfig, params, s: PlannedState):
     """One environment's frame: plan on the head camera's image, then walk the plan for
     ``steps_per_frame`` control steps -> (state, FrameLog)."""
-    rgb, depth = observe(env_cfg, s.env)
+    rgb, depth = observe(world, s.env)
     ps, plan = dippest.step(pcfg.planner, params, s.planner, rgb)
-    xy, ok = floor_path(env_cfg, s.env, plan.path, depth)
+    xy, ok = floor_path(world, s.env, plan.path, depth)
 
     def walk(env, _):
         twist = follow(pcfg.follower, xy, ok, env.pose[:2], env.pose[2], env.scene.goal)
-        return step(env_cfg, env, twist), None
+        return step(world, env, twist), None
 
     env, _ = jax.lax.scan(walk, s.env, None, length=pcfg.steps_per_frame)
     log = FrameLog(
@@ -168,11 +165,10 @@ def frame(env_cfg: EnvConfig, pcfg: PlannedConfig, params, s: PlannedState):
     return PlannedState(env=env, planner=ps), log
 
 
-def make_planned_rollout(
-    env_cfg: EnvConfig, pcfg: PlannedConfig, mesh=None, env_chunk: int | None = 1024
-):
-    """rollout_fn(params, envs [E] (``kinematic.reset`` vmapped), keys [E], global_params=None)
-    -> (final PlannedState [E], FrameLog [E, n_frames]): every environment plans from its own
+def make_planned_rollout(world, pcfg: PlannedConfig, mesh=None, env_chunk: int | None = 1024):
+    """rollout_fn(params, envs [E] (``mjx_env.world.reset(world, ...)`` vmapped), keys [E],
+    global_params=None) -> (final PlannedState [E], FrameLog [E, n_frames]) for ``world``, an
+    ``EnvConfig`` (kinematic) or an ``mjx_env.legged.World``: every environment plans from its own
     camera and walks its own plan, ``pcfg.n_frames`` frames, in one jitted call.
     ``global_params``: the weights of ``pcfg.global_model`` (given if and only if it is set),
     which plans the first frame's global path; ``params`` plan the local paths.
@@ -185,7 +181,7 @@ def make_planned_rollout(
     ``env_chunk``: at most this many environments (on each device) plan and walk at once; a
     larger batch runs chunk after chunk (``lax.map``; "auto" is resolved for the chunk), with
     the same results. None: all at once."""
-    check_configs(env_cfg, pcfg)
+    check_configs(world, pcfg)
     check_chunk(env_chunk, "env_chunk")
 
     def rollout(params, envs: EnvState, keys, global_params):
@@ -197,8 +193,8 @@ def make_planned_rollout(
         g_params = params if global_params is None else global_params
 
         def one(env, key):
-            s = start(env_cfg, c_init, g_params, env, key)
-            body = lambda s, _: frame(env_cfg, c_step, params, s)
+            s = start(world, c_init, g_params, env, key)
+            body = lambda s, _: frame(world, c_step, params, s)
             return jax.lax.scan(body, s, None, length=pcfg.n_frames)
 
         return chunked_vmap(lambda a: one(*a), env_chunk, "env_chunk")((envs, keys))
