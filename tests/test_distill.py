@@ -32,7 +32,7 @@ def test_a_distilled_student_lowers_its_loss_and_samples_in_two_steps(tmp_path):
     sched = {"num_train_timesteps": 100, "horizon_buckets": [64]}
     meta = {"train_config": tc.to_dict(), "schedule": sched}
     checkpoint.save(tmp_path / "teacher", cfg, params, metadata=meta)
-    problems = make_problems(0, 48)
+    problems = make_problems(0, 48, chunk=64)
     dc = DistillConfig(teacher_steps=4, student_steps=2, steps_per_round=40, batch_size=8,
                        lr=1e-3, log_every=10)  # fmt: skip
     rec = distill(tmp_path / "teacher", tmp_path / "student", dc, problems=problems, progress=None)

@@ -126,7 +126,7 @@ def test_guidance_helps_the_shipped_checkpoint_on_held_out_problems():
     from dippest_jax.training.data import make_problems
     from dippest_jax.training.evaluate import evaluate
 
-    probs = make_problems(4_000_000, 32)
+    probs = make_problems(4_000_000, 32, chunk=40)
     planner = load_planner()
     plain = evaluate(planner, probs)["valid"]
     guided = evaluate(planner, probs, guidance=30.0)["valid"]

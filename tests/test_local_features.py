@@ -154,8 +154,8 @@ def test_bad_inputs_name_the_argument(local_model, tiny, rng):
 
 
 def test_clearance_paths_keep_off_obstacles_and_keep_the_problems():
-    plain = make_problems(7, 24)
-    clear = make_problems(7, 24, clearance=2.0, fields=True)
+    plain = make_problems(7, 24, chunk=32)
+    clear = make_problems(7, 24, clearance=2.0, fields=True, chunk=32)
     for k in ("free", "start", "goal", "length", "family"):
         np.testing.assert_array_equal(plain[k], clear[k])
     w = clearance_weight(plain["free"], 2.0)
