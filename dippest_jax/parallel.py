@@ -117,13 +117,9 @@ def shard_batch(mesh: Mesh, tree, name: str = "batch"):
 def shard_envs(fn, mesh: Mesh, batched: tuple[bool, ...]):
     """``fn(*args)`` with the arguments marked True split along their leading axis over
     ``mesh`` and the others replicated; every output is split along its leading axis. The
-    per-device body is ``fn`` itself on the local slice (``jax.shard_map``), jitted."""
-    spec = lambda b: PartitionSpec(ENVS) if b else PartitionSpec()
-    body = jax.shard_map(
-        fn,
-        mesh=mesh,
-        in_specs=tuple(spec(b) for b in batched),
-        out_specs=PartitionSpec(ENVS),
-        check_vma=False,
-    )
-    return jax.jit(body)
+    per-device body is ``fn`` itself on the local slice (``jax.shard_map``), jitted. The one
+    implementation is the world package's (:func:`mjx_env.sharding.shard_envs`), which the
+    simulation uses without importing ``dippest_jax``."""
+    from mjx_env.sharding import shard_envs as _shard_envs
+
+    return _shard_envs(fn, mesh, batched)

@@ -17,6 +17,7 @@ synchronised call. The paper's anchor is 0.42 s per frame on an RTX 3090.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import statistics
@@ -131,7 +132,7 @@ def main(argv=None):
             keys = jax.random.split(jax.random.key(0), n)
             resolved = batch_exec(cfg, n, cfg.horizon_buckets)
             if n == 1:
-                c1 = DiPPeSTConfig(**{**cfg.__dict__, "exec": resolved})
+                c1 = dataclasses.replace(cfg, exec=resolved)
                 st = jax.jit(lambda prm, fr, s, g, k, c=c1: init(c, prm, fr, s, g, k))(
                     params, f0[0], starts[0], goals[0], keys[0]
                 )

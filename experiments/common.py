@@ -5,6 +5,7 @@ beside them (Python puts a script's own folder on its path)."""
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import datetime
 import os
 from pathlib import Path
@@ -102,7 +103,7 @@ def exec_config(args):
         spec = ":".join(f[:4] + f[5:6])
     kc = KernelConfig.parse(spec)
     if args.no_fused_tail:
-        kc = KernelConfig(**{**kc.__dict__, "fused_tail": False})
+        kc = dataclasses.replace(kc, fused_tail=False)
     return ExecConfig(
         conv=args.conv,
         encoder_conv=args.encoder_conv,

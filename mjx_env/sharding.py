@@ -1,7 +1,7 @@
 """Environments split over the devices of a mesh, for ``make_batched(mesh=)`` and
-``make_rollout(mesh=)``. The world stands alone (it imports nothing of ``dippest_jax``), so it
-keeps its own copy of this one primitive; build the mesh with ``dippest_jax.parallel.env_mesh``
-or any ``jax.sharding.Mesh`` with a single axis named ``"envs"``."""
+``make_rollout(mesh=)``. The world stands alone (it imports nothing of ``dippest_jax``), so this
+one primitive lives here and ``dippest_jax.parallel.shard_envs`` calls it; build the mesh with
+``dippest_jax.parallel.env_mesh`` or any ``jax.sharding.Mesh`` with a single axis ``"envs"``."""
 
 from __future__ import annotations
 

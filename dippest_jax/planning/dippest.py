@@ -236,7 +236,7 @@ def _encode(cfg: DiPPeSTConfig, params, frame, start_px, goal_px):
     [D], local map [h, w, C] or None): the image is encoded once; a model with local map
     features (``cfg.model.local``) also reads the endpoints in its encoder."""
     img = prepare_images(cfg.model, frame[None])
-    ex = cfg.exec.resolve(n_envs=1) if cfg.exec.encoder_conv == "auto" else cfg.exec
+    ex = cfg.exec.resolve(n_envs=1)  # concrete choices are kept
     s = pixels_to_net(cfg.model, start_px[None], cfg.frame_hw)
     g = pixels_to_net(cfg.model, goal_px[None], cfg.frame_hw)
     model = with_exec_dtype(cfg.model, ex)

@@ -130,9 +130,11 @@ def distill_loss(cfg, sched, ts_student, ts_teacher, student, teacher, img, s, g
     return jnp.mean(w * (x0_s - target) ** 2)
 
 
-def _make_step(cfg, sched, dc: DistillConfig, ts_s, ts_t, opt):
+def _make_step(cfg, sched, tc: TrainConfig, dc: DistillConfig, ts_s, ts_t, opt):
     @jax.jit
-    def step(student, ema, opt_state, teacher, img, s, g, path, key):
+    def step(student, ema, opt_state, teacher, data, key):
+        k_b, key = jax.random.split(key)
+        img, s, g, path, _ = make_batch(tc, data, k_b)
         loss, grads = jax.value_and_grad(
             lambda p: distill_loss(cfg, sched, ts_s, ts_t, p, teacher, img, s, g, path, key)
         )(student)
@@ -156,7 +158,7 @@ def distill(teacher_dir, out_dir, dc: DistillConfig = DistillConfig(), problems=
     _, side = checkpoint.load_config(teacher_dir)
     meta = side.get("metadata", {})
     tc = TrainConfig.from_dict(meta["train_config"]) if "train_config" in meta else TrainConfig()
-    tc = dataclasses.replace(tc, batch_size=dc.batch_size, colour=tc.colour)
+    tc = dataclasses.replace(tc, batch_size=dc.batch_size)
     sch = NoiseSchedule.from_record(meta.get("schedule", {}))
     n_train = sch.num_train_timesteps
     if problems is None:
@@ -175,17 +177,16 @@ def distill(teacher_dir, out_dir, dc: DistillConfig = DistillConfig(), problems=
         opt = optax.chain(optax.clip_by_global_norm(dc.grad_clip), optax.adam(dc.lr))
         student, ema = teacher, teacher
         opt_state = opt.init(student)
-        step = _make_step(cfg, sched, dc, ts_s, ts_t, opt)
-        losses, log = [], []
+        step = _make_step(cfg, sched, tc, dc, ts_s, ts_t, opt)
+        losses, log = [], []  # device scalars, read back only when logged
+        order = sorted(buckets)
         for i in range(dc.steps_per_round):
-            key, k_b, k_l = jax.random.split(key, 3)
-            t = sorted(buckets)[i % len(buckets)]
-            img, s, g, path, _ = make_batch(tc, buckets[t], k_b)
-            student, ema, opt_state, loss = step(student, ema, opt_state, teacher, img, s, g,
-                                                 path, k_l)  # fmt: skip
-            losses.append(float(loss))
+            key, k = jax.random.split(key)
+            data = buckets[order[i % len(order)]]
+            student, ema, opt_state, loss = step(student, ema, opt_state, teacher, data, k)
+            losses.append(loss)
             if (i + 1) % dc.log_every == 0 or i + 1 == dc.steps_per_round:
-                m = float(np.mean(losses[-dc.log_every :]))
+                m = float(np.mean(jax.device_get(losses[-dc.log_every :])))
                 log.append({"step": i + 1, "loss": m})
                 if progress:
                     progress(f"distil {2 * s_steps} -> {s_steps} steps: {i + 1}/"
@@ -201,7 +202,7 @@ def distill(teacher_dir, out_dir, dc: DistillConfig = DistillConfig(), problems=
         jax.device_get(teacher),
         weights_dtype="float16",
         metadata={
-            **{k: v for k, v in meta.items() if k in ("train_config", "schedule")},
+            "train_config": meta.get("train_config", tc.to_dict()),
             "schedule": {**sch.to_record(), "horizon_buckets": list(tc.buckets)},
             "sampler": {"scheduler": "ddim-trailing", "steps": dc.rounds[-1]},
             "distilled_from": str(teacher_dir),
