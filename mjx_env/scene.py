@@ -40,6 +40,9 @@ class SceneConfig:
     min_passage: float = 0.0  # m of clearance kept around the start-goal segment (0 = none)
     goal_distance: float = 5.0
     n_pads: int = 3
+    # each pad's colour: the floor's plus a uniform offset per channel within +-c, c drawn per
+    # scene uniformly in this range (wider: more colour in the ROI, the paper's Sec. V-A study)
+    pad_contrast: tuple[float, float] = (0.15, 0.15)
     goal_radius: float = 0.15
     dynamic_fraction: float = 0.0  # share of the active obstacles that move (robots crossing)
     speed: tuple[float, float] = (0.2, 0.5)  # m/s, across the start-goal line (+-y)
@@ -117,9 +120,10 @@ def random_scene(cfg: SceneConfig, key) -> Scene:
         k[9], (cfg.n_pads, 2), minval=jnp.array([0.0, -3.0]), maxval=jnp.array([6.0, 3.0])
     )
     pads = jnp.concatenate([p0, p0 + 0.8], -1)
-    pad_colour = jnp.clip(
-        floor + jax.random.uniform(k[10], (cfg.n_pads, 3), minval=-0.15, maxval=0.15), 0, 1
-    )
+    k_pad, k_con = jax.random.split(k[10])
+    con = jax.random.uniform(k_con, (), minval=cfg.pad_contrast[0], maxval=cfg.pad_contrast[1])
+    offset = jax.random.uniform(k_pad, (cfg.n_pads, 3), minval=-1.0, maxval=1.0)
+    pad_colour = jnp.clip(floor + con * offset, 0, 1)
     kv = jax.random.split(k[11], 3)
     moving = jax.random.uniform(kv[0], (n,)) < cfg.dynamic_fraction
     speed = jax.random.uniform(kv[1], (n,), minval=cfg.speed[0], maxval=cfg.speed[1])

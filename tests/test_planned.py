@@ -136,27 +136,3 @@ def test_frame_size_must_match_the_camera(tiny, one_level):
 
     bad = ["video", "--planner", "dippest", "--env", "policy_static_medium", "--policy", "/nope"]
     assert main(bad) == 2  # a policy world's missing policy is named before any work
-
-
-def test_dippest_drives_the_legged_go1_through_the_same_world_interface(tiny):
-    """The same closed loop on the policy-mode world (mjx_env.legged, the shipped policy walking
-    in MJX): the plan comes from the Go1's head camera, lands on the floor ahead of it, and the
-    world's metrics have the kinematic base's keys."""
-    from pathlib import Path
-
-    from mjx_env import legged, world
-
-    env_cfg, pcfg = _configs(tiny, n_frames=1, steps_per_frame=2)
-    policy, _ = legged.load_policy(Path(__file__).resolve().parents[1] / "checkpoints/go1_policy")
-    w = legged.make_world(env_cfg, policy)
-    envs = jax.vmap(partial(world.reset, w))(jax.random.split(jax.random.key(4), 1))
-    final, log = make_planned_rollout(w, pcfg)(
-        tiny[1], envs, jax.random.split(jax.random.key(1), 1)
-    )
-    assert sorted(final.env.metrics) == sorted(world.METRICS)
-    assert log.path_xy.shape == (1, 1, pcfg.planner.t_max, 2)
-    pose, first = np.asarray(log.pose)[0, 0], np.asarray(log.path_xy)[0, 0, 0]
-    ahead = np.cos(pose[2]) * (first[0] - pose[0]) + np.sin(pose[2]) * (first[1] - pose[1])
-    assert np.asarray(log.path_ok)[0, 0, 0] and 0.3 < ahead < 2.0
-    assert float(final.env.time[0]) == pytest.approx(2 * env_cfg.dt)
-    assert not bool(final.env.failed[0]) and np.isfinite(np.asarray(final.env.pose)).all()

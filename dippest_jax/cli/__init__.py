@@ -1,5 +1,5 @@
 """``dippest`` command line: plan on a map image, run DiPPeST on footage, render an episode
-video, convert, train. One module per command (``dippest_jax.cli.plan``, ...).
+video, evaluate in simulation, convert, train. One module per command (``dippest_jax.cli.plan``, ...).
 
 Compiled programs are kept in JAX's persistent compilation cache, so a repeated command skips
 most of its compiling: ``$DIPPEST_CACHE_DIR``, else ``$XDG_CACHE_HOME/dippest-jax/jax``, else
@@ -12,7 +12,7 @@ import os
 import sys
 from pathlib import Path
 
-from dippest_jax.cli import convert, local, plan, train, video
+from dippest_jax.cli import convert, eval_sim, local, plan, train, video
 from dippest_jax.cli._args import EXAMPLE_MAP
 
 __all__ = ["EXAMPLE_MAP", "build_parser", "cache_dir", "main"]
@@ -55,7 +55,7 @@ def build_parser() -> argparse.ArgumentParser:
         f"the cache; {CACHE_ENV}=off turns it off).",
     )
     sub = p.add_subparsers(dest="command", required=True)
-    for cmd in (plan, convert, local, video, train):
+    for cmd in (plan, convert, local, video, train, eval_sim):
         cmd.add_parser(sub)
     return p
 

@@ -49,3 +49,47 @@ def load_rgb(path) -> np.ndarray:
     if img is None:
         raise ValueError(f"image: could not read {path} as an image")
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+
+def bar_chart(title: str, groups, series: dict, ylabel: str = "success (%)", w: int = 720,
+              h: int = 420) -> np.ndarray:  # fmt: skip
+    """Grouped bars with 95 % interval whiskers, as an RGB uint8 picture. ``groups``: the x-axis
+    labels; ``series``: {name: [(value, low, high) in 0-1 per group]} (NaN: no bar); each
+    group's bars carry the series' values in percent."""
+    img = np.full((h, w, 3), 255, np.uint8)
+    x0, y0, x1, y1 = 60, 50, w - 20, h - 60
+    py = lambda v: int(round(y1 - (y1 - y0) * v))
+    font = cv2.FONT_HERSHEY_SIMPLEX
+    for f in (0.0, 0.25, 0.5, 0.75, 1.0):
+        cv2.line(img, (x0, py(f)), (x1, py(f)), (225, 225, 225), 1)
+        cv2.putText(img, f"{100 * f:.0f}", (x0 - 34, py(f) + 4), font, 0.4, (0, 0, 0), 1)
+    cv2.rectangle(img, (x0, y0), (x1, y1), (0, 0, 0), 1)
+    cv2.putText(img, title, (x0, 30), font, 0.55, (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.putText(img, ylabel, (x0 + 4, y0 + 14), font, 0.4, (90, 90, 90), 1, cv2.LINE_AA)
+    palette = [BLUE, ORANGE, GREEN, RED, (140, 60, 180), (90, 90, 90)]
+    n_g, n_s = max(1, len(groups)), max(1, len(series))
+    gw = (x1 - x0) / n_g
+    bw = 0.8 * gw / n_s
+    for gi, label in enumerate(groups):
+        gx = x0 + gi * gw + 0.1 * gw
+        for si, vals in enumerate(series.values()):
+            v, lo, hi = vals[gi]
+            if not np.isfinite(v):
+                continue
+            c = palette[si % len(palette)]
+            a, b = int(gx + si * bw), int(gx + (si + 1) * bw) - 2
+            cv2.rectangle(img, (a, py(v)), (b, y1), c, -1)
+            m = (a + b) // 2
+            if np.isfinite(lo) and np.isfinite(hi):
+                cv2.line(img, (m, py(lo)), (m, py(hi)), (0, 0, 0), 1)
+                cv2.line(img, (m - 4, py(lo)), (m + 4, py(lo)), (0, 0, 0), 1)
+                cv2.line(img, (m - 4, py(hi)), (m + 4, py(hi)), (0, 0, 0), 1)
+        (tw, _), _ = cv2.getTextSize(str(label), font, 0.4, 1)
+        cv2.putText(img, str(label), (int(x0 + (gi + 0.5) * gw - tw / 2), y1 + 18), font, 0.4,
+                    (0, 0, 0), 1, cv2.LINE_AA)  # fmt: skip
+    for si, name in enumerate(series):
+        c = palette[si % len(palette)]
+        x = x0 + 10 + 150 * si
+        cv2.rectangle(img, (x, h - 30), (x + 12, h - 18), c, -1)
+        cv2.putText(img, str(name), (x + 18, h - 19), font, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
+    return img

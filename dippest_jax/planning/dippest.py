@@ -144,6 +144,7 @@ class LocalPlan:
     path: jax.Array  # [t_max, 2] frame pixels
     goal: jax.Array  # [2] px*
     ps: jax.Array  # eq. (7), float
+    px_var: jax.Array  # eq. (5): the ROI's pixel variance, float in [0, 0.5]
     horizon: jax.Array  # the bucket used, int
     valid: jax.Array  # bool
     n_replans: jax.Array  # int: index of the kept candidate (R + 1 when none was valid)
@@ -300,6 +301,7 @@ class _Frame:
     mask: jax.Array
     local_goal: jax.Array
     px_int: jax.Array
+    px_var: jax.Array
     ps: jax.Array
     horizon: jax.Array
     enc: tuple  # (cond [D], local map [h, w, C] or None), see _encode
@@ -337,6 +339,7 @@ def _prepare(cfg: DiPPeSTConfig, params, state: DiPPeSTState, frame) -> _Frame:
         mask=mask,
         local_goal=st.goal,
         px_int=st.px_int,
+        px_var=st.px_var,
         ps=ps,
         horizon=horizon_bucket(ps, cfg.horizon_buckets),
         enc=_encode(cfg, params, frame, cur, st.goal),
@@ -385,6 +388,7 @@ def _finish(cfg: DiPPeSTConfig, state: DiPPeSTState, f: _Frame, path, valid, n_r
         path=path,
         goal=f.local_goal,
         ps=f.ps,
+        px_var=f.px_var,
         horizon=horizon,
         valid=valid,
         n_replans=n_rep,

@@ -131,6 +131,18 @@ def global_planner(pcfg: PlannedConfig) -> DiPPeSTConfig:
     return dataclasses.replace(pcfg.planner, model=pcfg.global_model, schedule=sched)
 
 
+def batch_configs(pcfg: PlannedConfig, n_envs: int) -> tuple[PlannedConfig, PlannedConfig]:
+    """(the first frame's config, every later frame's) for ``n_envs`` environments planning at
+    once: ``pcfg`` with the planners' ``exec`` "auto" choices resolved for that batch
+    (:func:`dippest_jax.planning.dippest.for_batch`); the first's planner carries the global
+    network (``global_model`` folded in)."""
+    d = pcfg.planner
+    g = dippest.for_batch(global_planner(pcfg), n_envs, d.global_horizon)
+    c_init = dataclasses.replace(pcfg, planner=g, global_model=None)  # g has its network
+    c_step = dataclasses.replace(pcfg, planner=dippest.for_batch(d, n_envs, d.horizon_buckets))
+    return c_init, c_step
+
+
 def start(world, pcfg: PlannedConfig, params, env: EnvState, key) -> PlannedState:
     """One environment's first frame: the global plan from the head camera toward the goal
     (``params`` are ``pcfg.global_model``'s weights when it is set)."""
@@ -186,10 +198,7 @@ def make_planned_rollout(world, pcfg: PlannedConfig, mesh=None, env_chunk: int |
 
     def rollout(params, envs: EnvState, keys, global_params):
         n = keys.shape[0] if env_chunk is None else min(keys.shape[0], env_chunk)
-        d = pcfg.planner
-        g = dippest.for_batch(global_planner(pcfg), n, d.global_horizon)
-        c_init = dataclasses.replace(pcfg, planner=g, global_model=None)  # g has its network
-        c_step = dataclasses.replace(pcfg, planner=dippest.for_batch(d, n, d.horizon_buckets))
+        c_init, c_step = batch_configs(pcfg, n)
         g_params = params if global_params is None else global_params
 
         def one(env, key):
@@ -232,6 +241,7 @@ def episode_states(final: PlannedState, log: FrameLog, env: int = 0):
 
 __all__ = [
     "FrameLog",
+    "batch_configs",
     "PlannedConfig",
     "PlannedState",
     "episode_states",

@@ -1,0 +1,212 @@
+"""``dippest eval-sim``: the paper's Table I and Sec. V-A ablations in simulation, many robots at
+once (``dippest_jax.sim.evaluate``)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def _names(text: str) -> tuple[str, ...]:
+    if text.strip().lower() in ("", "none"):
+        return ()
+    return tuple(v.strip() for v in text.split(",") if v.strip())
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(f"expected WxH like 100x100, got {text!r}") from e
+    return w, h
+
+
+def _sizes(text: str) -> tuple[tuple[int, int], ...]:
+    return tuple(_size(v) for v in _names(text))
+
+
+def _ints(text: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(v) for v in _names(text))
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(f"expected integers like 64,128, got {text!r}") from e
+
+
+def run(args) -> int:
+    from dippest_jax.planning.planner import load_planner
+    from dippest_jax.sim.evaluate import OracleConfig, PlannerKnobs, SimEvalConfig, run_sim_eval
+
+    knobs = PlannerKnobs(
+        scheduler=args.scheduler,
+        steps=args.steps,
+        replans=args.replans,
+        horizon_buckets=args.buckets or None,
+        n_waypoints=args.waypoints,
+        lk_window=args.lk_window,
+        lk_levels=args.lk_levels,
+    )
+    cfg = SimEvalConfig(
+        world=args.world,
+        episodes=args.episodes,
+        ablation_episodes=args.ablation_episodes or args.episodes // 4 or 1,
+        chunk=args.chunk,
+        methods=args.methods,
+        settings=args.settings,
+        ablations=args.ablations,
+        views=args.views,
+        sizes=args.sizes,
+        resolution=args.res,
+        seconds=args.seconds,
+        plan_hz=args.plan_hz,
+        seed=args.seed,
+        videos=args.videos,
+        planner=knobs,
+        oracle=OracleConfig(cell=args.oracle_cell),
+    )
+    try:
+        planner = load_planner(args.checkpoint)
+        glob = load_planner(args.global_checkpoint) if args.global_checkpoint else None
+    except (FileNotFoundError, ValueError) as e:
+        print(f"dippest eval-sim: --checkpoint: {e}", file=sys.stderr)
+        return 2
+    policy, policy_src = None, None
+    if cfg.world == "legged":
+        try:
+            from mjx_env.legged import DEFAULT_POLICY, load_policy
+        except ImportError as e:
+            print(
+                f'dippest eval-sim: the legged world needs brax (pip install -e ".[policy]"): {e}',
+                file=sys.stderr,
+            )
+            return 2
+        try:
+            policy, _ = load_policy(args.policy)
+        except FileNotFoundError as e:
+            print(f"dippest eval-sim: --policy: {e}", file=sys.stderr)
+            return 2
+        policy_src = str(args.policy or DEFAULT_POLICY)
+    sources = {
+        "checkpoint": planner.source,
+        "global_checkpoint": None if glob is None else glob.source,
+        "policy": policy_src,
+    }
+    cells = cfg.cells()
+    print(
+        f"dippest eval-sim: {len(cells)} cells, {sum(cells.values())} episodes of "
+        f"{cfg.seconds:g} s ({cfg.world} world) -> {args.out}",
+        flush=True,
+    )
+    res = run_sim_eval(
+        cfg,
+        planner,
+        args.out,
+        policy=policy,
+        global_planner=glob,
+        sources=sources,
+        progress=lambda m: print(m, flush=True),
+        stop_after=args.stop_after,
+    )
+    if res is None:
+        return 0
+    from dippest_jax.sim.evaluate import markdown
+
+    text = markdown(res)
+    print(text.split("\n## Every cell")[0].rstrip())
+    print(f"\nwrote {args.out}/table.md, results.json, plots and videos")
+    return 0
+
+
+def add_parser(sub) -> None:
+    from dippest_jax.sim.evaluate import ABLATIONS, METHODS, SETTINGS
+
+    p = sub.add_parser(
+        "eval-sim",
+        help="closed-loop evaluation in simulation: Table I and the ablations (many robots)",
+        description="Many simulated Go1 robots plan from their head cameras and walk their plans "
+        "at once; each method runs on the same scenes with the same seeds. Methods: dippest "
+        "(global plan on frame 0, DiPPeST's local plan every frame), dipper_only (the frame-0 "
+        "global plan followed open loop), line (the straight start-goal line), oracle (the exact "
+        "shortest path on the true top-down occupancy). Prints Table I (collision avoidance, "
+        "goal reaching and their mean, 95 %% intervals) and writes OUT/table.md, results.json, "
+        "the ablation plots (roi_variance.png, view.png, size.png) and videos/. Every finished "
+        "chunk of episodes is kept in OUT/chunks: run the same command again to resume.",
+    )
+    p.add_argument(
+        "--world",
+        default="kinematic",
+        choices=("kinematic", "legged"),
+        help="kinematic: the base moves exactly as commanded; legged: the trained Go1 "
+        "policy walks in MJX (needs brax)",
+    )
+    p.add_argument("--episodes", type=int, default=1024, help="episodes per Table I cell (1024)")
+    p.add_argument(
+        "--ablation-episodes",
+        type=int,
+        default=0,
+        help="episodes per ablation cell (default: a quarter of --episodes)",
+    )
+    p.add_argument(
+        "--chunk",
+        type=int,
+        default=256,
+        help="episodes run at once at 100x100 (larger images: fewer; default 256)",
+    )
+    p.add_argument(
+        "--methods",
+        type=_names,
+        default=METHODS,
+        help=f"comma-separated, from {','.join(METHODS)} (default: all)",
+    )
+    p.add_argument(
+        "--settings",
+        type=_names,
+        default=SETTINGS,
+        help="scene presets of Table I, comma-separated (default: all six)",
+    )
+    p.add_argument(
+        "--ablations",
+        type=_names,
+        default=ABLATIONS,
+        help=f"from {','.join(ABLATIONS)}, or none (default: all)",
+    )
+    p.add_argument(
+        "--views",
+        type=_names,
+        default=("robot_eye", "human_eye", "top_down"),
+        help="camera views of the view ablation",
+    )
+    p.add_argument(
+        "--sizes",
+        type=_sizes,
+        default=((100, 100), (640, 480), (1280, 720)),
+        help="renders of the image-size ablation, WxH comma-separated",
+    )
+    p.add_argument("--res", type=_size, default=(100, 100), help="Table I's head camera WxH")
+    p.add_argument("--seconds", type=float, default=30.0, help="simulated s an episode may take")
+    p.add_argument("--plan-hz", type=float, default=5.0, help="planning frames a simulated s")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--videos",
+        type=int,
+        default=2,
+        help="episodes of each method on the first setting written as MP4 (2)",
+    )
+    p.add_argument("--checkpoint", help="DiPPeR checkpoint (default: the shipped one)")
+    p.add_argument("--global-checkpoint", help="another checkpoint for the frame-0 global plan")
+    p.add_argument("--policy", help="Go1 policy folder (default: checkpoints/go1_policy)")
+    p.add_argument("--scheduler", default="ddim", choices=("ddim", "ddpm", "dpm++2m"))
+    p.add_argument("--steps", type=int, default=10, help="denoising steps a plan (10)")
+    p.add_argument("--replans", type=int, default=3, help="R: candidates a frame = R + 1 (3)")
+    p.add_argument(
+        "--buckets",
+        type=_ints,
+        default=(),
+        help="horizon buckets, e.g. 64,128 (default: the checkpoint's)",
+    )
+    p.add_argument("--waypoints", type=int, default=16, help="tracked waypoints (16)")
+    p.add_argument("--lk-window", type=int, help="LK window (default: LKConfig's)")
+    p.add_argument("--lk-levels", type=int, help="LK pyramid levels (default: LKConfig's)")
+    p.add_argument("--oracle-cell", type=float, default=0.1, help="oracle grid cell, m (0.1)")
+    p.add_argument("--stop-after", type=int, help=argparse.SUPPRESS)  # tests: stop mid-run
+    p.add_argument("--out", default="out/eval_sim", help="output folder (default out/eval_sim)")
+    p.set_defaults(func=run)

@@ -1,0 +1,197 @@
+"""``dippest eval-sim`` (dippest_jax.sim.evaluate) end to end on tiny settings: every method on
+the same scenes in the kinematic world, DiPPeST driving the legged Go1, the resume after an
+interruption, the oracle's paths and the statistics."""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from dippest_jax.io import checkpoint
+from dippest_jax.sim import evaluate as E
+
+pytestmark = pytest.mark.usefixtures("fast_compile")
+
+TINY = [
+    "--res", "64x48", "--steps", "2", "--replans", "1", "--buckets", "32", "--waypoints", "8",
+    "--lk-window", "11", "--lk-levels", "2", "--oracle-cell", "0.25",
+]  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def tiny_ckpt(tiny, tmp_path_factory):
+    d = tmp_path_factory.mktemp("ck") / "tiny"
+    checkpoint.save(d, *tiny)
+    return str(d)
+
+
+def _records(out):
+    """{cell id: per-episode arrays} from a run's chunk files."""
+    res = {}
+    for cell in sorted((out / "chunks").iterdir()):
+        parts = [np.load(f) for f in sorted(cell.glob("*.npz"))]
+        res[cell.name] = {k: np.concatenate([p[k] for p in parts]) for k in E.RESULT_KEYS}
+    return res
+
+
+def test_eval_sim_runs_every_method_on_the_same_scenes(tiny_ckpt, tmp_path, capsys):
+    """The kinematic world, all four methods on two scenes and the view study: the table, the
+    results, the plot and a video a method exist, every episode ran its time or ended for a
+    recorded reason, and a method run again alone meets the same scenes (same episodes)."""
+    from dippest_jax.cli import main
+
+    out = tmp_path / "ev"
+    args = (
+        "eval-sim --settings static_medium --episodes 2 --chunk 2 --seconds 2 --plan-hz 5 "
+        "--videos 1 --ablations view --views robot_eye,top_down"
+    ).split() + ["--checkpoint", tiny_ckpt, "--out", str(out), *TINY]
+    assert main(args) == 0
+    printed = capsys.readouterr().out
+    assert "| DiPPeST |" in printed and "| oracle (exact, true map) |" in printed
+    res = json.loads((out / "results.json").read_text())
+    assert set(res["table1"]) == set(E.METHODS)
+    assert (out / "table.md").read_text().startswith("# Simulation evaluation (kinematic")
+    assert (out / "view.png").stat().st_size > 0
+    for m in E.METHODS:
+        assert (out / "videos" / f"{m}-static_medium-0.mp4").stat().st_size > 0
+    recs = _records(out)
+    assert len(recs) == 5  # four methods + DiPPeST from the top-down view, a chunk each
+    for r in recs.values():
+        ended = r["reached"] | r["fell"] | r["failed"] | r["plan_failed"]
+        assert np.all(ended | np.isclose(r["time"], 2.0, atol=1e-3))
+        assert np.all(np.isfinite(r["path_length"])) and np.all(r["path_length"] > 0)
+    dip = recs["dippest-static_medium-robot_eye-64x48"]
+    assert np.all(dip["valid_rate"] >= 0) and np.all(np.isfinite(dip["px_var"]))
+    assert np.all(np.isnan(recs["line-static_medium-robot_eye-64x48"]["px_var"]))
+    # the same scenes: a second run of one method gives the same episodes
+    again = tmp_path / "again"
+    args2 = [a if a != str(out) else str(again) for a in args]
+    args2[args2.index("--ablations") + 1] = "none"
+    args2[args2.index("--videos") + 1] = "0"
+    args2 += ["--methods", "line"]
+    assert main(args2) == 0
+    r2 = _records(again)["line-static_medium-robot_eye-64x48"]
+    for k in ("collided", "reached", "time", "path_length"):
+        np.testing.assert_array_equal(r2[k], recs["line-static_medium-robot_eye-64x48"][k])
+
+
+def test_eval_sim_resumes_an_interrupted_run(tiny_ckpt, tmp_path):
+    """Stopped after some chunks and started again with the same arguments, a run redoes
+    nothing it finished and ends with the table of a run never interrupted; other arguments on
+    the same folder are refused."""
+    from dippest_jax.cli import main
+
+    def args(out, *extra):
+        fixed = (
+            "eval-sim --methods line,oracle --settings static_low,dynamic_low --episodes 3 "
+            "--chunk 1 --seconds 1 --ablations none --videos 0"
+        ).split()
+        return fixed + ["--checkpoint", tiny_ckpt, "--out", str(out), *TINY, *extra]
+
+    whole, cut = tmp_path / "whole", tmp_path / "cut"
+    assert main(args(whole)) == 0
+    assert main(args(cut, "--stop-after", "5")) == 0
+    assert not (cut / "results.json").exists()
+    files = sorted((cut / "chunks").rglob("*.npz"))
+    assert len(files) == 5
+    stamp = {f: f.stat().st_mtime_ns for f in files}
+    assert main(args(cut)) == 0
+    assert all(f.stat().st_mtime_ns == t for f, t in stamp.items())  # nothing redone
+    assert len(list((cut / "chunks").rglob("*.npz"))) == 12
+    a, b = _records(whole), _records(cut)
+    assert a.keys() == b.keys()
+    for cell in a:
+        for k in E.RESULT_KEYS:
+            np.testing.assert_array_equal(a[cell][k], b[cell][k])
+    ta = json.loads((whole / "results.json").read_text())["table1"]
+    tb = json.loads((cut / "results.json").read_text())["table1"]
+    assert ta == tb
+    assert main(args(cut, "--seed", "1")) == 2  # another run's folder
+
+
+def test_dippest_drives_the_legged_go1_in_eval_sim(tiny_ckpt, tmp_path):
+    """The legged world (the shipped policy walking in MJX), DiPPeST and the straight line: the
+    Go1 walks on plans from its own head camera, the episodes end with their world's metrics,
+    and the batch of two gives each episode what it gets alone."""
+    from dippest_jax.cli import main
+
+    out = tmp_path / "legged"
+    args = (
+        "eval-sim --world legged --methods dippest,line --settings static_medium --episodes 2 "
+        "--chunk 2 --seconds 0.2 --plan-hz 10 --ablations none --videos 0"
+    ).split() + ["--checkpoint", tiny_ckpt, "--out", str(out), *TINY]
+    assert main(args) == 0
+    recs = _records(out)
+    for r in recs.values():
+        assert not r["failed"].any() and not r["plan_failed"].any()
+        assert np.all(r["path_length"] > 0) and np.allclose(r["time"], 0.2, atol=1e-3)
+    res = json.loads((out / "results.json").read_text())
+    assert res["config"]["world"] == "legged" and res["table1"]["dippest"]["n"] == 2
+    alone = tmp_path / "alone"
+    args1 = [a if a != str(out) else str(alone) for a in args]
+    args1[args1.index("--chunk") + 1] = "1"
+    assert main(args1 + ["--methods", "dippest"]) == 0
+    a, b = recs["dippest-static_medium-robot_eye-64x48"], _records(alone)
+    b = b["dippest-static_medium-robot_eye-64x48"]
+    for k in ("collided", "reached", "fell", "time"):
+        np.testing.assert_array_equal(a[k], b[k])
+    np.testing.assert_allclose(a["path_length"], b["path_length"], rtol=1e-4, atol=1e-5)
+
+
+def test_oracle_plans_around_an_obstacle_on_the_line():
+    """The oracle's path on the true occupancy leaves the straight line where a box blocks it,
+    keeps the robot's radius off the box, and ends at the goal."""
+    from mjx_env.kinematic import EnvConfig, obstacle_clearance, reset
+    from mjx_env.scene import BOX
+
+    env_cfg = EnvConfig()
+    env = reset(env_cfg, jax.random.key(0))
+    sc = env.scene
+    k = sc.kind.shape[0]
+    box = jnp.zeros(k, bool).at[0].set(True)
+    scene = sc.replace(
+        kind=jnp.where(box, BOX, sc.kind),
+        pos=sc.pos.at[0].set(jnp.array([2.5, 0.0, 0.3])),
+        size=sc.size.at[0].set(jnp.array([0.3, 0.6, 0.3])),
+        active=box,
+        vel=jnp.zeros_like(sc.vel),
+        goal=jnp.array([5.0, 0.0]),
+    )
+    env = env.replace(scene=scene)
+    path = np.asarray(jax.jit(lambda e: E.oracle_path(E.OracleConfig(), env_cfg, e, 128))(env))
+    assert np.linalg.norm(path[-1] - [5.0, 0.0]) < 0.15
+    clear = jax.vmap(lambda p: obstacle_clearance(scene, p))(jnp.asarray(path))
+    assert float(clear.min()) > env_cfg.robot_radius - 0.1  # the grid's half cell
+    assert np.abs(path[:, 1]).max() > 0.6  # around the box, not through it
+
+
+def test_statistics():
+    lo, hi = E.wilson(8, 10)
+    assert 0.44 < lo < 0.5 and 0.94 < hi < 0.97  # the textbook Wilson interval of 8 / 10
+    assert E.wilson(0, 5)[0] == 0.0 and E.wilson(5, 5)[1] == 1.0
+    rec = {k: np.zeros(4) for k in E.RESULT_KEYS}
+    rec["collided"] = np.array([1, 0, 0, 0])
+    rec["reached"] = np.array([1, 1, 0, 0])
+    rec["px_var"] = np.array([0.01, 0.1, 0.2, 0.45])  # 2, 20, 40, 90 %
+    s = E.summarise(rec)
+    assert s["ca"] == 0.75 and s["gr"] == 0.5 and s["msr"] == pytest.approx(0.625)
+    bins = E.roi_bins(rec)
+    assert [b["n"] for b in bins] == [1, 0, 1, 1, 0, 1]
+
+
+def test_eval_config_errors_name_the_argument():
+    with pytest.raises(ValueError, match="methods"):
+        E.SimEvalConfig(methods=("dippest", "rrt"))
+    with pytest.raises(ValueError, match="world"):
+        E.SimEvalConfig(world="wheeled")
+    with pytest.raises(ValueError, match="episodes"):
+        E.SimEvalConfig(episodes=0)
+    with pytest.raises(ValueError, match="sizes"):
+        E.SimEvalConfig(sizes=((100,),))
+    cfg = E.SimEvalConfig()
+    cells = cfg.cells()
+    # DiPPeST on the ablation setting at the robot's eye is shared by Table I and two studies
+    assert sum(cells.values()) == 6 * 4 * 1024 + 256 + 2 * 256 + 2 * 256
+    assert cfg.chunk_for(E.Cell("dippest", "static_low", resolution=(1280, 720))) == 2
