@@ -1,5 +1,6 @@
 """``dippest`` command line: plan on a map image, run DiPPeST on footage, render an episode
-video, evaluate in simulation, convert, train. One module per command (``dippest_jax.cli.plan``, ...).
+video, evaluate in simulation, convert, train. One module per command
+(``dippest_jax.cli.plan``, ...).
 
 Compiled programs are kept in JAX's persistent compilation cache, so a repeated command skips
 most of its compiling: ``$DIPPEST_CACHE_DIR``, else ``$XDG_CACHE_HOME/dippest-jax/jax``, else

@@ -53,6 +53,7 @@ def run(args) -> int:
         methods=args.methods,
         settings=args.settings,
         ablations=args.ablations,
+        ablation_setting=args.ablation_setting,
         views=args.views,
         sizes=args.sizes,
         resolution=args.res,
@@ -168,6 +169,11 @@ def add_parser(sub) -> None:
         type=_names,
         default=ABLATIONS,
         help=f"from {','.join(ABLATIONS)}, or none (default: all)",
+    )
+    p.add_argument(
+        "--ablation-setting",
+        default="static_medium",
+        help="the scene preset of the ablations (default static_medium)",
     )
     p.add_argument(
         "--views",
