@@ -6,6 +6,8 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 # tests that compile the same program again (resume, data-parallel, repeated fixtures) load it.
 # It starts empty in every CI run, so no stale entries carry over.
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", tempfile.mkdtemp(prefix="dippest-jax-cache-"))
+# the command line's caches (compiled and traced programs) in the same place, not in ~/.cache
+os.environ.setdefault("DIPPEST_CACHE_DIR", os.environ["JAX_COMPILATION_CACHE_DIR"])
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
 

@@ -181,6 +181,16 @@ def test_statistics():
     assert [b["n"] for b in bins] == [1, 0, 1, 1, 0, 1]
 
 
+def test_the_command_lines_names_are_the_worlds():
+    """dippest_jax.sim.names (what the parser reads without importing the simulation) lists the
+    world's scene presets and camera views."""
+    from dippest_jax.sim import names
+    from mjx_env.registry import CAMERA_VIEWS
+    from mjx_env.scene import PRESETS
+
+    assert names.SETTINGS == tuple(PRESETS) and names.VIEWS == tuple(CAMERA_VIEWS)
+
+
 def test_eval_config_errors_name_the_argument():
     with pytest.raises(ValueError, match="methods"):
         E.SimEvalConfig(methods=("dippest", "rrt"))

@@ -177,7 +177,7 @@ def test_cli_help_runs():
         text=True,
         check=True,
     )
-    for cmd in ("plan", "convert", "train"):
+    for cmd in ("plan", "convert", "train", "eval-sim"):
         assert cmd in r.stdout
     assert "Compiled programs are cached in" in r.stdout  # where the cache lives
 
@@ -192,6 +192,39 @@ def test_the_compilation_cache_folder(monkeypatch, tmp_path):
     monkeypatch.delenv("DIPPEST_CACHE_DIR")
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "x"))
     assert cache_dir() == tmp_path / "x" / "dippest-jax" / "jax"
+
+
+def test_a_traced_program_is_kept_and_loaded_instead_of_traced(
+    tiny, example, tmp_path, monkeypatch
+):
+    """``program_cache``: the first plan exports its program to the folder, a new planner (a new
+    process's) loads it without tracing, and both plan exactly as a planner without it; the
+    checkpoint's parameter shapes are kept there too."""
+    from jax import export
+
+    img, s, g = example
+    checkpoint.save(tmp_path / "ck", *tiny)
+    kw = dict(steps=2, num_samples=2, horizon=16)
+    plain = load_planner(tmp_path / "ck").plan(img, s, g, jax.random.key(0), **kw)
+    first = load_planner(tmp_path / "ck", program_cache=tmp_path / "p")
+    a = first.plan(img, s, g, jax.random.key(0), **kw)
+    assert len(list((tmp_path / "p").glob("plan-*.jaxexport"))) == 1
+    assert len(list((tmp_path / "p").glob("template-*.json"))) == 1
+
+    def no_trace(*a, **k):
+        raise AssertionError("traced again")
+
+    monkeypatch.setattr(export, "export", no_trace)
+    monkeypatch.setattr(checkpoint, "template", no_trace)
+    again = load_planner(tmp_path / "ck", program_cache=tmp_path / "p")
+    b = again.plan(img, s, g, jax.random.key(0), **kw)
+    for x, y, z in zip(jax.tree.leaves(plain), jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), atol=1e-5)
+        np.testing.assert_array_equal(np.asarray(y), np.asarray(z))
+    # another program (other steps) is traced and kept beside the first
+    monkeypatch.undo()
+    again.plan(img, s, g, jax.random.key(0), steps=3, num_samples=2, horizon=16)
+    assert len(list((tmp_path / "p").glob("plan-*.jaxexport"))) == 2
 
 
 def test_plan_says_why_a_problem_has_no_valid_path():

@@ -4,7 +4,9 @@ video, evaluate in simulation, convert, train. One module per command
 
 Compiled programs are kept in JAX's persistent compilation cache, so a repeated command skips
 most of its compiling: ``$DIPPEST_CACHE_DIR``, else ``$XDG_CACHE_HOME/dippest-jax/jax``, else
-``~/.cache/dippest-jax/jax``; ``DIPPEST_CACHE_DIR=off`` turns it off."""
+``~/.cache/dippest-jax/jax``; ``DIPPEST_CACHE_DIR=off`` turns it off. ``dippest plan`` also keeps
+its traced program there (``programs/``, :mod:`dippest_jax.io.programs`), so it skips tracing
+too."""
 
 from __future__ import annotations
 
@@ -16,7 +18,7 @@ from pathlib import Path
 from dippest_jax.cli import convert, eval_sim, local, plan, train, video
 from dippest_jax.cli._args import EXAMPLE_MAP
 
-__all__ = ["EXAMPLE_MAP", "build_parser", "cache_dir", "main"]
+__all__ = ["EXAMPLE_MAP", "build_parser", "cache_dir", "main", "program_dir"]
 CACHE_ENV = "DIPPEST_CACHE_DIR"
 
 
@@ -27,6 +29,13 @@ def cache_dir() -> Path | None:
         return None if v.strip().lower() in ("", "off", "none", "0") else Path(v).expanduser()
     base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
     return Path(base) / "dippest-jax" / "jax"
+
+
+def program_dir() -> Path | None:
+    """The folder of traced programs (:mod:`dippest_jax.io.programs`): ``programs`` inside
+    :func:`cache_dir` (None when the cache is off)."""
+    d = cache_dir()
+    return None if d is None else d / "programs"
 
 
 def enable_compilation_cache() -> Path | None:

@@ -118,7 +118,7 @@ def run(args) -> int:
 
 
 def add_parser(sub) -> None:
-    from dippest_jax.sim.evaluate import ABLATIONS, METHODS, SETTINGS
+    from dippest_jax.sim.names import ABLATIONS, METHODS, SETTINGS, VIEWS
 
     p = sub.add_parser(
         "eval-sim",
@@ -178,7 +178,7 @@ def add_parser(sub) -> None:
     p.add_argument(
         "--views",
         type=_names,
-        default=("robot_eye", "human_eye", "top_down"),
+        default=VIEWS,
         help="camera views of the view ablation",
     )
     p.add_argument(

@@ -30,7 +30,9 @@ def run(args) -> int:
             return 2
         start, goal = args.start, args.goal
     image = load_rgb(image_path)
-    planner = load_planner(args.checkpoint)
+    from dippest_jax.cli import program_dir
+
+    planner = load_planner(args.checkpoint, program_cache=program_dir())
     t0 = time.perf_counter()
     res = planner.plan(
         image[None],

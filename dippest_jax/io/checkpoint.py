@@ -62,7 +62,7 @@ def save(
     """
     if weights_dtype not in WEIGHT_DTYPES:
         raise ValueError(f"weights_dtype: expected one of {WEIGHT_DTYPES}, got {weights_dtype!r}")
-    _check_tree("params", params, template(cfg))
+    _check_tree("params", params, _shapes(template(cfg)))
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
     if weights_dtype == "int8":
@@ -102,8 +102,23 @@ def template(cfg: ModelConfig):
     return jax.eval_shape(lambda: init_params(cfg, jax.random.key(0)))
 
 
-def load(directory) -> tuple[ModelConfig, dict]:
-    """(config, float32 params) from a checkpoint folder written by :func:`save`."""
+def _template_shapes(cfg: ModelConfig, cache_dir=None) -> dict:
+    """{"a/b/c": shape} of ``cfg``'s parameters; with ``cache_dir``, kept there
+    (:func:`dippest_jax.io.programs.cached_json`), so a later process skips tracing the
+    network's ``init``."""
+
+    make = lambda: _shapes(template(cfg))
+    if cache_dir is None:
+        return make()
+    from dippest_jax.io.programs import cached_json
+
+    return cached_json(cache_dir, "template", cfg, make)
+
+
+def load(directory, cache_dir=None) -> tuple[ModelConfig, dict]:
+    """(config, float32 params) from a checkpoint folder written by :func:`save`. ``cache_dir``:
+    a folder in which the config's parameter shapes are kept between processes (the check of
+    the file against them then needs no trace of the network)."""
     cfg, _ = load_config(directory)
     f = Path(directory) / PARAMS_FILE
     if not f.is_file():
@@ -115,16 +130,22 @@ def load(directory) -> tuple[ModelConfig, dict]:
             f"checkpoint: {f} is truncated or corrupt ({type(e).__name__}: {e})"
         ) from e
     raw = _dequantize(raw)
-    _check_tree(str(f), raw, template(cfg))
+    _check_tree(str(f), raw, _template_shapes(cfg, cache_dir))
     params = jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), raw)
     return cfg, params
 
 
-def _check_tree(what: str, tree, tmpl) -> None:
+def _shapes(tree) -> dict:
+    """{"a/b/c": shape} of a nested dict of arrays (or of ShapeDtypeStructs)."""
+    return {k: list(v.shape) for k, v in flax.traverse_util.flatten_dict(tree, sep="/").items()}
+
+
+def _check_tree(what: str, tree, want: dict) -> None:
+    """``tree`` (nested dict of arrays) has exactly the keys and shapes of ``want``
+    ({"a/b/c": shape})."""
     if not isinstance(tree, dict):
         raise ValueError(f"{what}: expected a nested dict of arrays, got {type(tree).__name__}")
     got = flax.traverse_util.flatten_dict(tree, sep="/")
-    want = flax.traverse_util.flatten_dict(tmpl, sep="/")
     missing = sorted(set(want) - set(got))
     unexpected = sorted(set(got) - set(want))
     if missing:
@@ -136,5 +157,5 @@ def _check_tree(what: str, tree, tmpl) -> None:
             f"{what}: unexpected key(s) {unexpected[:5]}{' ...' if len(unexpected) > 5 else ''}"
         )
     for k, v in want.items():
-        if tuple(np.shape(got[k])) != tuple(v.shape):
-            raise ValueError(f"{what}: key {k} has shape {np.shape(got[k])}, expected {v.shape}")
+        if tuple(np.shape(got[k])) != tuple(v):
+            raise ValueError(f"{what}: key {k} has shape {np.shape(got[k])}, expected {tuple(v)}")

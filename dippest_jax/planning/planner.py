@@ -9,6 +9,7 @@ horizon, inpaint, image size) is compiled and cached.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 from dataclasses import dataclass, field
@@ -134,6 +135,9 @@ class Planner:
     horizon_buckets: tuple[int, ...] = ()  # training horizons, from the checkpoint's record
     # the noise schedule the network was trained with (the checkpoint's record, else the paper's)
     schedule: NoiseSchedule = NoiseSchedule()
+    # a folder of traced programs (dippest_jax.io.programs): a plan traced once is loaded from
+    # there by later processes instead of traced again (the command line sets it; None: off)
+    program_cache: str | None = None
     _cache: dict = field(default_factory=dict, repr=False)
 
     def plan(
@@ -211,6 +215,21 @@ class Planner:
             from dippest_jax.parallel import check_divisible, shard_envs
 
             check_divisible(mesh, "images", b)
+        keys = problem_keys(key, b)
+        args = (
+            self.params,
+            jnp.asarray(images),
+            jnp.asarray(free_masks, bool),
+            jnp.asarray(starts, jnp.float32),
+            jnp.asarray(goals, jnp.float32),
+            keys,
+        )
+        if self.program_cache is not None and mesh is None:
+            from dippest_jax.io.programs import cached_call
+
+            out_tree = jax.tree.structure(PlanResult(*[0] * len(dataclasses.fields(PlanResult))))
+            body = partial(_plan, self.cfg, scfg)
+            return cached_call(self.program_cache, "plan", (self.cfg, scfg), body, args, out_tree)
         fn = self._cache.get((scfg, mesh))
         if fn is None:
             body = partial(_plan, self.cfg, scfg)
@@ -219,15 +238,7 @@ class Planner:
             else:
                 fn = shard_envs(body, mesh, (False, True, True, True, True, True))
             self._cache[(scfg, mesh)] = fn
-        keys = problem_keys(key, b)
-        return fn(
-            self.params,
-            jnp.asarray(images),
-            jnp.asarray(free_masks, bool),
-            jnp.asarray(starts, jnp.float32),
-            jnp.asarray(goals, jnp.float32),
-            keys,
-        )
+        return fn(*args)
 
 
 def sweep_steps(planner: Planner, images, starts, goals, key, counts, **plan_kw) -> dict:
@@ -253,14 +264,18 @@ def checkpoint_schedule(side: dict) -> NoiseSchedule:
     return NoiseSchedule()
 
 
-def load_planner(path=None, schedule: NoiseSchedule | dict | None = None) -> Planner:
+def load_planner(
+    path=None, schedule: NoiseSchedule | dict | None = None, program_cache=None
+) -> Planner:
     """A :class:`Planner` from a checkpoint folder; None = ``$DIPPEST_CHECKPOINT`` or the
     shipped default checkpoint. It samples with the noise schedule the checkpoint records
     (:func:`checkpoint_schedule`); ``schedule`` overrides it: a :class:`NoiseSchedule`, or a
-    dict of the fields to change."""
+    dict of the fields to change. ``program_cache``: a folder in which traced programs (and
+    the network's parameter shapes) are kept between processes (:mod:`dippest_jax.io.programs`;
+    ``Planner.program_cache``)."""
     if path is None:
         path = os.environ.get(CHECKPOINT_ENV) or DEFAULT_CHECKPOINT
-    cfg, params = checkpoint.load(path)
+    cfg, params = checkpoint.load(path, cache_dir=program_cache)
     _, side = checkpoint.load_config(path)
     meta = side.get("metadata", {})
     sched = checkpoint_schedule(side)
@@ -273,4 +288,5 @@ def load_planner(path=None, schedule: NoiseSchedule | dict | None = None) -> Pla
     buckets = meta.get("schedule", {}).get("horizon_buckets") or meta.get("train_config", {}).get(
         "buckets", ()
     )
-    return Planner(cfg, params, str(path), tuple(buckets), sched)
+    pc = None if program_cache is None else str(program_cache)
+    return Planner(cfg, params, str(path), tuple(buckets), sched, program_cache=pc)

@@ -42,24 +42,21 @@ import numpy as np
 from dippest_jax.planning import dippest
 from dippest_jax.planning.dippest import DiPPeSTConfig
 from dippest_jax.planning.lk import LKConfig
+from dippest_jax.sim.names import ABLATIONS, METHODS, SETTINGS, VIEWS, WORLDS
 from dippest_jax.sim.planned import PlannedConfig, batch_configs, floor_path, start
 from dippest_jax.training.data.shortest import distance_field, extract_path, resample
 from mjx_env import world as W
 from mjx_env.follower import FollowerConfig, follow
 from mjx_env.kinematic import obstacle_clearance
 from mjx_env.registry import CAMERA_VIEWS, make_env
-from mjx_env.scene import PRESETS, SceneConfig, scene_at
+from mjx_env.scene import SceneConfig, scene_at
 
-METHODS = ("dippest", "dipper_only", "line", "oracle")
 METHOD_NAMES = {
     "dippest": "DiPPeST",
     "dipper_only": "DiPPeR only",
     "line": "straight line",
     "oracle": "oracle (exact, true map)",
 }
-SETTINGS = tuple(PRESETS)  # static / dynamic x low / medium / high
-ABLATIONS = ("roi_variance", "view", "size")
-WORLDS = ("kinematic", "legged")
 # ROI pixel variance in percent (200 * px_var: eq. (5)'s mean channel std as a share of the
 # largest a std of 8-bit values can be, 127.5), binned as in the paper's Sec. V-A
 ROI_BINS = (0.0, 10.0, 20.0, 30.0, 50.0, 80.0, 100.0)
@@ -129,7 +126,7 @@ class SimEvalConfig:
     settings: tuple[str, ...] = SETTINGS
     ablations: tuple[str, ...] = ABLATIONS
     ablation_setting: str = "static_medium"
-    views: tuple[str, ...] = ("robot_eye", "human_eye", "top_down")
+    views: tuple[str, ...] = VIEWS
     sizes: tuple[tuple[int, int], ...] = ((100, 100), (640, 480), (1280, 720))  # (W, H)
     resolution: tuple[int, int] = (100, 100)  # the head camera of Table I (W, H)
     seconds: float = 30.0  # simulated time an episode may take
