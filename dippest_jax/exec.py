@@ -81,6 +81,10 @@ class ExecConfig:
     (:meth:`resolve`). dtype: the networks' compute dtype (None: the model config's). unroll:
     the denoising scan's unroll factor. hoist_film: compute every step's FiLM vectors before
     the loop (they do not depend on x_t). kernels: the fused step's launch (:class:`KernelConfig`).
+    bucket_group: DiPPeST's batched step with a horizon bucket per environment sorts the
+    environments by bucket and samples them in groups of this many, each group only at the
+    buckets its environments need (a vmap of the one-environment step, None, samples every
+    bucket for every environment: ``lax.switch`` under ``vmap`` runs every branch).
     """
 
     conv: str = "auto"
@@ -90,6 +94,7 @@ class ExecConfig:
     unroll: int = 1
     hoist_film: bool = True
     kernels: KernelConfig = field(default_factory=KernelConfig)
+    bucket_group: int | None = 256
 
     def __post_init__(self):
         for name, choices in (
@@ -106,6 +111,9 @@ class ExecConfig:
             raise ValueError(f"exec.unroll: expected an int >= 1, got {self.unroll!r}")
         if self.conv == "pallas" and not self.hoist_film:
             raise ValueError("exec.conv: 'pallas' needs hoist_film=True (it reads the FiLM table)")
+        g = self.bucket_group
+        if g is not None and (isinstance(g, bool) or not isinstance(g, int) or g < 1):
+            raise ValueError(f"exec.bucket_group: expected None or an int >= 1, got {g!r}")
         if not isinstance(self.kernels, KernelConfig):
             raise ValueError(f"exec.kernels: expected a KernelConfig, got {self.kernels!r}")
 

@@ -173,6 +173,32 @@ def test_batched_equals_single_environment(setup, guided):
         )
 
 
+def test_grouped_buckets_equal_every_bucket(setup):
+    """The batched step's sorted groups (``ExecConfig.bucket_group``; two groups of two here,
+    the last padded) give each environment what the vmap of the one-environment step gives,
+    on a batch whose environments need different buckets."""
+    cfg, params = setup
+    cfg = dataclasses.replace(cfg, horizon_buckets=(48, 64))
+    frames0 = np.stack([scene(0, s) for s in range(3)])
+    frames1 = np.stack([scene(1.5, s) for s in range(3)])
+    starts = jnp.tile(jnp.array([31.5, 47.0]), (3, 1))
+    goals = jnp.array([[32.0, 40.0], [10.0, 5.0], [55.0, 4.0]])  # a near and two far goals
+    keys = jax.random.split(jax.random.key(1), 3)
+    out = {}
+    for group in (None, 2):
+        c = dataclasses.replace(cfg, exec=cfg.exec.replace(bucket_group=group))
+        init_b, step_b = make_batched(c)
+        sb = init_b(params, jnp.asarray(frames0), starts, goals, keys)
+        out[group] = step_b(params, sb, jnp.asarray(frames1))
+    (s_a, p_a), (s_b, p_b) = out[None], out[2]
+    assert len(set(np.asarray(p_a.horizon).tolist())) == 2  # the batch needs both buckets
+    np.testing.assert_array_equal(np.asarray(p_a.horizon), np.asarray(p_b.horizon))
+    np.testing.assert_array_equal(np.asarray(p_a.valid), np.asarray(p_b.valid))
+    np.testing.assert_array_equal(np.asarray(p_a.n_replans), np.asarray(p_b.n_replans))
+    np.testing.assert_allclose(np.asarray(p_a.path), np.asarray(p_b.path), atol=1e-3)
+    np.testing.assert_allclose(np.asarray(s_a.last_path), np.asarray(s_b.last_path), atol=1e-3)
+
+
 def test_batch_horizon_max_equals_single_with_that_bucket(setup):
 
     cfg, params = setup

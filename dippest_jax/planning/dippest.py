@@ -423,13 +423,68 @@ def _step_batch_max(cfg: DiPPeSTConfig, params, states: DiPPeSTState, frames):
     return jax.vmap(partial(_finish, cfg))(states, f, path, valid, n_rep, hb)
 
 
+def _step_batch_grouped(cfg: DiPPeSTConfig, params, states: DiPPeSTState, frames, group: int):
+    """The batched step of ``batch_horizon="own"`` (each environment at its own bucket, as it
+    would plan alone) computing each environment's bucket only: the environments sorted by
+    bucket, in groups of ``group``; each group samples a bucket only when one of its
+    environments needs it (``lax.cond``), so a batch costs about the sum of its own horizons
+    instead of every bucket for every environment."""
+    f = jax.vmap(partial(_prepare, cfg), in_axes=(None, 0, 0))(params, states, frames)
+    n = frames.shape[0]
+    g = min(group, n)
+    m = -(-n // g) * g
+    order = jnp.argsort(f.horizon, stable=True)
+    idx = jnp.concatenate([order, jnp.broadcast_to(order[-1:], (m - n,))])  # pad: the last env
+    fg = jax.tree.map(lambda a: a[idx].reshape(m // g, g, *a.shape[1:]), f)
+    t_max = cfg.t_max
+
+    def one_group(fe):
+        out = (
+            jnp.zeros((g, t_max, 2), jnp.float32),
+            jnp.zeros(g, bool),
+            jnp.zeros(g, jnp.int32),
+        )
+        for t in sorted(cfg.horizon_buckets):
+            need = fe.horizon == t
+
+            def run(o, t=t, need=need):
+                p, v, r = jax.vmap(lambda x: _sample_local(cfg, params, x, t))(fe)
+                return (
+                    jnp.where(need[:, None, None], p, o[0]),
+                    jnp.where(need, v, o[1]),
+                    jnp.where(need, r.astype(jnp.int32), o[2]),
+                )
+
+            out = jax.lax.cond(jnp.any(need), run, lambda o: o, out)
+        return out
+
+    path, valid, n_rep = jax.lax.map(one_group, fg)
+    back = jnp.argsort(order)  # sorted position of each environment
+    path, valid, n_rep = (a.reshape(m, *a.shape[2:])[back] for a in (path, valid, n_rep))
+    return jax.vmap(partial(_finish, cfg))(states, f, path, valid, n_rep, f.horizon)
+
+
+def step_batch(cfg: DiPPeSTConfig, params, states: DiPPeSTState, frames):
+    """``step`` for a batch of environments (states and frames [E, H, W, 3] stacked), by
+    ``cfg.batch_horizon``: "own", each environment at its own bucket, exactly as alone (sorted
+    groups of ``cfg.exec.bucket_group``; None: a vmap of ``step``, every bucket computed), or
+    "max", the batch's largest bucket for all (one bucket computed). Resolve ``cfg.exec`` for
+    the batch first (:func:`for_batch`)."""
+    if cfg.batch_horizon == "max":
+        return _step_batch_max(cfg, params, states, frames)
+    if cfg.exec.bucket_group is None or len(cfg.horizon_buckets) == 1:
+        return jax.vmap(partial(step, cfg), in_axes=(None, 0, 0))(params, states, frames)
+    return _step_batch_grouped(cfg, params, states, frames, cfg.exec.bucket_group)
+
+
 def make_batched(cfg: DiPPeSTConfig):
     """(init_fn, step_fn), jitted and vmapped over environments: init_fn(params, frames [E, H, W,
     3], starts [E, 2], goals [E, 2], keys [E]); step_fn(params, states, frames [E, H, W, 3]).
 
     ``cfg.batch_horizon``: "own" (each environment its own bucket; equals single-environment
-    ``step`` exactly, every bucket is computed) or "max" (the batch's largest bucket for all;
-    one bucket is computed; equals single-environment ``step`` with that one bucket).
+    ``step``; only the buckets in use are computed, see :func:`step_batch`) or "max" (the
+    batch's largest bucket for all; one bucket is computed; equals single-environment ``step``
+    with that one bucket).
 
     ``cfg.exec``'s "auto" choices are resolved for the batch size when the functions are traced
     (:func:`for_batch`): the sampler inside the vmap sees one environment only."""
@@ -440,20 +495,12 @@ def make_batched(cfg: DiPPeSTConfig):
             params, frames, starts, goals, keys
         )
 
-    if cfg.batch_horizon == "max":
-
-        def step_max(params, states, frames):
-            check_array("frames", frames, 4, (None, *cfg.frame_hw, 3), kind="uint8")
-            c = for_batch(cfg, frames.shape[0], cfg.horizon_buckets)
-            return _step_batch_max(c, params, states, frames)
-
-        return jax.jit(init_all), jax.jit(step_max)
-
-    def step_own(params, states, frames):
+    def step_all(params, states, frames):
+        check_array("frames", frames, 4, (None, *cfg.frame_hw, 3), kind="uint8")
         c = for_batch(cfg, frames.shape[0], cfg.horizon_buckets)
-        return jax.vmap(partial(step, c), in_axes=(None, 0, 0))(params, states, frames)
+        return step_batch(c, params, states, frames)
 
-    return jax.jit(init_all), jax.jit(step_own)
+    return jax.jit(init_all), jax.jit(step_all)
 
 
 def batch_exec(cfg: DiPPeSTConfig, n_envs: int, horizons, backend: str | None = None) -> ExecConfig:

@@ -32,6 +32,7 @@ import json
 import math
 import time
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 
 import flax.struct
@@ -322,8 +323,9 @@ def _line(a, b, n: int):
 
 def _method(world, method: str, pcfg: PlannedConfig, cfg: SimEvalConfig, n_envs: int):
     """(init(params, global_params, env, key) -> carry, plan(params, carry, env) -> (carry,
-    path_xy [T, 2], path_ok [T], info)) of one environment for ``method``; info: px_var, valid,
-    finite (the plan's)."""
+    path_xy [T, 2], path_ok [T], info), batched) for ``method``: ``init`` of one environment,
+    ``plan`` of one environment (``batched`` False) or of the whole batch (True); info: px_var,
+    valid, finite (the plan's)."""
     t = pcfg.planner.t_max
     env_cfg = W.env_config(world)
     c_init, c_step = batch_configs(pcfg, n_envs)
@@ -335,16 +337,18 @@ def _method(world, method: str, pcfg: PlannedConfig, cfg: SimEvalConfig, n_envs:
         def init(params, g_params, env, key):
             return start(world, c_init, g_params, env, key).planner
 
-        def plan(params, carry, env):
-            rgb, depth = W.observe(world, env)
-            carry, lp = dippest.step(c_step.planner, params, carry, rgb)
-            xy, ok = floor_path(world, env, lp.path, depth)
+        def plan(params, carry, envs):  # the whole batch: dippest.step_batch groups buckets
+            rgb, depth = jax.vmap(partial(W.observe, world))(envs)
+            carry, lp = dippest.step_batch(c_step.planner, params, carry, rgb)
+            xy, ok = jax.vmap(partial(floor_path, world))(envs, lp.path, depth)
             info = {
                 "px_var": lp.px_var,
                 "valid": lp.valid,
-                "finite": jnp.all(jnp.isfinite(lp.path)),
+                "finite": jnp.all(jnp.isfinite(lp.path), axis=(1, 2)),
             }
             return carry, xy, ok, info
+
+        return init, plan, True
 
     elif method == "dipper_only":
 
@@ -376,7 +380,7 @@ def _method(world, method: str, pcfg: PlannedConfig, cfg: SimEvalConfig, n_envs:
 
     else:
         raise ValueError(f"method: expected one of {METHODS}, got {method!r}")
-    return init, plan
+    return init, plan, False
 
 
 def make_episode_fns(world, method: str, pcfg: PlannedConfig, cfg: SimEvalConfig, n_envs: int):
@@ -385,14 +389,15 @@ def make_episode_fns(world, method: str, pcfg: PlannedConfig, cfg: SimEvalConfig
     plan(params, envs, carry, tally) -> (envs, carry, path_xy [E, T, 2], path_ok [E, T], tally),
     walk(envs, path_xy, path_ok) -> envs after ``pcfg.steps_per_frame`` control steps).
     ``plan`` ends (``done``) the episodes whose plan is not finite and records it."""
-    init_one, plan_one = _method(world, method, pcfg, cfg, n_envs)
+    init_one, plan_fn, batched = _method(world, method, pcfg, cfg, n_envs)
+    plan_all = plan_fn if batched else jax.vmap(plan_fn, (None, 0, 0))
 
     def init(params, g_params, envs, keys):
         carry = jax.vmap(init_one, (None, None, 0, 0))(params, g_params, envs, keys)
         return carry, _tally(keys.shape[0])
 
     def plan(params, envs, carry, tally):
-        carry, xy, ok, info = jax.vmap(plan_one, (None, 0, 0))(params, carry, envs)
+        carry, xy, ok, info = plan_all(params, carry, envs)
         live = ~envs.done
         bad = live & ~info["finite"]
         tally = Tally(
@@ -614,8 +619,15 @@ def run_sim_eval(
             envs = fns[key_r](k_env)
             g = planner.params if global_planner is None else global_planner.params
             carry, tally = init_f(planner.params, g, envs, k_plan)
-            frames_run, video = 0, []
+            frames_run, video, shown = 0, [], time.perf_counter()
             for i in range(pcfg.n_frames):
+                if time.perf_counter() - shown > 30:
+                    shown = time.perf_counter()
+                    ended = int(jnp.sum(envs.done))
+                    progress(
+                        f"  {cell.id}, episodes {first}-{first + chunk - 1}: frame "
+                        f"{i}/{pcfg.n_frames}, {ended} of {chunk} ended"
+                    )
                 envs, carry, xy, ok, tally = plan_f(planner.params, envs, carry, tally)
                 if rec_k:
                     snap = (envs.pose, envs.time, xy, ok)
@@ -646,7 +658,8 @@ def run_sim_eval(
             progress(
                 f"[{done_eps}/{total} episodes] {cell.id}: {first + keep}/{n_eps} "
                 f"({frames_run} frames, {wall:.1f} s{', compiling' if compiled else ''}); "
-                f"{rate:.1f} episodes/s, ~{_fmt_s((total - done_eps) / rate)} left"
+                f"{rate:.{1 if rate >= 1 else 3}f} episodes/s, "
+                f"~{_fmt_s((total - done_eps) / rate)} left"
             )
         rec = {k: np.concatenate([p[k] for p in parts]) for k in RESULT_KEYS}
         per_cell[cell] = {"records": rec, "timing": timing}
