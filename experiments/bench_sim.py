@@ -25,7 +25,8 @@ from common import add_common_args, run_info
 def report(rows, info) -> str:
     out = [
         f"Card: {info['device']}; jax {info['jax']}; {info['world']} world; checkpoint "
-        f"{info['checkpoint']}; buckets {info['buckets']}; {info['steps_per_frame']} control "
+        f"{info['checkpoint']}; buckets {info['buckets']} (groups of "
+        f"{info.get('bucket_group')}); {info['steps_per_frame']} control "
         "steps a frame; a 30 s episode = 150 frames.",
         "",
         "| envs | render ms | plan ms | walk ms | frame ms | env-frames / s | 1,024 x 30 s "
@@ -60,6 +61,12 @@ def main(argv=None):
     p.add_argument("--buckets", default="", help="horizon buckets (default: the checkpoint's)")
     methods = ("dippest", "dipper_only", "line", "oracle")
     p.add_argument("--method", default="dippest", choices=methods)
+    p.add_argument(
+        "--bucket-group",
+        default="256",
+        help="ExecConfig.bucket_group: sorted groups of this many environments, or 'none' "
+        "(every bucket for every environment)",
+    )
     p.add_argument("--policy", help="Go1 policy folder (default: checkpoints/go1_policy)")
     p.add_argument("--report", help="print the table of this JSON file and stop")
     add_common_args(p, "out/bench_sim.json", reps=5, budget=400.0)
@@ -68,6 +75,8 @@ def main(argv=None):
         d = json.loads(Path(a.report).read_text())
         print(report(d["rows"], d["info"]))
         return
+
+    import dataclasses
 
     import jax
 
@@ -81,6 +90,11 @@ def main(argv=None):
     cell = E.Cell(a.method, "static_medium")
     env_cfg = E.cell_env(cfg, cell)
     pcfg = E.planned_config(cfg, planner, env_cfg)
+    group = None if a.bucket_group.lower() == "none" else int(a.bucket_group)
+    d = pcfg.planner
+    pcfg = dataclasses.replace(
+        pcfg, planner=dataclasses.replace(d, exec=d.exec.replace(bucket_group=group))
+    )
     world = env_cfg
     if a.world == "legged":
         from mjx_env.legged import load_policy, make_world
@@ -88,6 +102,7 @@ def main(argv=None):
         world = make_world(env_cfg, load_policy(a.policy)[0])
     info = run_info(
         planner.source,
+        bucket_group=group,
         world=a.world,
         method=a.method,
         buckets=list(pcfg.planner.horizon_buckets),

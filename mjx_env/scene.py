@@ -46,6 +46,10 @@ class SceneConfig:
     goal_radius: float = 0.15
     dynamic_fraction: float = 0.0  # share of the active obstacles that move (robots crossing)
     speed: tuple[float, float] = (0.2, 0.5)  # m/s, across the start-goal line (+-y)
+    # static obstacles placed on the start-goal segment (evenly spaced along it, jittered), so
+    # the straight line is blocked and a planner must detour; they take the first slots
+    blockers: int = 0
+    blocker_size: tuple[float, float] = (0.3, 0.5)  # m: radius / half extent, uniform
 
 
 PRESETS = {
@@ -129,8 +133,46 @@ def random_scene(cfg: SceneConfig, key) -> Scene:
     speed = jax.random.uniform(kv[1], (n,), minval=cfg.speed[0], maxval=cfg.speed[1])
     sign = jnp.where(jax.random.bernoulli(kv[2], 0.5, (n,)), 1.0, -1.0)
     vel = jnp.where(moving[:, None], jnp.stack([0 * speed, sign * speed], -1), 0.0)
+    if cfg.blockers:
+        placed = _place_blockers(cfg, key, kind, xy, size, z, active, vel, start[:2], goal)
+        kind, xy, size, z, active, vel = placed
     xyz = jnp.concatenate([xy, z[:, None]], -1)
     return Scene(kind, xyz, size, colour, active, floor, pads, pad_colour, goal, start, vel)
+
+
+def _place_blockers(cfg: SceneConfig, key, kind, xy, size, z, active, vel, a, b):
+    """The first ``cfg.blockers`` slots as static obstacles on the segment a-b: at fractions
+    (j + 1) / (blockers + 1) of it (jittered by a fifth of the spacing), up to 0.15 m off it,
+    sized uniformly in ``cfg.blocker_size`` (drawn from their own key: the other obstacles
+    are those of the scene without blockers)."""
+    nb = cfg.blockers
+    kb = jax.random.split(jax.random.fold_in(key, 7919), 4)
+    f = (jnp.arange(nb) + 1.0) / (nb + 1) + jax.random.uniform(
+        kb[0], (nb,), minval=-0.2, maxval=0.2
+    ) / (nb + 1)
+    d = b - a
+    normal = jnp.stack([-d[1], d[0]]) / jnp.maximum(jnp.linalg.norm(d), 1e-9)
+    side = jax.random.uniform(kb[1], (nb,), minval=-0.15, maxval=0.15)
+    pos = a + f[:, None] * d + side[:, None] * normal
+    r = jax.random.uniform(kb[2], (nb,), minval=cfg.blocker_size[0], maxval=cfg.blocker_size[1])
+    h = jax.random.uniform(kb[3], (nb,), minval=0.3, maxval=0.5)
+    kd = kind[:nb]
+    sz = jnp.where(
+        (kd == BOX)[:, None],
+        jnp.stack([r, r, h], -1),
+        jnp.where(
+            (kd == CAPSULE)[:, None], jnp.stack([r, h, 0 * r], -1), jnp.stack([r, 0 * r, 0 * r], -1)
+        ),
+    )
+    zb = jnp.where(kd == BOX, h, jnp.where(kd == CAPSULE, h + r, r))
+    return (
+        kind,
+        xy.at[:nb].set(pos),
+        size.at[:nb].set(sz),
+        z.at[:nb].set(zb),
+        active.at[:nb].set(True),
+        vel.at[:nb].set(0.0),
+    )
 
 
 def scene_at(scene: Scene, t) -> Scene:

@@ -149,6 +149,31 @@ def test_scene_keeps_start_and_goal_clear():
         assert float(obstacle_clearance(sc, sc.goal)) > 0.4
 
 
+def test_blockers_cut_the_start_goal_line_and_leave_the_rest_of_the_scene():
+    """``SceneConfig.blockers``: obstacles on the start-goal segment (the presets keep a passage
+    along it), static, in the first slots; every other obstacle is the one of the scene drawn
+    without blockers from the same key."""
+    import dataclasses
+
+    from mjx_env.kinematic import obstacle_clearance
+    from mjx_env.scene import random_scene
+
+    def line_clearance(s):
+        line = jnp.linspace(s.start[:2], s.goal, 60)
+        return float(jnp.min(jax.vmap(lambda p: obstacle_clearance(s, p))(line)))
+
+    base = make_scene_config("dynamic_medium")
+    with_b = dataclasses.replace(base, blockers=2)
+    for i in range(4):
+        k = jax.random.key(i)
+        s0, s2 = random_scene(base, k), random_scene(with_b, k)
+        assert line_clearance(s0) > 0.2 > 0.0 > line_clearance(s2)
+        assert bool(s2.active[:2].all()) and float(jnp.abs(s2.vel[:2]).max()) == 0.0
+        for name in ("pos", "size", "active", "vel", "kind"):
+            np.testing.assert_array_equal(getattr(s0, name)[2:], getattr(s2, name)[2:])
+        np.testing.assert_array_equal(s0.goal, s2.goal)
+
+
 def test_dynamic_obstacle_moves_and_hits_a_standing_robot():
     # a sphere of radius 0.2 at (0, 1.5) walking at -0.5 m/s in y towards a robot at the origin:
     # contact when 1.5 - 0.5 t - 0.2 < robot_radius 0.25, i.e. t > 2.1 s

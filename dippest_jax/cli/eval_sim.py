@@ -44,6 +44,7 @@ def run(args) -> int:
         n_waypoints=args.waypoints,
         lk_window=args.lk_window,
         lk_levels=args.lk_levels,
+        warm_steps=args.warm_steps,
     )
     cfg = SimEvalConfig(
         world=args.world,
@@ -57,6 +58,7 @@ def run(args) -> int:
         views=args.views,
         sizes=args.sizes,
         resolution=args.res,
+        blockers=args.blockers,
         seconds=args.seconds,
         plan_hz=args.plan_hz,
         seed=args.seed,
@@ -187,6 +189,13 @@ def add_parser(sub) -> None:
         default=((100, 100), (640, 480), (1280, 720)),
         help="renders of the image-size ablation, WxH comma-separated",
     )
+    p.add_argument(
+        "--blockers",
+        type=int,
+        default=1,
+        help="static obstacles put on each scene's start-goal segment, so the straight line is "
+        "blocked (default 1; 0: the presets as they are, which keep a passage along it)",
+    )
     p.add_argument("--res", type=_size, default=(100, 100), help="Table I's head camera WxH")
     p.add_argument("--seconds", type=float, default=30.0, help="simulated s an episode may take")
     p.add_argument("--plan-hz", type=float, default=5.0, help="planning frames a simulated s")
@@ -208,6 +217,12 @@ def add_parser(sub) -> None:
         type=_ints,
         default=(),
         help="horizon buckets, e.g. 64,128 (default: the checkpoint's)",
+    )
+    p.add_argument(
+        "--warm-steps",
+        type=int,
+        help="warm-started replanning: each frame denoises this many steps from the previous "
+        "plan (default: from pure noise, as the paper)",
     )
     p.add_argument("--waypoints", type=int, default=16, help="tracked waypoints (16)")
     p.add_argument("--lk-window", type=int, help="LK window (default: LKConfig's)")

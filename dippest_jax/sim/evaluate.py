@@ -96,6 +96,9 @@ class PlannerKnobs:
     n_waypoints: int = 16
     lk_window: int | None = None  # None: LKConfig's
     lk_levels: int | None = None
+    # warm-started replanning: each frame denoises this many steps from the previous plan
+    # (DiPPeSTConfig.warm_steps; None: from pure noise, as the paper)
+    warm_steps: int | None = None
 
 
 @dataclass(frozen=True)
@@ -130,6 +133,10 @@ class SimEvalConfig:
     views: tuple[str, ...] = VIEWS
     sizes: tuple[tuple[int, int], ...] = ((100, 100), (640, 480), (1280, 720))  # (W, H)
     resolution: tuple[int, int] = (100, 100)  # the head camera of Table I (W, H)
+    # static obstacles put on each scene's start-goal segment (mjx_env.scene.SceneConfig's
+    # blockers): the presets keep a passage along it free, so without them the straight line
+    # reaches the goal; with them every method must detour
+    blockers: int = 1
     seconds: float = 30.0  # simulated time an episode may take
     plan_hz: float = 5.0  # planning frames a simulated second
     seed: int = 0
@@ -171,6 +178,9 @@ class SimEvalConfig:
                 bad = [v for v in s if isinstance(v, bool) or not isinstance(v, int) or v < 16]
                 if len(s) != 2 or bad:
                     raise ValueError(f"{name}: expected (W, H) ints >= 16, got {s!r}")
+        b = self.blockers
+        if isinstance(b, bool) or not isinstance(b, int) or b < 0:
+            raise ValueError(f"blockers: expected an int >= 0, got {b!r}")
         if not (self.seconds > 0 and self.plan_hz > 0):
             raise ValueError(
                 f"seconds, plan_hz: expected > 0, got {self.seconds!r}, {self.plan_hz!r}"
@@ -449,11 +459,10 @@ def cell_env(cfg: SimEvalConfig, cell: Cell):
     env_cfg = make_env(
         f"{mode}_{cell.setting}", view=cell.view, resolution=cell.resolution, max_time=cfg.seconds
     )
+    scene = dataclasses.replace(env_cfg.scene, blockers=cfg.blockers)
     if cell.colourful:
-        env_cfg = dataclasses.replace(
-            env_cfg, scene=dataclasses.replace(env_cfg.scene, **COLOURFUL)
-        )
-    return env_cfg
+        scene = dataclasses.replace(scene, **COLOURFUL)
+    return dataclasses.replace(env_cfg, scene=scene)
 
 
 def _shared_env(env_cfg):
@@ -486,6 +495,7 @@ def planned_config(cfg: SimEvalConfig, planner, env_cfg, global_planner=None) ->
         scheduler=k.scheduler,
         steps=k.steps,
         replans=k.replans,
+        warm_steps=k.warm_steps,
         frame_hw=(env_cfg.camera.height, env_cfg.camera.width),
     )
     spf = max(1, int(round(1.0 / (cfg.plan_hz * env_cfg.dt))))
@@ -613,6 +623,8 @@ def run_sim_eval(
             if compiled:
                 fns[key_m] = make_episode_fns(shared, cell.method, pcfg, cfg, chunk)
             init_f, plan_f, walk_f = fns[key_m]
+            # one walking program for every cell: walking reads no camera and no scene preset
+            walk_f = fns.setdefault(("walk", chunk), walk_f)
             k_env, k_plan = episode_keys(cfg.seed, cell, first, chunk)
             rec_k = min(cfg.videos, chunk, n_eps) if first == 0 and _in_table(cfg, cell) else 0
             t0 = time.perf_counter()
