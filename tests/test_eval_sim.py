@@ -177,6 +177,7 @@ def test_statistics():
     rec["px_var"] = np.array([0.01, 0.1, 0.2, 0.45])  # 2, 20, 40, 90 %
     s = E.summarise(rec)
     assert s["ca"] == 0.75 and s["gr"] == 0.5 and s["msr"] == pytest.approx(0.625)
+    assert s["sr"] == 0.25  # reached without a collision: episode 1 only
     bins = E.roi_bins(rec)
     assert [b["n"] for b in bins] == [1, 0, 1, 1, 0, 1]
 

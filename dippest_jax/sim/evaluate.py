@@ -250,7 +250,7 @@ def summarise(rec: dict) -> dict:
     ca = ~rec["collided"].astype(bool)
     gr = rec["reached"].astype(bool)
     out = {"n": n}
-    for name, v in (("ca", ca), ("gr", gr)):
+    for name, v in (("ca", ca), ("gr", gr), ("sr", ca & gr)):
         lo, hi = wilson(int(v.sum()), n)
         out[name], out[f"{name}_ci"] = (float(v.mean()) if n else float("nan")), [lo, hi]
     m, lo, hi = mean_ci((ca.astype(float) + gr.astype(float)) / 2)
@@ -746,6 +746,7 @@ def report(cfg: SimEvalConfig, per_cell: dict, sources: dict | None = None) -> d
         parts = [row[k][0] for k in ("sCA", "sGR", "dCA", "dGR") if k in row]
         score = (~rec["collided"].astype(bool)).astype(float) + rec["reached"].astype(float)
         row["mSR"] = [float(np.mean(parts)), *mean_ci(score / 2)[1:]]
+        row["SR"] = [s["sr"], *s["sr_ci"]]
         row.update(falls=s["fell"], failed=s["failed"], plan_failed=s["plan_failed"], n=s["n"])
         table[m] = row
     abl = {}
@@ -800,31 +801,34 @@ def markdown(results: dict) -> str:
     lines = [
         f"# Simulation evaluation ({cfg['world']} world), {results['date']}, {results['device']}",
         "",
-        f"Episodes of {cfg['seconds']:g} s simulated, planning at {cfg['plan_hz']:g} Hz; "
-        "success in % with the 95 % interval in brackets.",
+        f"Episodes of {cfg['seconds']:g} s simulated, planning at {cfg['plan_hz']:g} Hz, "
+        f"{cfg.get('blockers', 0)} obstacle(s) on each start-goal line; success in % with the "
+        "95 % interval in brackets. CA: no collision; GR: goal reached; mSR: their mean (the "
+        "paper's); SR: reached without a collision.",
         "",
         "## Table I (static and dynamic settings pooled)",
         "",
-        "| Method | sCA | sGR | dCA | dGR | mSR | falls | episodes |",
-        "|---|---|---|---|---|---|---|---|",
+        "| Method | sCA | sGR | dCA | dGR | mSR | SR | falls | episodes |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for m, row in results["table1"].items():
-        cols = [_pct(row[k]) if k in row else "–" for k in ("sCA", "sGR", "dCA", "dGR", "mSR")]
+        keys = ("sCA", "sGR", "dCA", "dGR", "mSR", "SR")
+        cols = [_pct(row[k]) if k in row else "–" for k in keys]
         lines.append(f"| {METHOD_NAMES[m]} | {' | '.join(cols)} | {row['falls']} | {row['n']} |")
     lines += [
         "",
         "## Every cell",
         "",
-        "| Method | setting | view | image | CA | GR | mSR | falls | failed | plan not finite "
-        "| time to goal (s) | env-frames/s |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| Method | setting | view | image | CA | GR | mSR | SR | falls | failed | plan not "
+        "finite | time to goal (s) | env-frames/s |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for c in results["cells"]:
         w, h = c["resolution"]
         setting = c["setting"] + (" (coloured)" if c["colourful"] else "")
         lines.append(
             f"| {METHOD_NAMES[c['method']]} | {setting} | {c['view']} | {w}x{h} | {_rates(c)} | "
-            f"{_pct([c['msr'], *c['msr_ci']])} | {c['fell']} | "
+            f"{_pct([c['msr'], *c['msr_ci']])} | {_pct([c['sr'], *c['sr_ci']])} | {c['fell']} | "
             f"{c['failed']} | {c['plan_failed']} | {_num(c['time_to_goal_s'])} | "
             f"{c['env_frames_per_s']:.0f} |"
         )
