@@ -32,6 +32,15 @@ def _ints(text: str) -> tuple[int, ...]:
         raise argparse.ArgumentTypeError(f"expected integers like 64,128, got {text!r}") from e
 
 
+def _rel(path: str) -> str:
+    """A path inside the repository relative to it (as results record checkpoints)."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    p = Path(path).resolve()
+    return str(p.relative_to(root)) if p.is_relative_to(root) else str(p)
+
+
 def run(args) -> int:
     from dippest_jax.planning.planner import load_planner
     from dippest_jax.sim.evaluate import OracleConfig, PlannerKnobs, SimEvalConfig, run_sim_eval
@@ -89,9 +98,9 @@ def run(args) -> int:
             return 2
         policy_src = str(args.policy or DEFAULT_POLICY)
     sources = {
-        "checkpoint": planner.source,
-        "global_checkpoint": None if glob is None else glob.source,
-        "policy": policy_src,
+        "checkpoint": _rel(planner.source),
+        "global_checkpoint": None if glob is None else _rel(glob.source),
+        "policy": None if policy_src is None else _rel(policy_src),
     }
     cells = cfg.cells()
     print(

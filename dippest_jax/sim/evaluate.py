@@ -30,6 +30,8 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
+import platform
 import time
 from dataclasses import dataclass, field
 from functools import partial
@@ -720,10 +722,25 @@ def _pool(per_cell: dict, cells) -> dict:
     return {k: np.concatenate([r[k] for r in recs]) for k in RESULT_KEYS} if recs else None
 
 
+def device_name() -> str:
+    """The card the run used (for a CPU: its model and core count)."""
+    dev = jax.devices()[0]
+    if dev.platform != "cpu":
+        return dev.device_kind
+    model = platform.processor() or "CPU"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{model}, {os.cpu_count()} cores (CPU)"
+
+
 def report(cfg: SimEvalConfig, per_cell: dict, sources: dict | None = None) -> dict:
     """The run's results: every cell's rates, Table I (static and dynamic settings pooled per
     method) and the ablations."""
-    dev = jax.devices()[0]
     cells = []
     for c, v in per_cell.items():
         s = summarise(v["records"])
@@ -763,7 +780,7 @@ def report(cfg: SimEvalConfig, per_cell: dict, sources: dict | None = None) -> d
         abl["size"] = [{"resolution": r, **summarise(per_cell[c]["records"])} for r, c in cs]
     return {
         "date": time.strftime("%Y-%m-%d"),
-        "device": f"{dev.platform}: {dev.device_kind}",
+        "device": device_name(),
         "config": cfg.to_record(),
         "sources": dict(sources or {}),
         "cells": cells,
