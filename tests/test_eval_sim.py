@@ -45,7 +45,7 @@ def test_eval_sim_runs_every_method_on_the_same_scenes(tiny_ckpt, tmp_path, caps
     out = tmp_path / "ev"
     args = (
         "eval-sim --settings static_medium --episodes 2 --chunk 2 --seconds 2 --plan-hz 5 "
-        "--videos 1 --ablations view --views robot_eye,top_down"
+        "--videos 1 --ablations view --views robot_eye"
     ).split() + ["--checkpoint", tiny_ckpt, "--out", str(out), *TINY]
     assert main(args) == 0
     printed = capsys.readouterr().out
@@ -57,7 +57,7 @@ def test_eval_sim_runs_every_method_on_the_same_scenes(tiny_ckpt, tmp_path, caps
     for m in E.METHODS:
         assert (out / "videos" / f"{m}-static_medium-0.mp4").stat().st_size > 0
     recs = _records(out)
-    assert len(recs) == 5  # four methods + DiPPeST from the top-down view, a chunk each
+    assert len(recs) == 4  # four methods, a chunk each (the view study's cell is Table I's)
     for r in recs.values():
         ended = r["reached"] | r["fell"] | r["failed"] | r["plan_failed"]
         assert np.all(ended | np.isclose(r["time"], 2.0, atol=1e-3))
@@ -114,7 +114,7 @@ def test_eval_sim_resumes_an_interrupted_run(tiny_ckpt, tmp_path):
 def test_dippest_drives_the_legged_go1_in_eval_sim(tiny_ckpt, tmp_path):
     """The legged world (the shipped policy walking in MJX), DiPPeST and the straight line: the
     Go1 walks on plans from its own head camera, the episodes end with their world's metrics,
-    and the batch of two gives each episode what it gets alone."""
+    and a Go1 of a batch of two walks as it walks alone."""
     from dippest_jax.cli import main
 
     out = tmp_path / "legged"
@@ -129,12 +129,14 @@ def test_dippest_drives_the_legged_go1_in_eval_sim(tiny_ckpt, tmp_path):
         assert np.all(r["path_length"] > 0) and np.allclose(r["time"], 0.2, atol=1e-3)
     res = json.loads((out / "results.json").read_text())
     assert res["config"]["world"] == "legged" and res["table1"]["dippest"]["n"] == 2
+    # the Go1 of a batch of two walks as one alone (DiPPeST's batched step is
+    # test_dippest.py's)
     alone = tmp_path / "alone"
     args1 = [a if a != str(out) else str(alone) for a in args]
     args1[args1.index("--chunk") + 1] = "1"
-    assert main(args1 + ["--methods", "dippest"]) == 0
-    a, b = recs["dippest-static_medium-robot_eye-64x48"], _records(alone)
-    b = b["dippest-static_medium-robot_eye-64x48"]
+    assert main(args1 + ["--methods", "line"]) == 0
+    a, b = recs["line-static_medium-robot_eye-64x48"], _records(alone)
+    b = b["line-static_medium-robot_eye-64x48"]
     for k in ("collided", "reached", "fell", "time"):
         np.testing.assert_array_equal(a[k], b[k])
     np.testing.assert_allclose(a["path_length"], b["path_length"], rtol=1e-4, atol=1e-5)
