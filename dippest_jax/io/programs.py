@@ -3,7 +3,7 @@ compiling.
 
 JAX's persistent compilation cache keeps compiled programs, but every new process still traces
 the Python function (the network, the sampler's loop) before it can look one up: about a second
-of a CPU ``dippest plan``. :func:`cached_call` exports (traces and serialises) a function once
+of a CPU ``dippest plan``. :func:`cached_program` exports (traces and serialises) a function once
 for its arguments' shapes and dtypes, and later processes load the serialised program instead
 of tracing; compiling it then hits the compilation cache.
 
@@ -54,20 +54,26 @@ def _write(path: Path, data: bytes) -> None:
     os.replace(tmp, path)
 
 
-def cached_call(cache_dir, name: str, static, fn, args: tuple, out_tree):
-    """``fn(*args)``, traced at most once per program key across processes: the program is
-    exported to ``cache_dir/NAME-KEY.jaxexport`` on its first use and loaded from there after.
-    ``static``: what ``fn`` closes over that changes its program (configs; keyed by ``repr``);
-    ``out_tree``: the tree structure of ``fn``'s result (a loaded program returns its leaves)."""
+def shape_key(args) -> tuple:
+    """What of ``args`` a traced program depends on: its tree structure, shapes and dtypes."""
+    leaves = [(tuple(a.shape), str(a.dtype)) for a in jax.tree.leaves(args)]
+    return (str(jax.tree.structure(args)), tuple(leaves))
+
+
+def cached_program(cache_dir, name: str, static, fn, args: tuple, out_tree):
+    """A jitted function equal to ``fn`` for arguments shaped like ``args``, traced at most once
+    per program key across processes: exported to ``cache_dir/NAME-KEY.jaxexport`` on its
+    first use and loaded from there after. ``static``: what ``fn`` closes over that changes its
+    program (configs; keyed by ``repr``); ``out_tree``: the tree structure of ``fn``'s result
+    (a loaded program returns its leaves). Keep the result for later calls of the same shapes:
+    each call of this function reads the file again."""
+    flat = jax.jit(lambda *a: tuple(jax.tree.leaves(fn(*a))))
     try:
         import flatbuffers  # noqa: F401  (jax.export serialises with it)
         from jax import export
     except ImportError:
-        return fn(*args)
-    specs = jax.tree.map(lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype), args)
-    shapes = [(tuple(s.shape), str(s.dtype)) for s in jax.tree.leaves(specs)]
-    key = program_key(name, static, str(jax.tree.structure(args)), shapes)
-    f = Path(cache_dir) / f"{name}-{key}.jaxexport"
+        return jax.jit(fn)
+    f = Path(cache_dir) / f"{name}-{program_key(name, static, shape_key(args))}.jaxexport"
     ex = None
     if f.is_file():
         try:
@@ -75,10 +81,11 @@ def cached_call(cache_dir, name: str, static, fn, args: tuple, out_tree):
         except Exception:  # a truncated or foreign file: trace again and overwrite it
             ex = None
     if ex is None:
-        flat = jax.jit(lambda *a: tuple(jax.tree.leaves(fn(*a))))
+        specs = jax.tree.map(lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype), args)
         ex = export.export(flat)(*specs)
         _write(f, bytes(ex.serialize()))
-    return jax.tree.unflatten(out_tree, ex.call(*args))
+    call = jax.jit(ex.call)
+    return lambda *a: jax.tree.unflatten(out_tree, call(*a))
 
 
 def cached_json(cache_dir, name: str, static, make):

@@ -225,11 +225,20 @@ class Planner:
             keys,
         )
         if self.program_cache is not None and mesh is None:
-            from dippest_jax.io.programs import cached_call
+            from dippest_jax.io.programs import cached_program, shape_key
 
-            out_tree = jax.tree.structure(PlanResult(*[0] * len(dataclasses.fields(PlanResult))))
-            body = partial(_plan, self.cfg, scfg)
-            return cached_call(self.program_cache, "plan", (self.cfg, scfg), body, args, out_tree)
+            ck = ("program", scfg, shape_key(args))
+            fn = self._cache.get(ck)
+            if fn is None:
+                out_tree = jax.tree.structure(
+                    PlanResult(*[0] * len(dataclasses.fields(PlanResult)))
+                )
+                body = partial(_plan, self.cfg, scfg)
+                fn = cached_program(
+                    self.program_cache, "plan", (self.cfg, scfg), body, args, out_tree
+                )
+                self._cache[ck] = fn
+            return fn(*args)
         fn = self._cache.get((scfg, mesh))
         if fn is None:
             body = partial(_plan, self.cfg, scfg)
