@@ -21,6 +21,8 @@ from pathlib import Path
 
 from common import add_common_args, run_info
 
+from dippest_jax.sim.names import METHODS
+
 
 def report(rows, info) -> str:
     out = [
@@ -59,8 +61,7 @@ def main(argv=None):
     p.add_argument("--world", default="kinematic", choices=("kinematic", "legged"))
     p.add_argument("--envs", default="1,64,1024")
     p.add_argument("--buckets", default="", help="horizon buckets (default: the checkpoint's)")
-    methods = ("dippest", "dipper_only", "line", "oracle")
-    p.add_argument("--method", default="dippest", choices=methods)
+    p.add_argument("--method", default="dippest", choices=METHODS)
     p.add_argument(
         "--bucket-group",
         default="256",

@@ -36,9 +36,10 @@ def _rel(path: str) -> str:
     """A path inside the repository relative to it (as results record checkpoints)."""
     from pathlib import Path
 
-    root = Path(__file__).resolve().parents[2]
+    from dippest_jax.planning.planner import REPO_ROOT
+
     p = Path(path).resolve()
-    return str(p.relative_to(root)) if p.is_relative_to(root) else str(p)
+    return str(p.relative_to(REPO_ROOT)) if p.is_relative_to(REPO_ROOT) else str(p)
 
 
 def run(args) -> int:

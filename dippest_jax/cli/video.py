@@ -10,13 +10,10 @@ def _write_sheet(path, frames, n: int = 4) -> None:
     """``--sheet``: ``n`` frames of the episode, evenly spaced, one above the other, as a PNG."""
     if not path:
         return
-    import cv2
-    import numpy as np
+    from dippest_jax.io.viz import frame_sheet, save_png
 
-    idx = np.linspace(0, len(frames) - 1, min(n, len(frames))).round().astype(int)
     Path(path).parent.mkdir(parents=True, exist_ok=True)
-    sheet = np.concatenate([frames[i] for i in idx], axis=0)
-    cv2.imwrite(str(path), cv2.cvtColor(np.ascontiguousarray(sheet), cv2.COLOR_RGB2BGR))
+    save_png(path, frame_sheet(frames, n))
 
 
 def _planned_video(args, cfg, policy=None) -> int:

@@ -43,6 +43,12 @@ def save_png(path, rgb: np.ndarray) -> None:
         raise OSError(f"out: could not write {path}")
 
 
+def frame_sheet(frames, n: int = 4) -> np.ndarray:
+    """``n`` of a video's RGB frames [F, H, W, 3], evenly spaced, one above the other."""
+    idx = np.linspace(0, len(frames) - 1, min(n, len(frames))).round().astype(int)
+    return np.concatenate([frames[i] for i in idx], axis=0)
+
+
 def load_rgb(path) -> np.ndarray:
     """An image file -> [H, W, 3] uint8 RGB."""
     img = cv2.imread(str(path), cv2.IMREAD_COLOR)

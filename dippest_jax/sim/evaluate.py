@@ -542,14 +542,9 @@ def _check_out(out: Path, record: dict) -> None:
     if f.is_file():
         old = json.loads(f.read_text())
         if old != record:
-            diff = sorted(
-                {k for k in set(old) | set(record) if old.get(k) != record.get(k)}
-                | {
-                    k
-                    for k in set(old.get("config", {})) | set(record["config"])
-                    if old.get("config", {}).get(k) != record["config"].get(k)
-                }
-            )
+            flat = lambda r: {**r.get("config", {}), "sources": r.get("sources")}
+            a, b = flat(old), flat(record)
+            diff = sorted(k for k in a.keys() | b.keys() if a.get(k) != b.get(k))
             raise ValueError(
                 f"out: {out} holds a run with other settings ({', '.join(diff)}); give another "
                 "folder, or the same arguments to resume it"
@@ -686,6 +681,7 @@ def _write_videos(out: Path, cfg: SimEvalConfig, cell: Cell, env_cfg, final, fra
     """MP4s (and a 4-frame PNG sheet) of the first ``k`` episodes of a chunk, each frame with the
     path the robot walked then; ``frames``: per planning frame, (pose, time, path_xy, path_ok)
     of those episodes."""
+    from dippest_jax.io.viz import frame_sheet, save_png
     from mjx_env.video import write_episode
 
     poses, times, xys, oks = (np.stack(a) for a in zip(*frames, strict=True))
@@ -700,10 +696,7 @@ def _write_videos(out: Path, cfg: SimEvalConfig, cell: Cell, env_cfg, final, fra
         ok = np.concatenate([oks[live, e], oks[live[-1:], e]])
         f = out / "videos" / f"{cell.method}-{cell.setting}-{e}.mp4"
         pics = write_episode(env_cfg, states, f, path_xy=paths, path_ok=ok, fps=fps)
-        idx = np.linspace(0, len(pics) - 1, min(4, len(pics))).round().astype(int)
-        from dippest_jax.io.viz import save_png
-
-        save_png(f.with_suffix(".png"), np.concatenate([pics[i] for i in idx], axis=0))
+        save_png(f.with_suffix(".png"), frame_sheet(pics))
 
 
 def _throughput(timing: list[dict]) -> dict:
