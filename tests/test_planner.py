@@ -47,6 +47,23 @@ def test_plan_returns_scored_pixel_paths(planner, example):
         assert float(res.length[0]) == pytest.approx(lens.min())
 
 
+def test_the_free_mask_is_the_same_from_numpy_and_jax(rng):
+    """Luminance > threshold, exact in integers: a NumPy image (answered on the host) and a JAX
+    array give one mask, equal to the float formula away from exact ties."""
+    img = rng.integers(0, 256, (3, 40, 50, 3), dtype=np.uint8)
+    img[0, :5, :5] = 127  # luminance just below 0.5
+    img[0, 5:10, :5] = 128  # and just above
+    for thr in (0.5, 0.3, 0.71):
+        host = free_mask_from_image(img, thr)
+        dev = free_mask_from_image(jax.numpy.asarray(img), thr)
+        assert isinstance(host, np.ndarray) and host.dtype == bool and host.shape == (3, 40, 50)
+        np.testing.assert_array_equal(host, np.asarray(dev))
+        lum = img.astype(np.float64) @ np.array([0.299, 0.587, 0.114]) / 255.0
+        away = np.abs(lum - thr) > 1e-6
+        np.testing.assert_array_equal(host[away], (lum > thr)[away])
+    assert not free_mask_from_image(img)[0, 0, 0] and free_mask_from_image(img)[0, 6, 0]
+
+
 def test_any_image_size_and_batched_equals_single(planner, rng):
     img = (rng.uniform(size=(3, 60, 80, 3)) * 255).astype(np.uint8)
     s = rng.uniform(0, 59, (3, 2)).astype(np.float32)
@@ -194,13 +211,13 @@ def test_the_compilation_cache_folder(monkeypatch, tmp_path):
     assert cache_dir() == tmp_path / "x" / "dippest-jax" / "jax"
 
 
-def test_a_traced_program_is_kept_and_loaded_instead_of_traced(
+def test_a_compiled_program_is_kept_and_loaded_instead_of_traced(
     tiny, example, tmp_path, monkeypatch
 ):
-    """``program_cache``: the first plan exports its program to the folder, a new planner (a new
-    process's) loads it without tracing, and both plan exactly as a planner without it; the
-    checkpoint's parameter shapes are kept there too."""
-    from jax import export
+    """``program_cache``: the first plan keeps its compiled program in the folder, a new planner
+    (a new process's) loads it without tracing, and both plan exactly as a planner without it;
+    the checkpoint's parameter shapes are kept there too; a corrupt file is compiled again."""
+    import dippest_jax.planning.planner as planner_module
 
     img, s, g = example
     checkpoint.save(tmp_path / "ck", *tiny)
@@ -208,13 +225,14 @@ def test_a_traced_program_is_kept_and_loaded_instead_of_traced(
     plain = load_planner(tmp_path / "ck").plan(img, s, g, jax.random.key(0), **kw)
     first = load_planner(tmp_path / "ck", program_cache=tmp_path / "p")
     a = first.plan(img, s, g, jax.random.key(0), **kw)
-    assert len(list((tmp_path / "p").glob("plan-*.jaxexport"))) == 1
+    kept = list((tmp_path / "p").glob("plan-*.jaxexec"))
+    assert len(kept) == 1
     assert len(list((tmp_path / "p").glob("template-*.json"))) == 1
 
     def no_trace(*a, **k):
         raise AssertionError("traced again")
 
-    monkeypatch.setattr(export, "export", no_trace)
+    monkeypatch.setattr(planner_module, "_plan", no_trace)
     monkeypatch.setattr(checkpoint, "template", no_trace)
     again = load_planner(tmp_path / "ck", program_cache=tmp_path / "p")
     b = again.plan(img, s, g, jax.random.key(0), **kw)
@@ -224,7 +242,14 @@ def test_a_traced_program_is_kept_and_loaded_instead_of_traced(
     # another program (other steps) is traced and kept beside the first
     monkeypatch.undo()
     again.plan(img, s, g, jax.random.key(0), steps=3, num_samples=2, horizon=16)
-    assert len(list((tmp_path / "p").glob("plan-*.jaxexport"))) == 2
+    assert len(list((tmp_path / "p").glob("plan-*.jaxexec"))) == 2
+    # a truncated file is compiled again, with the same result
+    kept[0].write_bytes(kept[0].read_bytes()[:100])
+    c = load_planner(tmp_path / "ck", program_cache=tmp_path / "p").plan(
+        img, s, g, jax.random.key(0), **kw
+    )
+    for y, z in zip(jax.tree.leaves(a), jax.tree.leaves(c), strict=True):
+        np.testing.assert_array_equal(np.asarray(y), np.asarray(z))
 
 
 def test_plan_says_why_a_problem_has_no_valid_path():

@@ -5,8 +5,8 @@ video, evaluate in simulation, convert, train. One module per command
 Compiled programs are kept in JAX's persistent compilation cache, so a repeated command skips
 most of its compiling: ``$DIPPEST_CACHE_DIR``, else ``$XDG_CACHE_HOME/dippest-jax/jax``, else
 ``~/.cache/dippest-jax/jax``; ``DIPPEST_CACHE_DIR=off`` turns it off. ``dippest plan`` also keeps
-its traced program there (``programs/``, :mod:`dippest_jax.io.programs`), so it skips tracing
-too."""
+its compiled program there (``programs/``, :mod:`dippest_jax.io.programs`), so it skips tracing
+and lowering too."""
 
 from __future__ import annotations
 
@@ -32,7 +32,7 @@ def cache_dir() -> Path | None:
 
 
 def program_dir() -> Path | None:
-    """The folder of traced programs (:mod:`dippest_jax.io.programs`): ``programs`` inside
+    """The folder of compiled programs (:mod:`dippest_jax.io.programs`): ``programs`` inside
     :func:`cache_dir` (None when the cache is off)."""
     d = cache_dir()
     return None if d is None else d / "programs"

@@ -46,8 +46,10 @@ def run(args) -> int:
         inpaint=args.inpaint,
         guidance=args.guidance,
     )
-    path = np.asarray(res.paths[0])
-    valid = bool(res.valid[0])
+    # index on the host: indexing a device array compiles a small program per shape
+    path = np.asarray(res.paths)[0]
+    valid = bool(np.asarray(res.valid)[0])
+    length = float(np.asarray(res.length)[0])
     dt = time.perf_counter() - t0
     why = None if valid else diagnose_problem(np.asarray(free_mask_from_image(image)), start, goal)
     out = Path(args.out)
@@ -64,7 +66,7 @@ def run(args) -> int:
         "guidance": args.guidance,
         "valid": valid,
         "diagnosis": why,
-        "length_px": float(res.length[0]),
+        "length_px": length,
         "path": path.round(3).tolist(),
     }
     if args.json:

@@ -131,7 +131,8 @@ def load(directory, cache_dir=None) -> tuple[ModelConfig, dict]:
         ) from e
     raw = _dequantize(raw)
     _check_tree(str(f), raw, _template_shapes(cfg, cache_dir))
-    params = jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), raw)
+    # cast on the host and device_put: jnp.asarray compiles a small program per leaf shape
+    params = jax.device_put(jax.tree.map(lambda x: np.asarray(x, np.float32), raw))
     return cfg, params
 
 

@@ -1,17 +1,17 @@
-"""Traced programs kept on disk (``jax.export``), so a repeated command skips tracing as well as
-compiling.
+"""Compiled programs kept on disk, so a repeated command skips tracing, lowering and compiling.
 
 JAX's persistent compilation cache keeps compiled programs, but every new process still traces
-the Python function (the network, the sampler's loop) before it can look one up: about a second
-of a CPU ``dippest plan``. :func:`cached_program` exports (traces and serialises) a function once
-for its arguments' shapes and dtypes, and later processes load the serialised program instead
-of tracing; compiling it then hits the compilation cache.
+the Python function (the network, the sampler's loop) and lowers it before it can look one up:
+about a second of a CPU ``dippest plan``. :func:`cached_program` compiles a function once for
+its arguments' shapes and dtypes and keeps the compiled executable
+(``jax.experimental.serialize_executable``); later processes load it and run it at once.
 
 A program is keyed by its name, the static values the caller passes (configs; their ``repr``),
-the arguments' tree structure, shapes and dtypes, JAX's version, the backend, and a digest of
-this package's source files, so editing the code or upgrading JAX never loads a stale program.
-Needs ``flatbuffers`` (a dependency); without it, or for a file that does not load, the function
-is traced as usual.
+the arguments' tree structure, shapes and dtypes, JAX's version, the backend and its device
+kind, the host's processor, and a digest of this package's source files, so editing the code,
+upgrading JAX or sharing the folder between machines never loads a stale program. A file that
+does not load, or a backend that cannot serialise its executables, falls back to ``jax.jit``.
+The files are pickles: keep the folder as private as your home directory.
 """
 
 from __future__ import annotations
@@ -20,6 +20,8 @@ import functools
 import hashlib
 import json
 import os
+import pickle
+import platform
 import tempfile
 from pathlib import Path
 
@@ -42,8 +44,22 @@ def program_key(name: str, *parts) -> str:
     """The cache key of a program: ``name``, ``parts`` (by ``repr``), JAX's version, the default
     backend and the package's source digest."""
     dev = jax.devices()[0]
-    text = repr((name, parts, jax.__version__, dev.platform, dev.device_kind, source_digest()))
+    host = (platform.machine(), _cpu_flags())
+    text = repr(
+        (name, parts, jax.__version__, dev.platform, dev.device_kind, host, source_digest())
+    )
     return hashlib.sha256(text.encode()).hexdigest()[:40]
+
+
+@functools.cache
+def _cpu_flags() -> str:
+    """A digest of the processor's model and feature flags (compiled CPU code depends on them)."""
+    try:
+        lines = Path("/proc/cpuinfo").read_text().splitlines()
+    except OSError:
+        return platform.processor()
+    keep = sorted({ln for ln in lines if ln.startswith(("model name", "flags", "Features"))})
+    return hashlib.sha256("\n".join(keep).encode()).hexdigest()[:16]
 
 
 def _write(path: Path, data: bytes) -> None:
@@ -61,31 +77,30 @@ def shape_key(args) -> tuple:
 
 
 def cached_program(cache_dir, name: str, static, fn, args: tuple, out_tree):
-    """A jitted function equal to ``fn`` for arguments shaped like ``args``, traced at most once
-    per program key across processes: exported to ``cache_dir/NAME-KEY.jaxexport`` on its
-    first use and loaded from there after. ``static``: what ``fn`` closes over that changes its
-    program (configs; keyed by ``repr``); ``out_tree``: the tree structure of ``fn``'s result
-    (a loaded program returns its leaves). Keep the result for later calls of the same shapes:
-    each call of this function reads the file again."""
-    flat = jax.jit(lambda *a: tuple(jax.tree.leaves(fn(*a))))
-    try:
-        import flatbuffers  # noqa: F401  (jax.export serialises with it)
-        from jax import export
-    except ImportError:
-        return jax.jit(fn)
-    f = Path(cache_dir) / f"{name}-{program_key(name, static, shape_key(args))}.jaxexport"
-    ex = None
+    """A function equal to ``jax.jit(fn)`` for arguments shaped like ``args``, compiled at most
+    once per program key across processes: its executable is written to
+    ``cache_dir/NAME-KEY.jaxexec`` on its first use and loaded from there after. ``static``:
+    what ``fn`` closes over that changes its program (configs; keyed by ``repr``);
+    ``out_tree``: the tree structure of ``fn``'s result (the kept program returns its leaves).
+    Keep the result for later calls of the same shapes: each call of this function reads the
+    file again."""
+    from jax.experimental import serialize_executable as se
+
+    f = Path(cache_dir) / f"{name}-{program_key(name, static, shape_key(args))}.jaxexec"
+    compiled = None
     if f.is_file():
         try:
-            ex = export.deserialize(bytearray(f.read_bytes()))
-        except Exception:  # a truncated or foreign file: trace again and overwrite it
-            ex = None
-    if ex is None:
-        specs = jax.tree.map(lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype), args)
-        ex = export.export(flat)(*specs)
-        _write(f, bytes(ex.serialize()))
-    call = jax.jit(ex.call)
-    return lambda *a: jax.tree.unflatten(out_tree, call(*a))
+            compiled = se.deserialize_and_load(*pickle.loads(f.read_bytes()))
+        except Exception:  # a truncated or foreign file: compile again and overwrite it
+            compiled = None
+    if compiled is None:
+        flat = jax.jit(lambda *a: tuple(jax.tree.leaves(fn(*a))))
+        compiled = flat.lower(*args).compile()
+        try:
+            _write(f, pickle.dumps(se.serialize(compiled)))
+        except (ValueError, NotImplementedError, pickle.PicklingError):
+            pass  # this backend cannot serialise the executable: it is kept in memory only
+    return lambda *a: jax.tree.unflatten(out_tree, compiled(*a))
 
 
 def cached_json(cache_dir, name: str, static, make):

@@ -108,10 +108,18 @@ def _plan(cfg: ModelConfig, scfg: SamplerConfig, params, images_u8, free, starts
     )
 
 
+def _on_device(x, dtype) -> jax.Array:
+    """x as a device array of dtype; a NumPy array is cast on the host and put on the device
+    (``jnp.asarray`` would compile a small program for every new shape)."""
+    if isinstance(x, jax.Array):
+        return x if x.dtype == dtype else x.astype(dtype)
+    return jax.device_put(np.asarray(x, dtype))
+
+
 def problem_keys(key, b: int) -> jax.Array:
     """[b] typed per-problem keys from ``key``: one typed key (split into b), [b] typed keys, or
     a legacy ``jax.random.PRNGKey`` ([2] uint32, split into b; [b, 2]: one per problem)."""
-    key = jnp.asarray(key) if isinstance(key, np.ndarray) else key
+    key = jax.device_put(key) if isinstance(key, np.ndarray) else key
     if not hasattr(key, "dtype"):
         raise TypeError(f"key: expected a jax.random.key or PRNGKey, got {type(key).__name__}")
     if not jnp.issubdtype(key.dtype, jax.dtypes.prng_key):
@@ -135,8 +143,9 @@ class Planner:
     horizon_buckets: tuple[int, ...] = ()  # training horizons, from the checkpoint's record
     # the noise schedule the network was trained with (the checkpoint's record, else the paper's)
     schedule: NoiseSchedule = NoiseSchedule()
-    # a folder of traced programs (dippest_jax.io.programs): a plan traced once is loaded from
-    # there by later processes instead of traced again (the command line sets it; None: off)
+    # a folder of compiled programs (dippest_jax.io.programs): a plan compiled once is loaded
+    # from there by later processes instead of traced and compiled again (the command line sets
+    # it; None: off)
     program_cache: str | None = None
     _cache: dict = field(default_factory=dict, repr=False)
 
@@ -186,7 +195,7 @@ class Planner:
                 )
         check_batch(("images", "starts", "goals"), images, starts, goals)
         if free_masks is None:
-            free_masks = jax.vmap(free_mask_from_image)(jnp.asarray(images))
+            free_masks = free_mask_from_image(images)
         check_array("free_masks", free_masks, 3, (b, h, w))
         if horizon is None:
             horizon = default_horizon(
@@ -218,10 +227,10 @@ class Planner:
         keys = problem_keys(key, b)
         args = (
             self.params,
-            jnp.asarray(images),
-            jnp.asarray(free_masks, bool),
-            jnp.asarray(starts, jnp.float32),
-            jnp.asarray(goals, jnp.float32),
+            _on_device(images, np.uint8),
+            _on_device(free_masks, bool),
+            _on_device(starts, np.float32),
+            _on_device(goals, np.float32),
             keys,
         )
         if self.program_cache is not None and mesh is None:
@@ -279,7 +288,7 @@ def load_planner(
     """A :class:`Planner` from a checkpoint folder; None = ``$DIPPEST_CHECKPOINT`` or the
     shipped default checkpoint. It samples with the noise schedule the checkpoint records
     (:func:`checkpoint_schedule`); ``schedule`` overrides it: a :class:`NoiseSchedule`, or a
-    dict of the fields to change. ``program_cache``: a folder in which traced programs (and
+    dict of the fields to change. ``program_cache``: a folder in which compiled programs (and
     the network's parameter shapes) are kept between processes (:mod:`dippest_jax.io.programs`;
     ``Planner.program_cache``)."""
     if path is None:

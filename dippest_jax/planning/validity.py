@@ -7,17 +7,24 @@ last within ``goal_tol`` px of the goal.
 
 from __future__ import annotations
 
+import math
+
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 DENSE = 8  # points checked per segment (segments are ~1-2 px long, so this is sub-pixel)
 
 
-def free_mask_from_image(image_u8: jax.Array, threshold: float = 0.5) -> jax.Array:
-    """image [H, W, 3] uint8 -> [H, W] bool, True where luminance > threshold (white = free)."""
-    rgb = image_u8.astype(jnp.float32) / 255.0
-    lum = rgb @ jnp.array([0.299, 0.587, 0.114], jnp.float32)
-    return lum > threshold
+def free_mask_from_image(image_u8, threshold: float = 0.5):
+    """image [..., H, W, 3] uint8 -> [..., H, W] bool, True where luminance > threshold (white =
+    free; luminance 0.299 R + 0.587 G + 0.114 B). Computed exactly, in integers, so that a NumPy
+    image (answered with NumPy, on the host: no device program) and a JAX array give the same
+    mask."""
+    xp = np if isinstance(image_u8, np.ndarray) else jnp
+    rgb = image_u8.astype(xp.int32)
+    lum = rgb[..., 0] * 299 + rgb[..., 1] * 587 + rgb[..., 2] * 114  # 1000 * 255 * luminance
+    return lum > math.floor(float(threshold) * 255_000)
 
 
 def densify(path: jax.Array, n: int = DENSE) -> jax.Array:
