@@ -37,7 +37,7 @@ def _records(out):
 
 
 def test_eval_sim_runs_every_method_on_the_same_scenes(tiny_ckpt, tmp_path, capsys):
-    """The kinematic world, all four methods on two scenes and the view study: the table, the
+    """The kinematic world, all five methods on two scenes and the view study: the table, the
     results, the plot and a video a method exist, every episode ran its time or ended for a
     recorded reason, and a method run again alone meets the same scenes (same episodes)."""
     from dippest_jax.cli import main
@@ -57,7 +57,7 @@ def test_eval_sim_runs_every_method_on_the_same_scenes(tiny_ckpt, tmp_path, caps
     for m in E.METHODS:
         assert (out / "videos" / f"{m}-static_medium-0.mp4").stat().st_size > 0
     recs = _records(out)
-    assert len(recs) == 4  # four methods, a chunk each (the view study's cell is Table I's)
+    assert len(recs) == 5  # five methods, a chunk each (the view study's cell is Table I's)
     for r in recs.values():
         ended = r["reached"] | r["fell"] | r["failed"] | r["plan_failed"]
         assert np.all(ended | np.isclose(r["time"], 2.0, atol=1e-3))
@@ -167,6 +167,53 @@ def test_oracle_plans_around_an_obstacle_on_the_line():
     clear = jax.vmap(lambda p: obstacle_clearance(scene, p))(jnp.asarray(path))
     assert float(clear.min()) > env_cfg.robot_radius - 0.1  # the grid's half cell
     assert np.abs(path[:, 1]).max() > 0.6  # around the box, not through it
+
+
+def test_dwa_sees_a_box_in_the_depth_image_and_turns_around_it():
+    """The dynamic window approach: the box's depth pixels become obstacle points on its front
+    face (the floor's do not), the chosen arc keeps the robot's radius off the box, and with the
+    box gone the arc heads straight for the goal at full speed."""
+    from dippest_jax.sim import dwa as D
+    from mjx_env import world as W
+    from mjx_env.kinematic import EnvConfig, obstacle_clearance, reset
+    from mjx_env.scene import BOX
+
+    cfg = EnvConfig()
+    sc = reset(cfg, jax.random.key(0)).scene
+    box = jnp.zeros(sc.kind.shape[0], bool).at[0].set(True)
+    scene = sc.replace(
+        kind=jnp.where(box, BOX, sc.kind),
+        pos=sc.pos.at[0].set(jnp.array([1.5, 0.0, 0.3])),
+        size=sc.size.at[0].set(jnp.array([0.3, 0.5, 0.3])),  # half extents: the face at x = 1.2
+        active=box,
+        vel=jnp.zeros_like(sc.vel),
+        goal=jnp.array([5.0, 0.0]),
+    )
+    dc = D.DWAConfig()
+
+    @jax.jit
+    def frame(scene):
+        env = reset(cfg, jax.random.key(0), scene).replace(pose=jnp.zeros(3))
+        _, depth = W.observe(cfg, env)
+        pose = W.camera_pose(cfg, env)
+        pts, used = D.obstacle_points(dc, cfg.camera, pose, depth)
+        xy = D.dwa_path(dc, cfg.camera, pose, depth, env.pose[:2], 0.0, scene.goal, 0.25, 64)
+        return pts, used, xy
+
+    pts, used, xy = (np.asarray(a) for a in frame(scene))
+    seen = pts[used]
+    assert len(seen) > 50
+    np.testing.assert_allclose(seen[:, 0], 1.2, atol=0.02)
+    assert np.abs(seen[:, 1]).max() <= 0.5 + 0.02
+    np.testing.assert_allclose(xy[0], [0.0, 0.0], atol=1e-6)
+    clear = jax.vmap(lambda q: obstacle_clearance(scene, q))(jnp.asarray(xy))
+    assert float(clear.min()) > cfg.robot_radius
+    assert abs(xy[-1, 1]) > 0.3  # turned away from the line
+    _, used, xy = (np.asarray(a) for a in frame(scene.replace(active=jnp.zeros_like(box))))
+    assert not used.any()
+    np.testing.assert_allclose(xy[-1], [dc.v_max * dc.horizon, 0.0], atol=1e-4)
+    with pytest.raises(ValueError, match="dwa.n_w"):
+        D.DWAConfig(n_w=0)
 
 
 def test_statistics():

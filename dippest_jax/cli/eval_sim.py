@@ -139,8 +139,9 @@ def add_parser(sub) -> None:
         "at once; each method runs on the same scenes with the same seeds. Methods: dippest "
         "(global plan on frame 0, DiPPeST's local plan every frame), dipper_only (the frame-0 "
         "global plan followed open loop), line (the straight start-goal line), oracle (the exact "
-        "shortest path on the true top-down occupancy). Prints Table I (collision avoidance, "
-        "goal reaching and their mean, 95 %% intervals) and writes OUT/table.md, results.json, "
+        "shortest path on the true top-down occupancy), dwa (the dynamic window approach on the "
+        "depth image, a classical local planner). Prints Table I (collision avoidance, "
+        "goal reaching and their mean, 95 % intervals) and writes OUT/table.md, results.json, "
         "the ablation plots (roi_variance.png, view.png, size.png) and videos/. Every finished "
         "chunk of episodes is kept in OUT/chunks: run the same command again to resume.",
     )

@@ -11,7 +11,10 @@ and the same planner key whichever method, view or image size runs it):
 - ``line``: the straight start-goal line, same follower;
 - ``oracle``: the exact shortest path on the true top-down occupancy (obstacle footprints at the
   current time, inflated by the robot's radius and a margin) from the robot to the goal, remade
-  every frame (:mod:`dippest_jax.training.data.shortest`), same follower.
+  every frame (:mod:`dippest_jax.training.data.shortest`), same follower;
+- ``dwa``: the dynamic window approach on the depth image, a classical local planner
+  (:mod:`dippest_jax.sim.dwa`): every frame the arc that keeps clear of what the camera sees and
+  ends nearest the goal, same follower.
 
 An episode runs ``seconds`` of simulated time, planning ``plan_hz`` times a second and walking
 ``1 / (plan_hz * dt)`` control steps on each plan. It ends early when the robot reaches the goal,
@@ -45,6 +48,7 @@ import numpy as np
 from dippest_jax.planning import dippest
 from dippest_jax.planning.dippest import DiPPeSTConfig
 from dippest_jax.planning.lk import LKConfig
+from dippest_jax.sim.dwa import DWAConfig, dwa_path
 from dippest_jax.sim.names import ABLATIONS, METHODS, SETTINGS, VIEWS, WORLDS
 from dippest_jax.sim.planned import PlannedConfig, batch_configs, floor_path, start
 from dippest_jax.training.data.shortest import distance_field, extract_path, resample
@@ -59,6 +63,7 @@ METHOD_NAMES = {
     "dipper_only": "DiPPeR only",
     "line": "straight line",
     "oracle": "oracle (exact, true map)",
+    "dwa": "DWA (depth image)",
 }
 # ROI pixel variance in percent (200 * px_var: eq. (5)'s mean channel std as a share of the
 # largest a std of 8-bit values can be, 127.5), binned as in the paper's Sec. V-A
@@ -146,6 +151,7 @@ class SimEvalConfig:
     planner: PlannerKnobs = field(default_factory=PlannerKnobs)
     follower: FollowerConfig = field(default_factory=FollowerConfig)
     oracle: OracleConfig = field(default_factory=OracleConfig)
+    dwa: DWAConfig = field(default_factory=DWAConfig)
 
     def __post_init__(self):
         if self.world not in WORLDS:
@@ -389,6 +395,26 @@ def _method(world, method: str, pcfg: PlannedConfig, cfg: SimEvalConfig, n_envs:
 
         def plan(params, carry, env):
             return carry, oracle_path(cfg.oracle, env_cfg, env, t), ones, no_info(jnp.array(True))
+
+    elif method == "dwa":
+
+        def init(params, g_params, env, key):
+            return jnp.zeros(())
+
+        def plan(params, carry, env):
+            _, depth = W.observe(world, env)
+            xy = dwa_path(
+                cfg.dwa,
+                env_cfg.camera,
+                W.camera_pose(world, env),
+                depth,
+                env.pose[:2],
+                env.pose[2],
+                env.scene.goal,
+                env_cfg.robot_radius,
+                t,
+            )
+            return carry, xy, ones, no_info(jnp.array(True))
 
     else:
         raise ValueError(f"method: expected one of {METHODS}, got {method!r}")
@@ -893,6 +919,7 @@ __all__ = [
     "ABLATIONS",
     "METHODS",
     "Cell",
+    "DWAConfig",
     "OracleConfig",
     "PlannerKnobs",
     "SimEvalConfig",

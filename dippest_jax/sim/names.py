@@ -1,7 +1,7 @@
 """The names ``dippest eval-sim`` accepts (light: the command line reads them to build its
 parser without importing the simulation)."""
 
-METHODS = ("dippest", "dipper_only", "line", "oracle")
+METHODS = ("dippest", "dipper_only", "line", "oracle", "dwa")
 # the scene presets of mjx_env.scene.PRESETS: static / dynamic x low / medium / high density
 SETTINGS = (
     "static_low",
