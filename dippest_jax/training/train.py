@@ -17,6 +17,7 @@ import dataclasses
 import json
 import math
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
@@ -327,17 +328,31 @@ _COMPILED: dict = {}  # (config, mesh, the arguments' shapes and shardings) -> c
 _COMPILED_MAX = 8
 
 
-def _compiled_step(tc: TrainConfig, mesh: Mesh, state: TrainState, data: dict):
-    """``make_train_step(tc, mesh)`` compiled for these arguments, kept for later ``train`` calls
-    in the same process (resuming a run compiles nothing again)."""
+def _step_key(tc: TrainConfig, mesh: Mesh, state: TrainState, data: dict):
     leaves, tree = jax.tree.flatten((state, data))
     conf = json.dumps(tc.to_dict(), sort_keys=True)  # (its model field is a dict)
-    key = (conf, mesh, tree, tuple((x.shape, x.dtype, x.sharding) for x in leaves))
-    if key not in _COMPILED:
-        while len(_COMPILED) >= _COMPILED_MAX:
-            _COMPILED.pop(next(iter(_COMPILED)))
-        _COMPILED[key] = make_train_step(tc, mesh).lower(state, data).compile()
-    return _COMPILED[key]
+    return (conf, mesh, tree, tuple((x.shape, x.dtype, x.sharding) for x in leaves))
+
+
+def _compiled_steps(tc: TrainConfig, mesh: Mesh, state: TrainState, buckets: dict) -> dict:
+    """{horizon: ``make_train_step(tc, mesh)`` compiled for that bucket's data}, kept for later
+    ``train`` calls in the same process (resuming a run compiles nothing again). The buckets'
+    programs are traced one after another and compiled at once, in threads (XLA compiles
+    outside Python's lock): on a GPU, compiling four buckets one by one took about two minutes
+    of a ten-minute run."""
+    keys = {t: _step_key(tc, mesh, state, d) for t, d in buckets.items()}
+    todo = {t: d for t, d in buckets.items() if keys[t] not in _COMPILED}
+    lowered = {t: make_train_step(tc, mesh).lower(state, d) for t, d in todo.items()}
+    if lowered:
+        with ThreadPoolExecutor(len(lowered)) as pool:
+            done = dict(
+                zip(lowered, pool.map(lambda low: low.compile(), lowered.values()), strict=True)
+            )
+        for t, c in done.items():
+            while len(_COMPILED) >= _COMPILED_MAX:
+                _COMPILED.pop(next(iter(_COMPILED)))
+            _COMPILED[keys[t]] = c
+    return {t: _COMPILED[keys[t]] for t in buckets}
 
 
 def make_mesh() -> Mesh:
@@ -528,7 +543,7 @@ def train(
     # compile every bucket's step ahead of time, so max_wall_s and the logged wall times count
     # training alone (a later call in this process with the same config reuses them)
     t0 = time.perf_counter()
-    compiled = {t: _compiled_step(tc, mesh, state, d) for t, d in buckets.items()}
+    compiled = _compiled_steps(tc, mesh, state, buckets)
     t_compile = time.perf_counter() - t0
     log = (run_dir / "loss.jsonl").open("a")
     bar = _bar("train") if progress else None

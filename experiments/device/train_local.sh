@@ -1,21 +1,24 @@
 #!/usr/bin/env bash
 # One GPU run (<= 9.5 min) of the local-feature DiPPeR (experiments/configs/dipper_local.json),
 # resumable from one run to the next through a compact state (< 16 MiB a file):
-#   bash experiments/device/train_local.sh OUTDIR compare          # the paper design for CMP_S s
-#                                                                  # of training, then the local one
+#   bash experiments/device/train_local.sh OUTDIR train            # a fresh run of the local design
 #   bash experiments/device/train_local.sh OUTDIR continue STATE   # continue from STATE (a folder
 #                                                                  # from an earlier run's OUTDIR/state)
+#   bash experiments/device/train_local.sh OUTDIR compare          # the paper design for CMP_S s
+#                                                                  # of training, then the local one
+# (compare leaves the local design little of the run: each design spends ~1-2 min on data and
+# compiling before it trains.)
 # OUTDIR gets state/ (state.json, state_NNN.npz), logs.tgz (loss.jsonl and logs of every run) and
 # the printed held-out success. CALL_LIMIT_S: the run's limit (585 s). EVAL_S > 0 keeps that many
 # seconds at the end for the held-out evaluation of the trained model on the GPU
 # (eval_global.py --quick: DDIM-10, 1 and 8 samples; ablate_map.py: the blank-image ablation;
 # 200 problems each); its tables go into logs.tgz and its summary lines to the output.
 set -u
-out=${1:?outdir}; mode=${2:-continue}; state_in=${3:-}
+out=${1:?outdir}; mode=${2:-train}; state_in=${3:-}
 limit=${CALL_LIMIT_S:-585}; cmp_s=${CMP_S:-130}; eval_s=${EVAL_S:-0}
 export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false PYTHONPATH=$PWD:${PYTHONPATH:-}
 nvidia-smi --query-gpu=name --format=csv,noheader
-mkdir -p $out/state /tmp/runs
+rm -rf /tmp/runs; mkdir -p $out/state /tmp/runs  # a warm machine keeps /tmp: start clean
 if [ "$mode" = compare ]; then
   echo "== paper design, ${cmp_s}s of training (at ${SECONDS}s)"
   python -m dippest_jax.cli train --config ${CONFIG_PAPER:-experiments/configs/dipper_paper_cmp.json} \
