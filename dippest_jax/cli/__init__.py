@@ -62,7 +62,8 @@ def build_parser() -> argparse.ArgumentParser:
         prog="dippest",
         description=__doc__.split("\n\n")[0],
         epilog=f"Compiled programs are cached in {cache_dir() or '(off)'}, and dippest plan's "
-        f"executables in its programs/ folder (${CACHE_ENV} moves the cache; {CACHE_ENV}=off turns it off).",
+        f"executables in its programs/ folder (${CACHE_ENV} moves the cache; {CACHE_ENV}=off "
+        "turns it off).",
     )
     sub = p.add_subparsers(dest="command", required=True)
     for cmd in (plan, convert, local, video, train, eval_sim):
