@@ -18,6 +18,7 @@ from dippest_jax.model.api import (
     predict_noise_from_film,
 )
 from dippest_jax.model.config import (
+    FIELD_NORM,
     EncoderConfig,
     LayoutConfig,
     LocalConfig,
@@ -29,6 +30,7 @@ from dippest_jax.model.config import (
 )
 
 __all__ = [
+    "FIELD_NORM",
     "EncoderConfig",
     "LayoutConfig",
     "LocalConfig",
