@@ -102,13 +102,13 @@ def main(argv=None):
     from dippest_jax.io.viz import save_png
     from dippest_jax.planning.planner import load_planner
     from dippest_jax.training.data import make_problems
-    from dippest_jax.training.evaluate import evaluate, straight_line_free
+    from dippest_jax.training.evaluate import evaluate, problem_kw, straight_line_free
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    probs = make_problems(args.seed, args.n)
-    line = straight_line_free(probs["free"], probs["start"], probs["goal"])
     planner = load_planner(args.checkpoint)
+    probs = make_problems(args.seed, args.n, **problem_kw(planner))  # the network's map size
+    line = straight_line_free(probs["free"], probs["start"], probs["goal"])
     rows, paths = [], {}
     for ns in samples:
         for name in VARIANTS:

@@ -110,13 +110,14 @@ def main(argv=None):
     from dippest_jax.io.viz import save_png
     from dippest_jax.planning.planner import load_planner
     from dippest_jax.training.data import make_problems
-    from dippest_jax.training.evaluate import colour_images, evaluate
+    from dippest_jax.training.evaluate import colour_images, evaluate, problem_kw
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     horizon = int(args.horizon) if args.horizon and args.horizon.isdigit() else args.horizon
     t0 = time.perf_counter()
-    probs = make_problems(args.seed, args.n)
+    # maps of the size the (first) network was trained on (problem_kw: {} for 100 px)
+    probs = make_problems(args.seed, args.n, **problem_kw(load_planner(args.checkpoint[0])))
     print(f"{args.n} held-out problems in {time.perf_counter() - t0:.1f} s", flush=True)
     colour = colour_images(probs["free"], args.seed)
     results, lines = [], []
