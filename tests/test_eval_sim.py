@@ -171,8 +171,9 @@ def test_oracle_plans_around_an_obstacle_on_the_line():
 
 def test_dwa_sees_a_box_in_the_depth_image_and_turns_around_it():
     """The dynamic window approach: the box's depth pixels become obstacle points on its front
-    face (the floor's do not), the chosen arc keeps the robot's radius off the box, and with the
-    box gone the arc heads straight for the goal at full speed."""
+    face (the floor's do not) and enter the memory first, the chosen arc keeps the robot's
+    radius off the box, and with the box gone the arc heads straight for the goal at full
+    speed."""
     from dippest_jax.sim import dwa as D
     from mjx_env import world as W
     from mjx_env.kinematic import EnvConfig, obstacle_clearance, reset
@@ -197,10 +198,16 @@ def test_dwa_sees_a_box_in_the_depth_image_and_turns_around_it():
         _, depth = W.observe(cfg, env)
         pose = W.camera_pose(cfg, env)
         pts, used = D.obstacle_points(dc, cfg.camera, pose, depth)
-        xy = D.dwa_path(dc, cfg.camera, pose, depth, env.pose[:2], 0.0, scene.goal, 0.25, 64)
-        return pts, used, xy
+        mem = D.empty_memory(dc, cfg.camera)
+        xy, mem = D.dwa_path(dc, cfg.camera, pose, depth, env.pose[:2], 0.0, scene.goal, 0.25, 64,
+                             mem)  # fmt: skip
+        # the memory keeps this frame's points first and forgets the oldest
+        assert mem.shape == (dc.memory, D.n_points(dc, cfg.camera), 2)
+        return pts, used, xy, mem
 
-    pts, used, xy = (np.asarray(a) for a in frame(scene))
+    pts, used, xy, mem = (np.asarray(a) for a in frame(scene))
+    np.testing.assert_array_equal(mem[0], pts)
+    assert np.all(mem[1:] == D.FAR)
     seen = pts[used]
     assert len(seen) > 50
     np.testing.assert_allclose(seen[:, 0], 1.2, atol=0.02)
@@ -209,7 +216,7 @@ def test_dwa_sees_a_box_in_the_depth_image_and_turns_around_it():
     clear = jax.vmap(lambda q: obstacle_clearance(scene, q))(jnp.asarray(xy))
     assert float(clear.min()) > cfg.robot_radius
     assert abs(xy[-1, 1]) > 0.3  # turned away from the line
-    _, used, xy = (np.asarray(a) for a in frame(scene.replace(active=jnp.zeros_like(box))))
+    _, used, xy, _ = (np.asarray(a) for a in frame(scene.replace(active=jnp.zeros_like(box))))
     assert not used.any()
     np.testing.assert_allclose(xy[-1], [dc.v_max * dc.horizon, 0.0], atol=1e-4)
     with pytest.raises(ValueError, match="dwa.n_w"):

@@ -44,6 +44,7 @@ def _rel(path: str) -> str:
 
 def run(args) -> int:
     from dippest_jax.planning.planner import load_planner
+    from dippest_jax.sim.dwa import DWAConfig
     from dippest_jax.sim.evaluate import OracleConfig, PlannerKnobs, SimEvalConfig, run_sim_eval
 
     knobs = PlannerKnobs(
@@ -75,6 +76,7 @@ def run(args) -> int:
         videos=args.videos,
         planner=knobs,
         oracle=OracleConfig(cell=args.oracle_cell),
+        dwa=DWAConfig(memory=args.dwa_memory),
     )
     try:
         planner = load_planner(args.checkpoint)
@@ -239,6 +241,12 @@ def add_parser(sub) -> None:
     p.add_argument("--lk-window", type=int, help="LK window (default: LKConfig's)")
     p.add_argument("--lk-levels", type=int, help="LK pyramid levels (default: LKConfig's)")
     p.add_argument("--oracle-cell", type=float, default=0.1, help="oracle grid cell, m (0.1)")
+    p.add_argument(
+        "--dwa-memory",
+        type=int,
+        default=5,
+        help="frames of depth points DWA keeps (5; 1 = the current frame only)",
+    )
     p.add_argument("--stop-after", type=int, help=argparse.SUPPRESS)  # tests: stop mid-run
     p.add_argument("--out", default="out/eval_sim", help="output folder (default out/eval_sim)")
     p.set_defaults(func=run)

@@ -14,8 +14,9 @@ scored by
 
 where clearance is the smallest distance of the arc's points to an obstacle point less the
 robot's radius and ``blocked`` says it is below ``margin``. The cheapest arc is the frame's
-path, followed by the evaluation's follower like every other method's. It sees only what the
-camera sees now: no map, no memory.
+path, followed by the evaluation's follower like every other method's. It has no map: the
+obstacle points of the last ``memory`` frames (world coordinates) are all it knows, so an
+obstacle it is passing, already out of the camera's view, still counts for a moment.
 
 Pure functions of one environment; the evaluation vmaps them.
 """
@@ -49,9 +50,10 @@ class DWAConfig:
     w_goal: float = 1.0
     w_clear: float = 1.0
     w_speed: float = 0.3
+    memory: int = 5  # frames whose obstacle points are kept (1 s at 5 Hz)
 
     def __post_init__(self):
-        for name in ("n_v", "n_w", "check_points", "stride"):
+        for name in ("n_v", "n_w", "check_points", "stride", "memory"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"dwa.{name}: expected an int >= 1, got {v!r}")
@@ -63,6 +65,16 @@ class DWAConfig:
                 f"dwa.min_height, max_height: expected min < max, got {self.min_height!r}, "
                 f"{self.max_height!r}"
             )
+
+
+def n_points(cfg: DWAConfig, intr: Intrinsics) -> int:
+    """Obstacle points a frame gives: ceil(H / stride) * ceil(W / stride)."""
+    return -(-intr.height // cfg.stride) * -(-intr.width // cfg.stride)
+
+
+def empty_memory(cfg: DWAConfig, intr: Intrinsics):
+    """The obstacle memory before the first frame: [memory, N, 2], every point far away."""
+    return jnp.full((cfg.memory, n_points(cfg, intr), 2), FAR, jnp.float32)
 
 
 def obstacle_points(cfg: DWAConfig, intr: Intrinsics, cam_pose, depth):
@@ -113,9 +125,12 @@ def choose(cfg: DWAConfig, paths, v, obstacles, goal_xy, radius: float):
 
 
 def dwa_path(cfg: DWAConfig, intr: Intrinsics, cam_pose, depth, pos_xy, yaw, goal_xy, radius,
-             n_points: int):  # fmt: skip
-    """One frame of the dynamic window approach: the chosen arc as a world path [n_points, 2]."""
-    obstacles, _ = obstacle_points(cfg, intr, cam_pose, depth)
+             n_points: int, memory=None):  # fmt: skip
+    """One frame of the dynamic window approach -> (the chosen arc as a world path [n_points,
+    2], the memory with this frame's points first). memory: :func:`empty_memory`'s shape, the
+    previous frame's (None: this frame alone)."""
+    pts, _ = obstacle_points(cfg, intr, cam_pose, depth)
+    memory = pts[None] if memory is None else jnp.concatenate([pts[None], memory[:-1]], axis=0)
     paths, v = arcs(cfg, pos_xy, yaw, n_points)
-    best, _, _ = choose(cfg, paths, v, obstacles, goal_xy, radius)
-    return jax.lax.dynamic_index_in_dim(paths, best, keepdims=False)
+    best, _, _ = choose(cfg, paths, v, memory.reshape(-1, 2), goal_xy, radius)
+    return jax.lax.dynamic_index_in_dim(paths, best, keepdims=False), memory

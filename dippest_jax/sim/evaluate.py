@@ -48,7 +48,7 @@ import numpy as np
 from dippest_jax.planning import dippest
 from dippest_jax.planning.dippest import DiPPeSTConfig
 from dippest_jax.planning.lk import LKConfig
-from dippest_jax.sim.dwa import DWAConfig, dwa_path
+from dippest_jax.sim.dwa import DWAConfig, dwa_path, empty_memory
 from dippest_jax.sim.names import ABLATIONS, METHODS, SETTINGS, VIEWS, WORLDS
 from dippest_jax.sim.planned import PlannedConfig, batch_configs, floor_path, start
 from dippest_jax.training.data.shortest import distance_field, extract_path, resample
@@ -399,11 +399,11 @@ def _method(world, method: str, pcfg: PlannedConfig, cfg: SimEvalConfig, n_envs:
     elif method == "dwa":
 
         def init(params, g_params, env, key):
-            return jnp.zeros(())
+            return empty_memory(cfg.dwa, env_cfg.camera)
 
         def plan(params, carry, env):
             _, depth = W.observe(world, env)
-            xy = dwa_path(
+            xy, carry = dwa_path(
                 cfg.dwa,
                 env_cfg.camera,
                 W.camera_pose(world, env),
@@ -413,6 +413,7 @@ def _method(world, method: str, pcfg: PlannedConfig, cfg: SimEvalConfig, n_envs:
                 env.scene.goal,
                 env_cfg.robot_radius,
                 t,
+                carry,
             )
             return carry, xy, ones, no_info(jnp.array(True))
 
