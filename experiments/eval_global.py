@@ -11,9 +11,7 @@ segment is free (``line:free`` / ``line:blocked``, see ``dippest_jax.training.ev
 ``eval.json`` (summaries, and each problem's validity and length ratio for paired comparisons),
 ``eval.md`` and a contact sheet ``contact_sheet.png`` of successes and failures (DDIM-10,
 1 sample). ``--guidance S`` runs everything with obstacle-cost guidance of scale S
-(:mod:`dippest_jax.diffusion.guidance`, an extension of the paper's sampler; 30 is the tuned value);
-``--field-guidance W`` adds the valley of the network's own predicted distance fields to its cost
-(``GuidanceConfig.fields``; models with a distance-field head).
+(:mod:`dippest_jax.diffusion.guidance`, an extension of the paper's sampler; 30 is the tuned value).
 """
 
 from __future__ import annotations
@@ -89,23 +87,10 @@ def main(argv=None):
         default=0.0,
         help="obstacle-cost guidance scale for every run (dippest_jax.diffusion.guidance; 0 = off)",
     )
-    p.add_argument(
-        "--field-guidance",
-        type=float,
-        default=0.0,
-        help="weight of the predicted distance fields in the guidance cost (needs --guidance > 0)",
-    )
     p.add_argument("--out", default="out/eval")
     args = p.parse_args(argv)
     if not 0 <= args.guidance < float("inf"):
         p.error(f"--guidance: expected a finite number >= 0, got {args.guidance}")
-    if not 0 <= args.field_guidance < float("inf"):
-        p.error(f"--field-guidance: expected a finite number >= 0, got {args.field_guidance}")
-    if args.field_guidance > 0 and args.guidance == 0:
-        p.error("--field-guidance: needs --guidance > 0 (the guidance step's scale)")
-    from dippest_jax.diffusion.guidance import GuidanceConfig
-
-    guide = GuidanceConfig(scale=args.guidance, fields=args.field_guidance)
 
     from dippest_jax.io.viz import save_png
     from dippest_jax.planning.planner import load_planner
@@ -132,7 +117,7 @@ def main(argv=None):
                 num_samples=ns,
                 inpaint=inpaint,
                 horizon=horizon,
-                guidance=guide,
+                guidance=args.guidance,
             )
             results.append(
                 dict(
@@ -142,7 +127,6 @@ def main(argv=None):
                     inpaint=inpaint,
                     num_samples=ns,
                     guidance=args.guidance,
-                    field_guidance=args.field_guidance,
                     summary=r["summary"],
                     wall_s=r["wall_s"],
                     **per_problem(r),
@@ -168,7 +152,7 @@ def main(argv=None):
                 num_samples=ns,
                 horizon=horizon,
                 inpaint=True,
-                guidance=guide,
+                guidance=args.guidance,
             )
             results.append(
                 dict(
@@ -178,7 +162,6 @@ def main(argv=None):
                     inpaint=True,
                     num_samples=ns,
                     guidance=args.guidance,
-                    field_guidance=args.field_guidance,
                     summary=r["summary"],
                     wall_s=r["wall_s"],
                     **per_problem(r),

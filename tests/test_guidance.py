@@ -10,7 +10,6 @@ import pytest
 from dippest_jax.diffusion.guidance import (
     GuidanceConfig,
     descend,
-    field_cost,
     gradient_field,
     guide_eps,
     obstacle_cost,
@@ -118,63 +117,6 @@ def test_guided_planning_batched_equals_single_and_stays_finite(tiny):
         )
     off = planner.plan(imgs, s, g, keys, guidance=0.0, num_samples=2, horizon=32)
     assert not np.allclose(np.asarray(off.samples), np.asarray(both.samples))
-
-
-def test_the_predicted_fields_valley_is_the_optimal_route():
-    """field_cost on exact distance fields (as a perfect head would predict them): 0 on the
-    shortest path, rising off it up to its cap, at the caller's size; band scales with the
-    network's image."""
-    from dippest_jax.model import FIELD_NORM
-    from dippest_jax.training.data.shortest import distance_field, extract_path
-
-    free = _block_map()
-    s, g = jnp.array([20, 50]), jnp.array([80, 50])
-    d_s = distance_field(jnp.asarray(free), s, 300)
-    d_g = distance_field(jnp.asarray(free), g, 300)
-    pred = jnp.stack([d_s, d_g], -1)
-    pred = jnp.where(jnp.isfinite(pred), pred, 300.0) / FIELD_NORM  # obstacles: unknown
-    cost = np.asarray(field_cost(pred, (100, 100), 100, band=10.0))
-    assert cost.shape == (100, 100) and np.isfinite(cost).all()
-    cells, n = extract_path(jnp.asarray(free), d_g, s, 301)
-    route = np.asarray(cells)[: int(n)]
-    assert np.abs(cost[route[:, 1], route[:, 0]]).max() < 0.2  # (bilinear resize of the same)
-    assert cost.max() == pytest.approx(4.0)
-    assert cost[10, 50] > 1.0  # far above the route
-    half = np.asarray(field_cost(pred, (100, 100), 50, band=10.0))  # a 50 px network image
-    np.testing.assert_allclose(half, np.minimum(2 * np.minimum(cost, 2.0), 4.0), atol=1e-4)
-
-
-def test_field_guidance_reads_the_distance_head_and_needs_one(tiny):
-    """GuidanceConfig.fields: sampling with a distance-field head's valley runs and stays
-    finite (the cost itself: test above); a model without the head, or sample_from_cond, is a
-    clear error."""
-    from dippest_jax import model as M
-
-    cfg = M.make_config(width=16, blocks=(1, 1, 1, 1), down_dims=(16, 32), kernel_size=3,
-                        step_embed_dim=16, local=dict(channels=16))  # fmt: skip
-    params = M.init_params(cfg, jax.random.key(5))
-    planner = Planner(cfg, params, "local", horizon_buckets=(16,))
-    free = _block_map()
-    img = np.repeat(np.where(free, 255, 0).astype(np.uint8)[None, ..., None], 3, -1)
-    s, g = np.float32([[20, 50]]), np.float32([[80, 50]])
-    kw = dict(num_samples=2, horizon=16, steps=2)
-    key = jax.random.key(0)
-    both = planner.plan(img, s, g, key, guidance=GuidanceConfig(scale=30.0, fields=2.0), **kw)
-    assert np.isfinite(np.asarray(both.samples)).all() and both.samples.shape == (1, 2, 16, 2)
-    tcfg, tparams = tiny
-    with pytest.raises(ValueError, match="guidance.fields"):
-        check_sampler_config(
-            tcfg, SamplerConfig(horizon=16, guidance=GuidanceConfig(scale=1.0, fields=1.0))
-        )
-    with pytest.raises(ValueError, match="guidance.fields"):
-        check_sampler_config(
-            cfg, SamplerConfig(horizon=16, guidance=GuidanceConfig(scale=1.0, fields=-1.0))
-        )
-    z, keys = jnp.zeros((1, 2)), jax.random.split(jax.random.key(0), 1)
-    cond = jnp.zeros((1, cfg.unet.global_cond_dim))
-    scfg = SamplerConfig(horizon=16, guidance=GuidanceConfig(scale=1.0, fields=1.0))
-    with pytest.raises(ValueError, match="guidance.fields"):
-        sample_from_cond(cfg, scfg, params, cond, z, z, keys, costs=jnp.zeros((1, 8, 8)))
 
 
 def test_guidance_helps_the_shipped_checkpoint_on_held_out_problems():

@@ -23,16 +23,6 @@ gradient by central differences, bilinearly interpolated (:func:`gradient_field`
 in p, so a tiny change of the path (float rounding of a batched call) stays tiny, which the
 gradient of a bilinear G, discontinuous at every pixel edge, does not guarantee.
 
-``fields`` > 0 (models with a distance-field head, ``LocalConfig.fields``) adds to G the
-network's own reading of the map: its predicted geodesic costs from the start and to the goal
-sum to the optimal length on the optimal path and grow off it, so
-
-    G_f = min((F - min F) / band, 4),    F = pred_from_start + pred_to_goal (px),
-
-is 0 in the predicted route's valley and rises away from it (``band`` px of a 100 px image,
-scaled like ``sigmas``); G becomes G + fields * G_f (:func:`field_cost`). The head is trained
-only on free pixels, so the obstacle term stays.
-
 ``scale`` 0 (the default everywhere) turns guidance off and leaves the sampler's program as it
 was. ``RECOMMENDED_SCALE`` (30) and the other defaults were picked on 150 problems of a
 validation seed (3,000,000; neither a training nor the held-out seed) with the shipped
@@ -48,8 +38,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from dippest_jax.model.config import FIELD_NORM
-
 RECOMMENDED_SCALE = 30.0
 
 
@@ -59,9 +47,6 @@ class GuidanceConfig:
     iters: int = 8  # band steps on x0 per reverse step
     smooth: float = 0.2  # the band's step, in [0, 0.5)
     sigmas: tuple[float, ...] = (1.0, 3.0, 8.0)  # blur scales, px of a 100 px image
-    # weight of the predicted distance fields' valley (models with LocalConfig.fields); 0 = off
-    fields: float = 0.0
-    band: float = 10.0  # px of a 100 px image: the extra predicted cost at which G_f is 1
 
     @property
     def on(self) -> bool:
@@ -79,10 +64,6 @@ def check_guidance_config(g: GuidanceConfig) -> None:
         raise ValueError(f"guidance.smooth: expected a number in [0, 0.5), got {g.smooth!r}")
     if not g.sigmas or any(not np.isfinite(s) or s <= 0 for s in g.sigmas):
         raise ValueError(f"guidance.sigmas: expected positive numbers, got {g.sigmas!r}")
-    if not np.isfinite(g.fields) or g.fields < 0:
-        raise ValueError(f"guidance.fields: expected a finite number >= 0, got {g.fields!r}")
-    if not np.isfinite(g.band) or g.band <= 0:
-        raise ValueError(f"guidance.band: expected a number > 0, got {g.band!r}")
 
 
 def _gauss(sigma: float) -> np.ndarray:
@@ -109,15 +90,6 @@ def obstacle_cost(free: jax.Array, sigmas=GuidanceConfig.sigmas, ref_size: int =
         x = jax.lax.conv_general_dilated(x, jnp.asarray(k)[None, None, None, :], (1, 1), "VALID")
         total = total + x[0, 0]
     return total / len(sigmas)
-
-
-def field_cost(pred: jax.Array, shape, net_size: int, band: float = GuidanceConfig.band):
-    """The predicted-route cost G_f of the module docstring: pred [h, w, 2] (the distance-field
-    head's output, cost / FIELD_NORM px of the network's ``net_size`` px image) -> [H, W] =
-    ``shape``, bilinearly resized; ``band`` px of a 100 px image."""
-    f = (pred[..., 0] + pred[..., 1]) * FIELD_NORM  # px of the network's image
-    f = jax.image.resize(f, tuple(shape), "bilinear")
-    return jnp.minimum((f - f.min()) / (band * net_size / 100.0), 4.0)
 
 
 def gradient_field(cost: jax.Array) -> jax.Array:
@@ -166,7 +138,6 @@ def guide_eps(g: GuidanceConfig, field, x0, x_t, a_t, to_px, to_net):
 
 __all__ = [
     "RECOMMENDED_SCALE",
-    "field_cost",
     "GuidanceConfig",
     "check_guidance_config",
     "descend",

@@ -36,7 +36,6 @@ from dippest_jax._checks import check_array, check_batch, check_range
 from dippest_jax.diffusion.guidance import (
     GuidanceConfig,
     check_guidance_config,
-    field_cost,
     gradient_field,
     guide_eps,
 )
@@ -140,11 +139,6 @@ def check_sampler_config(model_cfg: ModelConfig, scfg: SamplerConfig) -> None:
             )
         fused.check_config(model_cfg.unet, scfg.horizon)
     check_guidance_config(scfg.guidance)
-    if scfg.guidance.fields > 0 and not (model_cfg.local is not None and model_cfg.local.fields):
-        raise ValueError(
-            "guidance.fields: needs a model with a distance-field head (cfg.local.fields); "
-            "this one has none"
-        )
 
 
 def pallas_ok(model_cfg: ModelConfig, horizons, hoist_film: bool = True) -> bool:
@@ -361,22 +355,7 @@ def sample(
     check_batch(("images", "starts", "goals", "keys"), images, starts, goals, keys)
     ex = scfg.exec if scfg.exec.resolved else resolve_exec(model_cfg, scfg, images.shape[0])
     enc_cfg = with_exec_dtype(model_cfg, ex)
-    g = scfg.guidance
-    if g.on and g.fields > 0:  # the network's predicted fields join the cost maps
-        if costs is None:
-            raise ValueError(
-                "costs: guidance is on (scfg.guidance.scale > 0) but no cost maps given"
-            )
-        cond, local_maps, pred = encode_problem(
-            enc_cfg, params, images, starts, goals, ex.encoder_conv, with_fields=True
-        )
-        net = max(model_cfg.layout.image_size)
-        shape = costs.shape[1:]
-        gf = jax.vmap(lambda p: field_cost(pred=p, shape=shape, net_size=net, band=g.band))(pred)
-        costs = costs + g.fields * gf
-        scfg = scfg.replace(guidance=dataclasses.replace(g, fields=0.0))  # folded into costs
-    else:
-        cond, local_maps = encode_problem(enc_cfg, params, images, starts, goals, ex.encoder_conv)
+    cond, local_maps = encode_problem(enc_cfg, params, images, starts, goals, ex.encoder_conv)
     return sample_from_cond(
         model_cfg, scfg.replace(exec=ex), params, cond, starts, goals, keys, costs, local_maps
     )
@@ -401,11 +380,6 @@ def sample_from_cond(
     plan several times. init_paths [B, num_samples, T, 2] (network frame): the warm start's
     paths (``scfg.warm_steps``), e.g. the previous plan."""
     check_sampler_config(model_cfg, scfg)
-    if scfg.guidance.fields > 0:
-        raise ValueError(
-            "guidance.fields: the predicted fields are read by sample(), which encodes the "
-            "images; sample_from_cond takes cost maps that already hold them (fields=0)"
-        )
     if init_paths is not None:
         check_array(
             "init_paths", init_paths, 4, (cond.shape[0], scfg.num_samples, scfg.horizon, 2),

@@ -18,7 +18,6 @@ from dippest_jax.model.api import (
     predict_noise_from_film,
 )
 from dippest_jax.model.config import (
-    FIELD_NORM,
     EncoderConfig,
     LayoutConfig,
     LocalConfig,
@@ -30,7 +29,6 @@ from dippest_jax.model.config import (
 )
 
 __all__ = [
-    "FIELD_NORM",
     "EncoderConfig",
     "LayoutConfig",
     "LocalConfig",

@@ -45,10 +45,6 @@ class EncoderConfig:
         return self.width * 2 ** (len(self.blocks) - 1)
 
 
-# px of the network's image: the distance-field head (LocalConfig.fields) predicts cost / FIELD_NORM
-FIELD_NORM = 100.0
-
-
 @dataclass(frozen=True)
 class LocalConfig:
     """Per-waypoint local map features, this library's extension of DiPPeR (after Lao Beyer &

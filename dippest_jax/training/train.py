@@ -32,7 +32,6 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from dippest_jax.diffusion.schedulers import NoiseSchedule, add_noise, make_ddpm
 from dippest_jax.io import checkpoint
 from dippest_jax.model import (
-    FIELD_NORM,
     LayoutConfig,
     ModelConfig,
     encode_problem,
@@ -261,6 +260,9 @@ def make_batch(tc: TrainConfig, data: dict, key):
     else:
         img = jnp.repeat(free[..., None].astype(jnp.float32), 3, axis=-1)
     return img, s, g, p, fields
+
+
+FIELD_NORM = 100.0  # px: the distance-field head predicts cost / FIELD_NORM
 
 
 def field_loss(pred, stored) -> jax.Array:
