@@ -345,21 +345,15 @@ def test_warm_started_replanning(setup):
     from dippest_jax.planning.dippest import _candidates, _encode
 
     start, goal = jnp.asarray(cfg.current), jnp.array([30.0, 10.0])
-    enc = _encode(cfg, params, frame, start, goal)
+    enc = jax.jit(lambda *a: _encode(cfg, params, *a))(frame, start, goal)  # (eager: op by op)
     allowed = jnp.ones((H, W), bool)
     prev = st.last_path
     cand = lambda w: np.asarray(
-        _candidates(
-            dataclasses.replace(cfg, warm_steps=w),
-            params,
-            enc,
-            start,
-            goal,
-            jax.random.key(3),
-            16,
-            allowed,
-            prev,
-        )
+        jax.jit(
+            lambda e, s, g, k, a, p: _candidates(
+                dataclasses.replace(cfg, warm_steps=w), params, e, s, g, k, 16, a, p
+            )
+        )(enc, start, goal, jax.random.key(3), allowed, prev)
     )
     cold, warm = cand(None), cand(2)
     assert warm.shape == cold.shape == (cfg.replans + 1, 16, 2)

@@ -260,5 +260,5 @@ def test_eval_config_errors_name_the_argument():
     cfg = E.SimEvalConfig()
     cells = cfg.cells()
     # DiPPeST on the ablation setting at the robot's eye is shared by Table I and two studies
-    assert sum(cells.values()) == 6 * 4 * 1024 + 256 + 2 * 256 + 2 * 256
+    assert sum(cells.values()) == 6 * len(E.METHODS) * 1024 + 256 + 2 * 256 + 2 * 256
     assert cfg.chunk_for(E.Cell("dippest", "static_low", resolution=(1280, 720))) == 2

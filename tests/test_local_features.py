@@ -124,12 +124,13 @@ def test_gradients_reach_the_encoder_through_the_gather(rng):
         feats = M.local_features(cfg, local_map, jnp.asarray(x))
         return jnp.sum(M.predict_noise_from_cond(cfg, p, x, k, cond, feats) ** 2)
 
-    grads = jax.grad(loss)(params["encoder"], True)
+    grad = jax.jit(jax.grad(loss), static_argnums=1)  # one program each (eager: op by op)
+    grads = grad(params["encoder"], True)
     norm = sum(float(jnp.sum(v**2)) for v in jax.tree.leaves(grads))
     assert norm > 0 and np.isfinite(norm)
     stem = np.asarray(grads["conv1"]["kernel"])
     assert np.abs(stem).max() > 0
-    cut = jax.grad(loss)(params["encoder"], False)
+    cut = grad(params["encoder"], False)
     assert sum(float(jnp.sum(v**2)) for v in jax.tree.leaves(cut)) == 0.0
 
 
