@@ -101,13 +101,17 @@ def main(argv=None):
     out.mkdir(parents=True, exist_ok=True)
     horizon = int(args.horizon) if args.horizon and args.horizon.isdigit() else args.horizon
     t0 = time.perf_counter()
-    # maps of the size the (first) network was trained on (problem_kw: {} for 100 px)
-    probs = make_problems(args.seed, args.n, **problem_kw(load_planner(args.checkpoint[0])))
+    # maps of the size the networks were trained on (problem_kw: {} for 100 px)
+    planners = {ck: load_planner(ck) for ck in args.checkpoint}
+    kws = {ck: problem_kw(pl) for ck, pl in planners.items()}
+    if any(kw != kws[args.checkpoint[0]] for kw in kws.values()):
+        p.error(f"--checkpoint: expected networks trained on one map size, got {kws}")
+    probs = make_problems(args.seed, args.n, **kws[args.checkpoint[0]])
     print(f"{args.n} held-out problems in {time.perf_counter() - t0:.1f} s", flush=True)
     colour = colour_images(probs["free"], args.seed)
     results, lines = [], []
     for ck in args.checkpoint:
-        planner = load_planner(ck)
+        planner = planners[ck]
         for sch, st, inpaint, ns in settings(args.quick):
             r = evaluate(
                 planner,

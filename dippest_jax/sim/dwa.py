@@ -107,8 +107,8 @@ def arcs(cfg: DWAConfig, pos_xy, yaw, n_points: int):
 
 
 def choose(cfg: DWAConfig, paths, v, obstacles, goal_xy, radius: float):
-    """(index of the cheapest arc, costs [A], clearance [A]) of ``paths`` [A, T, 2] with speeds
-    ``v`` [A] against obstacle points [N, 2]."""
+    """The index of the cheapest arc of ``paths`` [A, T, 2] with speeds ``v`` [A] against
+    obstacle points [N, 2]."""
     t = paths.shape[1]
     idx = jnp.round(jnp.linspace(0, t - 1, min(cfg.check_points, t))).astype(jnp.int32)
     probe = paths[:, idx]  # [A, P, 2]
@@ -121,16 +121,16 @@ def choose(cfg: DWAConfig, paths, v, obstacles, goal_xy, radius: float):
         + cfg.w_speed * (cfg.v_max - v)
         + jnp.where(blocked, (1.0 + cfg.margin - clearance) * 100.0, 0.0)
     )
-    return jnp.argmin(cost), cost, clearance
+    return jnp.argmin(cost)
 
 
 def dwa_path(cfg: DWAConfig, intr: Intrinsics, cam_pose, depth, pos_xy, yaw, goal_xy, radius,
-             n_points: int, memory=None):  # fmt: skip
+             n_points: int, memory):  # fmt: skip
     """One frame of the dynamic window approach -> (the chosen arc as a world path [n_points,
-    2], the memory with this frame's points first). memory: :func:`empty_memory`'s shape, the
-    previous frame's (None: this frame alone)."""
+    2], the memory with this frame's points first and the oldest frame's dropped). memory: the
+    previous frame's (:func:`empty_memory` before the first)."""
     pts, _ = obstacle_points(cfg, intr, cam_pose, depth)
-    memory = pts[None] if memory is None else jnp.concatenate([pts[None], memory[:-1]], axis=0)
+    memory = jnp.concatenate([pts[None], memory[:-1]], axis=0)
     paths, v = arcs(cfg, pos_xy, yaw, n_points)
-    best, _, _ = choose(cfg, paths, v, memory.reshape(-1, 2), goal_xy, radius)
+    best = choose(cfg, paths, v, memory.reshape(-1, 2), goal_xy, radius)
     return jax.lax.dynamic_index_in_dim(paths, best, keepdims=False), memory
