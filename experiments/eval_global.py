@@ -4,7 +4,7 @@
 
 Held-out problems come from ``make_problems(seed=--seed)``, a seed never used for training
 (training uses seeds 0 and 1), with the planner's default horizon unless --horizon. Runs DDPM-100
-and DDIM-5/10/20, with and without endpoint inpainting, num_samples 1 and 8 (``--quick``:
+and DDIM-2/5/10/20, with and without endpoint inpainting, num_samples 1 and 8 (``--quick``:
 DDIM-10 only), and the colourised maps (floor/obstacle contrast 25-30 %, three colour pads).
 Summaries are broken down by map family, optimal length and whether the straight start-goal
 segment is free (``line:free`` / ``line:blocked``, see ``dippest_jax.training.evaluate``). Writes
@@ -30,7 +30,7 @@ def settings(quick: bool):
     if quick:
         return [(s, 10, inp, ns) for s in ("ddim",) for inp in (False, True) for ns in (1, 8)]
     out = []
-    for sch, st in (("ddim", 10), ("ddim", 5), ("ddim", 20), ("ddpm", 100)):
+    for sch, st in (("ddim", 10), ("ddim", 2), ("ddim", 5), ("ddim", 20), ("ddpm", 100)):
         for inpaint in (False, True):
             for ns in (1, 8):
                 out.append((sch, st, inpaint, ns))

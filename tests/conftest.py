@@ -1,11 +1,15 @@
 import os
+import shutil
 import tempfile
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 # One persistent compilation cache for the whole test session (and the subprocesses it starts):
 # tests that compile the same program again (resume, data-parallel, repeated fixtures) load it.
-# It starts empty in every CI run, so no stale entries carry over.
-os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", tempfile.mkdtemp(prefix="dippest-jax-cache-"))
+# It starts empty in every run of the suite, so no stale entries carry over, and the run that made
+# it removes it at the end (pytest_unconfigure below); one named by the environment is kept.
+_OWN_CACHE = "JAX_COMPILATION_CACHE_DIR" not in os.environ
+if _OWN_CACHE:
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="dippest-jax-cache-")
 # the command line's caches (compiled and traced programs) in the same place, not in ~/.cache
 os.environ.setdefault("DIPPEST_CACHE_DIR", os.environ["JAX_COMPILATION_CACHE_DIR"])
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
@@ -47,3 +51,9 @@ def fast_compile():
     jax.config.update("jax_disable_most_optimizations", True)
     yield
     jax.config.update("jax_disable_most_optimizations", prev)
+
+
+def pytest_unconfigure(config):
+    # the controlling process only (xdist's workers carry ``workerinput``): it made the folder
+    if _OWN_CACHE and not hasattr(config, "workerinput"):
+        shutil.rmtree(os.environ["JAX_COMPILATION_CACHE_DIR"], ignore_errors=True)
