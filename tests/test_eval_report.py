@@ -93,3 +93,16 @@ def test_map_ablation_pieces():
     lines = report([row, eight])
     assert lines[2] == "| blank | 1 | 50.0 % | 100.0 % | 25.0 % | 1.20 | 1.50 | 2.00 | 4.00 |"
     assert lines[3].endswith("| - | - | - |")
+
+
+def test_guidance_sweep_names_bad_arguments(capsys):
+    from experiments.sweep_guidance import main
+
+    for argv, word in (
+        (["--scales", "-1"], "--scales"),
+        (["--samples", "0"], "--samples"),
+        (["--n", "0"], "--n"),
+    ):
+        with pytest.raises(SystemExit):
+            main(argv)
+        assert word in capsys.readouterr().err

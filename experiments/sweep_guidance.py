@@ -1,0 +1,91 @@
+"""Pick a network's obstacle-cost guidance scale on a validation seed.
+
+    python experiments/sweep_guidance.py --checkpoint checkpoints/dipper_bw --scales 0 5 10 30
+
+Plans ``--n`` problems of ``--seed`` (default 3,000,000: neither a training seed nor the
+held-out seed 10**6 of ``eval_global.py``, so a scale picked here is not picked on the figures
+reported), drawn at the network's own map size, with DDIM-10 and endpoint inpainting, once for
+every guidance scale (:mod:`dippest_jax.diffusion.guidance`, its other settings at their
+defaults) and every ``--samples`` count, with the same noise. Prints and writes (``--out``,
+JSON and a Markdown table) success, success where the straight start-goal line is blocked,
+and the mean length ratio over successes. The scale that suits a network depends on how well
+it reads the map: a map-blind network needs a strong push (30 for the shipped checkpoints), a
+network that reads the map mostly misses by a pixel or two, and a strong push only lengthens
+its paths (docs/local_features.md, "Light guidance").
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("--checkpoint", nargs="+", default=["checkpoints/dipper_bw"])
+    p.add_argument("--scales", type=float, nargs="+", default=[0, 1, 2, 3, 5, 10, 20, 30])
+    p.add_argument("--samples", type=int, nargs="+", default=[1])
+    p.add_argument("--n", type=int, default=200, help="validation problems")
+    p.add_argument("--seed", type=int, default=3_000_000, help="validation generator seed")
+    p.add_argument("--out", default="out/sweep_guidance", help="folder for sweep.json, sweep.md")
+    args = p.parse_args(argv)
+    for s in args.scales:
+        if not 0 <= s < float("inf"):
+            p.error(f"--scales: expected finite numbers >= 0, got {s}")
+    if any(k < 1 for k in args.samples):
+        p.error(f"--samples: expected counts >= 1, got {args.samples}")
+    if args.n < 1:
+        p.error(f"--n: expected at least 1 problem, got {args.n}")
+
+    from dippest_jax.planning.planner import load_planner
+    from dippest_jax.training.data import make_problems
+    from dippest_jax.training.evaluate import evaluate, problem_kw, straight_line_free
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for ck in args.checkpoint:
+        planner = load_planner(ck)
+        probs = make_problems(args.seed, args.n, **problem_kw(planner))
+        blocked = ~straight_line_free(probs["free"], probs["start"], probs["goal"])
+        for ns in args.samples:
+            for scale in args.scales:
+                t0 = time.perf_counter()
+                r = evaluate(planner, probs, num_samples=ns, guidance=float(scale))
+                v = r["valid"]
+                row = dict(
+                    checkpoint=ck,
+                    samples=ns,
+                    scale=float(scale),
+                    success=float(v.mean()),
+                    line_blocked=float(v[blocked].mean()) if blocked.any() else float("nan"),
+                    length_ratio=float(r["ratio"][v].mean()) if v.any() else float("nan"),
+                )
+                rows.append(row)
+                print(
+                    f"{ck} samples {ns} scale {scale:g}: success {row['success']:.3f}, line "
+                    f"blocked {row['line_blocked']:.3f}, length ratio {row['length_ratio']:.3f} "
+                    f"({time.perf_counter() - t0:.1f} s)",
+                    flush=True,
+                )
+    meta = dict(n=args.n, seed=args.seed, scheduler="ddim-10", inpaint=True)
+    (out / "sweep.json").write_text(json.dumps(dict(**meta, rows=rows), indent=1))
+    lines = [
+        f"Seed {args.seed}, {args.n} problems, DDIM-10 with inpainting.",
+        "",
+        "| checkpoint | samples | scale | success | line blocked | length ratio |",
+        "|---|---|---|---|---|---|",
+    ]
+    lines += [
+        f"| {r['checkpoint']} | {r['samples']} | {r['scale']:g} | "
+        f"{r['success'] * 100:.1f} % | {r['line_blocked'] * 100:.1f} % | {r['length_ratio']:.3f} |"
+        for r in rows
+    ]
+    (out / "sweep.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
