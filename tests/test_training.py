@@ -59,6 +59,31 @@ def test_config_json_roundtrip():
         TrainConfig.from_dict({"stepz": 3})
 
 
+def test_colour_fraction_mixes_black_and_white_and_coloured_maps(problems):
+    from dippest_jax.training.train import make_batch
+
+    data = bucket_data(problems, (256,))[256]
+    key = jax.random.key(5)
+
+    def kinds(**kw):
+        tc = TrainConfig(batch_size=64, buckets=(256,), **kw)
+        img = np.asarray(make_batch(tc, data, key)[0])
+        # a black-and-white image holds only 0 and 1 in every channel
+        return np.all((img == 0) | (img == 1), axis=(1, 2, 3))
+
+    assert kinds().all() and not kinds(colour=True).any()
+    mixed = kinds(colour=True, colour_fraction=0.5)
+    assert 16 < mixed.sum() < 48
+    # the batch's maps and paths do not depend on the mix
+    a = make_batch(TrainConfig(batch_size=64, buckets=(256,)), data, key)
+    b = make_batch(
+        TrainConfig(batch_size=64, buckets=(256,), colour=True, colour_fraction=0.5), data, key
+    )
+    np.testing.assert_array_equal(np.asarray(a[3]), np.asarray(b[3]))
+    with pytest.raises(ValueError, match="colour_fraction"):
+        TrainConfig(colour_fraction=1.5)
+
+
 @pytest.mark.parametrize("path", sorted((ROOT / "experiments" / "configs").glob("*.json")))
 def test_shipped_training_configs_load(path):
     """Every config a device script may run parses and describes a valid model."""

@@ -67,6 +67,9 @@ class TrainConfig:
     val_seed: int = 10**6  # held-out problems come from a disjoint seed
     seed: int = 0
     colour: bool = False
+    # with colour: the share of each batch that is colourised, drawn per example; the rest
+    # stays black and white (1.0: every image coloured; < 1: one model for both kinds of map)
+    colour_fraction: float = 1.0
     compute_dtype: str = "float32"
     num_train_timesteps: int = 100
     beta_schedule: str = "squaredcos_cap_v2"  # the noise schedule (the paper's: squared cosine)
@@ -94,6 +97,12 @@ class TrainConfig:
     # maps of map_size x map_size px (the network's input size too); other than 100 only for
     # scaled-down experiments: endpoint distances and path lengths scale with it
     map_size: int = 100
+
+    def __post_init__(self):
+        if not 0.0 <= self.colour_fraction <= 1.0:
+            raise ValueError(
+                f"colour_fraction: expected a share in [0, 1], got {self.colour_fraction!r}"
+            )
 
     def model_config(self) -> ModelConfig:
         kw = {k: tuple(v) if isinstance(v, list) else v for k, v in self.model.items()}
@@ -255,10 +264,14 @@ def make_batch(tc: TrainConfig, data: dict, key):
     if "fields" in data:  # the same symmetry (augment moves the map's first two axes)
         none = jnp.zeros((tc.batch_size, 2))
         fields = jax.vmap(augment)(data["fields"][idx], none, none, none[:, None], sym)[0]
+    bw = jnp.repeat(free[..., None].astype(jnp.float32), 3, axis=-1)
+    img = bw
     if tc.colour:
         img = jax.vmap(colourise)(free, jax.random.split(k_col, tc.batch_size))
-    else:
-        img = jnp.repeat(free[..., None].astype(jnp.float32), 3, axis=-1)
+        if tc.colour_fraction < 1.0:
+            k_mix = jax.random.fold_in(k_col, 1)  # the batch's other keys stay as they were
+            coloured = jax.random.bernoulli(k_mix, tc.colour_fraction, (tc.batch_size,))
+            img = jnp.where(coloured[:, None, None, None], img, bw)
     return img, s, g, p, fields
 
 
