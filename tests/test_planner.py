@@ -211,6 +211,17 @@ def test_the_compilation_cache_folder(monkeypatch, tmp_path):
     assert cache_dir() == tmp_path / "x" / "dippest-jax" / "jax"
 
 
+def test_plan_leaves_the_persistent_cache_off_and_other_commands_turn_it_on(monkeypatch, tmp_path):
+    import dippest_jax.cli as cli
+
+    calls = []
+    monkeypatch.setattr(cli, "enable_compilation_cache", lambda: calls.append(1))
+    assert cli.main(["plan", "--checkpoint", str(tmp_path / "nope")]) == 2
+    assert calls == []  # dippest plan keeps its whole program instead (io.programs)
+    assert cli.main(["convert", str(tmp_path / "nope.pt"), str(tmp_path / "o")]) == 2
+    assert calls == [1]
+
+
 def test_a_compiled_program_is_kept_and_loaded_instead_of_traced(
     tiny, example, tmp_path, monkeypatch
 ):
@@ -250,6 +261,24 @@ def test_a_compiled_program_is_kept_and_loaded_instead_of_traced(
     )
     for y, z in zip(jax.tree.leaves(a), jax.tree.leaves(c), strict=True):
         np.testing.assert_array_equal(np.asarray(y), np.asarray(z))
+    # a file that loads but whose program fails when called (what an executable that JAX had
+    # loaded from its persistent compilation cache serialises to on the CPU): the plan is
+    # compiled again, with the same result, and the file removed
+    from jax.experimental import serialize_executable as se
+
+    def broken(*a, **k):
+        def run(*args):
+            raise jax.errors.JaxRuntimeError("NOT_FOUND: Function fusion not found")
+
+        return run
+
+    monkeypatch.setattr(se, "deserialize_and_load", broken)
+    d = load_planner(tmp_path / "ck", program_cache=tmp_path / "p").plan(
+        img, s, g, jax.random.key(0), **kw
+    )
+    for y, z in zip(jax.tree.leaves(a), jax.tree.leaves(d), strict=True):
+        np.testing.assert_array_equal(np.asarray(y), np.asarray(z))
+    assert not kept[0].exists()
 
 
 def test_plan_says_why_a_problem_has_no_valid_path():

@@ -4,9 +4,9 @@ video, evaluate in simulation, convert, train. One module per command
 
 Compiled programs are kept in JAX's persistent compilation cache, so a repeated command skips
 most of its compiling: ``$DIPPEST_CACHE_DIR``, else ``$XDG_CACHE_HOME/dippest-jax/jax``, else
-``~/.cache/dippest-jax/jax``; ``DIPPEST_CACHE_DIR=off`` turns it off. ``dippest plan`` also keeps
-its compiled program there (``programs/``, :mod:`dippest_jax.io.programs`), so it skips tracing
-and lowering too."""
+``~/.cache/dippest-jax/jax``; ``DIPPEST_CACHE_DIR=off`` turns it off. ``dippest plan`` instead
+keeps its whole compiled program there (``programs/``, :mod:`dippest_jax.io.programs`), so it
+skips tracing and lowering too."""
 
 from __future__ import annotations
 
@@ -73,7 +73,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
-    enable_compilation_cache()
+    if getattr(args, "jax_cache", True):
+        enable_compilation_cache()
     try:
         return args.func(args)
     except (ValueError, FileNotFoundError) as e:

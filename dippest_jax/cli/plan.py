@@ -102,4 +102,6 @@ def add_parser(sub) -> None:
     pl.add_argument("--no-inpaint", dest="inpaint", action="store_false", help=no_pin)
     pl.add_argument("--guidance", type=nonneg_float, default=0.0, help=GUIDANCE_HELP)
     pl.add_argument("--seed", type=int, default=0)
-    pl.set_defaults(func=run)
+    # its compiled program is kept whole (io.programs), so JAX's persistent compilation cache
+    # stays off: a program loaded from there does not serialise with its code on the CPU
+    pl.set_defaults(func=run, jax_cache=False)

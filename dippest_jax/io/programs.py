@@ -10,7 +10,11 @@ A program is keyed by its name, the static values the caller passes (configs; th
 the arguments' tree structure, shapes and dtypes, JAX's version, the backend and its device
 kind, the host's processor, and a digest of this package's source files, so editing the code,
 upgrading JAX or sharing the folder between machines never loads a stale program. A file that
-does not load, or a backend that cannot serialise its executables, falls back to ``jax.jit``.
+does not load or whose program fails on its first call, or a backend that cannot serialise its
+executables, falls back to compiling. On the CPU an executable that JAX loaded from its
+persistent compilation cache serialises without its code (the file loads, and its first call
+fails with "Function ... not found"), so ``dippest plan`` leaves that cache off, and every
+newly written file is loaded back and run by its first call.
 The files are pickles: keep the folder as private as your home directory.
 """
 
@@ -83,24 +87,46 @@ def cached_program(cache_dir, name: str, static, fn, args: tuple, out_tree):
     what ``fn`` closes over that changes its program (configs; keyed by ``repr``);
     ``out_tree``: the tree structure of ``fn``'s result (the kept program returns its leaves).
     Keep the result for later calls of the same shapes: each call of this function reads the
-    file again."""
+    file again. The first call runs the program as the file holds it; if that fails, the file is
+    removed and the program compiled in memory answers instead."""
     from jax.experimental import serialize_executable as se
 
     f = Path(cache_dir) / f"{name}-{program_key(name, static, shape_key(args))}.jaxexec"
-    compiled = None
-    if f.is_file():
+    flat = lambda *a: tuple(jax.tree.leaves(fn(*a)))  # noqa: E731
+
+    def load():
         try:
-            compiled = se.deserialize_and_load(*pickle.loads(f.read_bytes()))
-        except Exception:  # a truncated or foreign file: compile again and overwrite it
-            compiled = None
-    if compiled is None:
-        flat = jax.jit(lambda *a: tuple(jax.tree.leaves(fn(*a))))
-        compiled = flat.lower(*args).compile()
+            return se.deserialize_and_load(*pickle.loads(f.read_bytes()))
+        except Exception:  # a truncated or foreign file
+            return None
+
+    kept = load() if f.is_file() else None
+    state = {"compiled": None}
+    if kept is None:
+        state["compiled"] = jax.jit(flat).lower(*args).compile()
         try:
-            _write(f, pickle.dumps(se.serialize(compiled)))
+            _write(f, pickle.dumps(se.serialize(state["compiled"])))
+            kept = load()  # the file's program, checked by the first call below
         except (ValueError, NotImplementedError, pickle.PicklingError):
             pass  # this backend cannot serialise the executable: it is kept in memory only
-    return lambda *a: jax.tree.unflatten(out_tree, compiled(*a))
+    state["fn"] = kept if kept is not None else state["compiled"]
+    state["checked"] = kept is None
+
+    def call(*a):
+        if state["checked"]:
+            return jax.tree.unflatten(out_tree, state["fn"](*a))
+        try:
+            out = jax.block_until_ready(state["fn"](*a))
+        except jax.errors.JaxRuntimeError:  # a file that loads but does not run (module doc)
+            f.unlink(missing_ok=True)
+            if state["compiled"] is None:
+                state["compiled"] = jax.jit(flat).lower(*args).compile()
+            state["fn"] = state["compiled"]
+            out = state["fn"](*a)
+        state["checked"] = True
+        return jax.tree.unflatten(out_tree, out)
+
+    return call
 
 
 def cached_json(cache_dir, name: str, static, make):
