@@ -3,7 +3,8 @@
     python experiments/ablate_map.py --checkpoint checkpoints/dipper_bw --n 200 --out out/ablate
 
 The held-out problems of ``eval_global.py`` (seed 10**6), DDIM-10 with endpoint inpainting (the
-planner's default), are planned four times with the same start, goal and horizon:
+planner's default) and without guidance (which would see the real map: this measures the
+network alone), are planned four times with the same start, goal and horizon:
 
 * ``map``: the problem's own map (what ``eval_global.py`` measures);
 * ``map, other noise``: the same, with another noise seed: how far the sampler's noise alone
@@ -114,7 +115,7 @@ def main(argv=None):
         for name in VARIANTS:
             images, seed = variant_images(probs["free"], name)
             t0 = time.perf_counter()
-            r = evaluate(planner, probs, images=images, seed=seed, num_samples=ns)
+            r = evaluate(planner, probs, images=images, seed=seed, num_samples=ns, guidance=0.0)
             s = r["summary"]
             row = dict(
                 variant=name,

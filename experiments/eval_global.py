@@ -11,7 +11,9 @@ segment is free (``line:free`` / ``line:blocked``, see ``dippest_jax.training.ev
 ``eval.json`` (summaries, and each problem's validity and length ratio for paired comparisons),
 ``eval.md`` and a contact sheet ``contact_sheet.png`` of successes and failures (DDIM-10,
 1 sample). ``--guidance S`` runs everything with obstacle-cost guidance of scale S
-(:mod:`dippest_jax.diffusion.guidance`, an extension of the paper's sampler; 30 is the tuned value).
+(:mod:`dippest_jax.diffusion.guidance`, an extension of the paper's sampler; 30 is the shipped
+checkpoints' tuned value); without it each checkpoint plans with the guidance it records
+(``Planner.guidance``; none for the shipped ones).
 """
 
 from __future__ import annotations
@@ -84,12 +86,13 @@ def main(argv=None):
     p.add_argument(
         "--guidance",
         type=float,
-        default=0.0,
-        help="obstacle-cost guidance scale for every run (dippest_jax.diffusion.guidance; 0 = off)",
+        default=None,
+        help="obstacle-cost guidance scale for every run (dippest_jax.diffusion.guidance; 0 = "
+        "off; default: each checkpoint's recommendation, off where it records none)",
     )
     p.add_argument("--out", default="out/eval")
     args = p.parse_args(argv)
-    if not 0 <= args.guidance < float("inf"):
+    if args.guidance is not None and not 0 <= args.guidance < float("inf"):
         p.error(f"--guidance: expected a finite number >= 0, got {args.guidance}")
 
     from dippest_jax.io.viz import save_png
@@ -112,6 +115,8 @@ def main(argv=None):
     results, lines = [], []
     for ck in args.checkpoint:
         planner = planners[ck]
+        scale = planner.guidance.scale if args.guidance is None else args.guidance
+        guide = planner.guidance if args.guidance is None else args.guidance
         for sch, st, inpaint, ns in settings(args.quick):
             r = evaluate(
                 planner,
@@ -121,7 +126,7 @@ def main(argv=None):
                 num_samples=ns,
                 inpaint=inpaint,
                 horizon=horizon,
-                guidance=args.guidance,
+                guidance=guide,
             )
             results.append(
                 dict(
@@ -130,7 +135,7 @@ def main(argv=None):
                     scheduler=f"{sch}-{st}",
                     inpaint=inpaint,
                     num_samples=ns,
-                    guidance=args.guidance,
+                    guidance=scale,
                     summary=r["summary"],
                     wall_s=r["wall_s"],
                     **per_problem(r),
@@ -156,7 +161,7 @@ def main(argv=None):
                 num_samples=ns,
                 horizon=horizon,
                 inpaint=True,
-                guidance=args.guidance,
+                guidance=guide,
             )
             results.append(
                 dict(
@@ -165,7 +170,7 @@ def main(argv=None):
                     scheduler="ddim-10",
                     inpaint=True,
                     num_samples=ns,
-                    guidance=args.guidance,
+                    guidance=scale,
                     summary=r["summary"],
                     wall_s=r["wall_s"],
                     **per_problem(r),

@@ -8,7 +8,9 @@ reported), drawn at the network's own map size, with DDIM-10 and endpoint inpain
 every guidance scale (:mod:`dippest_jax.diffusion.guidance`, its other settings at their
 defaults) and every ``--samples`` count, with the same noise. Prints and writes (``--out``,
 JSON and a Markdown table) success, success where the straight start-goal line is blocked,
-and the mean length ratio over successes. The scale that suits a network depends on how well
+and the mean length ratio over successes. ``--record`` writes each checkpoint's best scale
+(:func:`best_scale`) into its ``metadata.guidance``, which ``load_planner`` plans with by
+default (``Planner.guidance``). The scale that suits a network depends on how well
 it reads the map: a map-blind network needs a strong push (30 for the shipped checkpoints), a
 network that reads the map mostly misses by a pixel or two, and a strong push only lengthens
 its paths (docs/local_features.md, "Light guidance").
@@ -30,6 +32,12 @@ def main(argv=None):
     p.add_argument("--n", type=int, default=200, help="validation problems")
     p.add_argument("--seed", type=int, default=3_000_000, help="validation generator seed")
     p.add_argument("--out", default="out/sweep_guidance", help="folder for sweep.json, sweep.md")
+    p.add_argument(
+        "--record",
+        action="store_true",
+        help="write each checkpoint's best scale at the fewest samples swept (highest success, "
+        "then shortest paths) into its metadata.guidance: load_planner() then plans with it",
+    )
     args = p.parse_args(argv)
     for s in args.scales:
         if not 0 <= s < float("inf"):
@@ -85,6 +93,26 @@ def main(argv=None):
     ]
     (out / "sweep.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
+    if args.record:
+        from dippest_jax.io.checkpoint import update_metadata
+
+        for ck in args.checkpoint:
+            best = best_scale([r for r in rows if r["checkpoint"] == ck])
+            update_metadata(
+                ck,
+                guidance={"scale": best["scale"]},
+                guidance_sweep={**meta, **best, "scales": [float(s) for s in args.scales]},
+            )
+            print(f"{ck}: recorded guidance scale {best['scale']:g}")
+
+
+def best_scale(rows: list[dict]) -> dict:
+    """The row of the highest success at the fewest samples among ``rows`` (one checkpoint's),
+    ties broken by the shorter paths, then by the smaller scale."""
+    few = min(r["samples"] for r in rows)
+    cand = [r for r in rows if r["samples"] == few]
+    ratio = lambda r: r["length_ratio"] if r["length_ratio"] == r["length_ratio"] else 1e9  # noqa: E731
+    return min(cand, key=lambda r: (-r["success"], ratio(r), r["scale"]))
 
 
 if __name__ == "__main__":

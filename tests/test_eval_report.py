@@ -106,3 +106,20 @@ def test_guidance_sweep_names_bad_arguments(capsys):
         with pytest.raises(SystemExit):
             main(argv)
         assert word in capsys.readouterr().err
+
+
+def test_the_recorded_guidance_scale_is_the_best_at_the_fewest_samples():
+    from experiments.sweep_guidance import best_scale
+
+    row = lambda ns, scale, success, ratio: dict(  # noqa: E731
+        samples=ns, scale=scale, success=success, length_ratio=ratio
+    )
+    rows = [
+        row(1, 0.0, 0.6, 1.05),
+        row(1, 5.0, 0.9, 1.10),
+        row(1, 10.0, 0.9, 1.20),  # as many successes, longer paths
+        row(1, 20.0, 0.0, float("nan")),
+        row(8, 3.0, 0.99, 1.01),  # more samples: not compared
+    ]
+    assert best_scale(rows)["scale"] == 5.0
+    assert best_scale(rows[3:4])["scale"] == 20.0

@@ -344,3 +344,28 @@ def test_the_planner_samples_with_the_checkpoints_noise_schedule(tiny, example, 
         load_planner(tmp_path / "own", schedule={"prediction_type": "v_prediction"})
     with pytest.raises(ValueError, match="beta_schedule"):
         NoiseSchedule(beta_schedule="cosine")
+
+
+def test_the_planner_plans_with_the_guidance_its_checkpoint_recommends(tiny, example, tmp_path):
+    from dippest_jax.diffusion.guidance import GuidanceConfig
+    from dippest_jax.io.checkpoint import update_metadata
+
+    cfg, params = tiny
+    checkpoint.save(tmp_path / "ck", cfg, params, metadata={"note": "kept"})
+    assert load_planner(tmp_path / "ck").guidance == GuidanceConfig()  # none recorded: off
+    meta = update_metadata(tmp_path / "ck", guidance={"scale": 5.0, "sigmas": [1.0, 3.0]})
+    assert meta["note"] == "kept" and checkpoint.load(tmp_path / "ck")[1].keys() == params.keys()
+    p = load_planner(tmp_path / "ck")
+    assert p.guidance == GuidanceConfig(scale=5.0, sigmas=(1.0, 3.0))
+    img, s, g = example
+    kw = dict(steps=2, horizon=16)
+    a = p.plan(img, s, g, jax.random.key(0), **kw)
+    b = p.plan(img, s, g, jax.random.key(0), guidance=GuidanceConfig(5.0, sigmas=(1.0, 3.0)), **kw)
+    np.testing.assert_array_equal(np.asarray(a.paths), np.asarray(b.paths))
+    assert not load_planner(tmp_path / "ck", guidance=0.0).guidance.on  # the caller's wins
+    assert load_planner(tmp_path / "ck", guidance=30).guidance == GuidanceConfig(scale=30.0)
+    with pytest.raises(ValueError, match="guidance.scale"):
+        load_planner(tmp_path / "ck", guidance=-1.0)
+    update_metadata(tmp_path / "ck", guidance={"scael": 5.0})
+    with pytest.raises(ValueError, match="metadata.guidance"):
+        load_planner(tmp_path / "ck")

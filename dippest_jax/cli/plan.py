@@ -63,7 +63,7 @@ def run(args) -> int:
         "scheduler": args.scheduler,
         "steps": args.steps,
         "num_samples": args.samples,
-        "guidance": args.guidance,
+        "guidance": planner.guidance.scale if args.guidance is None else args.guidance,
         "valid": valid,
         "diagnosis": why,
         "length_px": length,
@@ -100,7 +100,12 @@ def add_parser(sub) -> None:
     pl.add_argument("--horizon", type=int, help="path points T, a multiple of 8 (default: auto)")
     no_pin = "do not pin the path's endpoints while sampling (pinned by default)"
     pl.add_argument("--no-inpaint", dest="inpaint", action="store_false", help=no_pin)
-    pl.add_argument("--guidance", type=nonneg_float, default=0.0, help=GUIDANCE_HELP)
+    pl.add_argument(
+        "--guidance",
+        type=nonneg_float,
+        default=None,
+        help=GUIDANCE_HELP + "; default: the checkpoint's recommendation (off where it has none)",
+    )
     pl.add_argument("--seed", type=int, default=0)
     # its compiled program is kept whole (io.programs), so JAX's persistent compilation cache
     # stays off: a program loaded from there does not serialise with its code on the CPU

@@ -97,6 +97,21 @@ def load_config(directory) -> tuple[ModelConfig, dict[str, Any]]:
     return ModelConfig.from_dict(side["model"]), side
 
 
+def update_metadata(directory, **fields) -> dict:
+    """Set ``fields`` (JSON-serialisable) in a checkpoint's ``metadata``, leaving its weights and
+    the rest of its sidecar as they are; returns the new metadata."""
+    _, side = load_config(directory)
+    side["metadata"] = {**side.get("metadata", {}), **fields}
+    _write_text(Path(directory) / CONFIG_FILE, json.dumps(side, indent=2) + "\n")
+    return side["metadata"]
+
+
+def _write_text(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    tmp.replace(path)
+
+
 def template(cfg: ModelConfig):
     """Shapes and dtypes of ``cfg``'s parameters, without allocating them."""
     return jax.eval_shape(lambda: init_params(cfg, jax.random.key(0)))

@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from dippest_jax._checks import check_array, check_batch
-from dippest_jax.diffusion.guidance import GuidanceConfig, obstacle_cost
+from dippest_jax.diffusion.guidance import GuidanceConfig, check_guidance_config, obstacle_cost
 from dippest_jax.diffusion.sampler import SamplerConfig, check_sampler_config, sample
 from dippest_jax.diffusion.schedulers import NoiseSchedule
 from dippest_jax.exec import ExecConfig, check_exec
@@ -143,6 +143,9 @@ class Planner:
     horizon_buckets: tuple[int, ...] = ()  # training horizons, from the checkpoint's record
     # the noise schedule the network was trained with (the checkpoint's record, else the paper's)
     schedule: NoiseSchedule = NoiseSchedule()
+    # the guidance ``plan`` uses when its call names none: the checkpoint's recommendation
+    # (metadata.guidance, :func:`checkpoint_guidance`), else off (the paper's sampler)
+    guidance: GuidanceConfig = GuidanceConfig()
     # a folder of compiled programs (dippest_jax.io.programs): a plan compiled once is loaded
     # from there by later processes instead of traced and compiled again (the command line sets
     # it; None: off)
@@ -162,7 +165,7 @@ class Planner:
         inpaint: bool = True,
         free_masks=None,
         mesh=None,
-        guidance: float | GuidanceConfig = 0.0,
+        guidance: float | GuidanceConfig | None = None,
         exec: ExecConfig | None = None,
     ) -> PlanResult:
         """images [B, H, W, 3] uint8 (any H, W >= 2); starts, goals [B, 2] pixel coordinates of
@@ -178,7 +181,8 @@ class Planner:
         (a multiple of its devices) is split over them and the weights replicated, with the
         same result as without (see :mod:`dippest_jax.parallel`). guidance: obstacle-cost
         guidance on the scoring mask (:mod:`dippest_jax.diffusion.guidance`; a float is its
-        ``scale``, 0 = off, the paper's sampler). exec: how it is computed
+        ``scale`` with the other settings at their defaults, 0 = off, the paper's sampler;
+        None = ``self.guidance``, the checkpoint's recommendation). exec: how it is computed
         (:class:`dippest_jax.exec.ExecConfig`, "auto" by default; part of the compiled
         function's cache key)."""
         check_array("images", images, 4, (None, None, None, 3), kind="uint8")
@@ -203,6 +207,8 @@ class Planner:
             )
         elif horizon == "max":
             horizon = max(self.horizon_buckets or (MAX_HORIZON,))
+        if guidance is None:
+            guidance = self.guidance
         if not isinstance(guidance, GuidanceConfig):
             if isinstance(guidance, bool) or not isinstance(guidance, int | float):
                 raise TypeError(
@@ -282,15 +288,38 @@ def checkpoint_schedule(side: dict) -> NoiseSchedule:
     return NoiseSchedule()
 
 
+def checkpoint_guidance(side: dict) -> GuidanceConfig:
+    """The guidance a checkpoint's sidecar recommends: ``metadata.guidance`` (the fields of a
+    :class:`GuidanceConfig`, written by ``experiments/sweep_guidance.py --record``), else off."""
+    rec = side.get("metadata", {}).get("guidance")
+    if rec is None:
+        return GuidanceConfig()
+    names = {f.name for f in dataclasses.fields(GuidanceConfig)}
+    if not isinstance(rec, dict) or set(rec) - names:
+        raise ValueError(
+            f"metadata.guidance: expected a dict of GuidanceConfig fields {sorted(names)}, "
+            f"got {rec!r}"
+        )
+    kw = {k: tuple(v) if isinstance(v, list) else v for k, v in rec.items()}
+    g = GuidanceConfig(**kw)
+    check_guidance_config(g)
+    return g
+
+
 def load_planner(
-    path=None, schedule: NoiseSchedule | dict | None = None, program_cache=None
+    path=None,
+    schedule: NoiseSchedule | dict | None = None,
+    program_cache=None,
+    guidance: float | GuidanceConfig | None = None,
 ) -> Planner:
     """A :class:`Planner` from a checkpoint folder; None = ``$DIPPEST_CHECKPOINT`` or the
     shipped default checkpoint. It samples with the noise schedule the checkpoint records
     (:func:`checkpoint_schedule`); ``schedule`` overrides it: a :class:`NoiseSchedule`, or a
     dict of the fields to change. ``program_cache``: a folder in which compiled programs (and
     the network's parameter shapes) are kept between processes (:mod:`dippest_jax.io.programs`;
-    ``Planner.program_cache``)."""
+    ``Planner.program_cache``). ``guidance``: the planner's default guidance
+    (``Planner.guidance``; a float is a scale); None = the checkpoint's recommendation
+    (:func:`checkpoint_guidance`), off where it records none."""
     if path is None:
         path = os.environ.get(CHECKPOINT_ENV) or DEFAULT_CHECKPOINT
     cfg, params = checkpoint.load(path, cache_dir=program_cache)
@@ -306,5 +335,15 @@ def load_planner(
     buckets = meta.get("schedule", {}).get("horizon_buckets") or meta.get("train_config", {}).get(
         "buckets", ()
     )
+    if guidance is None:
+        guide = checkpoint_guidance(side)
+    elif isinstance(guidance, GuidanceConfig):
+        check_guidance_config(guidance)
+        guide = guidance
+    elif isinstance(guidance, bool) or not isinstance(guidance, int | float):
+        raise TypeError(f"guidance: expected a number >= 0 or a GuidanceConfig, got {guidance!r}")
+    else:
+        guide = GuidanceConfig(scale=float(guidance))
+        check_guidance_config(guide)
     pc = None if program_cache is None else str(program_cache)
-    return Planner(cfg, params, str(path), tuple(buckets), sched, program_cache=pc)
+    return Planner(cfg, params, str(path), tuple(buckets), sched, program_cache=pc, guidance=guide)
