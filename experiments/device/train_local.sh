@@ -12,7 +12,8 @@
 # the printed held-out success. CALL_LIMIT_S: the run's limit (585 s). EVAL_S > 0 keeps that many
 # seconds at the end for the held-out evaluation of the trained model on the GPU
 # (eval_global.py --quick: DDIM-10, 1 and 8 samples; ablate_map.py: the blank-image ablation;
-# 200 problems each); its tables go into logs.tgz and its summary lines to the output.
+# sweep_guidance.py: guidance scales 0, 2, 5, 10 on the validation seed; 200 problems each);
+# its tables go into logs.tgz and its summary lines to the output.
 set -u
 out=${1:?outdir}; mode=${2:-train}; state_in=${3:-}
 limit=${CALL_LIMIT_S:-585}; cmp_s=${CMP_S:-130}; eval_s=${EVAL_S:-0}
@@ -47,7 +48,10 @@ if [ "$eval_s" -gt 0 ]; then
   timeout $((limit - SECONDS - 15)) python experiments/ablate_map.py --n $n --samples 1,8 \
     --checkpoint /tmp/runs/model_eval --out /tmp/runs/ablate > /tmp/runs/ablate.log 2>&1
   tail -n 8 /tmp/runs/ablate.log
+  timeout $((limit - SECONDS - 10)) python experiments/sweep_guidance.py --n $n --scales 0 2 5 10 \
+    --checkpoint /tmp/runs/model_eval --out /tmp/runs/sweep > /tmp/runs/sweep.log 2>&1
+  grep -h "scale" /tmp/runs/sweep.log | grep -v "^|" | tail -n 4
 fi
 tar czf $out/logs.tgz -C /tmp/runs $(cd /tmp/runs && ls -d */loss.jsonl *.log */model/config.json \
-  eval ablate 2>/dev/null)
+  eval ablate sweep 2>/dev/null)
 ls -la $out $out/state; echo "== done at ${SECONDS}s"
