@@ -73,8 +73,9 @@ def run(args) -> int:
         Path(args.json).write_text(json.dumps(record, indent=1) + "\n")
     print(
         f"{'valid' if valid else 'INVALID'} path, {len(path)} points, length "
-        f"{record['length_px']:.1f} px, {args.scheduler}-{args.steps} x{args.samples} "
-        f"({dt:.2f} s incl. compile) -> {out}"
+        f"{record['length_px']:.1f} px, {args.scheduler}-{args.steps} x{args.samples}"
+        + (f", guidance {record['guidance']:g}" if record["guidance"] else "")
+        + f" ({dt:.2f} s incl. compile) -> {out}"
     )
     if why:
         print(f"  {why}")
