@@ -95,6 +95,7 @@ def main(argv=None):
     if args.guidance is not None and not 0 <= args.guidance < float("inf"):
         p.error(f"--guidance: expected a finite number >= 0, got {args.guidance}")
 
+    from dippest_jax.diffusion.guidance import GuidanceConfig
     from dippest_jax.io.viz import save_png
     from dippest_jax.planning.planner import load_planner
     from dippest_jax.training.data import make_problems
@@ -115,8 +116,8 @@ def main(argv=None):
     results, lines = [], []
     for ck in args.checkpoint:
         planner = planners[ck]
-        scale = planner.guidance.scale if args.guidance is None else args.guidance
-        guide = planner.guidance if args.guidance is None else args.guidance
+        guide = planner.guidance if args.guidance is None else GuidanceConfig(scale=args.guidance)
+        scale = guide.scale
         for sch, st, inpaint, ns in settings(args.quick):
             r = evaluate(
                 planner,

@@ -11,9 +11,9 @@ JSON and a Markdown table) success, success where the straight start-goal line i
 and the mean length ratio over successes. ``--record`` writes each checkpoint's best scale
 (:func:`best_scale`) into its ``metadata.guidance``, which ``load_planner`` plans with by
 default (``Planner.guidance``). The scale that suits a network depends on how well
-it reads the map: a map-blind network needs a strong push (30 for the shipped checkpoints), a
-network that reads the map mostly misses by a pixel or two, and a strong push only lengthens
-its paths (docs/local_features.md, "Light guidance").
+it reads the map: a map-blind network needs a strong push (30 for the shipped checkpoints); for
+a network whose plans already follow the map a strong push mostly lengthens its paths
+(docs/local_features.md, "Light guidance").
 """
 
 from __future__ import annotations

@@ -66,6 +66,17 @@ def check_guidance_config(g: GuidanceConfig) -> None:
         raise ValueError(f"guidance.sigmas: expected positive numbers, got {g.sigmas!r}")
 
 
+def as_guidance_config(g) -> GuidanceConfig:
+    """``g``: a :class:`GuidanceConfig`, or a number (its ``scale``, the other settings at their
+    defaults) -> a checked :class:`GuidanceConfig`."""
+    if not isinstance(g, GuidanceConfig):
+        if isinstance(g, bool) or not isinstance(g, int | float):
+            raise TypeError(f"guidance: expected a number >= 0 or a GuidanceConfig, got {g!r}")
+        g = GuidanceConfig(scale=float(g))
+    check_guidance_config(g)
+    return g
+
+
 def _gauss(sigma: float) -> np.ndarray:
     r = max(1, int(np.ceil(3 * sigma)))
     k = np.exp(-0.5 * (np.arange(-r, r + 1) / sigma) ** 2)
@@ -139,6 +150,7 @@ def guide_eps(g: GuidanceConfig, field, x0, x_t, a_t, to_px, to_net):
 __all__ = [
     "RECOMMENDED_SCALE",
     "GuidanceConfig",
+    "as_guidance_config",
     "check_guidance_config",
     "descend",
     "gradient_field",

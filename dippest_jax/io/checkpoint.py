@@ -102,14 +102,8 @@ def update_metadata(directory, **fields) -> dict:
     the rest of its sidecar as they are; returns the new metadata."""
     _, side = load_config(directory)
     side["metadata"] = {**side.get("metadata", {}), **fields}
-    _write_text(Path(directory) / CONFIG_FILE, json.dumps(side, indent=2) + "\n")
+    (Path(directory) / CONFIG_FILE).write_text(json.dumps(side, indent=2) + "\n")  # as save()
     return side["metadata"]
-
-
-def _write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
 
 
 def template(cfg: ModelConfig):

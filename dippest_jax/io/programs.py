@@ -100,30 +100,30 @@ def cached_program(cache_dir, name: str, static, fn, args: tuple, out_tree):
         except Exception:  # a truncated or foreign file
             return None
 
+    compiled = None  # the program compiled in this process, if it was
     kept = load() if f.is_file() else None
-    state = {"compiled": None}
     if kept is None:
-        state["compiled"] = jax.jit(flat).lower(*args).compile()
+        compiled = jax.jit(flat).lower(*args).compile()
         try:
-            _write(f, pickle.dumps(se.serialize(state["compiled"])))
+            _write(f, pickle.dumps(se.serialize(compiled)))
             kept = load()  # the file's program, checked by the first call below
         except (ValueError, NotImplementedError, pickle.PicklingError):
             pass  # this backend cannot serialise the executable: it is kept in memory only
-    state["fn"] = kept if kept is not None else state["compiled"]
-    state["checked"] = kept is None
+    run, checked = (compiled, True) if kept is None else (kept, False)
 
     def call(*a):
-        if state["checked"]:
-            return jax.tree.unflatten(out_tree, state["fn"](*a))
+        nonlocal run, checked, compiled
+        if checked:
+            return jax.tree.unflatten(out_tree, run(*a))
         try:
-            out = jax.block_until_ready(state["fn"](*a))
+            out = jax.block_until_ready(run(*a))
         except jax.errors.JaxRuntimeError:  # a file that loads but does not run (module doc)
             f.unlink(missing_ok=True)
-            if state["compiled"] is None:
-                state["compiled"] = jax.jit(flat).lower(*args).compile()
-            state["fn"] = state["compiled"]
-            out = state["fn"](*a)
-        state["checked"] = True
+            if compiled is None:
+                compiled = jax.jit(flat).lower(*args).compile()
+            run = compiled
+            out = run(*a)
+        checked = True
         return jax.tree.unflatten(out_tree, out)
 
     return call

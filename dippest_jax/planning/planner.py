@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from dippest_jax._checks import check_array, check_batch
-from dippest_jax.diffusion.guidance import GuidanceConfig, check_guidance_config, obstacle_cost
+from dippest_jax.diffusion.guidance import GuidanceConfig, as_guidance_config, obstacle_cost
 from dippest_jax.diffusion.sampler import SamplerConfig, check_sampler_config, sample
 from dippest_jax.diffusion.schedulers import NoiseSchedule
 from dippest_jax.exec import ExecConfig, check_exec
@@ -207,14 +207,7 @@ class Planner:
             )
         elif horizon == "max":
             horizon = max(self.horizon_buckets or (MAX_HORIZON,))
-        if guidance is None:
-            guidance = self.guidance
-        if not isinstance(guidance, GuidanceConfig):
-            if isinstance(guidance, bool) or not isinstance(guidance, int | float):
-                raise TypeError(
-                    f"guidance: expected a number >= 0 or a GuidanceConfig, got {guidance!r}"
-                )
-            guidance = GuidanceConfig(scale=float(guidance))
+        guidance = self.guidance if guidance is None else as_guidance_config(guidance)
         scfg = SamplerConfig(
             scheduler=scheduler,
             steps=steps,
@@ -301,9 +294,7 @@ def checkpoint_guidance(side: dict) -> GuidanceConfig:
             f"got {rec!r}"
         )
     kw = {k: tuple(v) if isinstance(v, list) else v for k, v in rec.items()}
-    g = GuidanceConfig(**kw)
-    check_guidance_config(g)
-    return g
+    return as_guidance_config(GuidanceConfig(**kw))
 
 
 def load_planner(
@@ -335,15 +326,6 @@ def load_planner(
     buckets = meta.get("schedule", {}).get("horizon_buckets") or meta.get("train_config", {}).get(
         "buckets", ()
     )
-    if guidance is None:
-        guide = checkpoint_guidance(side)
-    elif isinstance(guidance, GuidanceConfig):
-        check_guidance_config(guidance)
-        guide = guidance
-    elif isinstance(guidance, bool) or not isinstance(guidance, int | float):
-        raise TypeError(f"guidance: expected a number >= 0 or a GuidanceConfig, got {guidance!r}")
-    else:
-        guide = GuidanceConfig(scale=float(guidance))
-        check_guidance_config(guide)
+    guide = checkpoint_guidance(side) if guidance is None else as_guidance_config(guidance)
     pc = None if program_cache is None else str(program_cache)
     return Planner(cfg, params, str(path), tuple(buckets), sched, program_cache=pc, guidance=guide)
