@@ -18,4 +18,4 @@ part 70 $one --dtype bfloat16 --out $res/bench_local_1env_bf16_min256.json
 part 60 $step --dtype bfloat16 --pallas-variants 4:2048:2:8:1:1024,4:2048:2:16:1:256 \
   --out $res/unet_step_sweep_bf16.json
 part 50 python experiments/profile_inference.py --frame --scheduler ddim10 --calls 5 --top 40 \
-  --out $res/profile_frame_ddim10_s13.json
+  --out $res/profile_frame_ddim10_split.json
