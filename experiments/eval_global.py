@@ -13,7 +13,10 @@ segment is free (``line:free`` / ``line:blocked``, see ``dippest_jax.training.ev
 1 sample). ``--guidance S`` runs everything with obstacle-cost guidance of scale S
 (:mod:`dippest_jax.diffusion.guidance`, an extension of the paper's sampler; 30 is the shipped
 checkpoints' tuned value); without it each checkpoint plans with the guidance it records
-(``Planner.guidance``; none for the shipped ones).
+(``Planner.guidance``; none for the shipped ones). ``--image-input floor`` reads the images as
+a network with ``LayoutConfig.image_input="floor"`` does (floor-relative luminance), whatever
+the checkpoint records: a network trained on black-and-white maps only, read so, is already a
+floor-input network.
 """
 
 from __future__ import annotations
@@ -76,6 +79,14 @@ def contact_sheet(problems, paths, valid, n_each=8):
     return sheet
 
 
+def with_image_input(planner, image_input: str):
+    """``planner`` whose network reads its images as ``image_input`` (the weights unchanged)."""
+    import dataclasses
+
+    layout = dataclasses.replace(planner.cfg.layout, image_input=image_input)
+    return dataclasses.replace(planner, cfg=planner.cfg.replace(layout=layout), _cache={})
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--checkpoint", nargs="+", default=["checkpoints/dipper_bw"])
@@ -89,6 +100,13 @@ def main(argv=None):
         default=None,
         help="obstacle-cost guidance scale for every run (dippest_jax.diffusion.guidance; 0 = "
         "off; default: each checkpoint's recommendation, off where it records none)",
+    )
+    p.add_argument(
+        "--image-input",
+        choices=("rgb", "floor"),
+        default=None,
+        help="what the encoder sees of the image (model.LayoutConfig.image_input); default: what "
+        "each checkpoint records",
     )
     p.add_argument("--out", default="out/eval")
     args = p.parse_args(argv)
@@ -107,6 +125,8 @@ def main(argv=None):
     t0 = time.perf_counter()
     # maps of the size the networks were trained on (problem_kw: {} for 100 px)
     planners = {ck: load_planner(ck) for ck in args.checkpoint}
+    if args.image_input is not None:
+        planners = {ck: with_image_input(pl, args.image_input) for ck, pl in planners.items()}
     kws = {ck: problem_kw(pl) for ck, pl in planners.items()}
     if any(kw != kws[args.checkpoint[0]] for kw in kws.values()):
         p.error(f"--checkpoint: expected networks trained on one map size, got {kws}")
@@ -181,7 +201,13 @@ def main(argv=None):
             print(f"{ck} colour ddim-10 ns={ns}: success {a['success']:.3f}", flush=True)
     (out / "eval.json").write_text(
         json.dumps(
-            {"n": args.n, "seed": args.seed, "guidance": args.guidance, "results": results},
+            {
+                "n": args.n,
+                "seed": args.seed,
+                "guidance": args.guidance,
+                "image_input": args.image_input,
+                "results": results,
+            },
             indent=1,
         )
     )

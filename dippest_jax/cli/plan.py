@@ -16,7 +16,7 @@ def run(args) -> int:
 
     from dippest_jax.io.viz import ORANGE, RED, load_rgb, overlay_paths, save_png
     from dippest_jax.planning.planner import load_planner
-    from dippest_jax.planning.validity import diagnose_problem, free_mask_from_image
+    from dippest_jax.planning.validity import default_free_masks, diagnose_problem
 
     if args.image is None:
         image_path = EXAMPLE_MAP
@@ -51,7 +51,10 @@ def run(args) -> int:
     valid = bool(np.asarray(res.valid)[0])
     length = float(np.asarray(res.length)[0])
     dt = time.perf_counter() - t0
-    why = None if valid else diagnose_problem(np.asarray(free_mask_from_image(image)), start, goal)
+    if not valid:
+        ends = (np.asarray([start], np.float32), np.asarray([goal], np.float32))
+        free = default_free_masks(planner.cfg, image[None], *ends)[0]
+    why = None if valid else diagnose_problem(free, start, goal)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     save_png(out, overlay_paths(image, [path], start, goal, colors=[RED if valid else ORANGE]))

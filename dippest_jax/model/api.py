@@ -98,6 +98,12 @@ def encode_image(
             "encode_image: this model has local map features; use encode_problem(cfg, params, "
             "image, start, goal)"
         )
+    if cfg.layout.image_input != "rgb":
+        raise ValueError(
+            f"encode_image: this model reads the image relative to its floor "
+            f"(layout.image_input={cfg.layout.image_input!r}), which needs the start and the "
+            "goal; use encode_problem(cfg, params, image, start, goal)"
+        )
     return _encoder(cfg, conv_impl).apply({"params": params["encoder"]}, image)
 
 
@@ -115,6 +121,39 @@ def endpoint_heatmaps(cfg: ModelConfig, start, goal) -> jax.Array:
         return jnp.exp(-d2 / s2)
 
     return jnp.stack([heat(start), heat(goal)], axis=-1)
+
+
+# luminance weights (ITU-R BT.601, as validity.free_mask_from_image) and the least contrast
+# that floor_relative stretches to full range
+LUMA = (0.299, 0.587, 0.114)
+FLOOR_MIN_CONTRAST = 0.25
+
+
+def floor_relative(cfg: ModelConfig, image, start, goal) -> jax.Array:
+    """image [B, H, W, 3] float in [0, 1], start/goal [B, 2] network frame -> [B, H, W, 3]:
+    every pixel's luminance distance from the floor's, d = |L - L_floor|, as v = 1 - d / m in
+    all three channels, with m = max(max over the image of d, FLOOR_MIN_CONTRAST). L_floor is
+    the mean luminance of the start and the goal pixels (nearest pixel), which a valid problem
+    has on free floor. A black-and-white map (free white, obstacles black) maps to itself, so
+    free floor is 1 and obstacles are 0 whatever their colours; floor patterns of less
+    contrast than the obstacles stay light. A start and a goal on obstacle pixels invert the
+    map (a problem :mod:`dippest_jax.planning.validity` rejects anyway)."""
+    h, w = cfg.layout.image_size
+    img = image.astype(jnp.float32)
+    lum = img @ jnp.asarray(LUMA, jnp.float32)  # [B, H, W]
+    b = jnp.arange(lum.shape[0])
+
+    def at(p):  # [B, 2] network frame -> [B] luminance of the nearest pixel
+        px = jnp.round(net_to_pixels(cfg, p.astype(jnp.float32)))
+        x = jnp.clip(px[:, 0], 0, w - 1).astype(jnp.int32)
+        y = jnp.clip(px[:, 1], 0, h - 1).astype(jnp.int32)
+        return lum[b, y, x]
+
+    floor = 0.5 * (at(start) + at(goal))
+    d = jnp.abs(lum - floor[:, None, None])
+    m = jnp.maximum(jnp.max(d, axis=(1, 2)), FLOOR_MIN_CONTRAST)
+    v = 1.0 - jnp.clip(d / m[:, None, None], 0.0, 1.0)
+    return jnp.broadcast_to(v[..., None], img.shape).astype(image.dtype)
 
 
 def encode_problem(
@@ -136,8 +175,11 @@ def encode_problem(
     check_array("start", start, 2, (None, 2), kind="float")
     check_array("goal", goal, 2, (None, 2), kind="float")
     check_batch(("image", "start", "goal"), image, start, goal)
+    if cfg.layout.image_input == "floor":
+        image = floor_relative(cfg, image, start, goal)
     if cfg.local is None:
-        cond = make_global_cond(cfg, encode_image(cfg, params, image, conv_impl), start, goal)
+        feature = _encoder(cfg, conv_impl).apply({"params": params["encoder"]}, image)
+        cond = make_global_cond(cfg, feature, start, goal)
         return (cond, None, None) if with_fields else (cond, None)
     x = image
     if cfg.local.endpoints:
@@ -299,6 +341,7 @@ __all__ = [
     "cond_dim",
     "encode_image",
     "encode_problem",
+    "floor_relative",
     "endpoint_heatmaps",
     "image_channels",
     "local_features",

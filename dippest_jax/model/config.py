@@ -16,6 +16,7 @@ COORD_NORMS = ("pm1", "01")
 DTYPES = ("float32", "bfloat16", "float16")
 POOLS = ("avg", "flatten")
 LOCAL_STRIDES = (2, 4)
+IMAGE_INPUTS = ("rgb", "floor")
 
 
 @dataclass(frozen=True)
@@ -97,12 +98,20 @@ class LayoutConfig:
     ``coord_order="xy"`` means x = column, y = row; ``coord_norm="pm1"`` maps pixel p of an axis
     with ``size`` pixels to ``n = 2 * p / (size - 1) - 1`` ("01": ``n = p / (size - 1)``).
     ``image_size`` is (height, width) of the network input.
+
+    ``image_input`` says what the encoder sees of the image: ``"rgb"`` (the paper: the image
+    itself) or ``"floor"`` (this library's extension: how far each pixel's luminance lies from
+    the floor's, the floor being the mean luminance at the start and the goal pixels, which are
+    free by definition; see :func:`dippest_jax.model.floor_relative`). A black-and-white map
+    is its own floor-relative image, so a network trained on such maps reads colourised maps
+    as it reads black-and-white ones, whatever their floor and obstacle colours.
     """
 
     image_size: tuple[int, int] = (100, 100)
     cond_order: tuple[str, ...] = COND_PARTS
     coord_order: str = "xy"
     coord_norm: str = "pm1"
+    image_input: str = "rgb"
 
 
 @dataclass(frozen=True)
@@ -169,6 +178,10 @@ def validate_config(cfg: ModelConfig) -> None:
     if lay.coord_norm not in COORD_NORMS:
         raise ValueError(
             f"layout.coord_norm: expected one of {COORD_NORMS}, got {lay.coord_norm!r}"
+        )
+    if lay.image_input not in IMAGE_INPUTS:
+        raise ValueError(
+            f"layout.image_input: expected one of {IMAGE_INPUTS}, got {lay.image_input!r}"
         )
     if len(lay.image_size) != 2 or min(lay.image_size) < 2:
         raise ValueError(f"layout.image_size: expected (height, width) >= 2, got {lay.image_size}")

@@ -28,7 +28,7 @@ from dippest_jax.diffusion.schedulers import NoiseSchedule
 from dippest_jax.exec import ExecConfig, check_exec
 from dippest_jax.io import checkpoint
 from dippest_jax.model import ModelConfig, net_to_pixels, pixels_to_net
-from dippest_jax.planning.validity import free_mask_from_image, score_paths, select_best
+from dippest_jax.planning.validity import default_free_masks, score_paths, select_best
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_CHECKPOINT = REPO_ROOT / "checkpoints" / "dipper_bw"
@@ -169,22 +169,22 @@ class Planner:
         exec: ExecConfig | None = None,
     ) -> PlanResult:
         """images [B, H, W, 3] uint8 (any H, W >= 2); starts, goals [B, 2] pixel coordinates of
-        those images (x = column, y = row); key: one PRNG key (split into B per-problem keys
-        inside) or [B] per-problem keys (problem b's result depends only on its key), typed
-        (``jax.random.key``) or legacy (``jax.random.PRNGKey``, see :func:`problem_keys`).
-        horizon: None = :func:`default_horizon`, "max" = the largest training horizon, or an
-        int (a multiple of 8). free_masks [B, H, W] bool: the occupancy to score paths on
-        (default: luminance > 0.5 of the image). With num_samples > 1 the shortest valid
-        sample is returned. inpaint (default True: better on held-out maps, see
-        docs/eval_global.md) pins the endpoints while sampling. Returns a :class:`PlanResult`
-        in the same pixel coordinates. mesh: a :func:`dippest_jax.parallel.env_mesh`; the batch
-        (a multiple of its devices) is split over them and the weights replicated, with the
-        same result as without (see :mod:`dippest_jax.parallel`). guidance: obstacle-cost
-        guidance on the scoring mask (:mod:`dippest_jax.diffusion.guidance`; a float is its
-        ``scale`` with the other settings at their defaults, 0 = off, the paper's sampler;
-        None = ``self.guidance``, the checkpoint's recommendation). exec: how it is computed
-        (:class:`dippest_jax.exec.ExecConfig`, "auto" by default; part of the compiled
-        function's cache key)."""
+        those images (x = column, y = row); key: one PRNG key (split into B per-problem keys inside)
+        or [B] per-problem keys (problem b's result depends only on its key), typed
+        (``jax.random.key``) or legacy (``jax.random.PRNGKey``, see :func:`problem_keys`). horizon:
+        None = :func:`default_horizon`, "max" = the largest training horizon, or an int (a multiple
+        of 8). free_masks [B, H, W] bool: the occupancy to score paths on (default: luminance > 0.5
+        of the image; for a network that reads the image relative to its floor, the floor-relative
+        mask: ``validity.default_free_masks``). With num_samples > 1 the shortest valid sample is
+        returned. inpaint (default True: better on held-out maps, see docs/eval_global.md) pins the
+        endpoints while sampling. Returns a :class:`PlanResult` in the same pixel coordinates. mesh:
+        a :func:`dippest_jax.parallel.env_mesh`; the batch (a multiple of its devices) is split over
+        them and the weights replicated, with the same result as without (see
+        :mod:`dippest_jax.parallel`). guidance: obstacle-cost guidance on the scoring mask
+        (:mod:`dippest_jax.diffusion.guidance`; a float is its ``scale`` with the other settings at
+        their defaults, 0 = off, the paper's sampler; None = ``self.guidance``, the checkpoint's
+        recommendation). exec: how it is computed (:class:`dippest_jax.exec.ExecConfig`, "auto" by
+        default; part of the compiled function's cache key)."""
         check_array("images", images, 4, (None, None, None, 3), kind="uint8")
         b, h, w, _ = images.shape
         if h < 2 or w < 2:
@@ -199,7 +199,7 @@ class Planner:
                 )
         check_batch(("images", "starts", "goals"), images, starts, goals)
         if free_masks is None:
-            free_masks = free_mask_from_image(images)
+            free_masks = default_free_masks(self.cfg, images, starts, goals)
         check_array("free_masks", free_masks, 3, (b, h, w))
         if horizon is None:
             horizon = default_horizon(

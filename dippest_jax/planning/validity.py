@@ -27,6 +27,40 @@ def free_mask_from_image(image_u8, threshold: float = 0.5):
     return lum > math.floor(float(threshold) * 255_000)
 
 
+def free_mask_floor_relative(image_u8, starts, goals, min_contrast: float = 0.25):
+    """image [B, H, W, 3] uint8, starts/goals [B, 2] pixels (x = column, y = row) -> [B, H, W]
+    bool: the free space as a network with ``LayoutConfig.image_input="floor"`` reads it
+    (:func:`dippest_jax.model.floor_relative`): free where the luminance lies less than half the
+    way from the floor's (the mean at the start and the goal pixels, nearest pixel) to the
+    farthest pixel's (at least ``min_contrast``). On a black-and-white map with an obstacle this
+    is :func:`free_mask_from_image`'s mask. Exact in integers, NumPy or JAX as the image."""
+    xp = np if isinstance(image_u8, np.ndarray) else jnp
+    rgb = image_u8.astype(xp.int32)
+    lum = rgb[..., 0] * 299 + rgb[..., 1] * 587 + rgb[..., 2] * 114  # 1000 * 255 * luminance
+    _, h, w = lum.shape
+    b = xp.arange(lum.shape[0])
+
+    def at(p):
+        px = xp.round(xp.asarray(p, dtype=xp.float32))
+        x = xp.clip(px[:, 0], 0, w - 1).astype(xp.int32)
+        y = xp.clip(px[:, 1], 0, h - 1).astype(xp.int32)
+        return lum[b, y, x]
+
+    floor2 = at(starts) + at(goals)  # twice the floor's luminance
+    d2 = xp.abs(2 * lum - floor2[:, None, None])  # twice the distance
+    m2 = xp.maximum(d2.max(axis=(1, 2)), 2 * math.ceil(min_contrast * 255_000))
+    return 2 * d2 < m2[:, None, None]
+
+
+def default_free_masks(cfg, images_u8, starts, goals):
+    """The occupancy a planner of model config ``cfg`` scores its paths on when its call gives
+    none: luminance > 0.5 (:func:`free_mask_from_image`) for the paper's input, the
+    floor-relative mask (:func:`free_mask_floor_relative`) for ``image_input="floor"``."""
+    if cfg.layout.image_input == "floor":
+        return free_mask_floor_relative(images_u8, starts, goals)
+    return free_mask_from_image(images_u8)
+
+
 def densify(path: jax.Array, n: int = DENSE) -> jax.Array:
     """path [T, 2] -> [(T - 1) * n + 1, 2], ``n`` evenly spaced points on every segment."""
     a, b = path[:-1], path[1:]

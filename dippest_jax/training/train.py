@@ -106,8 +106,17 @@ class TrainConfig:
 
     def model_config(self) -> ModelConfig:
         kw = {k: tuple(v) if isinstance(v, list) else v for k, v in self.model.items()}
+        lay = dict(kw.pop("layout", None) or {})  # e.g. {"image_input": "floor"}
         if self.map_size != 100:
-            kw["layout"] = LayoutConfig(image_size=(self.map_size, self.map_size))
+            lay["image_size"] = (self.map_size, self.map_size)
+        if lay:
+            names = {f.name for f in dataclasses.fields(LayoutConfig)}
+            if set(lay) - names:
+                raise ValueError(
+                    f"model.layout: unknown LayoutConfig field(s) {sorted(set(lay) - names)}"
+                )
+            lay = {k: tuple(v) if isinstance(v, list) else v for k, v in lay.items()}
+            kw["layout"] = LayoutConfig(**lay)
         return make_config(**kw, compute_dtype=self.compute_dtype)
 
     def problem_kw(self) -> dict:
@@ -199,8 +208,16 @@ def init_state(tc: TrainConfig) -> TrainState:
 
 def _warm_start_params(tc: TrainConfig, cfg: ModelConfig) -> dict:
     src_cfg, params = checkpoint.load(tc.init_from)
-    mine = cfg.replace(compute_dtype="float32").to_dict()
-    theirs = src_cfg.replace(compute_dtype="float32").to_dict()
+
+    # the weights fit whatever the dtype and the image input (layout.image_input changes no
+    # shape: a black-and-white map is its own floor-relative image, so an "rgb" network trained
+    # on such maps warm-starts a "floor" one)
+    def comparable(c: ModelConfig) -> dict:
+        d = c.replace(compute_dtype="float32").to_dict()
+        d["layout"].pop("image_input")
+        return d
+
+    mine, theirs = comparable(cfg), comparable(src_cfg)
     if mine != theirs:
         raise ValueError(
             f"init_from: checkpoint {tc.init_from} has model config {theirs}, "
