@@ -57,8 +57,8 @@ def test_colourised_maps_become_their_occupancy(maps):
     plain = np.asarray(M.floor_relative(cfg, maps["plain"], maps["s"], maps["g"]))
     # one floor colour, one obstacle colour (either darker or brighter): exactly the occupancy
     np.testing.assert_allclose(plain[..., 0], free.astype(np.float32), atol=1e-5)
-    # floor pads of less contrast than the obstacles stay light wherever the start and the goal
-    # stand on the floor colour
+    # floor pads (less than a third of the obstacles' contrast) vanish wherever the start and
+    # the goal stand on the floor colour
     pads = np.asarray(M.floor_relative(cfg, maps["pads"], maps["s"], maps["g"]))[..., 0]
     padded, plain_img = np.asarray(maps["pads"]), np.asarray(maps["plain"])
     on_floor = np.array(
@@ -69,7 +69,7 @@ def test_colourised_maps_become_their_occupancy(maps):
     )
     assert on_floor.any()
     for i in np.flatnonzero(on_floor):
-        assert pads[i][~free[i]].max() < 0.35 and pads[i][free[i]].min() > 0.6
+        np.testing.assert_allclose(pads[i], free[i].astype(np.float32), atol=1e-4)
 
 
 def test_a_floor_network_reads_a_colourised_map_as_the_black_and_white_one(maps):

@@ -123,21 +123,25 @@ def endpoint_heatmaps(cfg: ModelConfig, start, goal) -> jax.Array:
     return jnp.stack([heat(start), heat(goal)], axis=-1)
 
 
-# luminance weights (ITU-R BT.601, as validity.free_mask_from_image) and the least contrast
-# that floor_relative stretches to full range
+# luminance weights (ITU-R BT.601, as validity.free_mask_from_image), the least contrast that
+# floor_relative stretches to full range, and its ramp: a pixel within FLOOR_RAMP[0] of the
+# image's contrast from the floor reads as floor, beyond FLOOR_RAMP[1] as obstacle
 LUMA = (0.299, 0.587, 0.114)
 FLOOR_MIN_CONTRAST = 0.25
+FLOOR_RAMP = (1 / 3, 2 / 3)
 
 
 def floor_relative(cfg: ModelConfig, image, start, goal) -> jax.Array:
     """image [B, H, W, 3] float in [0, 1], start/goal [B, 2] network frame -> [B, H, W, 3]:
-    every pixel's luminance distance from the floor's, d = |L - L_floor|, as v = 1 - d / m in
-    all three channels, with m = max(max over the image of d, FLOOR_MIN_CONTRAST). L_floor is
+    every pixel's luminance distance from the floor's, r = |L - L_floor| / m with m = max(the
+    image's largest such distance, FLOOR_MIN_CONTRAST), as v = 1 - ramp(r) in all three
+    channels, ramp rising linearly from 0 at r = FLOOR_RAMP[0] to 1 at FLOOR_RAMP[1]. L_floor is
     the mean luminance of the start and the goal pixels (nearest pixel), which a valid problem
-    has on free floor. A black-and-white map (free white, obstacles black) maps to itself, so
-    free floor is 1 and obstacles are 0 whatever their colours; floor patterns of less
-    contrast than the obstacles stay light. A start and a goal on obstacle pixels invert the
-    map (a problem :mod:`dippest_jax.planning.validity` rejects anyway)."""
+    has on free floor. A black-and-white map (free white, obstacles black) maps to itself; a
+    colourised one to its occupancy whatever its colours, floor patterns of less than a third of
+    the obstacles' contrast vanishing. v > 0.5 exactly where r < 0.5
+    (:func:`dippest_jax.planning.validity.free_mask_floor_relative`). A start and a goal on
+    obstacle pixels invert the map (a problem the planner's validity check rejects anyway)."""
     h, w = cfg.layout.image_size
     img = image.astype(jnp.float32)
     lum = img @ jnp.asarray(LUMA, jnp.float32)  # [B, H, W]
@@ -152,7 +156,8 @@ def floor_relative(cfg: ModelConfig, image, start, goal) -> jax.Array:
     floor = 0.5 * (at(start) + at(goal))
     d = jnp.abs(lum - floor[:, None, None])
     m = jnp.maximum(jnp.max(d, axis=(1, 2)), FLOOR_MIN_CONTRAST)
-    v = 1.0 - jnp.clip(d / m[:, None, None], 0.0, 1.0)
+    lo, hi = FLOOR_RAMP
+    v = 1.0 - jnp.clip((d / m[:, None, None] - lo) / (hi - lo), 0.0, 1.0)
     return jnp.broadcast_to(v[..., None], img.shape).astype(image.dtype)
 
 
