@@ -75,7 +75,7 @@ class ExecConfig:
 
     conv: the U-Net's 1-D convolutions, "xla" (XLA's convolution, cuDNN on GPU), "matmul"
     (stacked taps x one GEMM) or "pallas" (the whole denoising step in fused Pallas kernels,
-    GPU; not for models with local map features); encoder_conv: the image encoder's 2-D
+    GPU); encoder_conv: the image encoder's 2-D
     convolutions, "xla" or "matmul"; tracker: Lucas-Kanade tracking in "jax" (vmapped XLA) or
     "pallas" (one kernel); "auto" resolves each from the backend and the call's size
     (:meth:`resolve`). dtype: the networks' compute dtype (None: the model config's). unroll:

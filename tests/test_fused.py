@@ -238,3 +238,46 @@ def test_the_fused_step_launches_the_kernels_the_docs_count(dims, kc, want):
         return fused.denoise_step(cfg.unet, fp, xb, t, *args, interpret=False, kernels=kc)
 
     assert _pallas_calls(jax.make_jaxpr(step)(xb).jaxpr) == want
+
+
+def test_the_fused_step_reads_local_map_features():
+    """A network with local map features (``LocalConfig``): the fused step, given the features
+    at the waypoints as the first block's second input, equals the flax network; sampling with
+    the fused loop (with its tail kernel) gives the XLA convolutions' paths."""
+    from dippest_jax import model as M
+    from dippest_jax.diffusion.sampler import sample
+
+    cfg = M.make_config(
+        width=16,
+        blocks=(1, 1, 1, 1),
+        down_dims=(16,),
+        kernel_size=3,
+        step_embed_dim=16,
+        local=dict(channels=16),
+        layout=M.LayoutConfig(image_size=(32, 32)),
+    )  # fmt: skip (one level: few kernels to interpret)
+    params = M.init_params(cfg, jax.random.key(4))
+    img = jax.random.uniform(jax.random.key(1), (1, 32, 32, 3))
+    s, g = jnp.array([[-0.5, -0.4]]), jnp.array([[0.5, 0.6]])
+    cond, local_map = M.encode_problem(cfg, params, img, s, g)
+    film = M.film_table(cfg, params, jnp.array([70, 3]), jnp.broadcast_to(cond, (2, cond.shape[1])))
+    x = jax.random.normal(jax.random.key(2), (3, 16, 2))
+    loc = M.local_features(cfg, jnp.broadcast_to(local_map, (3, *local_map.shape[1:])), x)
+    fp = fused.prepare_params(params["unet"])
+    got = jax.jit(
+        lambda x, loc: fused.unet_eps(
+            cfg.unet, fp, x, film, jnp.array([1]), local=loc, interpret=True
+        )
+    )(x, loc)
+    f = {k: jnp.broadcast_to(v[1], (3, v.shape[1])) for k, v in film.items()}
+    want = jax.jit(lambda x, loc: predict_noise_from_film(cfg, params, x, f, "xla", loc))(x, loc)
+    np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-4, atol=1e-5)
+    with pytest.raises(ValueError, match="local"):
+        fused.unet_eps(cfg.unet, fp, x, film, jnp.array([1]), interpret=True)
+
+    keys = jax.random.split(jax.random.key(7), 1)
+    scfg = SamplerConfig("ddpm", 2, 16, 2, inpaint=True, exec=ExecConfig(conv="xla"))
+    run = lambda sc: np.asarray(jax.jit(partial(sample, cfg, sc))(params, img, s, g, keys))
+    want = run(scfg)
+    got = run(scfg.replace(exec=ExecConfig(conv="pallas")))  # with the fused tail: the default
+    np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-4)

@@ -23,7 +23,7 @@ def _cfg(**local):
         down_dims=(16, 32),
         kernel_size=3,
         step_embed_dim=16,
-        local=dict(channels=16, **local),
+        local={"channels": 16, **local},
     )
 
 
@@ -142,11 +142,14 @@ def test_bad_inputs_name_the_argument(local_model, tiny, rng):
         M.predict_noise_from_cond(cfg, params, x, k, cond)  # no local features given
     with pytest.raises(ValueError, match="encode_problem"):
         M.encode_image(cfg, params, img)
-    with pytest.raises(ValueError, match="pallas"):
-        from dippest_jax.diffusion.sampler import check_sampler_config
-        from dippest_jax.exec import ExecConfig
+    from dippest_jax.diffusion.sampler import check_sampler_config, pallas_ok
+    from dippest_jax.exec import ExecConfig
 
-        check_sampler_config(cfg, SamplerConfig(horizon=16, exec=ExecConfig(conv="pallas")))
+    pallas = SamplerConfig(horizon=16, exec=ExecConfig(conv="pallas"))
+    check_sampler_config(cfg, pallas)  # the fused step reads 16 local channels
+    with pytest.raises(ValueError, match="local_dim: conv='pallas'"):
+        check_sampler_config(_cfg(channels=48), pallas)  # not a power of two
+    assert pallas_ok(cfg, 16) and not pallas_ok(_cfg(channels=48), 16)
     with pytest.raises(ValueError, match="local.stride"):
         _cfg(stride=3)
     tcfg, tparams = tiny  # the paper's network takes no local features

@@ -132,11 +132,6 @@ def check_sampler_config(model_cfg: ModelConfig, scfg: SamplerConfig) -> None:
     if scfg.eta > 0 and scfg.scheduler not in ("ddim",):
         raise ValueError(f"eta: only DDIM takes eta > 0, got {scfg.eta} with {solver.name!r}")
     if scfg.exec.conv == "pallas":
-        if model_cfg.unet.local_dim:
-            raise ValueError(
-                "exec.conv: 'pallas' (the fused step) does not read local map features; "
-                "this model has them (cfg.local): use 'auto', 'matmul' or 'xla'"
-            )
         fused.check_config(model_cfg.unet, scfg.horizon)
     check_guidance_config(scfg.guidance)
 
@@ -148,8 +143,7 @@ def pallas_ok(model_cfg: ModelConfig, horizons, hoist_film: bool = True) -> bool
     hs = (horizons,) if isinstance(horizons, int) else tuple(horizons)
     unet = model_cfg.unet
     narrow = max(unet.down_dims) <= AUTO_PALLAS_MAX_WIDTH
-    plain = not unet.local_dim  # the fused step reads no local map features
-    return hoist_film and narrow and plain and all(fused.supports(unet, h) for h in hs)
+    return hoist_film and narrow and all(fused.supports(unet, h) for h in hs)
 
 
 def resolve_exec(model_cfg: ModelConfig, scfg: SamplerConfig, n_problems: int) -> ExecConfig:
@@ -268,9 +262,18 @@ def _xla_step(model_cfg, scfg, sched, coef, params, cond, film, start, goal, fie
     return step
 
 
-def _fused_step(model_cfg, scfg, sched, coef, fparams, film, start, goal, field, noise):
+def _samples_local(model_cfg, local_map, x):
+    """local_map [h, w, C] of one problem (or None), x [S, T, 2] its samples -> [S, T, C]."""
+    if local_map is None:
+        return None
+    return jax.vmap(lambda xi: local_features(model_cfg, local_map[None], xi[None])[0])(x)
+
+
+def _fused_step(model_cfg, scfg, sched, coef, fparams, film, start, goal, field, noise,
+                local_map):  # fmt: skip
     """The step function of all of a problem's samples with the fused Pallas U-Net as denoiser:
-    step(x [S, T, 2], i) -> x (with the solver's carry); noise [steps, S, T, 2] or None."""
+    step(x [S, T, 2], i) -> x (with the solver's carry); noise [steps, S, T, 2] or None;
+    local_map [h, w, C] (the problem's local map features) or None."""
     dt = jnp.dtype(model_cfg.compute_dtype)
     kc = scfg.exec.kernels
     solver = sampler_solver(scfg)
@@ -281,15 +284,20 @@ def _fused_step(model_cfg, scfg, sched, coef, fparams, film, start, goal, field,
 
     def step(xc, i):
         x = xc[0] if solver.init is not None else xc
-        eps = fused.unet_eps(model_cfg.unet, fparams, x, film, i[None], dtype=dt, kernels=kc)
+        loc = _samples_local(model_cfg, local_map, x)
+        eps = fused.unet_eps(
+            model_cfg.unet, fparams, x, film, i[None], local=loc, dtype=dt, kernels=kc
+        )
         return upd(xc, eps, i, None if noise is None else noise[i])
 
     return step
 
 
-def _fused_tail_step(model_cfg, scfg, sched, coef, fparams, film, start, goal, n_samples, noise):
+def _fused_tail_step(model_cfg, scfg, sched, coef, fparams, film, start, goal, n_samples, noise,
+                     local_map):  # fmt: skip
     """The step function with the whole step -- U-Net, update and inpainting -- in fused
-    kernels (``exec.kernels.fused_tail``), on the samples' layout buffer [S, R, IN_PAD]."""
+    kernels (``exec.kernels.fused_tail``), on the samples' layout buffer [S, R, IN_PAD]; the
+    local map features (local_map [h, w, C] or None) are gathered at each step's waypoints."""
     t = scfg.horizon
     dt = jnp.dtype(model_cfg.compute_dtype)
     pad = lambda a: jnp.pad(a, [(0, 0)] * (a.ndim - 1) + [(0, fused.IN_PAD - a.shape[-1])])
@@ -302,7 +310,11 @@ def _fused_tail_step(model_cfg, scfg, sched, coef, fparams, film, start, goal, n
     kw = dict(z=z, clip=clip, inpaint=scfg.inpaint, dtype=dt, kernels=scfg.exec.kernels)
 
     def step(xb, i):
-        return fused.denoise_step(model_cfg.unet, fparams, xb, t, film, i[None], coef, pins, **kw)
+        x = fused.from_layout(xb, t)[..., : model_cfg.unet.input_dim].astype(jnp.float32)
+        loc = _samples_local(model_cfg, local_map, x)
+        return fused.denoise_step(
+            model_cfg.unet, fparams, xb, t, film, i[None], coef, pins, local=loc, **kw
+        )
 
     return step
 
@@ -333,10 +345,11 @@ def _denoise_problem(model_cfg, scfg, sched, coef, params, loop_params, fparams,
     noise = None if noise is None else jnp.swapaxes(noise, 0, 1)  # [steps, samples, T, 2]
     if scfg.exec.kernels.fused_tail and not scfg.guidance.on and solver.linear:
         step = _fused_tail_step(model_cfg, scfg, sched, coef, fparams, film, start, goal,
-                                x.shape[0], noise)  # fmt: skip
+                                x.shape[0], noise, local_map)  # fmt: skip
         xb = denoise_loop(step, fused.to_layout(x, fused.IN_PAD), n, unroll, first)
         return fused.from_layout(xb, scfg.horizon)[..., : x.shape[-1]]
-    step = _fused_step(model_cfg, scfg, sched, coef, fparams, film, start, goal, field, noise)
+    step = _fused_step(model_cfg, scfg, sched, coef, fparams, film, start, goal, field, noise,
+                       local_map)  # fmt: skip
     return path_of(denoise_loop(step, jax.vmap(with_carry)(x), n, unroll, first))
 
 

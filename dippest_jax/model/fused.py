@@ -392,14 +392,19 @@ def from_layout(buf, t: int):
 
 
 def prepare_params(unet_params: dict) -> dict:
-    """The U-Net's weights as the kernels read them: the first block's input channels (the
-    path's 2 coordinates) zero-padded to ``IN_PAD``, and (for ``denoise_step``'s tail kernel)
+    """The U-Net's weights as the kernels read them: the first block's input channels of the
+    path's 2 coordinates zero-padded to ``IN_PAD`` (those of local map features, which follow
+    them, kept), and (for ``denoise_step``'s tail kernel)
     the final 1x1 convolution as "final_tail": kernel [F, IN_PAD], bias [IN_PAD], its output
     channels zero-padded. Computed once per planning call, outside the denoising loop (the
     sampler passes its loop's weights, already cast for bf16; the kernels cast what they load
     to the compute dtype either way)."""
     first = unet_params["down0_res0"]
-    pad = lambda w: jnp.pad(w, ((0, 0), (0, IN_PAD - w.shape[1]), (0, 0)))
+    d = unet_params["final_conv"]["bias"].shape[0]  # the path's channels (input_dim)
+
+    def pad(w):  # [K, d (+ local_dim), F]: the path's rows padded, the local features' kept
+        return jnp.concatenate([jnp.pad(w[:, :d], ((0, 0), (0, IN_PAD - d), (0, 0))), w[:, d:]], 1)
+
     conv = first["block0"]["conv"]
     new = {**first, "block0": {**first["block0"], "conv": {**conv, "kernel": pad(conv["kernel"])}}}
     if "residual" in first:
@@ -422,6 +427,12 @@ def check_config(cfg: UNetConfig, horizon: int) -> None:
         raise ValueError("exec.conv: 'pallas' needs cond_predict_scale=True (FiLM scale and bias)")
     if cfg.input_dim > IN_PAD:
         raise ValueError(f"exec.conv: 'pallas' needs input_dim <= {IN_PAD}, got {cfg.input_dim}")
+    ld = cfg.local_dim
+    if ld and (ld % 16 or ld & (ld - 1)):
+        raise ValueError(
+            f"local_dim: conv='pallas' needs local map features of a power of two >= 16 "
+            f"channels, got {ld}"
+        )
     for f in cfg.down_dims:
         if f % 16 or f & (f - 1):
             raise ValueError(
@@ -439,24 +450,43 @@ def supports(cfg: UNetConfig, horizon: int) -> bool:
 
 
 def unet_eps(
-    cfg: UNetConfig, fp: dict, x, film: dict, s_idx, *, dtype=jnp.float32, interpret=None,
-    kernels: KernelConfig = DEFAULT_KERNELS,
+    cfg: UNetConfig, fp: dict, x, film: dict, s_idx, *, local=None, dtype=jnp.float32,
+    interpret=None, kernels: KernelConfig = DEFAULT_KERNELS,
 ):  # fmt: skip
     """x [N, T, input_dim] (network frame), fp from :func:`prepare_params`, film {block: [S, n]}
     (the step table shared by the N paths, ``model.film_table``), s_idx [1] int32: the step's
-    row of it -> eps [N, T, input_dim] float32."""
+    row of it; local [N, T, local_dim] (the local map features at the waypoints,
+    ``model.local_features``) for a network that reads them -> eps [N, T, input_dim] float32."""
     t = x.shape[1]
     act = jnp.float32 if dtype == jnp.float32 else dtype
     buf = to_layout(x.astype(act), IN_PAD)
-    h = _trunk(cfg, fp, buf, t, film, s_idx, dtype, interpret, kernels)
+    extra = local_inputs(cfg, local, act)
+    h = _trunk(cfg, fp, buf, t, film, s_idx, dtype, interpret, kernels, extra)
     w, b = fp["final_conv"]["kernel"], fp["final_conv"]["bias"]
     y = from_layout(h, t).astype(jnp.float32) @ w[0].astype(jnp.float32) + b
     return y
 
 
-def _trunk(cfg: UNetConfig, fp: dict, h, t: int, film: dict, s_idx, dtype, interpret, kc):
+def local_inputs(cfg: UNetConfig, local, act) -> list:
+    """The local map features [N, T, local_dim] as the first block's second input (a layout
+    buffer), [] for a network without them; checked against ``cfg.local_dim``."""
+    if bool(cfg.local_dim) != (local is not None):
+        raise ValueError(
+            f"local: this network reads {cfg.local_dim} local map features per waypoint; got "
+            f"{'none' if local is None else local.shape[-1]}"
+        )
+    if local is None:
+        return []
+    if local.shape[-1] != cfg.local_dim:
+        raise ValueError(f"local: expected {cfg.local_dim} channels, got {local.shape[-1]}")
+    return [to_layout(local.astype(act))]
+
+
+def _trunk(cfg: UNetConfig, fp: dict, h, t: int, film: dict, s_idx, dtype, interpret, kc,
+           extra=()):  # fmt: skip
     """The U-Net up to its final 1x1 convolution, walking :func:`unet_plan`: the layout buffer
-    [N, R, IN_PAD] of a step's input -> the final block's output buffer [N, R, down_dims[0]]."""
+    [N, R, IN_PAD] of a step's input (and ``extra``, the local map features' buffer, which the
+    first block reads after it) -> the final block's output buffer [N, R, down_dims[0]]."""
     if interpret is None:
         interpret = jax.default_backend() != "gpu"
     check_config(cfg, t)
@@ -469,10 +499,11 @@ def _trunk(cfg: UNetConfig, fp: dict, h, t: int, film: dict, s_idx, dtype, inter
         h = conv_block(inputs, p["block0"], t, g(f), film=(film[name], s_idx), **kw)
         return conv_block([h], p["block1"], t, g(f), residual=(inputs, p.get("residual")), **kw)
 
-    skips = []
+    skips, inputs = [], [h, *extra]  # the first block reads the path and its features
     for op in unet_plan(cfg):
         if op.kind == "res":
-            h = res_block([h], op.name, t)
+            h = res_block(inputs or [h], op.name, t)
+            inputs = None
         elif op.kind == "res_skip":
             h = res_block([h, skips.pop()], op.name, t)
         elif op.kind == "skip":
@@ -544,6 +575,7 @@ def denoise_step(
     z=None,
     clip=None,
     inpaint=True,
+    local=None,
     dtype=jnp.float32,
     interpret=None,
     kernels: KernelConfig = DEFAULT_KERNELS,
@@ -554,11 +586,13 @@ def denoise_step(
     ``coef`` [S, 6] (the scheduler's ``coefficient_table``) and the inpainting (``pins`` [N, 2,
     IN_PAD]: each path's first and last point, zero-padded) -> the next step's buffer. z [S, N,
     rows_of(t), IN_PAD] (zero-padded noise of every step) or None; clip: the x0 clip range or
-    None."""
+    None; local [N, T, local_dim]: the local map features at this step's waypoints, for a
+    network that reads them."""
     if interpret is None:
         interpret = jax.default_backend() != "gpu"
     act = jnp.float32 if dtype == jnp.float32 else dtype
-    h = _trunk(cfg, fp, xb.astype(act), t, film, s_idx, dtype, interpret, kernels)
+    extra = local_inputs(cfg, local, act)
+    h = _trunk(cfg, fp, xb.astype(act), t, film, s_idx, dtype, interpret, kernels, extra)
     tail = fp["final_tail"]  # padded once, in prepare_params
     coef = jnp.pad(coef.astype(jnp.float32), ((0, 0), (0, _COEF_PAD - coef.shape[-1])))
     args = [h, tail["kernel"], tail["bias"], xb, coef, s_idx] + ([z] if z is not None else [])
