@@ -37,7 +37,25 @@ CONFIGS = {
     "dipper": dict(width=64, down_dims=(256, 512, 1024), kernel_size=5, step_embed_dim=256),
     # a smaller network of the size we train
     "small": dict(width=32, down_dims=(64, 128, 256), kernel_size=5, step_embed_dim=64),
+    # the map-reading local design (per-waypoint local map features, floor-relative input):
+    # the model of experiments/configs/dipper_local.json (JAX only)
+    "local": None,
 }
+LOCAL_CONFIG = Path(__file__).parent / "configs" / "dipper_local.json"
+
+
+def model_config(cname: str, dtype: str = "float32"):
+    """The ModelConfig of benchmark network ``cname``."""
+    from dippest_jax import model as M
+
+    if CONFIGS[cname] is None:
+        from dippest_jax.training.train import TrainConfig
+
+        tc = TrainConfig.from_dict(json.loads(LOCAL_CONFIG.read_text()))
+        return tc.model_config().replace(compute_dtype=dtype)
+    return M.make_config(**CONFIGS[cname], compute_dtype=dtype)
+
+
 SCHEDULERS = {
     "ddpm100": ("ddpm", 100),
     "ddim5": ("ddim", 5),
@@ -68,6 +86,9 @@ def cases(args):
             add("small", s, "float32", b)
     for b in (1, 1024):
         add("small", "ddim10", "bfloat16", b)
+    for b in (1, 1024):  # beside "small", the size of the shipped checkpoints
+        for s in ("ddim10", "ddpm100"):
+            add("local", s, "float32", b)
     if args.cases:
         want = [tuple(c.split(":")) for c in args.cases.split(",")]
         return [(c, s, d, int(b)) for c, s, d, b in want]
@@ -123,7 +144,7 @@ def run_jax(args) -> dict:
         if time.perf_counter() - t_start > args.budget:
             print("budget reached; stopping", flush=True)
             break
-        cfg = M.make_config(**CONFIGS[cname], compute_dtype=dtype)
+        cfg = model_config(cname, dtype)
         if cname not in params_by_cfg:
             params_by_cfg[cname] = M.init_params(cfg, jax.random.key(0))
         params = params_by_cfg[cname]
@@ -205,12 +226,25 @@ def _jax_flops(cfg, params, b, jnp, jax, M):
     (pre-optimisation) HLO: on GPU the compiled module hides convolutions inside cuDNN custom
     calls, which cost analysis does not count, so the compiled count would be far too low."""
     img = jax.ShapeDtypeStruct((b, 100, 100, 3), jnp.float32)
-    enc = jax.jit(lambda p, i: M.encode_image(cfg, p, i)).lower(params, img)
+    pt = jax.ShapeDtypeStruct((b, 2), jnp.float32)
+    enc = jax.jit(lambda p, i, s, g: M.encode_problem(cfg, p, i, s, g)).lower(params, img, pt, pt)
     x = jax.ShapeDtypeStruct((b, HORIZON, 2), jnp.float32)
     k = jax.ShapeDtypeStruct((b,), jnp.int32)
     c = jax.ShapeDtypeStruct((b, cfg.unet.global_cond_dim), jnp.float32)
-    un = jax.jit(lambda p, x, k, c: M.predict_noise_from_cond(cfg, p, x, k, c))
-    un = un.lower(params, x, k, c)
+    if cfg.unet.local_dim:  # the gather of the local features counts with the U-Net call
+        h, w = cfg.layout.image_size
+        fmap = jax.ShapeDtypeStruct(
+            (b, h // cfg.local.stride, w // cfg.local.stride, cfg.local.channels), jnp.float32
+        )
+
+        def unet(p, x, k, c, fmap):
+            local = M.local_features(cfg, fmap, x)
+            return M.predict_noise_from_cond(cfg, p, x, k, c, local)
+
+        un = jax.jit(unet).lower(params, x, k, c, fmap)
+    else:
+        un = jax.jit(lambda p, x, k, c: M.predict_noise_from_cond(cfg, p, x, k, c))
+        un = un.lower(params, x, k, c)
     get = lambda low: float((low.cost_analysis() or {}).get("flops", float("nan")))
     return get(enc), get(un)
 
@@ -222,7 +256,7 @@ def flops_per_plan(cname: str, sname: str) -> float:
 
     from dippest_jax import model as M
 
-    cfg = M.make_config(**CONFIGS[cname])
+    cfg = model_config(cname)
     params = jax.eval_shape(lambda: M.init_params(cfg, jax.random.key(0)))
     f_enc, f_unet = _jax_flops(cfg, params, 1, jnp, jax, M)
     return f_enc + SCHEDULERS[sname][1] * f_unet
