@@ -115,9 +115,10 @@ def test_init_and_step_may_use_two_checkpoints(setup, one_level):
 
 
 def test_step_with_local_map_features(setup):
-    """A model with local map features (``LocalConfig``) plans the local path: the frame is
-    encoded with the frame's start and local goal, and everything before sampling is the same
-    as with the paper's network."""
+    """A model with local map features (``LocalConfig``) and the floor-relative image input
+    (``image_input="floor"``, the 100x100 design) plans the local path: the frame is encoded
+    with the frame's start and local goal, and everything before sampling is the same as with
+    the paper's network."""
     cfg, params = setup
     mcfg = M.make_config(
         width=16,
@@ -126,6 +127,7 @@ def test_step_with_local_map_features(setup):
         kernel_size=3,
         step_embed_dim=16,
         local=dict(channels=16),
+        layout=M.LayoutConfig(image_input="floor"),
     )
     cfg_l = dataclasses.replace(cfg, model=mcfg)
     params_l = M.init_params(mcfg, jax.random.key(4))
