@@ -22,6 +22,7 @@ floor-input network.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import time
 from pathlib import Path
@@ -81,8 +82,6 @@ def contact_sheet(problems, paths, valid, n_each=8):
 
 def with_image_input(planner, image_input: str):
     """``planner`` whose network reads its images as ``image_input`` (the weights unchanged)."""
-    import dataclasses
-
     layout = dataclasses.replace(planner.cfg.layout, image_input=image_input)
     return dataclasses.replace(planner, cfg=planner.cfg.replace(layout=layout), _cache={})
 
@@ -102,6 +101,14 @@ def main(argv=None):
         "off; default: each checkpoint's recommendation, off where it records none)",
     )
     p.add_argument(
+        "--spread",
+        type=float,
+        nargs="+",
+        default=None,
+        help="factors of the guidance scale for a problem's samples, cycled "
+        "(GuidanceConfig.spread; e.g. 1 0.4: every other sample at 0.4 of the scale)",
+    )
+    p.add_argument(
         "--image-input",
         choices=("rgb", "floor"),
         default=None,
@@ -112,6 +119,8 @@ def main(argv=None):
     args = p.parse_args(argv)
     if args.guidance is not None and not 0 <= args.guidance < float("inf"):
         p.error(f"--guidance: expected a finite number >= 0, got {args.guidance}")
+    if args.spread is not None and not all(0 <= f < float("inf") for f in args.spread):
+        p.error(f"--spread: expected finite numbers >= 0, got {args.spread}")
 
     from dippest_jax.diffusion.guidance import GuidanceConfig
     from dippest_jax.io.viz import save_png
@@ -137,6 +146,8 @@ def main(argv=None):
     for ck in args.checkpoint:
         planner = planners[ck]
         guide = planner.guidance if args.guidance is None else GuidanceConfig(scale=args.guidance)
+        if args.spread is not None:
+            guide = dataclasses.replace(guide, spread=tuple(args.spread))
         scale = guide.scale
         for sch, st, inpaint, ns in settings(args.quick):
             r = evaluate(
@@ -206,6 +217,7 @@ def main(argv=None):
                 "seed": args.seed,
                 "guidance": args.guidance,
                 "image_input": args.image_input,
+                "spread": args.spread,
                 "results": results,
             },
             indent=1,

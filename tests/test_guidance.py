@@ -83,6 +83,8 @@ def test_guidance_config_and_missing_cost_maps_are_clear_errors(tiny):
         (GuidanceConfig(scale=1.0, iters=0), "iters"),
         (GuidanceConfig(scale=1.0, smooth=0.5), "smooth"),
         (GuidanceConfig(scale=1.0, sigmas=()), "sigmas"),
+        (GuidanceConfig(scale=1.0, spread=(1.0, -0.5)), "spread"),
+        (GuidanceConfig(scale=1.0, spread=[1.0]), "spread"),
     ):
         with pytest.raises(ValueError, match=f"guidance.{field}"):
             check_sampler_config(cfg, SamplerConfig(horizon=16, guidance=bad))
@@ -117,6 +119,23 @@ def test_guided_planning_batched_equals_single_and_stays_finite(tiny):
         )
     off = planner.plan(imgs, s, g, keys, guidance=0.0, num_samples=2, horizon=32)
     assert not np.allclose(np.asarray(off.samples), np.asarray(both.samples))
+
+
+def test_a_spread_guides_each_sample_at_its_own_scale(tiny):
+    """``GuidanceConfig.spread``: sample i is the sample that guidance of scale * spread[i % n]
+    gives it (the same keys), a factor 0 the unguided sample; spread (1.0,) changes nothing."""
+    cfg, params = tiny
+    planner = Planner(cfg, params, "tiny", horizon_buckets=(16,))
+    free = _block_map()
+    img = np.repeat(np.where(free, 255, 0).astype(np.uint8)[None, ..., None], 3, -1)
+    s, g = np.float32([[20, 52]]), np.float32([[80, 52]])
+    key = jax.random.key(2)
+    run = lambda gd: np.asarray(planner.plan(img, s, g, key, guidance=gd, num_samples=3).samples)
+    full, off = run(30.0), run(0.0)
+    mixed = run(GuidanceConfig(scale=30.0, spread=(1.0, 0.0)))
+    np.testing.assert_allclose(mixed[0, [0, 2]], full[0, [0, 2]], atol=1e-5)
+    np.testing.assert_allclose(mixed[0, 1], off[0, 1], atol=1e-5)
+    np.testing.assert_allclose(run(GuidanceConfig(scale=30.0, spread=(1.0,))), full, atol=1e-6)
 
 
 def test_guidance_helps_the_shipped_checkpoint_on_held_out_problems():

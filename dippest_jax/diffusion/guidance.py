@@ -47,6 +47,11 @@ class GuidanceConfig:
     iters: int = 8  # band steps on x0 per reverse step
     smooth: float = 0.2  # the band's step, in [0, 0.5)
     sigmas: tuple[float, ...] = (1.0, 3.0, 8.0)  # blur scales, px of a 100 px image
+    # factors of ``scale`` for a problem's samples, cycled: sample i is guided at scale *
+    # spread[i % len(spread)] (a factor 0: that sample unguided); () = every sample at scale.
+    # Samples of several strengths give the shortest-valid choice of num_samples > 1 short
+    # paths where light guidance suffices and valid ones where it takes more.
+    spread: tuple[float, ...] = ()
 
     @property
     def on(self) -> bool:
@@ -64,6 +69,13 @@ def check_guidance_config(g: GuidanceConfig) -> None:
         raise ValueError(f"guidance.smooth: expected a number in [0, 0.5), got {g.smooth!r}")
     if not g.sigmas or any(not np.isfinite(s) or s <= 0 for s in g.sigmas):
         raise ValueError(f"guidance.sigmas: expected positive numbers, got {g.sigmas!r}")
+    if not isinstance(g.spread, tuple) or any(
+        isinstance(f, bool) or not isinstance(f, int | float) or not np.isfinite(f) or f < 0
+        for f in g.spread
+    ):
+        raise ValueError(
+            f"guidance.spread: expected a tuple of finite numbers >= 0, got {g.spread!r}"
+        )
 
 
 def as_guidance_config(g) -> GuidanceConfig:
@@ -126,24 +138,34 @@ def _sample_bilinear(cost: jax.Array, p: jax.Array) -> jax.Array:
     return (1 - fy) * ((1 - fx) * c00 + fx * c01) + fy * ((1 - fx) * c10 + fx * c11)
 
 
-def descend(g: GuidanceConfig, field: jax.Array, p: jax.Array) -> jax.Array:
+def sample_scales(g: GuidanceConfig, num_samples: int) -> np.ndarray | None:
+    """[num_samples] float32: each sample's scale under ``g.spread``; None without a spread."""
+    if not g.spread:
+        return None
+    f = [g.spread[i % len(g.spread)] for i in range(num_samples)]
+    return np.asarray([g.scale * x for x in f], np.float32)
+
+
+def descend(g: GuidanceConfig, field: jax.Array, p: jax.Array, scale=None) -> jax.Array:
     """``g.iters`` band steps of the module docstring, first and last point held:
-    field [H, W, 2] (:func:`gradient_field`), p [T, 2] pixels -> [T, 2] pixels."""
+    field [H, W, 2] (:func:`gradient_field`), p [T, 2] pixels -> [T, 2] pixels; ``scale``
+    (a traced scalar) in place of ``g.scale``."""
+    scale = g.scale if scale is None else scale
 
     def body(_, q):
         band = q[2:] - 2.0 * q[1:-1] + q[:-2]
-        step = -g.scale * _sample_bilinear(field, q[1:-1]) + g.smooth * band
+        step = -scale * _sample_bilinear(field, q[1:-1]) + g.smooth * band
         return q.at[1:-1].add(step)
 
     return jax.lax.fori_loop(0, g.iters, body, p)
 
 
-def guide_eps(g: GuidanceConfig, field, x0, x_t, a_t, to_px, to_net):
+def guide_eps(g: GuidanceConfig, field, x0, x_t, a_t, to_px, to_net, scale=None):
     """The guided noise estimate eps' of the module docstring (network frame). field: the cost
     map's :func:`gradient_field`; x0: the scheduler's clean-path estimate at this step
     (:func:`dippest_jax.diffusion.schedulers.pred_x0`); to_px / to_net map [T, 2] between the
-    network frame and the field's pixels."""
-    x0_new = to_net(descend(g, field, to_px(x0)))
+    network frame and the field's pixels; scale: this sample's (:func:`sample_scales`)."""
+    x0_new = to_net(descend(g, field, to_px(x0), scale))
     return (x_t - jnp.sqrt(a_t) * x0_new) / jnp.sqrt(1.0 - a_t)
 
 
@@ -156,4 +178,5 @@ __all__ = [
     "gradient_field",
     "guide_eps",
     "obstacle_cost",
+    "sample_scales",
 ]

@@ -38,6 +38,7 @@ from dippest_jax.diffusion.guidance import (
     check_guidance_config,
     gradient_field,
     guide_eps,
+    sample_scales,
 )
 from dippest_jax.diffusion.schedulers import (
     NoiseSchedule,
@@ -185,11 +186,13 @@ def _loop_params(model_cfg: ModelConfig, params: dict) -> dict:
     return {**params, "unet": jax.tree.map(cast, params["unet"])}
 
 
-def _update(model_cfg, scfg, solver, sched, coef, start, goal, field, xc, eps, i, noise):
+def _update(model_cfg, scfg, solver, sched, coef, start, goal, field, xc, eps, i, noise,
+            scale=None):  # fmt: skip
     """One reverse step of one sample after the network: guidance (when on), the solver's step
     (for linear rules row ``i`` of the coefficient table ``coef``) and inpainting. xc: x [T, 2],
     or (x, the solver's carry) for rules with a carry; eps, noise [T, 2] (noise: this step's;
-    None when the solver draws none)."""
+    None when the solver draws none); scale: this sample's guidance scale under
+    ``guidance.spread`` (0: unguided), None without a spread."""
     x, carry = xc if solver.init is not None else (xc, None)
     if scfg.guidance.on:
         size = field.shape[:2]
@@ -198,7 +201,8 @@ def _update(model_cfg, scfg, solver, sched, coef, start, goal, field, xc, eps, i
         t = sched.timesteps[i]
         a_t = sched.alphas_cumprod[t]
         x0 = x0_estimate(sched, step_coefficients(sched, t), eps, x)
-        eps = guide_eps(scfg.guidance, field, x0, x, a_t, to_px, to_net)
+        guided = guide_eps(scfg.guidance, field, x0, x, a_t, to_px, to_net, scale)
+        eps = guided if scale is None else jnp.where(scale > 0, guided, eps)
     x, carry = solver.apply(sched, carry, i, x, eps, noise, coef)
     x = _pin(scfg, start, goal, x)
     return (x, carry) if solver.init is not None else x
@@ -238,7 +242,7 @@ def _draw(scfg, key):
 
 
 def _xla_step(model_cfg, scfg, sched, coef, params, cond, film, start, goal, field, local_map,
-              step_keys):  # fmt: skip
+              step_keys, scale=None):  # fmt: skip
     """The step function of one sample with the Flax U-Net as denoiser (XLA or GEMM
     convolutions): step(x [T, 2], i) -> x (x with the solver's carry for rules that have one)."""
     impl = scfg.exec.conv
@@ -257,7 +261,9 @@ def _xla_step(model_cfg, scfg, sched, coef, params, cond, film, start, goal, fie
         x = xc[0] if solver.init is not None else xc
         z = None if step_keys is None else _draw(scfg, step_keys[i])
         eps = denoiser(x, i)
-        return _update(model_cfg, scfg, solver, sched, coef, start, goal, field, xc, eps, i, z)
+        return _update(
+            model_cfg, scfg, solver, sched, coef, start, goal, field, xc, eps, i, z, scale
+        )
 
     return step
 
@@ -270,7 +276,7 @@ def _samples_local(model_cfg, local_map, x):
 
 
 def _fused_step(model_cfg, scfg, sched, coef, fparams, film, start, goal, field, noise,
-                local_map):  # fmt: skip
+                local_map, scales=None):  # fmt: skip
     """The step function of all of a problem's samples with the fused Pallas U-Net as denoiser:
     step(x [S, T, 2], i) -> x (with the solver's carry); noise [steps, S, T, 2] or None;
     local_map [h, w, C] (the problem's local map features) or None."""
@@ -279,7 +285,7 @@ def _fused_step(model_cfg, scfg, sched, coef, fparams, film, start, goal, field,
     solver = sampler_solver(scfg)
     upd = jax.vmap(
         partial(_update, model_cfg, scfg, solver, sched, coef, start, goal, field),
-        (0, 0, None, 0),
+        (0, 0, None, 0, None if scales is None else 0),
     )
 
     def step(xc, i):
@@ -288,7 +294,7 @@ def _fused_step(model_cfg, scfg, sched, coef, fparams, film, start, goal, field,
         eps = fused.unet_eps(
             model_cfg.unet, fparams, x, film, i[None], local=loc, dtype=dt, kernels=kc
         )
-        return upd(xc, eps, i, None if noise is None else noise[i])
+        return upd(xc, eps, i, None if noise is None else noise[i], scales)
 
     return step
 
@@ -331,15 +337,16 @@ def _denoise_problem(model_cfg, scfg, sched, coef, params, loop_params, fparams,
     solver = sampler_solver(scfg)
     with_carry = lambda x: (x, solver.init_carry(x)) if solver.init is not None else x
     path_of = lambda xc: xc[0] if solver.init is not None else xc
+    scales = sample_scales(scfg.guidance, scfg.num_samples) if scfg.guidance.on else None
     if scfg.exec.conv != "pallas":
 
-        def one(key, init_path):
+        def one(key, init_path, scale):
             x, step_keys = _init_noise(scfg, start, goal, key, n, sched=sched, init_path=init_path)
             step = _xla_step(model_cfg, scfg, sched, coef, loop_params, cond, film, start, goal,
-                             field, local_map, step_keys)  # fmt: skip
+                             field, local_map, step_keys, scale)  # fmt: skip
             return path_of(denoise_loop(step, with_carry(x), n, unroll, first))
 
-        return jax.vmap(one)(keys, init_paths)
+        return jax.vmap(one, (0, 0, None if scales is None else 0))(keys, init_paths, scales)
     init = partial(_init_noise, scfg, start, goal, n_steps=n, predraw=True, sched=sched)
     x, noise = jax.vmap(lambda k, p: init(k, init_path=p))(keys, init_paths)
     noise = None if noise is None else jnp.swapaxes(noise, 0, 1)  # [steps, samples, T, 2]
@@ -349,7 +356,7 @@ def _denoise_problem(model_cfg, scfg, sched, coef, params, loop_params, fparams,
         xb = denoise_loop(step, fused.to_layout(x, fused.IN_PAD), n, unroll, first)
         return fused.from_layout(xb, scfg.horizon)[..., : x.shape[-1]]
     step = _fused_step(model_cfg, scfg, sched, coef, fparams, film, start, goal, field, noise,
-                       local_map)  # fmt: skip
+                       local_map, scales)  # fmt: skip
     return path_of(denoise_loop(step, jax.vmap(with_carry)(x), n, unroll, first))
 
 
