@@ -51,10 +51,11 @@ def run(args) -> int:
     valid = bool(np.asarray(res.valid)[0])
     length = float(np.asarray(res.length)[0])
     dt = time.perf_counter() - t0
-    if not valid:
+    why = None
+    if not valid:  # on the occupancy the planner scored on
         ends = (np.asarray([start], np.float32), np.asarray([goal], np.float32))
         free = default_free_masks(planner.cfg, image[None], *ends)[0]
-    why = None if valid else diagnose_problem(free, start, goal)
+        why = diagnose_problem(free, start, goal)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     save_png(out, overlay_paths(image, [path], start, goal, colors=[RED if valid else ORANGE]))

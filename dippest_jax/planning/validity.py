@@ -13,6 +13,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from dippest_jax.model.api import FLOOR_MIN_CONTRAST
+
 DENSE = 8  # points checked per segment (segments are ~1-2 px long, so this is sub-pixel)
 
 
@@ -21,13 +23,18 @@ def free_mask_from_image(image_u8, threshold: float = 0.5):
     free; luminance 0.299 R + 0.587 G + 0.114 B). Computed exactly, in integers, so that a NumPy
     image (answered with NumPy, on the host: no device program) and a JAX array give the same
     mask."""
+    return _luma_int(image_u8) > math.floor(float(threshold) * 255_000)
+
+
+def _luma_int(image_u8):
+    """image [..., 3] uint8 -> [...] int32: 1000 * 255 * luminance, exact (NumPy or JAX as the
+    image)."""
     xp = np if isinstance(image_u8, np.ndarray) else jnp
     rgb = image_u8.astype(xp.int32)
-    lum = rgb[..., 0] * 299 + rgb[..., 1] * 587 + rgb[..., 2] * 114  # 1000 * 255 * luminance
-    return lum > math.floor(float(threshold) * 255_000)
+    return rgb[..., 0] * 299 + rgb[..., 1] * 587 + rgb[..., 2] * 114
 
 
-def free_mask_floor_relative(image_u8, starts, goals, min_contrast: float = 0.25):
+def free_mask_floor_relative(image_u8, starts, goals, min_contrast: float = FLOOR_MIN_CONTRAST):
     """image [B, H, W, 3] uint8, starts/goals [B, 2] pixels (x = column, y = row) -> [B, H, W]
     bool: the free space as a network with ``LayoutConfig.image_input="floor"`` reads it
     (:func:`dippest_jax.model.floor_relative`): free where the luminance lies less than half the
@@ -35,8 +42,7 @@ def free_mask_floor_relative(image_u8, starts, goals, min_contrast: float = 0.25
     farthest pixel's (at least ``min_contrast``). On a black-and-white map with an obstacle this
     is :func:`free_mask_from_image`'s mask. Exact in integers, NumPy or JAX as the image."""
     xp = np if isinstance(image_u8, np.ndarray) else jnp
-    rgb = image_u8.astype(xp.int32)
-    lum = rgb[..., 0] * 299 + rgb[..., 1] * 587 + rgb[..., 2] * 114  # 1000 * 255 * luminance
+    lum = _luma_int(image_u8)
     _, h, w = lum.shape
     b = xp.arange(lum.shape[0])
 
