@@ -20,6 +20,7 @@ from dippest_jax.planning.dippest import (
 )
 from dippest_jax.planning.lk import LKConfig
 from dippest_jax.planning.selection import horizon_bucket
+from tests.helpers import TINY_NET
 
 pytestmark = pytest.mark.usefixtures("fast_compile")  # one compile a test: see conftest
 
@@ -121,11 +122,7 @@ def test_step_with_local_map_features(setup):
     the paper's network."""
     cfg, params = setup
     mcfg = M.make_config(
-        width=16,
-        blocks=(1, 1, 1, 1),
-        down_dims=(16, 32),
-        kernel_size=3,
-        step_embed_dim=16,
+        **TINY_NET,
         local=dict(channels=16),
         layout=M.LayoutConfig(image_input="floor"),
     )

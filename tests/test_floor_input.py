@@ -15,6 +15,7 @@ from dippest_jax.io import checkpoint
 from dippest_jax.training.data import make_problems
 from dippest_jax.training.data.colour import colourise
 from dippest_jax.training.train import TrainConfig, _warm_start_params
+from tests.helpers import TINY_NET
 
 pytestmark = pytest.mark.usefixtures("fast_compile")  # one compile a test: see conftest
 
@@ -23,11 +24,7 @@ SIZE = 32
 
 def _cfg(image_input="floor"):
     return M.make_config(
-        width=16,
-        blocks=(1, 1, 1, 1),
-        down_dims=(16, 32),
-        kernel_size=3,
-        step_embed_dim=16,
+        **TINY_NET,
         local=dict(channels=16),
         layout=M.LayoutConfig(image_size=(SIZE, SIZE), image_input=image_input),
     )
@@ -87,11 +84,7 @@ def test_a_floor_network_reads_a_colourised_map_as_the_black_and_white_one(maps)
 
 def test_encode_image_asks_for_the_start_and_the_goal():
     cfg = M.make_config(
-        width=16,
-        blocks=(1, 1, 1, 1),
-        down_dims=(16, 32),
-        kernel_size=3,
-        step_embed_dim=16,
+        **TINY_NET,
         layout=M.LayoutConfig(image_size=(SIZE, SIZE), image_input="floor"),
     )
     params = M.init_params(cfg, jax.random.key(0))
@@ -122,14 +115,7 @@ def test_checkpoints_record_the_image_input(tmp_path):
 
 
 def test_train_config_takes_the_layout_and_warm_starts_across_inputs(tmp_path):
-    model = dict(
-        width=16,
-        blocks=[1, 1, 1, 1],
-        down_dims=[16, 32],
-        kernel_size=3,
-        step_embed_dim=16,
-        local=dict(channels=16),
-    )
+    model = dict(TINY_NET, local=dict(channels=16))
     rgb = TrainConfig(map_size=SIZE, model=model)
     floor = TrainConfig(map_size=SIZE, model=dict(model, layout={"image_input": "floor"}))
     assert floor.model_config().layout == M.LayoutConfig(

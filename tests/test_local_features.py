@@ -11,18 +11,14 @@ from dippest_jax.diffusion.sampler import SamplerConfig, make_sample_fn
 from dippest_jax.io import checkpoint
 from dippest_jax.training.data import make_problems
 from dippest_jax.training.data.dataset import FIELD_NONE, clearance_weight, field_values
-from tests.helpers import random_problem
+from tests.helpers import TINY_NET, random_problem
 
 pytestmark = pytest.mark.usefixtures("fast_compile")  # one compile a test: see conftest
 
 
 def _cfg(**local):
     return M.make_config(
-        width=16,
-        blocks=(1, 1, 1, 1),
-        down_dims=(16, 32),
-        kernel_size=3,
-        step_embed_dim=16,
+        **TINY_NET,
         local={"channels": 16, **local},
     )
 
