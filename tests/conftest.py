@@ -14,6 +14,11 @@ if _OWN_CACHE:
 os.environ.setdefault("DIPPEST_CACHE_DIR", os.environ["JAX_COMPILATION_CACHE_DIR"])
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
+# XLA with most optimisations off (here and in the subprocesses): the programs compute the same
+# thing, and the suite's time is mostly compiling (on the 2-core CPU the suite runs ~15 % faster;
+# the optimised programs are the benchmarks' business). JAX_DISABLE_MOST_OPTIMIZATIONS=0 turns
+# them back on.
+os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
 
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
@@ -43,14 +48,25 @@ def rng():
     return np.random.default_rng(1234)
 
 
-@pytest.fixture(scope="module")
-def fast_compile():
-    """XLA with most optimisations off, for modules whose time is one large MJX compile (the
-    programs compute the same thing; on CPU the compile is ~15-25 % shorter)."""
-    prev = jax.config.read("jax_disable_most_optimizations")
-    jax.config.update("jax_disable_most_optimizations", True)
-    yield
-    jax.config.update("jax_disable_most_optimizations", prev)
+def pytest_addoption(parser):
+    parser.addoption(
+        "--slow",
+        action="store_true",
+        help="also run the tests marked slow: larger variants of faster tests (~2 min more)",
+    )
+
+
+def pytest_configure(config):
+    config.addinivalue_line("markers", "slow: a larger variant of a faster test (run with --slow)")
+
+
+def pytest_collection_modifyitems(config, items):
+    if config.getoption("--slow"):
+        return
+    skip = pytest.mark.skip(reason="a larger variant of a faster test: run with --slow")
+    for item in items:
+        if "slow" in item.keywords:
+            item.add_marker(skip)
 
 
 def pytest_unconfigure(config):

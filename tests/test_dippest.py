@@ -22,8 +22,6 @@ from dippest_jax.planning.lk import LKConfig
 from dippest_jax.planning.selection import horizon_bucket
 from tests.helpers import TINY_NET
 
-pytestmark = pytest.mark.usefixtures("fast_compile")  # one compile a test: see conftest
-
 H, W = 48, 64
 
 

@@ -11,8 +11,6 @@ from dippest_jax.planning.dippest import DiPPeSTConfig, init, step
 from dippest_jax.planning.planner import DEFAULT_CHECKPOINT, load_planner
 from dippest_jax.planning.validity import densify
 
-pytestmark = pytest.mark.usefixtures("fast_compile")  # one compile a test: see conftest
-
 S = 100
 FAST_CHECKPOINT = DEFAULT_CHECKPOINT.parent / "dipper_fast"  # one U-Net level (its README)
 BOX = (slice(95, 125), slice(30, 58))  # rows, cols of the obstacle before the camera shift
@@ -45,7 +43,12 @@ def _init(cfg, params, f0):
     return go(jnp.asarray(f0))
 
 
-@pytest.mark.parametrize("checkpoint", [DEFAULT_CHECKPOINT, FAST_CHECKPOINT], ids=lambda p: p.name)
+# the shipped default network in the guided test below and, without guidance, with --slow
+@pytest.mark.parametrize(
+    "checkpoint",
+    [pytest.param(DEFAULT_CHECKPOINT, marks=pytest.mark.slow), FAST_CHECKPOINT],
+    ids=lambda p: p.name,
+)
 def test_local_plans_avoid_the_obstacle_the_global_plan_passes_close_to(checkpoint):
     if not checkpoint.is_dir():
         pytest.skip(f"no shipped checkpoint {checkpoint.name}")

@@ -12,8 +12,6 @@ import pytest
 from dippest_jax.io import checkpoint
 from dippest_jax.sim import evaluate as E
 
-pytestmark = pytest.mark.usefixtures("fast_compile")
-
 TINY = [
     "--res", "64x48", "--steps", "2", "--replans", "1", "--buckets", "32", "--waypoints", "8",
     "--lk-window", "11", "--lk-levels", "2", "--oracle-cell", "0.25",
@@ -111,32 +109,39 @@ def test_eval_sim_resumes_an_interrupted_run(tiny_ckpt, tmp_path):
     assert main(args(cut, "--seed", "1")) == 2  # another run's folder
 
 
+def _legged_args(methods, chunk, ckpt, out):
+    return (
+        f"eval-sim --world legged --methods {methods} --settings static_medium --episodes 2 "
+        f"--chunk {chunk} --seconds 0.2 --plan-hz 10 --ablations none --videos 0"
+    ).split() + ["--checkpoint", ckpt, "--out", str(out), *TINY]
+
+
 def test_dippest_drives_the_legged_go1_in_eval_sim(tiny_ckpt, tmp_path):
     """The legged world (the shipped policy walking in MJX), DiPPeST and the straight line: the
-    Go1 walks on plans from its own head camera, the episodes end with their world's metrics,
-    and a Go1 of a batch of two walks as it walks alone."""
+    Go1 walks on plans from its own head camera, and the episodes end with their world's
+    metrics."""
     from dippest_jax.cli import main
 
     out = tmp_path / "legged"
-    args = (
-        "eval-sim --world legged --methods dippest,line --settings static_medium --episodes 2 "
-        "--chunk 2 --seconds 0.2 --plan-hz 10 --ablations none --videos 0"
-    ).split() + ["--checkpoint", tiny_ckpt, "--out", str(out), *TINY]
-    assert main(args) == 0
+    assert main(_legged_args("dippest,line", 2, tiny_ckpt, out)) == 0
     recs = _records(out)
     for r in recs.values():
         assert not r["failed"].any() and not r["plan_failed"].any()
         assert np.all(r["path_length"] > 0) and np.allclose(r["time"], 0.2, atol=1e-3)
     res = json.loads((out / "results.json").read_text())
     assert res["config"]["world"] == "legged" and res["table1"]["dippest"]["n"] == 2
-    # the Go1 of a batch of two walks as one alone (DiPPeST's batched step is
-    # test_dippest.py's)
-    alone = tmp_path / "alone"
-    args1 = [a if a != str(out) else str(alone) for a in args]
-    args1[args1.index("--chunk") + 1] = "1"
-    assert main(args1 + ["--methods", "line"]) == 0
-    a, b = recs["line-static_medium-robot_eye-64x48"], _records(alone)
-    b = b["line-static_medium-robot_eye-64x48"]
+
+
+@pytest.mark.slow
+def test_a_legged_go1_of_a_batch_of_two_walks_as_it_walks_alone(tiny_ckpt, tmp_path):
+    """The legged world's episodes two at once and one at a time end alike (DiPPeST's batched
+    step is test_dippest.py's; the kinematic world's, test_kinematic_env.py's)."""
+    from dippest_jax.cli import main
+
+    cell = "line-static_medium-robot_eye-64x48"
+    for chunk in (2, 1):
+        assert main(_legged_args("line", chunk, tiny_ckpt, tmp_path / f"c{chunk}")) == 0
+    a, b = _records(tmp_path / "c2")[cell], _records(tmp_path / "c1")[cell]
     for k in ("collided", "reached", "fell", "time"):
         np.testing.assert_array_equal(a[k], b[k])
     np.testing.assert_allclose(a["path_length"], b["path_length"], rtol=1e-4, atol=1e-5)

@@ -17,8 +17,6 @@ from dippest_jax.training.data.colour import colourise
 from dippest_jax.training.train import TrainConfig, _warm_start_params
 from tests.helpers import TINY_NET
 
-pytestmark = pytest.mark.usefixtures("fast_compile")  # one compile a test: see conftest
-
 SIZE = 32
 
 

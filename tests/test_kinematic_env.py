@@ -18,8 +18,6 @@ from mjx_env.kinematic import (
 )
 from mjx_env.scene import BOX, SPHERE, Scene, make_scene_config
 
-pytestmark = pytest.mark.usefixtures("fast_compile")  # one compile a test: see conftest
-
 CFG = EnvConfig(camera=d435i(64, 48))
 
 

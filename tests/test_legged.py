@@ -15,8 +15,6 @@ from mjx_env.camera import d435i
 from mjx_env.kinematic import EnvConfig
 from mjx_env.scene import make_scene_config
 
-pytestmark = pytest.mark.usefixtures("fast_compile")
-
 SHIPPED = Path(__file__).resolve().parents[1] / "checkpoints" / "go1_policy"
 
 

@@ -13,8 +13,6 @@ from dippest_jax.training.data import make_problems
 from dippest_jax.training.data.dataset import FIELD_NONE, clearance_weight, field_values
 from tests.helpers import TINY_NET, random_problem
 
-pytestmark = pytest.mark.usefixtures("fast_compile")  # one compile a test: see conftest
-
 
 def _cfg(**local):
     return M.make_config(

@@ -24,8 +24,6 @@ from mjx_env.camera import d435i
 from mjx_env.kinematic import EnvConfig, observe, reset
 from mjx_env.video import write_episode
 
-pytestmark = pytest.mark.usefixtures("fast_compile")  # one compile a test: see conftest
-
 H, W = 48, 64
 
 

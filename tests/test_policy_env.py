@@ -11,8 +11,6 @@ pytest.importorskip("brax")
 
 from mjx_env.policy import ACTION_SIZE, OBS_SIZE, JoystickConfig, make_env  # noqa: E402
 
-pytestmark = pytest.mark.usefixtures("fast_compile")
-
 
 def test_joystick_task_reset_reward_fall_and_bad_actions():
     env = make_env(JoystickConfig())

@@ -7,8 +7,6 @@ from dippest_jax.diffusion.sampler import SamplerConfig, make_sample_fn, sample
 from dippest_jax.exec import ExecConfig, KernelConfig
 from tests.helpers import random_problem
 
-pytestmark = pytest.mark.usefixtures("fast_compile")  # one compile a test: see conftest
-
 
 def _inputs(rng, b):
     img, s, g, _, _ = random_problem(rng, b)
