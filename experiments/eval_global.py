@@ -109,6 +109,13 @@ def main(argv=None):
         "(GuidanceConfig.spread; e.g. 1 0.4: every other sample at 0.4 of the scale)",
     )
     p.add_argument(
+        "--route",
+        type=float,
+        default=None,
+        help="weight of the route valley in the guidance (GuidanceConfig.route; networks with "
+        "propagated fields, model.LocalConfig.propagate)",
+    )
+    p.add_argument(
         "--image-input",
         choices=("rgb", "floor"),
         default=None,
@@ -119,6 +126,8 @@ def main(argv=None):
     args = p.parse_args(argv)
     if args.guidance is not None and not 0 <= args.guidance < float("inf"):
         p.error(f"--guidance: expected a finite number >= 0, got {args.guidance}")
+    if args.route is not None and not 0 <= args.route < float("inf"):
+        p.error(f"--route: expected a finite number >= 0, got {args.route}")
     if args.spread is not None and not all(0 <= f < float("inf") for f in args.spread):
         p.error(f"--spread: expected finite numbers >= 0, got {args.spread}")
 
@@ -148,6 +157,8 @@ def main(argv=None):
         guide = planner.guidance if args.guidance is None else GuidanceConfig(scale=args.guidance)
         if args.spread is not None:
             guide = dataclasses.replace(guide, spread=tuple(args.spread))
+        if args.route is not None:
+            guide = dataclasses.replace(guide, route=args.route)
         scale = guide.scale
         for sch, st, inpaint, ns in settings(args.quick):
             r = evaluate(
@@ -216,6 +227,7 @@ def main(argv=None):
                 "n": args.n,
                 "seed": args.seed,
                 "guidance": args.guidance,
+                "route": args.route,
                 "image_input": args.image_input,
                 "spread": args.spread,
                 "results": results,

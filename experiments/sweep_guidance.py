@@ -6,13 +6,15 @@ Plans ``--n`` problems of ``--seed`` (default 3,000,000: neither a training seed
 held-out seed 10**6 of ``eval_global.py``, so a scale picked here is not picked on the figures
 reported), drawn at the network's own map size, with DDIM-10 and endpoint inpainting, once for
 every guidance scale (:mod:`dippest_jax.diffusion.guidance`, its other settings at their
-defaults) and every ``--samples`` count, with the same noise. Prints and writes (``--out``,
-JSON and a Markdown table) success, success where the straight start-goal line is blocked,
-and the mean length ratio over successes. ``--record`` writes each checkpoint's best scale
-(:func:`best_scale`) into its ``metadata.guidance``, which ``load_planner`` plans with by
-default (``Planner.guidance``). The scale that suits a network depends on how well
-it reads the map: a map-blind network needs a strong push (30 for the shipped checkpoints); for
-a network whose plans already follow the map a strong push mostly lengthens its paths
+defaults) and every ``--samples`` count, with the same noise; ``--routes`` also sweeps the
+weight of the route valley (``GuidanceConfig.route``, networks with propagated fields).
+Prints and writes (``--out``, JSON and a Markdown table) success, success where the straight
+start-goal line is blocked, and the mean length ratio over successes. ``--record`` writes
+each checkpoint's best scale (:func:`best_scale`) into its ``metadata.guidance``, which
+``load_planner`` plans with by default (``Planner.guidance``). The scale that suits a network
+depends on how well it reads the map: a map-blind network needs a strong push (30 for the
+shipped checkpoints); for a network whose plans already follow the map a strong push mostly
+lengthens its paths
 (docs/local_features.md, "Light guidance").
 """
 
@@ -28,6 +30,14 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--checkpoint", nargs="+", default=["checkpoints/dipper_bw"])
     p.add_argument("--scales", type=float, nargs="+", default=[0, 1, 2, 3, 5, 10, 20, 30])
+    p.add_argument(
+        "--routes",
+        type=float,
+        nargs="+",
+        default=[0],
+        help="route-valley weights (GuidanceConfig.route; networks with propagated fields), each "
+        "swept with every scale",
+    )
     p.add_argument("--samples", type=int, nargs="+", default=[1])
     p.add_argument("--n", type=int, default=200, help="validation problems")
     p.add_argument("--seed", type=int, default=3_000_000, help="validation generator seed")
@@ -42,11 +52,14 @@ def main(argv=None):
     for s in args.scales:
         if not 0 <= s < float("inf"):
             p.error(f"--scales: expected finite numbers >= 0, got {s}")
+    if any(not 0 <= r < float("inf") for r in args.routes):
+        p.error(f"--routes: expected finite numbers >= 0, got {args.routes}")
     if any(k < 1 for k in args.samples):
         p.error(f"--samples: expected counts >= 1, got {args.samples}")
     if args.n < 1:
         p.error(f"--n: expected at least 1 problem, got {args.n}")
 
+    from dippest_jax.diffusion.guidance import GuidanceConfig
     from dippest_jax.planning.planner import load_planner
     from dippest_jax.training.data import make_problems
     from dippest_jax.training.evaluate import evaluate, problem_kw, straight_line_free
@@ -59,22 +72,27 @@ def main(argv=None):
         probs = make_problems(args.seed, args.n, **problem_kw(planner))
         blocked = ~straight_line_free(probs["free"], probs["start"], probs["goal"])
         for ns in args.samples:
-            for scale in args.scales:
+            for route, scale in [(w, s) for w in args.routes for s in args.scales]:
+                if route and not scale:
+                    continue  # the route valley acts through guidance: scale 0 is off
                 t0 = time.perf_counter()
-                r = evaluate(planner, probs, num_samples=ns, guidance=float(scale))
+                guide = GuidanceConfig(scale=float(scale), route=float(route))
+                r = evaluate(planner, probs, num_samples=ns, guidance=guide)
                 v = r["valid"]
                 row = dict(
                     checkpoint=ck,
                     samples=ns,
                     scale=float(scale),
+                    route=float(route),
                     success=float(v.mean()),
                     line_blocked=float(v[blocked].mean()) if blocked.any() else float("nan"),
                     length_ratio=float(r["ratio"][v].mean()) if v.any() else float("nan"),
                 )
                 rows.append(row)
                 print(
-                    f"{ck} samples {ns} scale {scale:g}: success {row['success']:.3f}, line "
-                    f"blocked {row['line_blocked']:.3f}, length ratio {row['length_ratio']:.3f} "
+                    f"{ck} samples {ns} scale {scale:g} route {route:g}: success "
+                    f"{row['success']:.3f}, line blocked {row['line_blocked']:.3f}, length ratio "
+                    f"{row['length_ratio']:.3f} "
                     f"({time.perf_counter() - t0:.1f} s)",
                     flush=True,
                 )
@@ -83,11 +101,11 @@ def main(argv=None):
     lines = [
         f"Seed {args.seed}, {args.n} problems, DDIM-10 with inpainting.",
         "",
-        "| checkpoint | samples | scale | success | line blocked | length ratio |",
-        "|---|---|---|---|---|---|",
+        "| checkpoint | samples | scale | route | success | line blocked | length ratio |",
+        "|---|---|---|---|---|---|---|",
     ]
     lines += [
-        f"| {r['checkpoint']} | {r['samples']} | {r['scale']:g} | "
+        f"| {r['checkpoint']} | {r['samples']} | {r['scale']:g} | {r['route']:g} | "
         f"{r['success'] * 100:.1f} % | {r['line_blocked'] * 100:.1f} % | {r['length_ratio']:.3f} |"
         for r in rows
     ]
@@ -100,19 +118,24 @@ def main(argv=None):
             best = best_scale([r for r in rows if r["checkpoint"] == ck])
             update_metadata(
                 ck,
-                guidance={"scale": best["scale"]},
-                guidance_sweep={**meta, **best, "scales": [float(s) for s in args.scales]},
+                guidance={"scale": best["scale"], "route": best["route"]},
+                guidance_sweep={
+                    **meta,
+                    **best,
+                    "scales": [float(s) for s in args.scales],
+                    "routes": [float(w) for w in args.routes],
+                },
             )
-            print(f"{ck}: recorded guidance scale {best['scale']:g}")
+            print(f"{ck}: recorded guidance scale {best['scale']:g}, route {best['route']:g}")
 
 
 def best_scale(rows: list[dict]) -> dict:
     """The row of the highest success at the fewest samples among ``rows`` (one checkpoint's),
-    ties broken by the shorter paths, then by the smaller scale."""
+    ties broken by the shorter paths, then by the smaller scale and route weight."""
     few = min(r["samples"] for r in rows)
     cand = [r for r in rows if r["samples"] == few]
     ratio = lambda r: r["length_ratio"] if r["length_ratio"] == r["length_ratio"] else 1e9  # noqa: E731
-    return min(cand, key=lambda r: (-r["success"], ratio(r), r["scale"]))
+    return min(cand, key=lambda r: (-r["success"], ratio(r), r["scale"], r.get("route", 0.0)))
 
 
 if __name__ == "__main__":

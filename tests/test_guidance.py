@@ -85,6 +85,7 @@ def test_guidance_config_and_missing_cost_maps_are_clear_errors(tiny):
         (GuidanceConfig(scale=1.0, sigmas=()), "sigmas"),
         (GuidanceConfig(scale=1.0, spread=(1.0, -0.5)), "spread"),
         (GuidanceConfig(scale=1.0, spread=[1.0]), "spread"),
+        (GuidanceConfig(scale=1.0, route=float("nan")), "route"),
     ):
         with pytest.raises(ValueError, match=f"guidance.{field}"):
             check_sampler_config(cfg, SamplerConfig(horizon=16, guidance=bad))
@@ -93,6 +94,10 @@ def test_guidance_config_and_missing_cost_maps_are_clear_errors(tiny):
     with pytest.raises(ValueError, match="costs"):
         z, keys = jnp.zeros((1, 2)), jax.random.split(jax.random.key(0), 1)
         sample_from_cond(cfg, scfg, params, cond, z, z, keys, costs=None)
+    with pytest.raises(ValueError, match="guidance.route"):  # a network without fields
+        z, keys = jnp.zeros((1, 2)), jax.random.split(jax.random.key(0), 1)
+        route = SamplerConfig(horizon=16, guidance=GuidanceConfig(scale=1.0, route=2.0))
+        sample_from_cond(cfg, route, params, cond, z, z, keys, costs=jnp.zeros((1, 8, 8)))
     planner = Planner(cfg, params, "tiny", horizon_buckets=(16,))
     img = np.full((1, 100, 100, 3), 255, np.uint8)
     with pytest.raises(TypeError, match="guidance"):
@@ -150,3 +155,32 @@ def test_guidance_helps_the_shipped_checkpoint_on_held_out_problems():
     plain = evaluate(planner, probs)["valid"]
     guided = evaluate(planner, probs, guidance=30.0)["valid"]
     assert guided.sum() >= plain.sum() + 3, (plain.sum(), guided.sum())
+
+
+def test_the_route_valley_is_zero_on_the_route_and_steers_a_propagating_network():
+    """GuidanceConfig.route: the valley d_start + d_goal - min from a propagating network's
+    fields, and a plan guided by it differs from one without it (the same keys)."""
+    from dippest_jax import model as M
+    from dippest_jax.diffusion.guidance import route_cost
+    from tests.helpers import TINY_NET
+
+    # fields of a straight corridor from (0, 0) to (7, 0): d_s = x, d_g = 7 - x on row 0
+    fmap = np.zeros((8, 8, 16), np.float32)
+    xx = np.arange(8, dtype=np.float32)[None, :].repeat(8, 0)
+    yy = np.arange(8, dtype=np.float32)[:, None].repeat(8, 1)
+    fmap[..., 10] = np.hypot(xx, yy) / 10
+    fmap[..., 11] = np.hypot(7 - xx, yy) / 10
+    v = np.asarray(route_cost(jnp.asarray(fmap), (8, 8)))
+    np.testing.assert_allclose(v[0], 0.0, atol=1e-6)
+    assert (v[1:].min(axis=1) > 0).all() and np.all(np.diff(v[:, 3]) > 0)
+    cfg = M.make_config(**TINY_NET, local={"channels": 16, "propagate": 8})
+    planner = Planner(cfg, M.init_params(cfg, jax.random.key(3)), "tiny", horizon_buckets=(16,))
+    free = _block_map()
+    img = np.repeat(np.where(free, 255, 0).astype(np.uint8)[None, ..., None], 3, -1)
+    s, g = np.float32([[20, 52]]), np.float32([[80, 52]])
+    run = lambda gd: np.asarray(planner.plan(img, s, g, jax.random.key(4), guidance=gd).paths)
+    plain, routed = run(GuidanceConfig(scale=5.0)), run(GuidanceConfig(scale=5.0, route=20.0))
+    assert np.isfinite(routed).all() and not np.allclose(plain, routed)
+    # a planner that records a route weight keeps it when a call names only a scale
+    planner.guidance = GuidanceConfig(scale=30.0, route=20.0)
+    np.testing.assert_array_equal(run(5.0), routed)

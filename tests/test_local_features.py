@@ -213,3 +213,80 @@ def test_compact_state_round_trip(tmp_path):
     (tmp_path / files[-1].name).unlink()
     with pytest.raises(FileNotFoundError, match="missing"):
         load_compact_state(tmp_path, init_state(tc))
+
+
+def test_the_wavefront_finds_least_cost_distances_around_walls():
+    from dippest_jax.model.networks import FIELD_BIG, wavefront
+
+    h = w = 9
+    cost = np.ones((1, h, w), np.float32)
+    d = np.asarray(wavefront(jnp.asarray(cost), jnp.array([[[0, 0]]]), 16))[0, ..., 0]
+    yy, xx = np.mgrid[0:h, 0:w]
+    octile = np.maximum(xx, yy) + (np.sqrt(2) - 1) * np.minimum(xx, yy)
+    np.testing.assert_allclose(d, octile, rtol=1e-6)
+    # a wall of costly cells with one gap at the bottom: the far side is reached through it
+    cost[0, :-1, 4] = 100.0
+    d = np.asarray(wavefront(jnp.asarray(cost), jnp.array([[[0, 0], [8, 0]]]), 40))[0]
+    assert d[0, 8, 0] > 8 + 7  # down to the gap and back up, not the 8 cells straight across
+    assert d[0, 8, 0] < 100
+    np.testing.assert_allclose(d[0, 8, 1], d[0, 0, 0], atol=1e-5)  # both fields alike: 0 there
+    # too few sweeps leave far cells unreached
+    far = np.asarray(wavefront(jnp.asarray(cost), jnp.array([[[0, 0]]]), 3))[0, 8, 8, 0]
+    assert far == FIELD_BIG
+    # directional costs: a wall between columns 3 and 4, costly to cross only
+    from dippest_jax.model.networks import WAVE_OFFSETS
+
+    step = np.ones((1, h, w, 8), np.float32)
+    for k, (_, dx) in enumerate(WAVE_OFFSETS):
+        if dx == -1:  # entering column 4 from column 3, or 3 from 4
+            step[0, :-1, 4, k] = 100.0
+        if dx == 1:
+            step[0, :-1, 3, k] = 100.0
+    d = np.asarray(wavefront(jnp.asarray(step), jnp.array([[[0, 0]]]), 40))[0, ..., 0]
+    np.testing.assert_allclose(d[:, :4], octile[:, :4], rtol=1e-6)  # its own side: unchanged
+    assert 8 + 4 < d[0, 4] < 100  # the far side, through the gap in the bottom row
+
+
+def test_the_wavefront_gradient_equals_differentiating_its_sweeps():
+    """The custom gradient (subtree sums over the least-cost tree) against autodiff through
+    the unrolled sweeps, for both kinds of cost."""
+    from dippest_jax.model.networks import _wave_forward, _wave_steps, wavefront
+
+    seeds = jnp.array([[[3, 0], [20, 20]], [[0, 12], [12, 0]]], jnp.int32)
+    w = jax.random.normal(jax.random.key(1), (2, 16, 16, 2))
+    for shape in ((2, 16, 16, 8), (2, 16, 16)):
+        cost = jax.random.uniform(jax.random.key(0), shape) + 0.1
+
+        def loss(f):
+            return lambda c: jnp.sum(w * jnp.minimum(f(c), 4.0))
+
+        ours = jax.grad(loss(lambda c: wavefront(c, jnp.minimum(seeds, 15), 24)))(cost)
+        ref = jax.grad(
+            loss(lambda c: _wave_forward(_wave_steps(c), jnp.minimum(seeds, 15), 24)[0])
+        )(cost)
+        np.testing.assert_allclose(np.asarray(ours), np.asarray(ref), atol=1e-4)
+        assert float(jnp.abs(ref).max()) > 1
+
+
+def test_a_propagating_head_feeds_its_fields_to_the_waypoints(rng):
+    from dippest_jax.model.config import FIELD_FEATURES
+    from dippest_jax.model.networks import FIELD_CLIP
+
+    cfg = _cfg(propagate=24)
+    params = M.init_params(cfg, jax.random.key(2))
+    assert "cost" in params["local"] and "fields" not in params["local"]
+    img, s, g, _, _ = random_problem(rng, 2)
+    cond, fmap, fields = M.encode_problem(cfg, params, img, s, g, with_fields=True)
+    assert fmap.shape[-1] == 16 and fields.shape == fmap.shape[:3] + (2,)
+    feats = np.asarray(fmap[..., 16 - FIELD_FEATURES :])
+    np.testing.assert_allclose(feats[..., :2], np.minimum(np.asarray(fields), FIELD_CLIP))
+    assert np.all(np.abs(feats[..., 2:]) <= 1 + 1e-5)
+    # each field is 0 at its own endpoint's cell
+    assert np.isclose(np.asarray(fields).min(axis=(1, 2)), 0).all()
+    # the encoder is trained through the propagated fields
+    grad = jax.grad(
+        lambda p: jnp.sum(M.encode_problem(cfg, p, img, s, g, with_fields=True)[2][..., 1])
+    )(params)
+    assert float(jnp.abs(grad["local"]["cost"]["kernel"]).sum()) > 0
+    with pytest.raises(ValueError, match="propagate"):
+        _cfg(channels=16, propagate=-1)

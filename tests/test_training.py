@@ -51,6 +51,57 @@ def test_buckets_are_nested(problems):
     assert b[128]["path"].shape[1:] == (128, 2)
 
 
+def test_thinned_paths_keep_every_stride_th_point_and_the_goal(problems):
+    from dippest_jax.training.train import thin_paths
+
+    path, n = problems["path"], problems["n_points"]
+    thin, m = thin_paths(path, n, 2)
+    assert thin.shape[1] == (path.shape[1] - 1 + 1) // 2 + 1
+    for i in range(len(n)):
+        want = np.concatenate([path[i, : n[i] - 1 : 2], path[i, n[i] - 1 : n[i]]])
+        np.testing.assert_array_equal(thin[i, : m[i]], want)
+        pad = thin[i, m[i] :]  # the goal repeated (the stored paths' padding, to float rounding)
+        np.testing.assert_allclose(pad, np.broadcast_to(problems["goal"][i], pad.shape), atol=1e-4)
+    assert thin_paths(path, n, 1)[0] is path
+    # bucket sizes count the thinned points
+    b = bucket_data(problems, (64,), stride=2)
+    assert len(b[64]["free"]) == int((m <= 64).sum()) > int((n <= 64).sum())
+
+
+def test_a_network_smaller_than_its_maps_trains_on_resized_maps(problems, tmp_path):
+    """net_size: the batch's images come at the network's size, its points scaled into them;
+    the checkpoint records the map size, and the planner reads the full-size maps."""
+    from dippest_jax.planning.planner import load_planner
+    from dippest_jax.training.evaluate import problem_kw
+    from dippest_jax.training.train import make_batch
+
+    tc = tiny_train_config(net_size=50, buckets=(128,), steps=2, batch_size=4)
+    assert tc.path_stride == 2 and tc.model_config().layout.image_size == (50, 50)
+    data = bucket_data(problems, (128,), tc.path_stride)[128]
+    img, s, g, p, _ = make_batch(tc, data, jax.random.key(0))
+    assert img.shape == (4, 50, 50, 3) and p.shape == (4, 128, 2)
+    assert float(img.min()) >= 0 and float(img.max()) <= 1
+    assert float(np.max(np.asarray(p))) <= 49 and float(np.max(np.asarray(s))) <= 49
+    # the points step at most ~1.5 network px
+    assert float(np.max(np.linalg.norm(np.diff(np.asarray(p), axis=1), axis=-1))) < 1.5
+    train(tc, tmp_path / "run", problems, progress=False)
+    planner = load_planner(tmp_path / "run" / "model")
+    assert planner.map_size == 100 and problem_kw(planner) == {}
+    r = planner.plan(
+        np.stack(
+            [np.repeat(f[..., None], 3, -1).astype(np.uint8) * 255 for f in problems["free"][:2]]
+        ),
+        problems["start"][:2],
+        problems["goal"][:2],
+        jax.random.key(1),
+        free_masks=problems["free"][:2],
+    )
+    assert r.paths.shape[0] == 2 and np.isfinite(np.asarray(r.paths)).all()
+    assert float(np.max(np.asarray(r.paths))) <= 99.5
+    with pytest.raises(ValueError, match="net_size"):
+        TrainConfig(net_size=120)
+
+
 def test_config_json_roundtrip():
     tc = TrainConfig()
     d = json.loads(json.dumps(tc.to_dict()))

@@ -68,6 +68,7 @@ def run(args) -> int:
         "steps": args.steps,
         "num_samples": args.samples,
         "guidance": planner.guidance.scale if args.guidance is None else args.guidance,
+        "route": planner.guidance.route,
         "valid": valid,
         "diagnosis": why,
         "length_px": length,
@@ -79,6 +80,7 @@ def run(args) -> int:
         f"{'valid' if valid else 'INVALID'} path, {len(path)} points, length "
         f"{record['length_px']:.1f} px, {args.scheduler}-{args.steps} x{args.samples}"
         + (f", guidance {record['guidance']:g}" if record["guidance"] else "")
+        + (f" (route {record['route']:g})" if record["guidance"] and record["route"] else "")
         + f" ({dt:.2f} s incl. compile) -> {out}"
     )
     if why:

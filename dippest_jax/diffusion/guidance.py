@@ -38,6 +38,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from dippest_jax.model.config import FIELD_FEATURES
+
 RECOMMENDED_SCALE = 30.0
 
 
@@ -52,6 +54,12 @@ class GuidanceConfig:
     # Samples of several strengths give the shortest-valid choice of num_samples > 1 short
     # paths where light guidance suffices and valid ones where it takes more.
     spread: tuple[float, ...] = ()
+    # weight of the network's own route valley (models with LocalConfig.propagate): the
+    # propagated fields' sum d_start + d_goal minus its minimum (cost / 100 px, each field
+    # clipped at 4), resized to the cost map and added to G, so that the band is drawn to where
+    # the network's least-cost route runs as well as pushed off obstacles (value guidance, as
+    # Janner et al., arXiv 2205.09991, guide with a learned value); 0 = off
+    route: float = 0.0
 
     @property
     def on(self) -> bool:
@@ -69,6 +77,8 @@ def check_guidance_config(g: GuidanceConfig) -> None:
         raise ValueError(f"guidance.smooth: expected a number in [0, 0.5), got {g.smooth!r}")
     if not g.sigmas or any(not np.isfinite(s) or s <= 0 for s in g.sigmas):
         raise ValueError(f"guidance.sigmas: expected positive numbers, got {g.sigmas!r}")
+    if not np.isfinite(g.route) or g.route < 0:
+        raise ValueError(f"guidance.route: expected a finite number >= 0, got {g.route!r}")
     if not isinstance(g.spread, tuple) or any(
         isinstance(f, bool) or not isinstance(f, int | float) or not np.isfinite(f) or f < 0
         for f in g.spread
@@ -113,6 +123,17 @@ def obstacle_cost(free: jax.Array, sigmas=GuidanceConfig.sigmas, ref_size: int =
         x = jax.lax.conv_general_dilated(x, jnp.asarray(k)[None, None, None, :], (1, 1), "VALID")
         total = total + x[0, 0]
     return total / len(sigmas)
+
+
+def route_cost(local_map: jax.Array, shape: tuple[int, int]) -> jax.Array:
+    """local_map [h, w, C] of a propagating model (its channels C - 6 and C - 5: the clipped
+    fields from the start and to the goal, :func:`dippest_jax.model.networks.field_features`)
+    -> [H, W] = shape: d_start + d_goal minus its minimum, resized (bilinear, pixel centres
+    aligned as the waypoints read the map): 0 along the network's least-cost route, rising
+    off it."""
+    c = local_map.shape[-1]
+    both = local_map[..., c - FIELD_FEATURES] + local_map[..., c - FIELD_FEATURES + 1]
+    return jax.image.resize(both - jnp.min(both), shape, "linear")
 
 
 def gradient_field(cost: jax.Array) -> jax.Array:

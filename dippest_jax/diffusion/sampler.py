@@ -38,6 +38,7 @@ from dippest_jax.diffusion.guidance import (
     check_guidance_config,
     gradient_field,
     guide_eps,
+    route_cost,
     sample_scales,
 )
 from dippest_jax.diffusion.schedulers import (
@@ -423,6 +424,15 @@ def sample_from_cond(
                 "costs: guidance is on (scfg.guidance.scale > 0) but no cost maps given"
             )
         check_array("costs", costs, 3, (cond.shape[0], None, None), kind="float")
+        if scfg.guidance.route > 0:
+            if model_cfg.local is None or not model_cfg.local.propagate:
+                raise ValueError(
+                    "guidance.route: the route valley needs a model with propagated fields "
+                    "(model.local.propagate > 0); set it to 0 for this model"
+                )
+            hw = costs.shape[1:]
+            valley = jax.vmap(lambda m: route_cost(m, hw))(local_maps.astype(jnp.float32))
+            costs = costs + scfg.guidance.route * valley
     ex = scfg.exec if scfg.exec.resolved else resolve_exec(model_cfg, scfg, cond.shape[0])
     scfg = scfg.replace(exec=ex)
     model_cfg = with_exec_dtype(model_cfg, ex)

@@ -67,7 +67,8 @@ def _init_params(cfg: ModelConfig, key: jax.Array) -> dict:
     if cfg.local is not None:
         _, maps = _encoder(cfg, return_maps=True).apply({"params": params["encoder"]}, img)
         k_loc = jax.random.fold_in(k_enc, 1)
-        params["local"] = _local_head(cfg).init(k_loc, maps)["params"]
+        seeds = jnp.zeros((1, 2, 2), jnp.int32)
+        params["local"] = _local_head(cfg).init(k_loc, maps, seeds)["params"]
     if cfg.unet is not None:
         u = cfg.unet
         t = 2 * u.downsample_factor
@@ -191,7 +192,14 @@ def encode_problem(
         x = jnp.concatenate([image, endpoint_heatmaps(cfg, start, goal)], axis=-1)
     enc = _encoder(cfg, conv_impl, return_maps=True)
     pooled, maps = enc.apply({"params": params["encoder"]}, x)
-    local, fields = _local_head(cfg, conv_impl).apply({"params": params["local"]}, maps)
+    seeds = None
+    if cfg.local.propagate:  # the endpoints' cells of the feature map (as local_features maps)
+        fh, fw = maps[{2: 0, 4: 1}[cfg.local.stride]].shape[1:3]
+        ends = jnp.stack([start, goal], axis=1).astype(jnp.float32)  # [B, 2, 2] net frame
+        cells = (net_to_pixels(cfg, ends) + 0.5) * jnp.array([fw / w, fh / h]) - 0.5
+        hi = jnp.array([fw - 1, fh - 1])
+        seeds = jnp.clip(jnp.round(cells), 0, hi).astype(jnp.int32)
+    local, fields = _local_head(cfg, conv_impl).apply({"params": params["local"]}, maps, seeds)
     cond = make_global_cond(cfg, pooled, start, goal)
     return (cond, local, fields) if with_fields else (cond, local)
 

@@ -16,6 +16,8 @@ COORD_NORMS = ("pm1", "01")
 DTYPES = ("float32", "bfloat16", "float16")
 POOLS = ("avg", "flatten")
 LOCAL_STRIDES = (2, 4)
+# local feature channels that carry the propagated fields (LocalConfig.propagate)
+FIELD_FEATURES = 6
 IMAGE_INPUTS = ("rgb", "floor")
 
 
@@ -60,6 +62,18 @@ class LocalConfig:
     path must go. ``fields``: a 1x1 head on the feature map predicts the (scaled) geodesic
     distance from the start and to the goal; :mod:`dippest_jax.training.train` supervises it with
     the exact fields (``TrainConfig.field_weight``); sampling discards it (compiled away under jit).
+
+    ``propagate`` > 0: the distance fields are computed instead of predicted. A 1x1 head gives
+    every cell of the feature map a positive cost of entering it from each of its 8 neighbours
+    (so a wall thinner than a cell can be costly to cross), and ``propagate`` Bellman-Ford
+    sweeps of an 8-connected wavefront from the start's and the goal's cells turn it into the
+    two least-cost fields (:func:`dippest_jax.model.networks.wavefront`; a differentiable
+    planner in the manner of Value Iteration Networks, Tamar et al., arXiv 1602.02867). The last
+    ``FIELD_FEATURES`` = 6 of the ``channels`` then carry the two fields (clipped) and their
+    unit gradients, so every waypoint reads how far it is from either end and which way the
+    least-cost route runs, however long the route. ``fields`` then supervises the computed
+    fields (at the feature map's cells). The sweeps must be at least the most cells any route
+    crosses (the map's cells along the longest path).
     """
 
     channels: int = 64
@@ -67,6 +81,7 @@ class LocalConfig:
     endpoints: bool = True
     fields: bool = True
     sigma: float = 2.0
+    propagate: int = 0
 
 
 @dataclass(frozen=True)
@@ -215,6 +230,11 @@ def validate_config(cfg: ModelConfig) -> None:
             )
         if not loc.sigma > 0:
             raise ValueError(f"local.sigma: expected > 0 px, got {loc.sigma}")
+        if loc.propagate < 0 or (loc.propagate and loc.channels <= FIELD_FEATURES):
+            raise ValueError(
+                f"local.propagate: expected 0 or a positive sweep count with local.channels >"
+                f" {FIELD_FEATURES}, got propagate={loc.propagate}, channels={loc.channels}"
+            )
     if cfg.unet is not None:
         u = cfg.unet
         want = cfg.local.channels if cfg.local is not None else 0

@@ -7,6 +7,7 @@ converted from torch give the same numbers (see :mod:`dippest_jax.io.convert`).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -14,7 +15,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from dippest_jax.model.config import EncoderConfig, LocalConfig, UNetConfig
+from dippest_jax.model.config import FIELD_FEATURES, EncoderConfig, LocalConfig, UNetConfig
 
 GN_EPS = 1e-5  # torch.nn.GroupNorm default
 
@@ -133,13 +134,125 @@ class ResNetEncoder(nn.Module):
         return (pooled, maps) if self.return_maps else pooled
 
 
+FIELD_BIG = 1e3  # the wavefront's distance of a cell it has not reached
+FIELD_CLIP = 4.0  # the propagated fields are clipped here before the waypoints read them
+
+
+WAVE_OFFSETS = tuple((dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1) if dy or dx)
+
+
+def _shift(a, dy: int, dx: int, fill: float):
+    """a [B, h, w, ...] -> a[y + dy, x + dx] at every (y, x), ``fill`` off the map."""
+    h, w = a.shape[1:3]
+    pad = ((0, 0), (1, 1), (1, 1)) + ((0, 0),) * (a.ndim - 3)
+    return jnp.pad(a, pad, constant_values=fill)[:, 1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w]
+
+
+def _wave_steps(cost) -> jax.Array:
+    """cost [B, h, w] or [B, h, w, 8] -> [B, h, w, 8, 1]: the cost of the step into each cell
+    from its neighbour WAVE_OFFSETS[k] (see :func:`wavefront`)."""
+    lens = jnp.array([math.hypot(dy, dx) for dy, dx in WAVE_OFFSETS], jnp.float32)
+    cost = cost.astype(jnp.float32)
+    if cost.ndim == 3:
+        c = cost[..., None]
+        both = jnp.stack([_shift(c, dy, dx, FIELD_BIG)[..., 0] for dy, dx in WAVE_OFFSETS], -1)
+        return (0.5 * (cost[..., None] + both) * lens)[..., None]
+    return (cost * lens)[..., None]
+
+
+def _candidates(d, steps) -> jax.Array:
+    """d [B, h, w, S] -> [B, h, w, 8, S]: each cell's distance through each neighbour."""
+    near = jnp.stack([_shift(d, dy, dx, FIELD_BIG) for dy, dx in WAVE_OFFSETS], axis=3)
+    return near + steps
+
+
+def _wave_forward(steps, seeds, sweeps: int):
+    b, h, w = steps.shape[:3]
+    yy = jnp.arange(h)[None, :, None, None]
+    xx = jnp.arange(w)[None, None, :, None]
+    at = (yy == seeds[:, None, None, :, 1]) & (xx == seeds[:, None, None, :, 0])
+    d0 = jnp.where(at, 0.0, FIELD_BIG).astype(jnp.float32)
+
+    def sweep(d, _):
+        return jnp.minimum(d, jnp.min(_candidates(d, steps), axis=3)), None
+
+    d, _ = jax.lax.scan(sweep, d0, None, length=sweeps)
+    return jnp.minimum(d, FIELD_BIG), d0
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(2,))
+def _wave(steps, seeds, sweeps: int):
+    return _wave_forward(steps, seeds, sweeps)[0]
+
+
+def _wave_fwd(steps, seeds, sweeps):
+    d, d0 = _wave_forward(steps, seeds, sweeps)
+    return d, (steps, seeds, d, d0)
+
+
+def _wave_bwd(sweeps, res, g):
+    """The exact gradient without the sweeps' intermediates: a converged cell's distance is its
+    parent's plus the step between them, so a step's cost receives the upstream gradient of
+    every cell below it in the least-cost tree (the subtree sums, gathered by ``sweeps`` sweeps
+    back up the tree: a tree of ``sweeps`` sweeps is at most that deep)."""
+    steps, seeds, d, d0 = res
+    cand = _candidates(d, steps)  # [B, h, w, 8, S]
+    best = jnp.argmin(cand, axis=3)
+    # a cell has a parent where a neighbour gives its distance (not a seed, and reached)
+    has = (jnp.min(cand, axis=3) <= d) & (d < d0) & (d < FIELD_BIG)
+    pick = (best[..., None, :] == jnp.arange(8)[:, None]) & has[..., None, :]  # [B,h,w,8,S]
+
+    def gather(acc, _):
+        # cell x collects the sums of its children y = x - offset_k whose parent is x
+        moved = [
+            _shift(jnp.where(pick[..., k, :], acc, 0.0), -dy, -dx, 0.0)
+            for k, (dy, dx) in enumerate(WAVE_OFFSETS)
+        ]
+        return g + sum(moved), None
+
+    acc, _ = jax.lax.scan(gather, g, None, length=sweeps)
+    d_steps = jnp.sum(jnp.where(pick, acc[..., None, :], 0.0), axis=-1, keepdims=True)
+    return d_steps, None
+
+
+_wave.defvjp(_wave_fwd, _wave_bwd)
+
+
+def wavefront(cost, seeds, sweeps: int) -> jax.Array:
+    """cost [B, h, w] or [B, h, w, 8] > 0, seeds [B, S, 2] int cells (x = column, y = row) ->
+    [B, h, w, S]: for each seed the least cost of an 8-connected path from it to every cell.
+    With cost [B, h, w] a step costs the mean of its two cells' costs times its length (1, or
+    sqrt(2) diagonally); with [B, h, w, 8] the step into a cell from its neighbour
+    ``WAVE_OFFSETS[k]`` (dy, dx) costs ``cost[..., k]`` times its length, so a thin wall
+    between two cells can be costly to cross while both cells stay cheap to reach.
+    ``sweeps`` Bellman-Ford sweeps (each relaxes every cell from its 8 neighbours at once):
+    exact for every cell whose least-cost path has at most ``sweeps`` steps; cells not reached
+    stay at ``FIELD_BIG``. Differentiable in ``cost``, with a gradient that keeps nothing of the
+    sweeps (``_wave_bwd``)."""
+    return _wave(_wave_steps(cost), seeds.astype(jnp.int32), sweeps)
+
+
+def field_features(d) -> jax.Array:
+    """d [B, h, w, S] distance fields -> [B, h, w, 3 S]: the fields clipped to FIELD_CLIP, then
+    each field's unit gradient (x, y) by central differences."""
+    dc = jnp.minimum(d, FIELD_CLIP)
+    gy, gx = jnp.gradient(dc, axis=(1, 2))
+    n = jnp.sqrt(gx * gx + gy * gy + 1e-6)
+    s = d.shape[-1]
+    grads = jnp.stack([gx / n, gy / n], axis=-1).reshape(d.shape[:3] + (2 * s,))
+    return jnp.concatenate([dc, grads], axis=-1)
+
+
 class LocalHead(nn.Module):
     """The encoder's feature maps (stride 2, 4, ... 32) -> one local feature map [B, h, w, C]
     at ``cfg.stride`` (:class:`~dippest_jax.model.config.LocalConfig`), fused top-down as in a
     feature pyramid: each map projected to C channels by a 1x1 convolution, the coarser sum
     resized (bilinear) to the finer map and added, then a 3x3 convolution, GroupNorm and ReLU.
     With ``cfg.fields`` also returns the distance-field head's output [B, h, w, 2]
-    (else None)."""
+    (else None). With ``cfg.propagate``, ``seeds`` [B, 2, 2] (the start's and the goal's cells
+    of the feature map, int x, y) seed the :func:`wavefront` of a learned cost; its two fields
+    are the fields output, and their :func:`field_features` replace the feature map's last
+    ``FIELD_FEATURES`` channels."""
 
     cfg: LocalConfig
     group_size: int
@@ -147,7 +260,7 @@ class LocalHead(nn.Module):
     conv_impl: str = "xla"
 
     @nn.compact
-    def __call__(self, maps):
+    def __call__(self, maps, seeds=None):
         c = self.cfg
         first = {2: 0, 4: 1}[c.stride]
         conv = lambda f, k, name: Conv2D(f, k, 1, k // 2, self.dtype, self.conv_impl, name=name)
@@ -162,8 +275,19 @@ class LocalHead(nn.Module):
             top = lat
         y = conv(c.channels, 3, "smooth")(top)
         y = nn.relu(_gn(c.channels // self.group_size, self.dtype, "smooth_norm")(y))
-        fields = nn.Dense(2, name="fields")(y.astype(jnp.float32)) if c.fields else None
-        return y.astype(jnp.float32), fields
+        y = y.astype(jnp.float32)
+        if c.propagate:
+            if seeds is None:
+                raise ValueError("seeds: a LocalHead with propagate needs the endpoints' cells")
+            # softplus(-3) ~ 0.05: about a cell's cost in FIELD_NORM units at the start
+            # the cost of entering each cell from each of its 8 neighbours (wavefront)
+            head = nn.Dense(8, bias_init=nn.initializers.constant(-3.0), name="cost")
+            cost = nn.softplus(head(y)) + 1e-3
+            d = wavefront(cost, seeds, c.propagate)
+            y = jnp.concatenate([y[..., : c.channels - FIELD_FEATURES], field_features(d)], -1)
+            return y, (d if c.fields else None)
+        fields = nn.Dense(2, name="fields")(y) if c.fields else None
+        return y, fields
 
 
 def sinusoidal_embedding(k, dim: int):

@@ -150,6 +150,10 @@ class Planner:
     # from there by later processes instead of traced and compiled again (the command line sets
     # it; None: off)
     program_cache: str | None = None
+    # the size (px a side) of the maps the network was trained on, from the checkpoint's
+    # record; None: its input size (``cfg.layout.image_size``). Larger when the network reads
+    # resized maps (``TrainConfig.net_size``).
+    map_size: int | None = None
     _cache: dict = field(default_factory=dict, repr=False)
 
     def plan(
@@ -181,10 +185,11 @@ class Planner:
         a :func:`dippest_jax.parallel.env_mesh`; the batch (a multiple of its devices) is split over
         them and the weights replicated, with the same result as without (see
         :mod:`dippest_jax.parallel`). guidance: obstacle-cost guidance on the scoring mask
-        (:mod:`dippest_jax.diffusion.guidance`; a float is its ``scale`` with the other settings at
-        their defaults, 0 = off, the paper's sampler; None = ``self.guidance``, the checkpoint's
-        recommendation). exec: how it is computed (:class:`dippest_jax.exec.ExecConfig`, "auto" by
-        default; part of the compiled function's cache key)."""
+        (:mod:`dippest_jax.diffusion.guidance`; a float is its ``scale`` with the other settings
+        of ``self.guidance``, 0 = off, the paper's sampler; None = ``self.guidance``, the
+        checkpoint's recommendation). exec: how it is computed
+        (:class:`dippest_jax.exec.ExecConfig`, "auto" by default; part of the compiled
+        function's cache key)."""
         check_array("images", images, 4, (None, None, None, 3), kind="uint8")
         b, h, w, _ = images.shape
         if h < 2 or w < 2:
@@ -207,7 +212,13 @@ class Planner:
             )
         elif horizon == "max":
             horizon = max(self.horizon_buckets or (MAX_HORIZON,))
-        guidance = self.guidance if guidance is None else as_guidance_config(guidance)
+        if guidance is None:
+            guidance = self.guidance
+        elif isinstance(guidance, int | float) and not isinstance(guidance, bool):
+            # a scale: the planner's other settings (e.g. a recorded route weight) kept
+            guidance = as_guidance_config(dataclasses.replace(self.guidance, scale=float(guidance)))
+        else:
+            guidance = as_guidance_config(guidance)
         scfg = SamplerConfig(
             scheduler=scheduler,
             steps=steps,
@@ -328,4 +339,14 @@ def load_planner(
     )
     guide = checkpoint_guidance(side) if guidance is None else as_guidance_config(guidance)
     pc = None if program_cache is None else str(program_cache)
-    return Planner(cfg, params, str(path), tuple(buckets), sched, program_cache=pc, guidance=guide)
+    map_size = meta.get("train_config", {}).get("map_size")
+    return Planner(
+        cfg,
+        params,
+        str(path),
+        tuple(buckets),
+        sched,
+        program_cache=pc,
+        guidance=guide,
+        map_size=None if map_size is None else int(map_size),
+    )

@@ -166,7 +166,7 @@ def distill(teacher_dir, out_dir, dc: DistillConfig = DistillConfig(), problems=
             dc.data_seed, dc.n_train, clearance=tc.clearance, **tc.problem_kw()
         )
     buckets = {t: {k: jnp.asarray(v) for k, v in d.items()}
-               for t, d in bucket_data(problems, tc.buckets).items()}  # fmt: skip
+               for t, d in bucket_data(problems, tc.buckets, tc.path_stride).items()}  # fmt: skip
     sched = solver_state(ddim_trailing(), 1, n_train, sch.beta_schedule, sch.clip_sample)
     key = jax.random.key(dc.seed)
     teacher, record = params, {"config": dataclasses.asdict(dc), "rounds": []}

@@ -24,15 +24,18 @@ LENGTH_BINS = (("<50", 0, 50), ("50-100", 50, 100), (">100", 100, np.inf))
 
 def problem_kw(planner) -> dict:
     """``make_problems``' size arguments for the maps ``planner``'s network was trained on: {} for
-    the project's 100 px maps; for a network of another image size (scaled-down experiments,
-    ``TrainConfig.map_size``), maps of that size with distances scaled as its training's."""
+    the project's 100 px maps; for a network trained on maps of another size (scaled-down
+    experiments, ``TrainConfig.map_size``; ``Planner.map_size``, else the network's image size),
+    maps of that size with distances scaled as its training's."""
     from dippest_jax.training.train import TrainConfig
 
     h, w = planner.cfg.layout.image_size
     if h != w:
         raise ValueError(f"planner: expected a square network image, got {h}x{w}")
+    m = planner.map_size or h
     buckets = tuple(planner.horizon_buckets) or TrainConfig.buckets
-    return TrainConfig(map_size=h, buckets=buckets).problem_kw()
+    net = h if h < m else 0
+    return TrainConfig(map_size=m, net_size=net, buckets=buckets).problem_kw()
 
 
 def colour_images(free: np.ndarray, seed: int) -> np.ndarray:

@@ -43,7 +43,7 @@ from dippest_jax.model import (
 )
 from dippest_jax.training.data import augment, make_problems
 from dippest_jax.training.data.colour import colourise
-from dippest_jax.training.data.dataset import FIELD_NONE, FIELD_SCALE
+from dippest_jax.training.data.dataset import FIELD_NONE, FIELD_SCALE, MAX_POINTS
 
 
 @dataclass(frozen=True)
@@ -94,21 +94,41 @@ class TrainConfig:
     # held-out success (DDIM-10, 1 sample, inpainting) on n_val problems of val_seed, logged
     # every val_every steps and at the end (0 = never)
     val_every: int = 0
-    # maps of map_size x map_size px (the network's input size too); other than 100 only for
-    # scaled-down experiments: endpoint distances and path lengths scale with it
+    # maps of map_size x map_size px (the network's input size too, unless net_size); other
+    # than 100 only for scaled-down experiments: endpoint distances and path lengths scale with it
     map_size: int = 100
+    # the network's input size when it is smaller than the maps (0: map_size): images are
+    # resized to net_size x net_size as the planner resizes them, and the training paths are
+    # thinned to every path_stride-th point so that they keep about one network pixel between
+    # points; buckets count those points
+    net_size: int = 0
 
     def __post_init__(self):
         if not 0.0 <= self.colour_fraction <= 1.0:
             raise ValueError(
                 f"colour_fraction: expected a share in [0, 1], got {self.colour_fraction!r}"
             )
+        if self.net_size and not 16 <= self.net_size <= self.map_size:
+            raise ValueError(
+                f"net_size: expected 0 (the map size) or an int in [16, map_size={self.map_size}],"
+                f" got {self.net_size!r}"
+            )
+
+    @property
+    def net_px(self) -> int:
+        """The network's input size (px a side)."""
+        return self.net_size or self.map_size
+
+    @property
+    def path_stride(self) -> int:
+        """Every path_stride-th training path point is kept (1 unless net_size < map_size)."""
+        return max(1, (self.map_size - 1) // (self.net_px - 1))
 
     def model_config(self) -> ModelConfig:
         kw = {k: tuple(v) if isinstance(v, list) else v for k, v in self.model.items()}
         lay = dict(kw.pop("layout", None) or {})  # e.g. {"image_input": "floor"}
-        if self.map_size != 100:
-            lay["image_size"] = (self.map_size, self.map_size)
+        if self.net_px != 100:
+            lay["image_size"] = (self.net_px, self.net_px)
         if lay:
             names = {f.name for f in dataclasses.fields(LayoutConfig)}
             if set(lay) - names:
@@ -122,13 +142,14 @@ class TrainConfig:
     def problem_kw(self) -> dict:
         """make_problems' size arguments for this config's maps."""
         if self.map_size == 100:
-            return {}
+            need = self.path_stride * (max(self.buckets) - 1) + 1
+            return {} if need <= MAX_POINTS else {"max_points": need}
         f = self.map_size / 100
         return dict(
             size=self.map_size,
             min_dist=20.0 * f,
             max_len=int(round(250 * f)),
-            max_points=max(self.buckets),
+            max_points=self.path_stride * (max(self.buckets) - 1) + 1,
         )
 
     def to_dict(self) -> dict:
@@ -238,11 +259,27 @@ def _warm_start_encoder(tc: TrainConfig, cfg: ModelConfig) -> dict:
     return params["encoder"]
 
 
-def bucket_data(problems: dict, buckets) -> dict[int, dict[str, np.ndarray]]:
+def thin_paths(path: np.ndarray, n_points: np.ndarray, stride: int):
+    """Every ``stride``-th point of each path, its last point (the goal) kept: path [N, P, 2]
+    padded by repeating the goal, n_points [N] -> (path [N, ceil((P - 1) / stride) + 1, 2],
+    n_points [N]).
+    ``stride`` 1 returns them as they are."""
+    if stride == 1:
+        return path, n_points
+    n = np.asarray(n_points, np.int64)
+    width = -(-(path.shape[1] - 1) // stride) + 1
+    idx = np.minimum(np.arange(width)[None] * stride, np.maximum(n, 1)[:, None] - 1)
+    thinned = np.take_along_axis(path, idx[..., None], axis=1)
+    return thinned, (-(-(n - 1) // stride) + 1).astype(np.int32)
+
+
+def bucket_data(problems: dict, buckets, stride: int = 1) -> dict[int, dict[str, np.ndarray]]:
     """{T: the problems whose path fits in T points, path cropped to [N_T, T, 2]}. Buckets are
     nested (a short path is in every bucket it fits), so the network sees every amount of goal
-    padding and any bucket >= the path's length is a safe horizon at inference."""
-    n = problems["n_points"]
+    padding and any bucket >= the path's length is a safe horizon at inference. ``stride``: the
+    paths are first thinned to every stride-th point (:func:`thin_paths`,
+    ``TrainConfig.path_stride``)."""
+    paths, n = thin_paths(problems["path"], problems["n_points"], stride)
     out = {}
     for t in buckets:
         sel = n <= t
@@ -251,7 +288,7 @@ def bucket_data(problems: dict, buckets) -> dict[int, dict[str, np.ndarray]]:
                 "free": problems["free"][sel],
                 "start": problems["start"][sel],
                 "goal": problems["goal"][sel],
-                "path": problems["path"][sel, :t],
+                "path": paths[sel, :t],
             }
             if "dist_goal" in problems:
                 out[t]["fields"] = np.stack(
@@ -267,9 +304,10 @@ def bucket_for_step(tc: TrainConfig, sizes: dict[int, int], step: int) -> int:
 
 
 def make_batch(tc: TrainConfig, data: dict, key):
-    """Gather and augment a batch: -> (images [B, 100, 100, 3] in [0, 1], start, goal [B, 2],
-    path [B, T, 2] in pixels, fields [B, 100, 100, 2] uint16 or None: the stored distance
-    fields from the start and to the goal, under the same symmetry)."""
+    """Gather and augment a batch: -> (images [B, n, n, 3] in [0, 1] at the network's size n,
+    start, goal [B, 2] and path [B, T, 2] in that image's pixels, fields [B, M, M, 2] uint16 or
+    None: the stored distance fields (at the map size M) from the start and to the goal, under
+    the same symmetry)."""
     k_idx, k_aug, k_col = jax.random.split(key, 3)
     n = data["free"].shape[0]
     idx = jax.random.randint(k_idx, (tc.batch_size,), 0, n)
@@ -289,6 +327,12 @@ def make_batch(tc: TrainConfig, data: dict, key):
             k_mix = jax.random.fold_in(k_col, 1)  # the batch's other keys stay as they were
             coloured = jax.random.bernoulli(k_mix, tc.colour_fraction, (tc.batch_size,))
             img = jnp.where(coloured[:, None, None, None], img, bw)
+    if tc.net_px != tc.map_size:  # as the planner resizes (prepare_images), points scaled alike
+        n, m = tc.net_px, tc.map_size
+        img = jax.image.resize(img, (tc.batch_size, n, n, 3), "linear", antialias=True)
+        img = jnp.clip(img, 0.0, 1.0)
+        f = (n - 1) / (m - 1)
+        s, g, p = s * f, g * f, p * f
     return img, s, g, p, fields
 
 
@@ -307,6 +351,26 @@ def field_loss(pred, stored) -> jax.Array:
     return jnp.sum(err) / jnp.maximum(jnp.sum(known), 1)
 
 
+def field_loss_cells(pred, stored) -> jax.Array:
+    """The field loss of propagated fields (``LocalConfig.propagate``): pred [B, h, w, 2] (cost /
+    FIELD_NORM at the feature map's cells), stored [B, H, W, 2] uint16 with H, W multiples of
+    h, w -> mean squared error over the cells that hold a known pixel, against the least known
+    cost among the cell's pixels (a wavefront over cells passes a cell that any pixel passes;
+    a cell of obstacle pixels only is left to the learned cost)."""
+    b, h, w, _ = pred.shape
+    hh, ww = stored.shape[1:3]
+    if hh % h or ww % w:
+        raise ValueError(
+            f"fields: expected a map size that is a multiple of {h}x{w}, got {hh}x{ww}"
+        )
+    known = stored != FIELD_NONE
+    cost = jnp.where(known, stored.astype(jnp.float32) / (FIELD_SCALE * FIELD_NORM), jnp.inf)
+    cell = jnp.min(cost.reshape(b, h, hh // h, w, ww // w, 2), axis=(2, 4))
+    ok = jnp.isfinite(cell)
+    err = jnp.where(ok, (pred - jnp.where(ok, cell, 0.0)) ** 2, 0.0)
+    return jnp.sum(err) / jnp.maximum(jnp.sum(ok), 1)
+
+
 def loss_fn(cfg: ModelConfig, sched, params, img, s, g, path, fields, key, field_weight=0.0):
     """-> (total loss, (noise MSE, field loss)): epsilon-prediction MSE, plus ``field_weight``
     times :func:`field_loss` for models with a distance-field head when ``fields`` are given."""
@@ -322,7 +386,10 @@ def loss_fn(cfg: ModelConfig, sched, params, img, s, g, path, fields, key, field
     local = None if local_map is None else local_features(cfg, local_map, x_t)
     eps = predict_noise_from_cond(cfg, params, x_t, t, cond, local)
     mse = jnp.mean((eps - noise) ** 2)
-    f_loss = field_loss(pred, fields) if use_fields and pred is not None else jnp.zeros(())
+    f_loss = jnp.zeros(())
+    if use_fields and pred is not None:
+        prop = cfg.local is not None and cfg.local.propagate
+        f_loss = field_loss_cells(pred, fields) if prop else field_loss(pred, fields)
     return mse + field_weight * f_loss, (mse, f_loss)
 
 
@@ -566,7 +633,7 @@ def train(
     repl = NamedSharding(mesh, PartitionSpec())
     buckets = {
         t: jax.device_put({k: jnp.asarray(v) for k, v in d.items()}, repl)
-        for t, d in bucket_data(problems, tc.buckets).items()
+        for t, d in bucket_data(problems, tc.buckets, tc.path_stride).items()
     }
     sizes = {t: int(d["free"].shape[0]) for t, d in buckets.items()}
     state = jax.device_put(state, repl)

@@ -12,8 +12,11 @@
 # the printed held-out success. CALL_LIMIT_S: the run's limit (585 s). EVAL_S > 0 keeps that many
 # seconds at the end for the held-out evaluation of the trained model on the GPU
 # (eval_global.py --quick: DDIM-10, 1 and 8 samples; ablate_map.py: the blank-image ablation;
-# sweep_guidance.py: guidance scales 0, 2, 5, 10 on the validation seed; 200 problems each);
-# its tables go into logs.tgz and its summary lines to the output.
+# sweep_guidance.py: guidance scales 0, 2, 5, 10 on the validation seed, with each route-valley
+# weight of ROUTES (default 0; e.g. ROUTES="0 10 30" for a config with propagated fields); 200
+# problems each); its tables go into logs.tgz and its summary lines to the output.
+# CONFIG_LOCAL picks another local-design config, e.g. experiments/configs/dipper_local_prop.json
+# (propagated fields on a 50 px network).
 set -u
 out=${1:?outdir}; mode=${2:-train}; state_in=${3:-}
 limit=${CALL_LIMIT_S:-585}; cmp_s=${CMP_S:-130}; eval_s=${EVAL_S:-0}
@@ -49,7 +52,8 @@ if [ "$eval_s" -gt 0 ]; then
     --checkpoint /tmp/runs/model_eval --out /tmp/runs/ablate > /tmp/runs/ablate.log 2>&1
   tail -n 8 /tmp/runs/ablate.log
   timeout $((limit - SECONDS - 10)) python experiments/sweep_guidance.py --n $n --scales 0 2 5 10 \
-    --checkpoint /tmp/runs/model_eval --out /tmp/runs/sweep > /tmp/runs/sweep.log 2>&1
+    --routes ${ROUTES:-0} --checkpoint /tmp/runs/model_eval --out /tmp/runs/sweep \
+    > /tmp/runs/sweep.log 2>&1
   grep -h "scale" /tmp/runs/sweep.log | grep -v "^|" | tail -n 4
 fi
 tar czf $out/logs.tgz -C /tmp/runs $(cd /tmp/runs && ls -d */loss.jsonl *.log */model/config.json \
