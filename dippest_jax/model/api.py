@@ -193,12 +193,11 @@ def encode_problem(
     enc = _encoder(cfg, conv_impl, return_maps=True)
     pooled, maps = enc.apply({"params": params["encoder"]}, x)
     seeds = None
-    if cfg.local.propagate:  # the endpoints' cells of the feature map (as local_features maps)
+    if cfg.local.propagate:  # the endpoints' nearest cells of the feature map
         fh, fw = maps[{2: 0, 4: 1}[cfg.local.stride]].shape[1:3]
         ends = jnp.stack([start, goal], axis=1).astype(jnp.float32)  # [B, 2, 2] net frame
-        cells = (net_to_pixels(cfg, ends) + 0.5) * jnp.array([fw / w, fh / h]) - 0.5
         hi = jnp.array([fw - 1, fh - 1])
-        seeds = jnp.clip(jnp.round(cells), 0, hi).astype(jnp.int32)
+        seeds = jnp.clip(jnp.round(feature_cells(cfg, ends, fh, fw)), 0, hi).astype(jnp.int32)
     local, fields = _local_head(cfg, conv_impl).apply({"params": params["local"]}, maps, seeds)
     cond = make_global_cond(cfg, pooled, start, goal)
     return (cond, local, fields) if with_fields else (cond, local)
@@ -221,16 +220,18 @@ def bilinear(fmap, pts) -> jax.Array:
     return top * (1 - fy) + bot * fy
 
 
+def feature_cells(cfg: ModelConfig, x, h: int, w: int) -> jax.Array:
+    """x [..., 2] network frame -> [..., 2] (x, y) cells of an h x w feature map: a
+    network-input pixel p lies at cell (p + 0.5) * h / H - 0.5 (pixel-centre alignment)."""
+    hh, ww = cfg.layout.image_size
+    return (net_to_pixels(cfg, x) + 0.5) * jnp.array([w / ww, h / hh], jnp.float32) - 0.5
+
+
 def local_features(cfg: ModelConfig, local_map, x) -> jax.Array:
     """local_map [B, h, w, C] (from :func:`encode_problem`), x [B, T, 2] network frame ->
-    [B, T, C]: the map bilinearly sampled at every waypoint. A network-input pixel p lies at
-    cell (p + 0.5) * h / H - 0.5 of the map (pixel-centre alignment)."""
-    hh, ww = cfg.layout.image_size
+    [B, T, C]: the map bilinearly sampled at every waypoint (at :func:`feature_cells`)."""
     h, w = local_map.shape[1:3]
-    px = net_to_pixels(cfg, x)
-    scale = jnp.array([w / ww, h / hh], jnp.float32)
-    cells = (px + 0.5) * scale - 0.5
-    return jax.vmap(bilinear)(local_map.astype(jnp.float32), cells)
+    return jax.vmap(bilinear)(local_map.astype(jnp.float32), feature_cells(cfg, x, h, w))
 
 
 def make_global_cond(cfg: ModelConfig, image_feature, start, goal) -> jax.Array:

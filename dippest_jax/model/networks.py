@@ -198,8 +198,8 @@ def _wave_bwd(sweeps, res, g):
     steps, seeds, d, d0 = res
     cand = _candidates(d, steps)  # [B, h, w, 8, S]
     best = jnp.argmin(cand, axis=3)
-    # a cell has a parent where a neighbour gives its distance (not a seed, and reached)
-    has = (jnp.min(cand, axis=3) <= d) & (d < d0) & (d < FIELD_BIG)
+    # every reached cell but a seed has a parent (d0: 0 at the seeds, FIELD_BIG elsewhere)
+    has = d < d0
     pick = (best[..., None, :] == jnp.arange(8)[:, None]) & has[..., None, :]  # [B,h,w,8,S]
 
     def gather(acc, _):
@@ -279,8 +279,8 @@ class LocalHead(nn.Module):
         if c.propagate:
             if seeds is None:
                 raise ValueError("seeds: a LocalHead with propagate needs the endpoints' cells")
-            # softplus(-3) ~ 0.05: about a cell's cost in FIELD_NORM units at the start
-            # the cost of entering each cell from each of its 8 neighbours (wavefront)
+            # the cost of entering each cell from each of its 8 neighbours; softplus(-3) ~
+            # 0.05 at the start, about a cell's cost in FIELD_NORM units
             head = nn.Dense(8, bias_init=nn.initializers.constant(-3.0), name="cost")
             cost = nn.softplus(head(y)) + 1e-3
             d = wavefront(cost, seeds, c.propagate)
