@@ -116,6 +116,13 @@ def main(argv=None):
         "propagated fields, model.LocalConfig.propagate)",
     )
     p.add_argument(
+        "--progress",
+        type=float,
+        default=None,
+        help="weight of the waypoints' progress along the route in the guidance "
+        "(GuidanceConfig.progress; networks with propagated fields)",
+    )
+    p.add_argument(
         "--image-input",
         choices=("rgb", "floor"),
         default=None,
@@ -128,6 +135,8 @@ def main(argv=None):
         p.error(f"--guidance: expected a finite number >= 0, got {args.guidance}")
     if args.route is not None and not 0 <= args.route < float("inf"):
         p.error(f"--route: expected a finite number >= 0, got {args.route}")
+    if args.progress is not None and not 0 <= args.progress < float("inf"):
+        p.error(f"--progress: expected a finite number >= 0, got {args.progress}")
     if args.spread is not None and not all(0 <= f < float("inf") for f in args.spread):
         p.error(f"--spread: expected finite numbers >= 0, got {args.spread}")
 
@@ -159,6 +168,8 @@ def main(argv=None):
             guide = dataclasses.replace(guide, spread=tuple(args.spread))
         if args.route is not None:
             guide = dataclasses.replace(guide, route=args.route)
+        if args.progress is not None:
+            guide = dataclasses.replace(guide, progress=args.progress)
         scale = guide.scale
         for sch, st, inpaint, ns in settings(args.quick):
             r = evaluate(
@@ -228,6 +239,7 @@ def main(argv=None):
                 "seed": args.seed,
                 "guidance": args.guidance,
                 "route": args.route,
+                "progress": args.progress,
                 "image_input": args.image_input,
                 "spread": args.spread,
                 "results": results,

@@ -1,4 +1,4 @@
-"""Draw what a network with propagated fields (``LocalConfig.propagate``) makes of a map.
+r"""Draw what a network with propagated fields (``LocalConfig.propagate``) makes of a map.
 
     python experiments/plot_fields.py --checkpoint out/cpu50p/model --out docs/route_fields.png
 
@@ -8,6 +8,15 @@ checkpoint's recorded guidance unless ``--guidance``; red valid, orange not) and
 shortest path (grey); the network's field to the goal (dark near the goal); and its route
 valley d_start + d_goal - min (``diffusion.guidance.route_cost``: dark along the route the
 network computed, which the route guidance draws the path to).
+
+``--score N`` instead checks the network's own route on N problems of ``--seed`` (all
+families): from the start's cell it steps to the neighbouring cell of least field to the goal
+until no neighbour is lower, and counts the route clean where it ends next to the goal's cell
+and at most 5 % of its cell centres fall on obstacle pixels. Prints the clean fraction by
+family and writes it to ``--out`` as JSON:
+
+    python experiments/plot_fields.py --checkpoint checkpoints/dipper_wave_small --score 200 \
+        --seed 3000000 --out out/fields_score.json
 """
 
 from __future__ import annotations
@@ -28,6 +37,57 @@ def heat(field: np.ndarray, size: int, vmax: float) -> np.ndarray:
     return cv2.cvtColor(cv2.applyColorMap(big, cv2.COLORMAP_VIRIDIS), cv2.COLOR_BGR2RGB)
 
 
+def field_route(dg: np.ndarray, start: np.ndarray) -> np.ndarray:
+    """dg [h, w] a field to the goal, start (x, y) int cell -> [n, 2] cells (x, y): steepest
+    descent over the 8 neighbours until none is lower."""
+    h, w = dg.shape
+    c, route = np.asarray(start, int), [np.asarray(start, int)]
+    for _ in range(4 * (h + w)):
+        ys, xs = slice(max(c[1] - 1, 0), c[1] + 2), slice(max(c[0] - 1, 0), c[0] + 2)
+        win = dg[ys, xs]
+        k = np.unravel_index(np.argmin(win), win.shape)
+        nxt = np.array([xs.start + k[1], ys.start + k[0]])
+        if dg[nxt[1], nxt[0]] >= dg[c[1], c[0]]:
+            break
+        c = nxt
+        route.append(c)
+    return np.stack(route)
+
+
+def score_routes(planner, probs) -> dict:
+    """The fraction of problems whose field route (:func:`field_route`) is clean, by family."""
+    import jax.numpy as jnp
+
+    from dippest_jax import model as M
+    from dippest_jax.model.api import feature_cells
+    from dippest_jax.planning.planner import prepare_images
+    from dippest_jax.training.data import FAMILIES, to_rgb
+
+    cfg = planner.cfg
+    h, w = probs["free"].shape[1:]
+    s = M.pixels_to_net(cfg, jnp.asarray(probs["start"]), (h, w))
+    g = M.pixels_to_net(cfg, jnp.asarray(probs["goal"]), (h, w))
+    img = prepare_images(cfg, jnp.asarray(np.stack([to_rgb(f) for f in probs["free"]])))
+    _, _, fields = M.encode_problem(cfg, planner.params, img, s, g, with_fields=True)
+    fields = np.asarray(fields)
+    fh, fw = fields.shape[1:3]
+    ends = np.asarray(feature_cells(cfg, jnp.stack([s, g], 1), fh, fw))
+    ends = np.clip(np.round(ends), 0, [fw - 1, fh - 1]).astype(int)
+    clean = []
+    for i in range(len(fields)):
+        route = field_route(fields[i, ..., 1], ends[i, 0])
+        reached = np.abs(route[-1] - ends[i, 1]).max() <= 1
+        px = np.clip(np.round((route + 0.5) * (w / fw) - 0.5), 0, w - 1).astype(int)
+        on_obstacle = 1.0 - probs["free"][i][px[:, 1], px[:, 0]].mean()
+        clean.append(bool(reached and on_obstacle <= 0.05))
+    clean, fam = np.asarray(clean), np.asarray(probs["family"])
+    out = {"all": float(clean.mean())}
+    for k, name in enumerate(FAMILIES):
+        if (fam == k).any():
+            out[name] = float(clean[fam == k].mean())
+    return out
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--checkpoint", required=True, help="a checkpoint with LocalConfig.propagate")
@@ -37,10 +97,13 @@ def main(argv=None):
     p.add_argument(
         "--guidance", type=float, default=None, help="guidance scale (default: recorded)"
     )
+    p.add_argument("--score", type=int, default=0, help="check the field's route on N problems")
     p.add_argument("--out", default="out/route_fields.png")
     args = p.parse_args(argv)
     if args.n < 1:
         p.error(f"--n: expected at least 1, got {args.n}")
+    if args.score < 0:
+        p.error(f"--score: expected a problem count >= 0, got {args.score}")
 
     import jax
     import jax.numpy as jnp
@@ -59,6 +122,17 @@ def main(argv=None):
     cfg = planner.cfg
     if cfg.local is None or not cfg.local.propagate:
         p.error(f"--checkpoint: {args.checkpoint} has no propagated fields (model.local.propagate)")
+    if args.score:
+        import json
+
+        probs = make_problems(args.seed, args.score, **problem_kw(planner))
+        res = dict(checkpoint=args.checkpoint, seed=args.seed, n=args.score,
+                   clean=score_routes(planner, probs))  # fmt: skip
+        print("clean field routes: " + ", ".join(f"{k} {v:.1%}" for k, v in res["clean"].items()))
+        out = Path(args.out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(res, indent=1))
+        return
     rows = []
     for fam in args.family:
         probs = make_problems(args.seed, args.n, families=(fam,), **problem_kw(planner))

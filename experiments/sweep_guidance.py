@@ -7,7 +7,8 @@ held-out seed 10**6 of ``eval_global.py``, so a scale picked here is not picked 
 reported), drawn at the network's own map size, with DDIM-10 and endpoint inpainting, once for
 every guidance scale (:mod:`dippest_jax.diffusion.guidance`, its other settings at their
 defaults) and every ``--samples`` count, with the same noise; ``--routes`` also sweeps the
-weight of the route valley (``GuidanceConfig.route``, networks with propagated fields).
+weight of the route valley (``GuidanceConfig.route``, networks with propagated fields) and
+``--progress`` the weight of the waypoints' progress along it (``GuidanceConfig.progress``).
 Prints and writes (``--out``, JSON and a Markdown table) success, success where the straight
 start-goal line is blocked, and the mean length ratio over successes. ``--record`` writes
 each checkpoint's best scale (:func:`best_scale`) into its ``metadata.guidance``, which
@@ -38,6 +39,14 @@ def main(argv=None):
         help="route-valley weights (GuidanceConfig.route; networks with propagated fields), each "
         "swept with every scale",
     )
+    p.add_argument(
+        "--progress",
+        type=float,
+        nargs="+",
+        default=[0],
+        help="progress weights (GuidanceConfig.progress; networks with propagated fields), "
+        "each swept with every route weight and scale",
+    )
     p.add_argument("--samples", type=int, nargs="+", default=[1])
     p.add_argument("--n", type=int, default=200, help="validation problems")
     p.add_argument("--seed", type=int, default=3_000_000, help="validation generator seed")
@@ -54,6 +63,8 @@ def main(argv=None):
             p.error(f"--scales: expected finite numbers >= 0, got {s}")
     if any(not 0 <= r < float("inf") for r in args.routes):
         p.error(f"--routes: expected finite numbers >= 0, got {args.routes}")
+    if any(not 0 <= r < float("inf") for r in args.progress):
+        p.error(f"--progress: expected finite numbers >= 0, got {args.progress}")
     if any(k < 1 for k in args.samples):
         p.error(f"--samples: expected counts >= 1, got {args.samples}")
     if args.n < 1:
@@ -72,11 +83,12 @@ def main(argv=None):
         probs = make_problems(args.seed, args.n, **problem_kw(planner))
         blocked = ~straight_line_free(probs["free"], probs["start"], probs["goal"])
         for ns in args.samples:
-            for route, scale in [(w, s) for w in args.routes for s in args.scales]:
-                if route and not scale:
-                    continue  # the route valley acts through guidance: scale 0 is off
+            grid = [(q, w, s) for q in args.progress for w in args.routes for s in args.scales]
+            for prog, route, scale in grid:
+                if (route or prog) and not scale:
+                    continue  # the route terms act through guidance: scale 0 is off
                 t0 = time.perf_counter()
-                guide = GuidanceConfig(scale=float(scale), route=float(route))
+                guide = GuidanceConfig(scale=float(scale), route=float(route), progress=prog)
                 r = evaluate(planner, probs, num_samples=ns, guidance=guide)
                 v = r["valid"]
                 row = dict(
@@ -84,13 +96,15 @@ def main(argv=None):
                     samples=ns,
                     scale=float(scale),
                     route=float(route),
+                    progress=float(prog),
                     success=float(v.mean()),
                     line_blocked=float(v[blocked].mean()) if blocked.any() else float("nan"),
                     length_ratio=float(r["ratio"][v].mean()) if v.any() else float("nan"),
                 )
                 rows.append(row)
                 print(
-                    f"{ck} samples {ns} scale {scale:g} route {route:g}: success "
+                    f"{ck} samples {ns} scale {scale:g} route {route:g} progress {prog:g}: "
+                    f"success "
                     f"{row['success']:.3f}, line blocked {row['line_blocked']:.3f}, length ratio "
                     f"{row['length_ratio']:.3f} "
                     f"({time.perf_counter() - t0:.1f} s)",
@@ -101,11 +115,13 @@ def main(argv=None):
     lines = [
         f"Seed {args.seed}, {args.n} problems, DDIM-10 with inpainting.",
         "",
-        "| checkpoint | samples | scale | route | success | line blocked | length ratio |",
-        "|---|---|---|---|---|---|---|",
+        "| checkpoint | samples | scale | route | progress | success | line blocked "
+        "| length ratio |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     lines += [
         f"| {r['checkpoint']} | {r['samples']} | {r['scale']:g} | {r['route']:g} | "
+        f"{r['progress']:g} | "
         f"{r['success'] * 100:.1f} % | {r['line_blocked'] * 100:.1f} % | {r['length_ratio']:.3f} |"
         for r in rows
     ]
@@ -118,24 +134,37 @@ def main(argv=None):
             best = best_scale([r for r in rows if r["checkpoint"] == ck])
             update_metadata(
                 ck,
-                guidance={"scale": best["scale"], "route": best["route"]},
+                guidance={k: best[k] for k in ("scale", "route", "progress")},
                 guidance_sweep={
                     **meta,
                     **best,
                     "scales": [float(s) for s in args.scales],
                     "routes": [float(w) for w in args.routes],
+                    "progress_weights": [float(w) for w in args.progress],
                 },
             )
-            print(f"{ck}: recorded guidance scale {best['scale']:g}, route {best['route']:g}")
+            print(
+                f"{ck}: recorded guidance scale {best['scale']:g}, route {best['route']:g}, "
+                f"progress {best['progress']:g}"
+            )
 
 
 def best_scale(rows: list[dict]) -> dict:
     """The row of the highest success at the fewest samples among ``rows`` (one checkpoint's),
-    ties broken by the shorter paths, then by the smaller scale and route weight."""
+    ties broken by the shorter paths, then by the smaller scale, route and progress weight."""
     few = min(r["samples"] for r in rows)
     cand = [r for r in rows if r["samples"] == few]
     ratio = lambda r: r["length_ratio"] if r["length_ratio"] == r["length_ratio"] else 1e9  # noqa: E731
-    return min(cand, key=lambda r: (-r["success"], ratio(r), r["scale"], r.get("route", 0.0)))
+    return min(
+        cand,
+        key=lambda r: (
+            -r["success"],
+            ratio(r),
+            r["scale"],
+            r.get("route", 0.0),
+            r.get("progress", 0.0),
+        ),
+    )
 
 
 if __name__ == "__main__":

@@ -101,6 +101,7 @@ def test_guidance_sweep_names_bad_arguments(capsys):
     for argv, word in (
         (["--scales", "-1"], "--scales"),
         (["--samples", "0"], "--samples"),
+        (["--progress", "-1"], "--progress"),
         (["--n", "0"], "--n"),
     ):
         with pytest.raises(SystemExit):

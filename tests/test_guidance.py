@@ -181,6 +181,26 @@ def test_the_route_valley_is_zero_on_the_route_and_steers_a_propagating_network(
     run = lambda gd: np.asarray(planner.plan(img, s, g, jax.random.key(4), guidance=gd).paths)
     plain, routed = run(GuidanceConfig(scale=5.0)), run(GuidanceConfig(scale=5.0, route=20.0))
     assert np.isfinite(routed).all() and not np.allclose(plain, routed)
+    paced = run(GuidanceConfig(scale=5.0, route=20.0, progress=2.0))
+    assert np.isfinite(paced).all() and not np.allclose(paced, routed)
     # a planner that records a route weight keeps it when a call names only a scale
     planner.guidance = GuidanceConfig(scale=30.0, route=20.0)
     np.testing.assert_array_equal(run(5.0), routed)
+
+
+def test_the_progress_term_spreads_the_waypoints_along_the_route_in_order():
+    """GuidanceConfig.progress: on a straight corridor's fields (d_s = x / 10, d_g = (7 - x) /
+    10) the band with no obstacle cost and no smoothing moves waypoint i to x = 7 i / (T - 1)."""
+    from dippest_jax.diffusion.guidance import check_guidance_config, route_fields
+
+    fmap = np.zeros((8, 8, 16), np.float32)
+    xx = np.arange(8, dtype=np.float32)[None, :].repeat(8, 0)
+    fmap[..., 10], fmap[..., 11] = xx / 10, (7 - xx) / 10
+    field = jnp.concatenate([jnp.zeros((8, 8, 2)), route_fields(jnp.asarray(fmap), (8, 8))], -1)
+    p = jnp.asarray(np.stack([np.r_[0.0, np.full(6, 1.0), 7.0], np.full(8, 3.0)], -1))
+    g = GuidanceConfig(scale=10.0, iters=60, smooth=0.0, progress=1.0)
+    q = np.asarray(descend(g, field, p))
+    np.testing.assert_allclose(q[:, 0], 7 * np.arange(8) / 7, atol=1e-3)
+    np.testing.assert_allclose(q[:, 1], 3.0)
+    with pytest.raises(ValueError, match="guidance.progress"):
+        check_guidance_config(GuidanceConfig(progress=-1.0))

@@ -262,7 +262,11 @@ def test_the_wavefront_gradient_equals_differentiating_its_sweeps():
 
         ours = jax.grad(loss(lambda c: wavefront(c, jnp.minimum(seeds, 15), 24)))(cost)
         ref = jax.grad(
-            loss(lambda c: _wave_forward(_wave_steps(c), jnp.minimum(seeds, 15), 24)[0])
+            loss(
+                lambda c: jnp.moveaxis(
+                    _wave_forward(_wave_steps(c), jnp.minimum(seeds, 15), 24)[0], 1, 3
+                )
+            )
         )(cost)
         np.testing.assert_allclose(np.asarray(ours), np.asarray(ref), atol=1e-4)
         assert float(jnp.abs(ref).max()) > 1
@@ -290,3 +294,26 @@ def test_a_propagating_head_feeds_its_fields_to_the_waypoints(rng):
     assert float(jnp.abs(grad["local"]["cost"]["kernel"]).sum()) > 0
     with pytest.raises(ValueError, match="propagate"):
         _cfg(channels=16, propagate=-1)
+
+
+def test_a_full_resolution_head_propagates_over_every_pixel(rng):
+    cfg = _cfg(stride=1, propagate=8)
+    params = M.init_params(cfg, jax.random.key(3))
+    assert {"stem0", "stem1", "cost"} <= set(params["local"])
+    img, s, g, _, _ = random_problem(rng, 2)
+    _, fmap, fields = M.encode_problem(cfg, params, img, s, g, with_fields=True)
+    h, w = cfg.layout.image_size
+    assert fmap.shape == (2, h, w, 16) and fields.shape == (2, h, w, 2)
+    # the goal's field is 0 at the goal's own pixel
+    px = np.clip(np.round(np.asarray(M.net_to_pixels(cfg, g))), 0, [w - 1, h - 1]).astype(int)
+    f = np.asarray(fields)
+    assert all(f[b, px[b, 1], px[b, 0], 1] == 0 for b in range(2))
+    # the cost reads the full-resolution convolutions of the image
+    grad = jax.grad(
+        lambda p: jnp.sum(
+            jnp.minimum(M.encode_problem(cfg, p, img, s, g, with_fields=True)[2], 1.0)
+        )
+    )(params)
+    assert float(jnp.abs(grad["local"]["stem0"]["kernel"]).sum()) > 0
+    with pytest.raises(ValueError, match="local.stride"):
+        _cfg(stride=1)

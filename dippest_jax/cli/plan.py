@@ -69,6 +69,7 @@ def run(args) -> int:
         "num_samples": args.samples,
         "guidance": planner.guidance.scale if args.guidance is None else args.guidance,
         "route": planner.guidance.route,
+        "progress": planner.guidance.progress,
         "valid": valid,
         "diagnosis": why,
         "length_px": length,
@@ -81,6 +82,11 @@ def run(args) -> int:
         f"{record['length_px']:.1f} px, {args.scheduler}-{args.steps} x{args.samples}"
         + (f", guidance {record['guidance']:g}" if record["guidance"] else "")
         + (f" (route {record['route']:g})" if record["guidance"] and record["route"] else "")
+        + (
+            f" (progress {record['progress']:g})"
+            if record["guidance"] and record["progress"]
+            else ""
+        )
         + f" ({dt:.2f} s incl. compile) -> {out}"
     )
     if why:

@@ -60,6 +60,12 @@ class GuidanceConfig:
     # the network's least-cost route runs as well as pushed off obstacles (value guidance, as
     # Janner et al., arXiv 2205.09991, guide with a learned value); 0 = off
     route: float = 0.0
+    # weight of each waypoint's progress along that route (models with LocalConfig.propagate):
+    # with a = d_start and b = d_goal at a waypoint and tau_i = i / (T - 1) its place in the
+    # path, the band also descends progress * ((1 - tau_i) a - tau_i b)^2, which is 0 where
+    # a / (a + b) = tau_i: interior points are spread along the route in order, as the
+    # training paths are, instead of gathering where the valley is deepest; 0 = off
+    progress: float = 0.0
 
     @property
     def on(self) -> bool:
@@ -79,6 +85,8 @@ def check_guidance_config(g: GuidanceConfig) -> None:
         raise ValueError(f"guidance.sigmas: expected positive numbers, got {g.sigmas!r}")
     if not np.isfinite(g.route) or g.route < 0:
         raise ValueError(f"guidance.route: expected a finite number >= 0, got {g.route!r}")
+    if not np.isfinite(g.progress) or g.progress < 0:
+        raise ValueError(f"guidance.progress: expected a finite number >= 0, got {g.progress!r}")
     if not isinstance(g.spread, tuple) or any(
         isinstance(f, bool) or not isinstance(f, int | float) or not np.isfinite(f) or f < 0
         for f in g.spread
@@ -136,6 +144,26 @@ def route_cost(local_map: jax.Array, shape: tuple[int, int]) -> jax.Array:
     return jax.image.resize(both - jnp.min(both), shape, "linear")
 
 
+def route_fields(local_map: jax.Array, shape: tuple[int, int]) -> jax.Array:
+    """local_map [h, w, C] of a propagating model -> [H, W, 6] = shape: its two clipped fields
+    a = d_start and b = d_goal resized as in :func:`route_cost`, then (da/dx, da/dy, db/dx,
+    db/dy) per pixel (:func:`gradient_field`): what the progress term of
+    ``GuidanceConfig.progress`` reads at the waypoints."""
+    c = local_map.shape[-1]
+    ab = jax.image.resize(local_map[..., c - FIELD_FEATURES : c - FIELD_FEATURES + 2],
+                          shape + (2,), "linear")  # fmt: skip
+    return jnp.concatenate([ab, gradient_field(ab[..., 0]), gradient_field(ab[..., 1])], -1)
+
+
+def _progress_grad(f: jax.Array, tau: jax.Array) -> jax.Array:
+    """f [T, 6] (:func:`route_fields` sampled at the points), tau [T] -> [T, 2]: the gradient
+    of ((1 - tau) a - tau b)^2 in pixels."""
+    a, b = f[:, 0:1], f[:, 1:2]
+    t = tau[:, None]
+    r = (1.0 - t) * a - t * b
+    return 2.0 * r * ((1.0 - t) * f[:, 2:4] - t * f[:, 4:6])
+
+
 def gradient_field(cost: jax.Array) -> jax.Array:
     """G [H, W] -> [H, W, 2]: (dG/dx, dG/dy) per pixel, central differences (one-sided at the
     border)."""
@@ -169,13 +197,20 @@ def sample_scales(g: GuidanceConfig, num_samples: int) -> np.ndarray | None:
 
 def descend(g: GuidanceConfig, field: jax.Array, p: jax.Array, scale=None) -> jax.Array:
     """``g.iters`` band steps of the module docstring, first and last point held:
-    field [H, W, 2] (:func:`gradient_field`), p [T, 2] pixels -> [T, 2] pixels; ``scale``
-    (a traced scalar) in place of ``g.scale``."""
+    field [H, W, 2] (:func:`gradient_field`), or [H, W, 8] with ``g.progress`` (then
+    :func:`route_fields` follows), p [T, 2] pixels -> [T, 2] pixels; ``scale`` (a traced
+    scalar) in place of ``g.scale``."""
     scale = g.scale if scale is None else scale
+    t = p.shape[0]
+    tau = jnp.arange(1, t - 1, dtype=jnp.float32) / max(t - 1, 1)
 
     def body(_, q):
         band = q[2:] - 2.0 * q[1:-1] + q[:-2]
-        step = -scale * _sample_bilinear(field, q[1:-1]) + g.smooth * band
+        f = _sample_bilinear(field, q[1:-1])
+        grad = f[:, :2]
+        if g.progress > 0:
+            grad = grad + g.progress * _progress_grad(f[:, 2:8], tau)
+        step = -scale * grad + g.smooth * band
         return q.at[1:-1].add(step)
 
     return jax.lax.fori_loop(0, g.iters, body, p)
@@ -199,5 +234,7 @@ __all__ = [
     "gradient_field",
     "guide_eps",
     "obstacle_cost",
+    "route_cost",
+    "route_fields",
     "sample_scales",
 ]

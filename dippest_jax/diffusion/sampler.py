@@ -39,6 +39,7 @@ from dippest_jax.diffusion.guidance import (
     gradient_field,
     guide_eps,
     route_cost,
+    route_fields,
     sample_scales,
 )
 from dippest_jax.diffusion.schedulers import (
@@ -424,13 +425,16 @@ def sample_from_cond(
                 "costs: guidance is on (scfg.guidance.scale > 0) but no cost maps given"
             )
         check_array("costs", costs, 3, (cond.shape[0], None, None), kind="float")
-        if scfg.guidance.route > 0:
-            if model_cfg.local is None or not model_cfg.local.propagate:
+        for name in ("route", "progress"):
+            if getattr(scfg.guidance, name) > 0 and not (
+                model_cfg.local is not None and model_cfg.local.propagate
+            ):
                 raise ValueError(
-                    "guidance.route: the route valley needs a model with propagated fields "
+                    f"guidance.{name}: the route terms need a model with propagated fields "
                     "(model.local.propagate > 0); set it to 0 for this model"
                 )
-            hw = costs.shape[1:]
+        hw = costs.shape[1:]
+        if scfg.guidance.route > 0:
             valley = jax.vmap(lambda m: route_cost(m, hw))(local_maps.astype(jnp.float32))
             costs = costs + scfg.guidance.route * valley
     ex = scfg.exec if scfg.exec.resolved else resolve_exec(model_cfg, scfg, cond.shape[0])
@@ -442,6 +446,9 @@ def sample_from_cond(
     loop_params = _loop_params(model_cfg, params) if ex.hoist_film else params
     fparams = fused.prepare_params(loop_params["unet"]) if ex.conv == "pallas" else None
     fields = jax.vmap(gradient_field)(costs) if scfg.guidance.on else None  # once per call
+    if scfg.guidance.on and scfg.guidance.progress > 0:
+        ab = jax.vmap(lambda m: route_fields(m, hw))(local_maps.astype(jnp.float32))
+        fields = jnp.concatenate([fields, ab], axis=-1)
     one = partial(_denoise_problem, model_cfg, scfg, sched, coef, params, loop_params, fparams)
     return jax.vmap(one)(cond, starts, goals, fields, keys, local_maps, init_paths)
 

@@ -68,7 +68,7 @@ def _init_params(cfg: ModelConfig, key: jax.Array) -> dict:
         _, maps = _encoder(cfg, return_maps=True).apply({"params": params["encoder"]}, img)
         k_loc = jax.random.fold_in(k_enc, 1)
         seeds = jnp.zeros((1, 2, 2), jnp.int32)
-        params["local"] = _local_head(cfg).init(k_loc, maps, seeds)["params"]
+        params["local"] = _local_head(cfg).init(k_loc, maps, seeds, img)["params"]
     if cfg.unet is not None:
         u = cfg.unet
         t = 2 * u.downsample_factor
@@ -194,11 +194,12 @@ def encode_problem(
     pooled, maps = enc.apply({"params": params["encoder"]}, x)
     seeds = None
     if cfg.local.propagate:  # the endpoints' nearest cells of the feature map
-        fh, fw = maps[{2: 0, 4: 1}[cfg.local.stride]].shape[1:3]
+        fh, fw = x.shape[1:3] if cfg.local.stride == 1 else maps[cfg.local.stride // 4].shape[1:3]
         ends = jnp.stack([start, goal], axis=1).astype(jnp.float32)  # [B, 2, 2] net frame
         hi = jnp.array([fw - 1, fh - 1])
         seeds = jnp.clip(jnp.round(feature_cells(cfg, ends, fh, fw)), 0, hi).astype(jnp.int32)
-    local, fields = _local_head(cfg, conv_impl).apply({"params": params["local"]}, maps, seeds)
+    head = _local_head(cfg, conv_impl)
+    local, fields = head.apply({"params": params["local"]}, maps, seeds, x)
     cond = make_global_cond(cfg, pooled, start, goal)
     return (cond, local, fields) if with_fields else (cond, local)
 

@@ -15,7 +15,7 @@ COORD_ORDERS = ("xy", "yx")
 COORD_NORMS = ("pm1", "01")
 DTYPES = ("float32", "bfloat16", "float16")
 POOLS = ("avg", "flatten")
-LOCAL_STRIDES = (2, 4)
+LOCAL_STRIDES = (1, 2, 4)
 # local feature channels that carry the propagated fields (LocalConfig.propagate)
 FIELD_FEATURES = 6
 IMAGE_INPUTS = ("rgb", "floor")
@@ -74,6 +74,11 @@ class LocalConfig:
     least-cost route runs, however long the route. ``fields`` then supervises the computed
     fields (at the feature map's cells). The sweeps must be at least the most cells any route
     crosses (the map's cells along the longest path).
+
+    ``stride`` 1 (with ``propagate`` only): the stride-2 map resized to the network input's
+    full resolution, the cost read from it and from two full-resolution convolutions of the
+    input, and the wavefront run over every input pixel (4x the cells of stride 2, so twice
+    the sweeps).
     """
 
     channels: int = 64
@@ -230,6 +235,11 @@ def validate_config(cfg: ModelConfig) -> None:
             )
         if not loc.sigma > 0:
             raise ValueError(f"local.sigma: expected > 0 px, got {loc.sigma}")
+        if loc.stride == 1 and not loc.propagate:
+            raise ValueError(
+                "local.stride: 1 (a full-resolution map) needs local.propagate > 0, got "
+                f"propagate={loc.propagate}"
+            )
         if loc.propagate < 0 or (loc.propagate and loc.channels <= FIELD_FEATURES):
             raise ValueError(
                 f"local.propagate: expected 0 or a positive sweep count with local.channels >"

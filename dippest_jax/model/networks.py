@@ -136,47 +136,59 @@ class ResNetEncoder(nn.Module):
 
 FIELD_BIG = 1e3  # the wavefront's distance of a cell it has not reached
 FIELD_CLIP = 4.0  # the propagated fields are clipped here before the waypoints read them
+STEM_WIDTH = 16  # channels of the full-resolution image convolutions of a stride-1 LocalHead
 
 
 WAVE_OFFSETS = tuple((dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1) if dy or dx)
 
 
 def _shift(a, dy: int, dx: int, fill: float):
-    """a [B, h, w, ...] -> a[y + dy, x + dx] at every (y, x), ``fill`` off the map."""
-    h, w = a.shape[1:3]
-    pad = ((0, 0), (1, 1), (1, 1)) + ((0, 0),) * (a.ndim - 3)
-    return jnp.pad(a, pad, constant_values=fill)[:, 1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w]
+    """a [..., h, w] -> a[..., y + dy, x + dx] at every (y, x), ``fill`` off the map."""
+    h, w = a.shape[-2:]
+    pad = ((0, 0),) * (a.ndim - 2) + ((1, 1), (1, 1))
+    return jnp.pad(a, pad, constant_values=fill)[..., 1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w]
 
 
 def _wave_steps(cost) -> jax.Array:
-    """cost [B, h, w] or [B, h, w, 8] -> [B, h, w, 8, 1]: the cost of the step into each cell
-    from its neighbour WAVE_OFFSETS[k] (see :func:`wavefront`)."""
+    """cost [B, h, w] or [B, h, w, 8] -> [B, 8, h, w]: the cost of the step into each cell
+    from its neighbour WAVE_OFFSETS[k] (see :func:`wavefront`). The wavefront works with the
+    map's two axes last (rows of w cells side by side in memory), which keeps its sweeps
+    vectorised on a CPU."""
     lens = jnp.array([math.hypot(dy, dx) for dy, dx in WAVE_OFFSETS], jnp.float32)
     cost = cost.astype(jnp.float32)
     if cost.ndim == 3:
-        c = cost[..., None]
-        both = jnp.stack([_shift(c, dy, dx, FIELD_BIG)[..., 0] for dy, dx in WAVE_OFFSETS], -1)
-        return (0.5 * (cost[..., None] + both) * lens)[..., None]
-    return (cost * lens)[..., None]
+        both = jnp.stack([_shift(cost, dy, dx, FIELD_BIG) for dy, dx in WAVE_OFFSETS], 1)
+        return 0.5 * (cost[:, None] + both) * lens[None, :, None, None]
+    return jnp.moveaxis(cost, 3, 1) * lens[None, :, None, None]
 
 
-def _candidates(d, steps) -> jax.Array:
-    """d [B, h, w, S] -> [B, h, w, 8, S]: each cell's distance through each neighbour."""
-    near = jnp.stack([_shift(d, dy, dx, FIELD_BIG) for dy, dx in WAVE_OFFSETS], axis=3)
-    return near + steps
+def _relax(d, steps, with_best: bool = False):
+    """d [B, S, h, w], steps [B, 8, h, w] -> min(d, every cell's distance through each of its
+    neighbours) [B, S, h, w]; with ``with_best`` also the first neighbour k that attains the
+    least of them (as argmin), [B, S, h, w] int32."""
+    h, w = d.shape[-2:]
+    pad = jnp.pad(d, ((0, 0), (0, 0), (1, 1), (1, 1)), constant_values=FIELD_BIG)
+    m, best = None, None
+    for k, (dy, dx) in enumerate(WAVE_OFFSETS):
+        c = pad[:, :, 1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w] + steps[:, k, None]
+        if m is None:
+            m, best = c, jnp.zeros(c.shape, jnp.int32)
+        else:
+            if with_best:
+                best = jnp.where(c < m, k, best)
+            m = jnp.minimum(m, c)
+    return (m, best) if with_best else jnp.minimum(d, m)
 
 
 def _wave_forward(steps, seeds, sweeps: int):
-    b, h, w = steps.shape[:3]
-    yy = jnp.arange(h)[None, :, None, None]
-    xx = jnp.arange(w)[None, None, :, None]
-    at = (yy == seeds[:, None, None, :, 1]) & (xx == seeds[:, None, None, :, 0])
+    """steps [B, 8, h, w], seeds [B, S, 2] -> (d, d0), each [B, S, h, w]: the fields after
+    ``sweeps`` sweeps, and where they started (0 at the seeds, FIELD_BIG elsewhere)."""
+    h, w = steps.shape[-2:]
+    yy = jnp.arange(h)[None, None, :, None]
+    xx = jnp.arange(w)[None, None, None, :]
+    at = (yy == seeds[:, :, 1, None, None]) & (xx == seeds[:, :, 0, None, None])
     d0 = jnp.where(at, 0.0, FIELD_BIG).astype(jnp.float32)
-
-    def sweep(d, _):
-        return jnp.minimum(d, jnp.min(_candidates(d, steps), axis=3)), None
-
-    d, _ = jax.lax.scan(sweep, d0, None, length=sweeps)
+    d, _ = jax.lax.scan(lambda d, _: (_relax(d, steps), None), d0, None, length=sweeps)
     return jnp.minimum(d, FIELD_BIG), d0
 
 
@@ -196,22 +208,21 @@ def _wave_bwd(sweeps, res, g):
     every cell below it in the least-cost tree (the subtree sums, gathered by ``sweeps`` sweeps
     back up the tree: a tree of ``sweeps`` sweeps is at most that deep)."""
     steps, seeds, d, d0 = res
-    cand = _candidates(d, steps)  # [B, h, w, 8, S]
-    best = jnp.argmin(cand, axis=3)
+    _, best = _relax(d, steps, with_best=True)
     # every reached cell but a seed has a parent (d0: 0 at the seeds, FIELD_BIG elsewhere)
     has = d < d0
-    pick = (best[..., None, :] == jnp.arange(8)[:, None]) & has[..., None, :]  # [B,h,w,8,S]
+    pick = [(best == k) & has for k in range(len(WAVE_OFFSETS))]  # each [B, S, h, w]
 
     def gather(acc, _):
         # cell x collects the sums of its children y = x - offset_k whose parent is x
         moved = [
-            _shift(jnp.where(pick[..., k, :], acc, 0.0), -dy, -dx, 0.0)
+            _shift(jnp.where(pick[k], acc, 0.0), -dy, -dx, 0.0)
             for k, (dy, dx) in enumerate(WAVE_OFFSETS)
         ]
         return g + sum(moved), None
 
     acc, _ = jax.lax.scan(gather, g, None, length=sweeps)
-    d_steps = jnp.sum(jnp.where(pick, acc[..., None, :], 0.0), axis=-1, keepdims=True)
+    d_steps = jnp.stack([jnp.sum(jnp.where(p, acc, 0.0), axis=1) for p in pick], axis=1)
     return d_steps, None
 
 
@@ -229,7 +240,8 @@ def wavefront(cost, seeds, sweeps: int) -> jax.Array:
     exact for every cell whose least-cost path has at most ``sweeps`` steps; cells not reached
     stay at ``FIELD_BIG``. Differentiable in ``cost``, with a gradient that keeps nothing of the
     sweeps (``_wave_bwd``)."""
-    return _wave(_wave_steps(cost), seeds.astype(jnp.int32), sweeps)
+    d = _wave(_wave_steps(cost), seeds.astype(jnp.int32), sweeps)
+    return jnp.moveaxis(d, 1, 3)
 
 
 def field_features(d) -> jax.Array:
@@ -252,7 +264,10 @@ class LocalHead(nn.Module):
     (else None). With ``cfg.propagate``, ``seeds`` [B, 2, 2] (the start's and the goal's cells
     of the feature map, int x, y) seed the :func:`wavefront` of a learned cost; its two fields
     are the fields output, and their :func:`field_features` replace the feature map's last
-    ``FIELD_FEATURES`` channels."""
+    ``FIELD_FEATURES`` channels. At ``cfg.stride`` 1 (which needs ``propagate``) the stride-2
+    map is resized (bilinear) to the input's full resolution and the cost reads it beside two
+    3x3 convolutions (``STEM_WIDTH`` channels) of ``image``, the encoder's input [B, H, W, C]:
+    a wavefront over every input pixel, fine enough for corridors a few pixels wide."""
 
     cfg: LocalConfig
     group_size: int
@@ -260,9 +275,9 @@ class LocalHead(nn.Module):
     conv_impl: str = "xla"
 
     @nn.compact
-    def __call__(self, maps, seeds=None):
+    def __call__(self, maps, seeds=None, image=None):
         c = self.cfg
-        first = {2: 0, 4: 1}[c.stride]
+        first = {1: 0, 2: 0, 4: 1}[c.stride]
         conv = lambda f, k, name: Conv2D(f, k, 1, k // 2, self.dtype, self.conv_impl, name=name)
         top = None
         for i in reversed(range(first, len(maps))):
@@ -276,13 +291,25 @@ class LocalHead(nn.Module):
         y = conv(c.channels, 3, "smooth")(top)
         y = nn.relu(_gn(c.channels // self.group_size, self.dtype, "smooth_norm")(y))
         y = y.astype(jnp.float32)
+        cost_in = y
+        if c.stride == 1:
+            if image is None:
+                raise ValueError("image: a LocalHead at stride 1 needs the encoder's input")
+            b, h, w, _ = image.shape
+            y = jax.image.resize(y, (b, h, w, c.channels), "linear")
+            groups = max(1, STEM_WIDTH // self.group_size)
+            s = image.astype(self.dtype)
+            for i in range(2):
+                s = conv(STEM_WIDTH, 3, f"stem{i}")(s)
+                s = nn.relu(_gn(groups, self.dtype, f"stem{i}_norm")(s))
+            cost_in = jnp.concatenate([y, s.astype(jnp.float32)], -1)
         if c.propagate:
             if seeds is None:
                 raise ValueError("seeds: a LocalHead with propagate needs the endpoints' cells")
             # the cost of entering each cell from each of its 8 neighbours; softplus(-3) ~
             # 0.05 at the start, about a cell's cost in FIELD_NORM units
             head = nn.Dense(8, bias_init=nn.initializers.constant(-3.0), name="cost")
-            cost = nn.softplus(head(y)) + 1e-3
+            cost = nn.softplus(head(cost_in)) + 1e-3
             d = wavefront(cost, seeds, c.propagate)
             y = jnp.concatenate([y[..., : c.channels - FIELD_FEATURES], field_features(d)], -1)
             return y, (d if c.fields else None)
