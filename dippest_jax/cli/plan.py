@@ -77,16 +77,12 @@ def run(args) -> int:
     }
     if args.json:
         Path(args.json).write_text(json.dumps(record, indent=1) + "\n")
+    terms = ", ".join(f"{k} {record[k]:g}" for k in ("route", "progress") if record[k])
     print(
         f"{'valid' if valid else 'INVALID'} path, {len(path)} points, length "
         f"{record['length_px']:.1f} px, {args.scheduler}-{args.steps} x{args.samples}"
         + (f", guidance {record['guidance']:g}" if record["guidance"] else "")
-        + (f" (route {record['route']:g})" if record["guidance"] and record["route"] else "")
-        + (
-            f" (progress {record['progress']:g})"
-            if record["guidance"] and record["progress"]
-            else ""
-        )
+        + (f" ({terms})" if record["guidance"] and terms else "")
         + f" ({dt:.2f} s incl. compile) -> {out}"
     )
     if why:
