@@ -59,7 +59,7 @@ def score_routes(planner, probs) -> dict:
     import jax.numpy as jnp
 
     from dippest_jax import model as M
-    from dippest_jax.model.api import feature_cells
+    from dippest_jax.model.api import endpoint_cells
     from dippest_jax.planning.planner import prepare_images
     from dippest_jax.training.data import FAMILIES, to_rgb
 
@@ -71,8 +71,7 @@ def score_routes(planner, probs) -> dict:
     _, _, fields = M.encode_problem(cfg, planner.params, img, s, g, with_fields=True)
     fields = np.asarray(fields)
     fh, fw = fields.shape[1:3]
-    ends = np.asarray(feature_cells(cfg, jnp.stack([s, g], 1), fh, fw))
-    ends = np.clip(np.round(ends), 0, [fw - 1, fh - 1]).astype(int)
+    ends = np.asarray(endpoint_cells(cfg, s, g, fh, fw))  # where the wavefronts start
     clean = []
     for i in range(len(fields)):
         route = field_route(fields[i, ..., 1], ends[i, 0])

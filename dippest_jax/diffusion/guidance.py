@@ -133,14 +133,21 @@ def obstacle_cost(free: jax.Array, sigmas=GuidanceConfig.sigmas, ref_size: int =
     return total / len(sigmas)
 
 
+def _fields_of(local_map: jax.Array) -> jax.Array:
+    """[h, w, C] local map of a propagating model -> [h, w, 2]: its clipped fields d_start,
+    d_goal (the first two of its last FIELD_FEATURES channels)."""
+    c = local_map.shape[-1]
+    return local_map[..., c - FIELD_FEATURES : c - FIELD_FEATURES + 2]
+
+
 def route_cost(local_map: jax.Array, shape: tuple[int, int]) -> jax.Array:
     """local_map [h, w, C] of a propagating model (its channels C - 6 and C - 5: the clipped
     fields from the start and to the goal, :func:`dippest_jax.model.networks.field_features`)
     -> [H, W] = shape: d_start + d_goal minus its minimum, resized (bilinear, pixel centres
     aligned as the waypoints read the map): 0 along the network's least-cost route, rising
     off it."""
-    c = local_map.shape[-1]
-    both = local_map[..., c - FIELD_FEATURES] + local_map[..., c - FIELD_FEATURES + 1]
+    ab = _fields_of(local_map)
+    both = ab[..., 0] + ab[..., 1]
     return jax.image.resize(both - jnp.min(both), shape, "linear")
 
 
@@ -149,9 +156,7 @@ def route_fields(local_map: jax.Array, shape: tuple[int, int]) -> jax.Array:
     a = d_start and b = d_goal resized as in :func:`route_cost`, then (da/dx, da/dy, db/dx,
     db/dy) per pixel (:func:`gradient_field`): what the progress term of
     ``GuidanceConfig.progress`` reads at the waypoints."""
-    c = local_map.shape[-1]
-    ab = jax.image.resize(local_map[..., c - FIELD_FEATURES : c - FIELD_FEATURES + 2],
-                          shape + (2,), "linear")  # fmt: skip
+    ab = jax.image.resize(_fields_of(local_map), shape + (2,), "linear")
     return jnp.concatenate([ab, gradient_field(ab[..., 0]), gradient_field(ab[..., 1])], -1)
 
 

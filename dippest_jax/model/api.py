@@ -13,7 +13,13 @@ import jax.numpy as jnp
 
 from dippest_jax._checks import check_array, check_batch, check_range, is_concrete
 from dippest_jax.model.config import ModelConfig, cond_dim
-from dippest_jax.model.networks import CONV_IMPLS, ConditionalUnet1D, LocalHead, ResNetEncoder
+from dippest_jax.model.networks import (
+    CONV_IMPLS,
+    ConditionalUnet1D,
+    LocalHead,
+    ResNetEncoder,
+    first_map,
+)
 
 
 def _dtype(cfg: ModelConfig):
@@ -193,11 +199,9 @@ def encode_problem(
     enc = _encoder(cfg, conv_impl, return_maps=True)
     pooled, maps = enc.apply({"params": params["encoder"]}, x)
     seeds = None
-    if cfg.local.propagate:  # the endpoints' nearest cells of the feature map
-        fh, fw = x.shape[1:3] if cfg.local.stride == 1 else maps[cfg.local.stride // 4].shape[1:3]
-        ends = jnp.stack([start, goal], axis=1).astype(jnp.float32)  # [B, 2, 2] net frame
-        hi = jnp.array([fw - 1, fh - 1])
-        seeds = jnp.clip(jnp.round(feature_cells(cfg, ends, fh, fw)), 0, hi).astype(jnp.int32)
+    if cfg.local.propagate:
+        fh, fw = x.shape[1:3] if cfg.local.stride == 1 else maps[first_map(cfg.local)].shape[1:3]
+        seeds = endpoint_cells(cfg, start, goal, fh, fw)
     head = _local_head(cfg, conv_impl)
     local, fields = head.apply({"params": params["local"]}, maps, seeds, x)
     cond = make_global_cond(cfg, pooled, start, goal)
@@ -226,6 +230,15 @@ def feature_cells(cfg: ModelConfig, x, h: int, w: int) -> jax.Array:
     network-input pixel p lies at cell (p + 0.5) * h / H - 0.5 (pixel-centre alignment)."""
     hh, ww = cfg.layout.image_size
     return (net_to_pixels(cfg, x) + 0.5) * jnp.array([w / ww, h / hh], jnp.float32) - 0.5
+
+
+def endpoint_cells(cfg: ModelConfig, start, goal, h: int, w: int) -> jax.Array:
+    """start, goal [B, 2] network frame -> [B, 2, 2] int32: the nearest cells (x, y) of an
+    h x w feature map to the start and the goal (:func:`feature_cells`), clipped to the map:
+    where a propagating head seeds its wavefronts."""
+    ends = jnp.stack([start, goal], axis=1).astype(jnp.float32)
+    hi = jnp.array([w - 1, h - 1])
+    return jnp.clip(jnp.round(feature_cells(cfg, ends, h, w)), 0, hi).astype(jnp.int32)
 
 
 def local_features(cfg: ModelConfig, local_map, x) -> jax.Array:

@@ -255,6 +255,12 @@ def field_features(d) -> jax.Array:
     return jnp.concatenate([dc, grads], axis=-1)
 
 
+def first_map(c: LocalConfig) -> int:
+    """The index of the finest encoder map (strides 2, 4, ...) a LocalHead fuses down to: the
+    map at ``c.stride``, or the stride-2 map for stride 1 (resized up)."""
+    return {1: 0, 2: 0, 4: 1}[c.stride]
+
+
 class LocalHead(nn.Module):
     """The encoder's feature maps (stride 2, 4, ... 32) -> one local feature map [B, h, w, C]
     at ``cfg.stride`` (:class:`~dippest_jax.model.config.LocalConfig`), fused top-down as in a
@@ -277,7 +283,7 @@ class LocalHead(nn.Module):
     @nn.compact
     def __call__(self, maps, seeds=None, image=None):
         c = self.cfg
-        first = {1: 0, 2: 0, 4: 1}[c.stride]
+        first = first_map(c)
         conv = lambda f, k, name: Conv2D(f, k, 1, k // 2, self.dtype, self.conv_impl, name=name)
         top = None
         for i in reversed(range(first, len(maps))):
