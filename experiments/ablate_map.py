@@ -18,7 +18,11 @@ Every variant's paths are scored on the problem's real map (``free_masks``), so 
 is each path's mean point-to-point distance (px) to the ``map`` path of the same problem and
 noise; medians over problems (and the 90th percentile). If the ``blank`` paths succeed about
 as often as the ``map`` paths and lie closer to them than the other-noise paths do, the
-conditioning image barely steers the sampler. Writes ``ablate.json``, ``ablate.md`` and
+conditioning image barely steers the sampler. ``--guided`` plans every variant with the
+checkpoint's recorded guidance instead (``metadata.guidance``): its obstacle cost sees the
+real map in every variant, while the route terms read the fields the network computes from
+the conditioning image, so the drop from ``map`` to ``blank`` is what the network's own
+reading of the image adds to the guided planner. Writes ``ablate.json``, ``ablate.md`` and
 ``ablate.png`` (line-blocked problems: ``map`` path red, ``blank`` path orange, on the real
 map). CPU: ~70 s at 200 problems with ``--samples 1``, ~9 minutes with ``--samples 1,8``.
 """
@@ -26,6 +30,7 @@ map). CPU: ~70 s at 200 problems with ``--samples 1``, ~9 minutes with ``--sampl
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import time
 from pathlib import Path
@@ -94,6 +99,11 @@ def main(argv=None):
     p.add_argument("--seed", type=int, default=10**6, help="held-out generator seed")
     p.add_argument("--samples", default="1", help="comma list of num_samples, e.g. 1,8")
     p.add_argument("--out", default="out/ablate")
+    p.add_argument(
+        "--guided",
+        action="store_true",
+        help="plan with the checkpoint's recorded guidance (default: unguided, the network alone)",
+    )
     args = p.parse_args(argv)
     try:
         samples = [int(s) for s in args.samples.split(",")]
@@ -115,7 +125,8 @@ def main(argv=None):
         for name in VARIANTS:
             images, seed = variant_images(probs["free"], name)
             t0 = time.perf_counter()
-            r = evaluate(planner, probs, images=images, seed=seed, num_samples=ns, guidance=0.0)
+            guide = None if args.guided else 0.0  # None: the planner's recorded guidance
+            r = evaluate(planner, probs, images=images, seed=seed, num_samples=ns, guidance=guide)
             s = r["summary"]
             row = dict(
                 variant=name,
@@ -142,7 +153,16 @@ def main(argv=None):
             )
     lines = report(rows)
     (out / "ablate.json").write_text(
-        json.dumps(dict(checkpoint=args.checkpoint, n=args.n, seed=args.seed, rows=rows), indent=1)
+        json.dumps(
+            dict(
+                checkpoint=args.checkpoint,
+                n=args.n,
+                seed=args.seed,
+                guidance=dataclasses.asdict(planner.guidance) if args.guided else None,
+                rows=rows,
+            ),
+            indent=1,
+        )
     )
     (out / "ablate.md").write_text("\n".join(lines) + "\n")
     if "blank" in paths:

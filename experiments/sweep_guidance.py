@@ -8,15 +8,17 @@ reported), drawn at the network's own map size, with DDIM-10 and endpoint inpain
 every guidance scale (:mod:`dippest_jax.diffusion.guidance`, its other settings at their
 defaults) and every ``--samples`` count, with the same noise; ``--routes`` also sweeps the
 weight of the route valley (``GuidanceConfig.route``, networks with propagated fields) and
-``--progress`` the weight of the waypoints' progress along it (``GuidanceConfig.progress``).
-Prints and writes (``--out``, JSON and a Markdown table) success, success where the straight
+``--progress`` the weight of the waypoints' progress along it (``GuidanceConfig.progress``);
+``--iters`` sweeps the band steps per reverse step (``GuidanceConfig.iters``) and ``--sigmas``
+sets the obstacle cost's blur scales for the whole sweep (``GuidanceConfig.sigmas``). Prints
+and writes (``--out``, JSON and a Markdown table) success, success where the straight
 start-goal line is blocked, and the mean length ratio over successes. ``--record`` writes
-each checkpoint's best scale (:func:`best_scale`) into its ``metadata.guidance``, which
+each checkpoint's best setting (:func:`best_scale`) into its ``metadata.guidance``, which
 ``load_planner`` plans with by default (``Planner.guidance``). The scale that suits a network
 depends on how well it reads the map: a map-blind network needs a strong push (30 for the
 shipped checkpoints); for a network whose plans already follow the map a strong push mostly
-lengthens its paths
-(docs/local_features.md, "Light guidance").
+lengthens its paths (docs/local_features.md, "Light guidance"); the route terms converge over
+many band steps (256 for dipper_wave_small, "Band steps").
 """
 
 from __future__ import annotations
@@ -47,6 +49,21 @@ def main(argv=None):
         help="progress weights (GuidanceConfig.progress; networks with propagated fields), "
         "each swept with every route weight and scale",
     )
+    p.add_argument(
+        "--iters",
+        type=int,
+        nargs="+",
+        default=[8],
+        help="band steps per reverse step (GuidanceConfig.iters), each swept with the rest",
+    )
+    p.add_argument(
+        "--sigmas",
+        type=float,
+        nargs="+",
+        default=[1.0, 3.0, 8.0],
+        help="the obstacle cost's blur scales, px of a 100 px image (GuidanceConfig.sigmas), "
+        "for every row",
+    )
     p.add_argument("--samples", type=int, nargs="+", default=[1])
     p.add_argument("--n", type=int, default=200, help="validation problems")
     p.add_argument("--seed", type=int, default=3_000_000, help="validation generator seed")
@@ -65,6 +82,10 @@ def main(argv=None):
         p.error(f"--routes: expected finite numbers >= 0, got {args.routes}")
     if any(not 0 <= r < float("inf") for r in args.progress):
         p.error(f"--progress: expected finite numbers >= 0, got {args.progress}")
+    if any(k < 1 for k in args.iters):
+        p.error(f"--iters: expected counts >= 1, got {args.iters}")
+    if any(not 0 < x < float("inf") for x in args.sigmas):
+        p.error(f"--sigmas: expected finite numbers > 0, got {args.sigmas}")
     if any(k < 1 for k in args.samples):
         p.error(f"--samples: expected counts >= 1, got {args.samples}")
     if args.n < 1:
@@ -83,12 +104,24 @@ def main(argv=None):
         probs = make_problems(args.seed, args.n, **problem_kw(planner))
         blocked = ~straight_line_free(probs["free"], probs["start"], probs["goal"])
         for ns in args.samples:
-            grid = [(q, w, s) for q in args.progress for w in args.routes for s in args.scales]
-            for prog, route, scale in grid:
+            grid = [
+                (k, q, w, s)
+                for k in args.iters
+                for q in args.progress
+                for w in args.routes
+                for s in args.scales
+            ]
+            for iters, prog, route, scale in grid:
                 if (route or prog) and not scale:
                     continue  # the route terms act through guidance: scale 0 is off
                 t0 = time.perf_counter()
-                guide = GuidanceConfig(scale=float(scale), route=float(route), progress=prog)
+                guide = GuidanceConfig(
+                    scale=float(scale),
+                    route=float(route),
+                    progress=prog,
+                    iters=iters,
+                    sigmas=tuple(args.sigmas),
+                )
                 r = evaluate(planner, probs, num_samples=ns, guidance=guide)
                 v = r["valid"]
                 row = dict(
@@ -97,31 +130,36 @@ def main(argv=None):
                     scale=float(scale),
                     route=float(route),
                     progress=float(prog),
+                    iters=iters,
                     success=float(v.mean()),
                     line_blocked=float(v[blocked].mean()) if blocked.any() else float("nan"),
                     length_ratio=float(r["ratio"][v].mean()) if v.any() else float("nan"),
                 )
                 rows.append(row)
                 print(
-                    f"{ck} samples {ns} scale {scale:g} route {route:g} progress {prog:g}: "
+                    f"{ck} samples {ns} scale {scale:g} route {route:g} progress {prog:g} "
+                    f"iters {iters}: "
                     f"success "
                     f"{row['success']:.3f}, line blocked {row['line_blocked']:.3f}, length ratio "
                     f"{row['length_ratio']:.3f} "
                     f"({time.perf_counter() - t0:.1f} s)",
                     flush=True,
                 )
-    meta = dict(n=args.n, seed=args.seed, scheduler="ddim-10", inpaint=True)
+    meta = dict(
+        n=args.n, seed=args.seed, scheduler="ddim-10", inpaint=True, sigmas=list(args.sigmas)
+    )
     (out / "sweep.json").write_text(json.dumps(dict(**meta, rows=rows), indent=1))
     lines = [
-        f"Seed {args.seed}, {args.n} problems, DDIM-10 with inpainting.",
+        f"Seed {args.seed}, {args.n} problems, DDIM-10 with inpainting, obstacle cost blurred "
+        f"at {', '.join(f'{x:g}' for x in args.sigmas)} px.",
         "",
-        "| checkpoint | samples | scale | route | progress | success | line blocked "
+        "| checkpoint | samples | scale | route | progress | iters | success | line blocked "
         "| length ratio |",
-        "|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     lines += [
         f"| {r['checkpoint']} | {r['samples']} | {r['scale']:g} | {r['route']:g} | "
-        f"{r['progress']:g} | "
+        f"{r['progress']:g} | {r['iters']} | "
         f"{r['success'] * 100:.1f} % | {r['line_blocked'] * 100:.1f} % | {r['length_ratio']:.3f} |"
         for r in rows
     ]
@@ -134,24 +172,29 @@ def main(argv=None):
             best = best_scale([r for r in rows if r["checkpoint"] == ck])
             update_metadata(
                 ck,
-                guidance={k: best[k] for k in ("scale", "route", "progress")},
+                guidance={
+                    **{k: best[k] for k in ("scale", "route", "progress", "iters")},
+                    "sigmas": list(args.sigmas),
+                },
                 guidance_sweep={
                     **meta,
                     **best,
                     "scales": [float(s) for s in args.scales],
                     "routes": [float(w) for w in args.routes],
                     "progress_weights": [float(w) for w in args.progress],
+                    "iters_swept": list(args.iters),
                 },
             )
             print(
                 f"{ck}: recorded guidance scale {best['scale']:g}, route {best['route']:g}, "
-                f"progress {best['progress']:g}"
+                f"progress {best['progress']:g}, iters {best['iters']}, sigmas {args.sigmas}"
             )
 
 
 def best_scale(rows: list[dict]) -> dict:
     """The row of the highest success at the fewest samples among ``rows`` (one checkpoint's),
-    ties broken by the shorter paths, then by the smaller scale, route and progress weight."""
+    ties broken by the shorter paths, then by the smaller scale, route and progress weight, then
+    by the fewer band steps."""
     few = min(r["samples"] for r in rows)
     cand = [r for r in rows if r["samples"] == few]
     ratio = lambda r: r["length_ratio"] if r["length_ratio"] == r["length_ratio"] else 1e9  # noqa: E731
@@ -163,6 +206,7 @@ def best_scale(rows: list[dict]) -> dict:
             r["scale"],
             r.get("route", 0.0),
             r.get("progress", 0.0),
+            r.get("iters", 0),
         ),
     )
 

@@ -102,6 +102,8 @@ def test_guidance_sweep_names_bad_arguments(capsys):
         (["--scales", "-1"], "--scales"),
         (["--samples", "0"], "--samples"),
         (["--progress", "-1"], "--progress"),
+        (["--iters", "0"], "--iters"),
+        (["--sigmas", "0"], "--sigmas"),
         (["--n", "0"], "--n"),
     ):
         with pytest.raises(SystemExit):

@@ -204,3 +204,21 @@ def test_the_progress_term_spreads_the_waypoints_along_the_route_in_order():
     np.testing.assert_allclose(q[:, 1], 3.0)
     with pytest.raises(ValueError, match="guidance.progress"):
         check_guidance_config(GuidanceConfig(progress=-1.0))
+
+
+def test_the_shipped_map_reading_checkpoint_plans_round_a_wall_with_its_recorded_guidance():
+    """checkpoints/dipper_wave_small plans with the guidance it records (256 band steps, route
+    and progress terms): a wall across the straight line with one gap is planned round, and
+    the plan is valid on the map."""
+    from dippest_jax.planning.planner import REPO_ROOT, load_planner
+
+    planner = load_planner(REPO_ROOT / "checkpoints" / "dipper_wave_small")
+    g = planner.guidance
+    assert g.iters == 256 and g.route > 0 and g.progress > 0 and g.sigmas == (1.0,)
+    free = np.ones((100, 100), bool)
+    free[48:53, 0:70] = False  # a wall from the left edge, open on the right
+    img = np.repeat(np.where(free, 255, 0).astype(np.uint8)[None, ..., None], 3, -1)
+    s, e = np.float32([[30, 20]]), np.float32([[30, 80]])
+    res = planner.plan(img, s, e, jax.random.key(0), free_masks=free[None])
+    assert bool(res.valid[0]), np.asarray(res.paths[0])
+    assert float(np.asarray(res.paths[0])[:, 0].max()) > 70  # it goes through the gap

@@ -14,6 +14,7 @@ def run(args) -> int:
     import jax
     import numpy as np
 
+    from dippest_jax.diffusion.guidance import GuidanceConfig
     from dippest_jax.io.viz import ORANGE, RED, load_rgb, overlay_paths, save_png
     from dippest_jax.planning.planner import load_planner
     from dippest_jax.planning.validity import default_free_masks, diagnose_problem
@@ -70,6 +71,7 @@ def run(args) -> int:
         "guidance": planner.guidance.scale if args.guidance is None else args.guidance,
         "route": planner.guidance.route,
         "progress": planner.guidance.progress,
+        "band_steps": planner.guidance.iters,
         "valid": valid,
         "diagnosis": why,
         "length_px": length,
@@ -77,7 +79,10 @@ def run(args) -> int:
     }
     if args.json:
         Path(args.json).write_text(json.dumps(record, indent=1) + "\n")
-    terms = ", ".join(f"{k} {record[k]:g}" for k in ("route", "progress") if record[k])
+    terms = [f"{k} {record[k]:g}" for k in ("route", "progress") if record[k]]
+    if planner.guidance.iters != GuidanceConfig.iters:
+        terms.append(f"{planner.guidance.iters} band steps")
+    terms = ", ".join(terms)
     print(
         f"{'valid' if valid else 'INVALID'} path, {len(path)} points, length "
         f"{record['length_px']:.1f} px, {args.scheduler}-{args.steps} x{args.samples}"

@@ -13,8 +13,9 @@
 # seconds at the end for the held-out evaluation of the trained model on the GPU
 # (eval_global.py --quick: DDIM-10, 1 and 8 samples; ablate_map.py: the blank-image ablation;
 # sweep_guidance.py: guidance scales 0, 2, 5, 10 on the validation seed, with each route-valley
-# weight of ROUTES (default 0; e.g. ROUTES="0 10 30" for a config with propagated fields); 200
-# problems each); its tables go into logs.tgz and its summary lines to the output.
+# weight of ROUTES (default 0; e.g. ROUTES="0 10 30" for a config with propagated fields) and
+# each progress weight of PROGRESS (default 0); SCALES overrides the scales; 200 problems
+# each); its tables go into logs.tgz and its summary lines to the output.
 # CONFIG_LOCAL picks another local-design config, e.g. experiments/configs/dipper_local_prop.json
 # (propagated fields on a 50 px network).
 set -u
@@ -51,8 +52,8 @@ if [ "$eval_s" -gt 0 ]; then
   timeout $((limit - SECONDS - 15)) python experiments/ablate_map.py --n $n --samples 1,8 \
     --checkpoint /tmp/runs/model_eval --out /tmp/runs/ablate > /tmp/runs/ablate.log 2>&1
   tail -n 8 /tmp/runs/ablate.log
-  timeout $((limit - SECONDS - 10)) python experiments/sweep_guidance.py --n $n --scales 0 2 5 10 \
-    --routes ${ROUTES:-0} --checkpoint /tmp/runs/model_eval --out /tmp/runs/sweep \
+  timeout $((limit - SECONDS - 10)) python experiments/sweep_guidance.py --n $n --scales ${SCALES:-0 2 5 10} \
+    --routes ${ROUTES:-0} --progress ${PROGRESS:-0} --checkpoint /tmp/runs/model_eval --out /tmp/runs/sweep \
     > /tmp/runs/sweep.log 2>&1
   grep -h "scale" /tmp/runs/sweep.log | grep -v "^|" | tail -n 4
 fi
