@@ -110,6 +110,21 @@ def test_config_json_roundtrip():
         TrainConfig.from_dict({"stepz": 3})
 
 
+def test_a_family_mix_weights_the_training_maps():
+    """TrainConfig.families: a name repeated is drawn that much more often; the tuple survives
+    JSON; an unknown name is refused."""
+    from dippest_jax.training.data import FAMILIES, make_problems
+
+    tc = TrainConfig(families=("maze", "maze", "maze", "rects"))
+    assert TrainConfig.from_dict(json.loads(json.dumps(tc.to_dict()))).families == tc.families
+    fam = make_problems(5, 40, families=tc.families, size=32, min_dist=6.0, max_len=80)["family"]
+    named = np.asarray(tc.families)[fam]
+    assert set(named) <= {"maze", "rects"} and (named == "maze").mean() > 0.5
+    assert TrainConfig().families == FAMILIES
+    with pytest.raises(ValueError, match="families"):
+        TrainConfig(families=("mazes",))
+
+
 def test_colour_fraction_mixes_black_and_white_and_coloured_maps(problems):
     from dippest_jax.training.train import make_batch
 

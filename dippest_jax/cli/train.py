@@ -26,11 +26,13 @@ def run(args) -> int:
     if args.problems_cache:
         import numpy as np
 
-        from dippest_jax.training.data import make_problems
+        from dippest_jax.training.data import FAMILIES, make_problems
 
         cache = Path(args.problems_cache)
         fields = int(tc.wants_fields())
         key = f"seed{tc.data_seed}_n{tc.n_train}_c{tc.clearance}_f{fields}_s{tc.map_size}"
+        if tc.families != FAMILIES:
+            key += "_" + "-".join(tc.families)
         if cache.is_file():
             with np.load(cache) as z:
                 if z["key"].item() == key:
@@ -41,6 +43,7 @@ def run(args) -> int:
                 tc.n_train,
                 clearance=tc.clearance,
                 fields=tc.wants_fields(),
+                families=tc.families,
                 **tc.problem_kw(),
             )
             cache.parent.mkdir(parents=True, exist_ok=True)

@@ -41,7 +41,7 @@ from dippest_jax.model import (
     pixels_to_net,
     predict_noise_from_cond,
 )
-from dippest_jax.training.data import augment, make_problems
+from dippest_jax.training.data import FAMILIES, augment, make_problems
 from dippest_jax.training.data.colour import colourise
 from dippest_jax.training.data.dataset import FIELD_NONE, FIELD_SCALE, MAX_POINTS
 
@@ -102,8 +102,17 @@ class TrainConfig:
     # thinned to every path_stride-th point so that they keep about one network pixel between
     # points; buckets count those points
     net_size: int = 0
+    # the map families of the training problems, each problem's drawn uniformly from this
+    # tuple: repeat a name to weight it (e.g. "maze" three times: a maze-heavy mix); the
+    # validation problems keep the project's even mix
+    families: tuple[str, ...] = FAMILIES
 
     def __post_init__(self):
+        if not self.families or any(f not in FAMILIES for f in self.families):
+            raise ValueError(
+                f"families: expected a non-empty tuple of names from {FAMILIES}, "
+                f"got {self.families!r}"
+            )
         if not 0.0 <= self.colour_fraction <= 1.0:
             raise ValueError(
                 f"colour_fraction: expected a share in [0, 1], got {self.colour_fraction!r}"
@@ -161,7 +170,7 @@ class TrainConfig:
         bad = set(d) - names
         if bad:
             raise ValueError(f"config: unknown TrainConfig field(s) {sorted(bad)}")
-        d = {k: tuple(v) if k == "buckets" else v for k, v in d.items()}
+        d = {k: tuple(v) if k in ("buckets", "families") else v for k, v in d.items()}
         return cls(**d)
 
     def wants_fields(self) -> bool:
@@ -623,6 +632,7 @@ def train(
             progress=_bar("data") if progress else None,
             clearance=tc.clearance,
             fields=tc.wants_fields(),
+            families=tc.families,
             **tc.problem_kw(),
         )
     val = None
