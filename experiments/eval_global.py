@@ -7,16 +7,18 @@ Held-out problems come from ``make_problems(seed=--seed)``, a seed never used fo
 and DDIM-2/5/10/20, with and without endpoint inpainting, num_samples 1 and 8 (``--quick``:
 DDIM-10 only), and the colourised maps (floor/obstacle contrast 25-30 %, three colour pads).
 Summaries are broken down by map family, optimal length and whether the straight start-goal
-segment is free (``line:free`` / ``line:blocked``, see ``dippest_jax.training.evaluate``). Writes
+segment is free (``line:free`` / ``line:blocked``, see ``dippest_jax.training.evaluate``).
+``--steps``: DDPM-100 and DDIM-2/5/10/20 with inpainting only, 1 and 8 samples (quality against
+denoising steps), then the colourised maps. Writes
 ``eval.json`` (summaries, and each problem's validity and length ratio for paired comparisons),
 ``eval.md`` and a contact sheet ``contact_sheet.png`` of successes and failures (DDIM-10,
 1 sample). ``--guidance S`` runs everything with obstacle-cost guidance of scale S
 (:mod:`dippest_jax.diffusion.guidance`, an extension of the paper's sampler; 30 is the shipped
 checkpoints' tuned value); without it each checkpoint plans with the guidance it records
-(``Planner.guidance``; none for the shipped ones). ``--image-input floor`` reads the images as
-a network with ``LayoutConfig.image_input="floor"`` does (floor-relative luminance), whatever
-the checkpoint records: a network trained on black-and-white maps only, read so, is already a
-floor-input network.
+(``Planner.guidance``; ``dipper_wave_small`` records one, the paper-design checkpoints none).
+``--image-input floor`` reads the images as a network with ``LayoutConfig.image_input="floor"``
+does (floor-relative luminance), whatever the checkpoint records: a network trained on
+black-and-white maps only, read so, is already a floor-input network.
 """
 
 from __future__ import annotations
@@ -31,8 +33,12 @@ import numpy as np
 
 from dippest_jax.training.evaluate import paired_table
 
+STEP_TABLE = (("ddpm", 100), ("ddim", 2), ("ddim", 5), ("ddim", 10), ("ddim", 20))
 
-def settings(quick: bool):
+
+def settings(quick: bool, steps: bool = False):
+    if steps:  # quality against denoising steps: inpainting, 1 and 8 samples
+        return [(sch, st, True, ns) for sch, st in STEP_TABLE for ns in (1, 8)]
     if quick:
         return [(s, 10, inp, ns) for s in ("ddim",) for inp in (False, True) for ns in (1, 8)]
     out = []
@@ -93,6 +99,12 @@ def main(argv=None):
     p.add_argument("--seed", type=int, default=10**6, help="held-out generator seed")
     p.add_argument("--horizon", default=None, help="int, 'max', or default (auto)")
     p.add_argument("--quick", action="store_true")
+    p.add_argument(
+        "--steps",
+        action="store_true",
+        help="quality against denoising steps: DDPM-100 and DDIM-2, 5, 10, 20 with inpainting, "
+        "1 and 8 samples (instead of the --quick or full settings)",
+    )
     p.add_argument(
         "--guidance",
         type=float,
@@ -171,7 +183,7 @@ def main(argv=None):
         if args.progress is not None:
             guide = dataclasses.replace(guide, progress=args.progress)
         scale = guide.scale
-        for sch, st, inpaint, ns in settings(args.quick):
+        for sch, st, inpaint, ns in settings(args.quick, args.steps):
             r = evaluate(
                 planner,
                 probs,

@@ -126,3 +126,12 @@ def test_the_recorded_guidance_scale_is_the_best_at_the_fewest_samples():
     ]
     assert best_scale(rows)["scale"] == 5.0
     assert best_scale(rows[3:4])["scale"] == 20.0
+
+
+def test_the_steps_table_runs_every_step_count_with_inpainting_at_1_and_8_samples():
+    from experiments.eval_global import STEP_TABLE, settings
+
+    rows = settings(quick=False, steps=True)
+    assert {(s, n) for s, n, _, _ in rows} == set(STEP_TABLE) and ("ddpm", 100) in STEP_TABLE
+    assert all(inpaint for _, _, inpaint, _ in rows) and len(rows) == 2 * len(STEP_TABLE)
+    assert settings(quick=True) == [("ddim", 10, i, n) for i in (False, True) for n in (1, 8)]
