@@ -46,9 +46,6 @@ def main(argv=None):
 
     from dippest_jax.model.networks import _wave_forward, _wave_steps, wavefront
 
-    def _ours(c, seeds, sweeps):
-        return wavefront(c, seeds, sweeps)
-
     def _unrolled(c, seeds, sweeps):
         return _wave_forward(_wave_steps(c), seeds, sweeps)[0]
 
@@ -72,7 +69,7 @@ def main(argv=None):
         def loss(f):
             return lambda c: jnp.sum(jnp.minimum(f(c), 4.0))
 
-        ours = functools.partial(_ours, seeds=seeds, sweeps=sweeps)
+        ours = functools.partial(wavefront, seeds=seeds, sweeps=sweeps)
         unrolled = functools.partial(_unrolled, seeds=seeds, sweeps=sweeps)
         row = dict(
             cells=cells,

@@ -16,7 +16,7 @@ start-goal line is blocked, and the mean length ratio over successes. ``--record
 each checkpoint's best setting (:func:`best_scale`) into its ``metadata.guidance``, which
 ``load_planner`` plans with by default (``Planner.guidance``). The scale that suits a network
 depends on how well it reads the map: a map-blind network needs a strong push (30 for the
-shipped checkpoints); for a network whose plans already follow the map a strong push mostly
+paper-design checkpoints); for a network whose plans already follow the map a strong push mostly
 lengthens its paths (docs/local_features.md, "Light guidance"); the route terms converge over
 many band steps (256 for dipper_wave_small, "Band steps").
 """
@@ -138,10 +138,8 @@ def main(argv=None):
                 rows.append(row)
                 print(
                     f"{ck} samples {ns} scale {scale:g} route {route:g} progress {prog:g} "
-                    f"iters {iters}: "
-                    f"success "
-                    f"{row['success']:.3f}, line blocked {row['line_blocked']:.3f}, length ratio "
-                    f"{row['length_ratio']:.3f} "
+                    f"iters {iters}: success {row['success']:.3f}, line blocked "
+                    f"{row['line_blocked']:.3f}, length ratio {row['length_ratio']:.3f} "
                     f"({time.perf_counter() - t0:.1f} s)",
                     flush=True,
                 )
