@@ -70,9 +70,9 @@ def main(argv=None):
     )
     p.add_argument(
         "--guidance",
-        type=float,
-        default=0.0,
-        help="obstacle-cost guidance scale of every candidate (DiPPeSTConfig.guidance; 0 = off)",
+        default="0",
+        help="obstacle-cost guidance of every candidate (DiPPeSTConfig.guidance): a scale (0 = "
+        "off) or 'recorded', the checkpoint's own (its route terms and band steps included)",
     )
     p.add_argument(
         "--breakdown",
@@ -93,6 +93,13 @@ def main(argv=None):
         return
     os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
     ex = exec_config(args)  # a bad choice fails here, before any work
+    if args.guidance != "recorded":
+        try:
+            scale = float(args.guidance)
+        except ValueError:
+            p.error(f"--guidance: expected a number >= 0 or 'recorded', got {args.guidance!r}")
+        if not 0 <= scale < float("inf"):
+            p.error(f"--guidance: expected a number >= 0 or 'recorded', got {args.guidance!r}")
 
     import jax
     import jax.numpy as jnp
@@ -104,6 +111,11 @@ def main(argv=None):
 
     planner = load_planner(args.checkpoint)
     mcfg, params = planner.cfg, planner.params
+    if args.guidance == "recorded":
+        guide = planner.guidance
+    else:
+        guide = GuidanceConfig(scale=float(args.guidance))
+    guide_record = dataclasses.asdict(guide) if guide.on else 0.0
     info = run_info(planner.source)
     rows, parts = [], []
     t_start = time.perf_counter()
@@ -117,7 +129,7 @@ def main(argv=None):
             scheduler=kind,
             steps=steps,
             batch_horizon=args.batch_horizon,
-            guidance=GuidanceConfig(scale=args.guidance),
+            guidance=guide,
             schedule=planner.schedule,
             exec=ex,
         )
@@ -154,7 +166,7 @@ def main(argv=None):
             row = dict(
                 scheduler=sname,
                 lk_loop=args.lk_loop,
-                guidance=args.guidance,
+                guidance=guide_record,
                 batch_horizon=args.batch_horizon,
                 exec=_exec_record(resolved),
                 temp_gib=temp_gib,
@@ -272,8 +284,14 @@ def _label(r) -> str:
         out.append("LK pallas")
     elif r.get("lk_loop", "while") != "while":
         out.append(f"LK loop {r['lk_loop']}")
-    if r.get("guidance", 0.0):
-        out.append(f"guidance {r['guidance']:g}")
+    g = r.get("guidance", 0.0)
+    if isinstance(g, dict):
+        out.append(
+            f"guidance {g['scale']:g}, route {g['route']:g}, progress {g['progress']:g}, "
+            f"{g['iters']} band steps"
+        )
+    elif g:
+        out.append(f"guidance {g:g}")
     if e.get("unroll", 1) != 1:
         out.append(f"unroll {e['unroll']}")
     if e.get("label"):

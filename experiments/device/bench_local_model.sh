@@ -1,42 +1,32 @@
 #!/usr/bin/env bash
-# The map-reading local design's speed on one GPU (<= 9.5 minutes): the one-environment DiPPeST
-# frame (fused step, then GEMM convolutions) beside the shipped dipper_fast, and global
-# planning throughput at batch 1 and 1,024 beside the shipped size ("small"):
-#   bash experiments/device/bench_local_model.sh OUTDIR [CHECKPOINT]
-# CHECKPOINT: a checkpoint of the local design (default: an untrained one of
-# experiments/configs/dipper_local.json's model, written first: the timings depend on the
-# shapes, not the weights). Results in OUTDIR/results.tgz. SCALE (default 1) scales every
-# part's time limit and budget (a CPU smoke test: SCALE=0.5).
+# A map-reading checkpoint's speed on one GPU (<= 9.5 minutes), with the guidance it records:
+#   bash experiments/device/bench_local_model.sh OUTDIR [CHECKPOINT] [OLD]
+# CHECKPOINT (default checkpoints/dipper_wave_small) and OLD (default checkpoints/dipper_bw, the
+# default planner it would replace). Parts, each under its own limit:
+#   1. the one-environment DiPPeST frame (bench_local.py, DDIM-10 and DDPM-100) with the
+#      checkpoint's recorded guidance, its parts timed alone (--breakdown);
+#   2. the same frame without guidance (the network alone), and with GEMM convolutions;
+#   3. the shipped dipper_fast frame, the figure the local planner is tuned with;
+#   4. bench_quality.py on CHECKPOINT: every denoising method's held-out success (1 and 8
+#      samples), latency at batch 1 and plans/s at batch 1,024, with its guidance;
+#   5. bench_quality.py on OLD, DDIM-10 only: the same figures for the planner it replaces.
+# Results in OUTDIR/results.tgz. SCALE (default 1) scales every part's time limit and budget
+# (a CPU smoke test: SCALE=0.5); N (default 200) the held-out problems of parts 4 and 5.
 source "$(dirname "$0")/_bench_common.sh"
-ck=${2:-}
-sc=${SCALE:-1}
+ck=${2:-checkpoints/dipper_wave_small}; old=${3:-checkpoints/dipper_bw}
+sc=${SCALE:-1}; n=${N:-200}
 t() { python -c "print(int($1 * $sc))"; }
-if [ -z "$ck" ]; then
-  ck=/tmp/local_untrained
-  python - <<'PY'
-import json
-
-import jax
-
-from dippest_jax import model as M
-from dippest_jax.io import checkpoint
-from dippest_jax.training.train import TrainConfig
-
-tc = TrainConfig.from_dict(json.load(open("experiments/configs/dipper_local.json")))
-cfg = tc.model_config()
-meta = {"train_config": tc.to_dict(), "note": "untrained: for timing only"}
-checkpoint.save("/tmp/local_untrained", cfg, M.init_params(cfg, jax.random.key(0)), metadata=meta)
-print("untrained local design in /tmp/local_untrained")
-PY
-fi
 L=experiments/bench_local.py
-part $(t 170) python $L --envs 1 --schedulers ddim10,ddpm100 --checkpoint $ck --reps 20 \
-  --budget $(t 120) --breakdown --out $res/bench_local_1env_local_auto.json
-part $(t 100) python $L --envs 1 --schedulers ddim10 --checkpoint $ck --reps 20 --conv matmul \
-  --budget $(t 60) --out $res/bench_local_1env_local_matmul.json
-part $(t 90) python $L --envs 1 --schedulers ddim10 --checkpoint checkpoints/dipper_fast --reps 20 \
-  --budget $(t 50) --out $res/bench_local_1env_fast.json
-part $(t 170) python experiments/bench_inference.py --framework jax --configs small,local \
-  --cases small:ddim10:float32:1,local:ddim10:float32:1,small:ddim10:float32:1024,local:ddim10:float32:1024,local:ddpm100:float32:1 \
-  --budget $(t 120) --out $res/bench_inference_local.json
+part $(t 110) python $L --envs 1 --schedulers ddim10,ddpm100 --checkpoint $ck --guidance recorded \
+  --reps 20 --budget $(t 80) --breakdown --out $res/bench_local_1env_guided.json
+part $(t 60) python $L --envs 1 --schedulers ddim10 --checkpoint $ck --guidance 0 --reps 20 \
+  --budget $(t 40) --out $res/bench_local_1env_unguided.json
+part $(t 60) python $L --envs 1 --schedulers ddim10 --checkpoint $ck --guidance recorded \
+  --conv matmul --reps 20 --budget $(t 40) --out $res/bench_local_1env_guided_matmul.json
+part $(t 50) python $L --envs 1 --schedulers ddim10 --checkpoint checkpoints/dipper_fast --reps 20 \
+  --budget $(t 30) --out $res/bench_local_1env_fast.json
+part $(t 200) python experiments/bench_quality.py --checkpoint $ck --n $n \
+  --out $res/bench_quality_new.json
+part $(t 60) python experiments/bench_quality.py --checkpoint $old --n $n --methods ddim10 \
+  --out $res/bench_quality_old.json
 echo "== done at ${SECONDS}s"

@@ -10,12 +10,15 @@
 # compiling before it trains.)
 # OUTDIR gets state/ (state.json, state_NNN.npz), logs.tgz (loss.jsonl and logs of every run) and
 # the printed held-out success. CALL_LIMIT_S: the run's limit (585 s). EVAL_S > 0 keeps that many
-# seconds at the end for the held-out evaluation of the trained model on the GPU
-# (eval_global.py --quick: DDIM-10, 1 and 8 samples; ablate_map.py: the blank-image ablation;
-# sweep_guidance.py: guidance scales 0, 2, 5, 10 on the validation seed, with each route-valley
-# weight of ROUTES (default 0; e.g. ROUTES="0 10 30" for a config with propagated fields) and
-# each progress weight of PROGRESS (default 0); SCALES overrides the scales; 200 problems
-# each); its tables go into logs.tgz and its summary lines to the output.
+# seconds at the end for the evaluation of the trained model on the GPU: first
+# sweep_guidance.py --record on the validation seed (guidance scales SCALES, default 5 10, with
+# each route-valley weight of ROUTES, default 0, e.g. ROUTES="2 5" for a config with propagated
+# fields, each progress weight of PROGRESS, default 0, band steps ITERS, default 256, blur
+# scales SIGMAS, default 1), then on the held-out seed eval_global.py --quick (DDIM-10, 1 and 8
+# samples) and ablate_map.py --guided (the blank-image ablation), both with the recorded
+# guidance; 200 problems each (EVAL_N). Their tables go into logs.tgz, the evaluated model's
+# config.json (its recorded guidance) to OUTDIR/model_config.json, their summary lines to the
+# output.
 # CONFIG_LOCAL picks another local-design config, e.g. experiments/configs/dipper_local_prop.json
 # (propagated fields on a 50 px network).
 set -u
@@ -46,16 +49,19 @@ if [ "$eval_s" -gt 0 ]; then
   python experiments/export_state.py --config $cfg --state $out/state --out /tmp/runs/model_eval \
     > /tmp/runs/export.log 2>&1
   n=${EVAL_N:-200}
-  timeout $((limit - SECONDS - 20)) python experiments/eval_global.py --quick --n $n \
+  # the guidance first (validation seed), recorded into the model; then the held-out set with it
+  timeout $((limit - SECONDS - 60)) python experiments/sweep_guidance.py --n $n \
+    --scales ${SCALES:-5 10} --routes ${ROUTES:-0} --progress ${PROGRESS:-0} \
+    --iters ${ITERS:-256} --sigmas ${SIGMAS:-1} --record \
+    --checkpoint /tmp/runs/model_eval --out /tmp/runs/sweep > /tmp/runs/sweep.log 2>&1
+  grep -h "scale" /tmp/runs/sweep.log | grep -v "^|" | tail -n 4
+  timeout $((limit - SECONDS - 30)) python experiments/eval_global.py --quick --n $n \
     --checkpoint /tmp/runs/model_eval --out /tmp/runs/eval > /tmp/runs/eval.log 2>&1
   grep -h "success" /tmp/runs/eval.log | tail -n 4
-  timeout $((limit - SECONDS - 15)) python experiments/ablate_map.py --n $n --samples 1,8 \
+  timeout $((limit - SECONDS - 15)) python experiments/ablate_map.py --n $n --samples 1,8 --guided \
     --checkpoint /tmp/runs/model_eval --out /tmp/runs/ablate > /tmp/runs/ablate.log 2>&1
   tail -n 8 /tmp/runs/ablate.log
-  timeout $((limit - SECONDS - 10)) python experiments/sweep_guidance.py --n $n --scales ${SCALES:-0 2 5 10} \
-    --routes ${ROUTES:-0} --progress ${PROGRESS:-0} --checkpoint /tmp/runs/model_eval --out /tmp/runs/sweep \
-    > /tmp/runs/sweep.log 2>&1
-  grep -h "scale" /tmp/runs/sweep.log | grep -v "^|" | tail -n 4
+  cp /tmp/runs/model_eval/config.json $out/model_config.json 2>/dev/null
 fi
 tar czf $out/logs.tgz -C /tmp/runs $(cd /tmp/runs && ls -d */loss.jsonl *.log */model/config.json \
   eval ablate sweep 2>/dev/null)
