@@ -51,6 +51,19 @@ def frames(n: int, seed: int = 1000000):
     return first, nxt, probs["goal"][idx]
 
 
+def _guidance_arg(v: str):
+    """--guidance: 'recorded', or a scale >= 0."""
+    if v == "recorded":
+        return v
+    try:
+        scale = float(v)
+    except ValueError:
+        scale = -1.0
+    if not 0 <= scale < float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a number >= 0 or 'recorded', got {v!r}")
+    return scale
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--envs", default="1,64,1024,4096")
@@ -70,7 +83,8 @@ def main(argv=None):
     )
     p.add_argument(
         "--guidance",
-        default="0",
+        type=_guidance_arg,
+        default=0.0,
         help="obstacle-cost guidance of every candidate (DiPPeSTConfig.guidance): a scale (0 = "
         "off) or 'recorded', the checkpoint's own (its route terms and band steps included)",
     )
@@ -93,13 +107,6 @@ def main(argv=None):
         return
     os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
     ex = exec_config(args)  # a bad choice fails here, before any work
-    if args.guidance != "recorded":
-        try:
-            scale = float(args.guidance)
-        except ValueError:
-            p.error(f"--guidance: expected a number >= 0 or 'recorded', got {args.guidance!r}")
-        if not 0 <= scale < float("inf"):
-            p.error(f"--guidance: expected a number >= 0 or 'recorded', got {args.guidance!r}")
 
     import jax
     import jax.numpy as jnp
@@ -111,10 +118,7 @@ def main(argv=None):
 
     planner = load_planner(args.checkpoint)
     mcfg, params = planner.cfg, planner.params
-    if args.guidance == "recorded":
-        guide = planner.guidance
-    else:
-        guide = GuidanceConfig(scale=float(args.guidance))
+    guide = planner.guidance if args.guidance == "recorded" else GuidanceConfig(scale=args.guidance)
     guide_record = dataclasses.asdict(guide) if guide.on else 0.0
     info = run_info(planner.source)
     rows, parts = [], []
