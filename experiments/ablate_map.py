@@ -104,7 +104,25 @@ def main(argv=None):
         action="store_true",
         help="plan with the checkpoint's recorded guidance (default: unguided, the network alone)",
     )
+    p.add_argument(
+        "--progress-cap",
+        type=float,
+        default=None,
+        help="with --guided: the cap on the progress term's field gradients in place of the "
+        "recorded one (GuidanceConfig.progress_cap; 0 = none)",
+    )
+    p.add_argument(
+        "--route-noise",
+        type=float,
+        default=None,
+        help="with --guided: the per-sample route perturbation in place of the recorded one "
+        "(GuidanceConfig.route_noise; 0 = off)",
+    )
     args = p.parse_args(argv)
+    for name in ("progress_cap", "route_noise"):
+        v = getattr(args, name)
+        if v is not None and not (args.guided and 0 <= v < float("inf")):
+            p.error(f"--{name.replace('_', '-')}: expected a number >= 0 with --guided, got {v}")
     try:
         samples = [int(s) for s in args.samples.split(",")]
     except ValueError:
@@ -121,11 +139,16 @@ def main(argv=None):
     probs = make_problems(args.seed, args.n, **problem_kw(planner))  # the network's map size
     line = straight_line_free(probs["free"], probs["start"], probs["goal"])
     rows, paths = [], {}
+    used = planner.guidance  # what --guided plans with
+    if args.progress_cap is not None:
+        used = dataclasses.replace(used, progress_cap=args.progress_cap)
+    if args.route_noise is not None:
+        used = dataclasses.replace(used, route_noise=args.route_noise)
     for ns in samples:
         for name in VARIANTS:
             images, seed = variant_images(probs["free"], name)
             t0 = time.perf_counter()
-            guide = None if args.guided else 0.0  # None: the planner's recorded guidance
+            guide = used if args.guided else 0.0
             r = evaluate(planner, probs, images=images, seed=seed, num_samples=ns, guidance=guide)
             s = r["summary"]
             row = dict(
@@ -158,7 +181,7 @@ def main(argv=None):
                 checkpoint=args.checkpoint,
                 n=args.n,
                 seed=args.seed,
-                guidance=dataclasses.asdict(planner.guidance) if args.guided else None,
+                guidance=dataclasses.asdict(used) if args.guided else None,
                 rows=rows,
             ),
             indent=1,

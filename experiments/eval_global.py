@@ -135,6 +135,20 @@ def main(argv=None):
         "(GuidanceConfig.progress; networks with propagated fields)",
     )
     p.add_argument(
+        "--progress-cap",
+        type=float,
+        default=None,
+        help="the cap on the progress term's field gradients (GuidanceConfig.progress_cap; "
+        "0 = none)",
+    )
+    p.add_argument(
+        "--route-noise",
+        type=float,
+        default=None,
+        help="the per-sample route perturbation (GuidanceConfig.route_noise; 0 = every sample "
+        "the network's own fields)",
+    )
+    p.add_argument(
         "--image-input",
         choices=("rgb", "floor"),
         default=None,
@@ -149,6 +163,10 @@ def main(argv=None):
         p.error(f"--route: expected a finite number >= 0, got {args.route}")
     if args.progress is not None and not 0 <= args.progress < float("inf"):
         p.error(f"--progress: expected a finite number >= 0, got {args.progress}")
+    if args.progress_cap is not None and not 0 <= args.progress_cap < float("inf"):
+        p.error(f"--progress-cap: expected a finite number >= 0, got {args.progress_cap}")
+    if args.route_noise is not None and not 0 <= args.route_noise < float("inf"):
+        p.error(f"--route-noise: expected a finite number >= 0, got {args.route_noise}")
     if args.spread is not None and not all(0 <= f < float("inf") for f in args.spread):
         p.error(f"--spread: expected finite numbers >= 0, got {args.spread}")
 
@@ -182,6 +200,10 @@ def main(argv=None):
             guide = dataclasses.replace(guide, route=args.route)
         if args.progress is not None:
             guide = dataclasses.replace(guide, progress=args.progress)
+        if args.progress_cap is not None:
+            guide = dataclasses.replace(guide, progress_cap=args.progress_cap)
+        if args.route_noise is not None:
+            guide = dataclasses.replace(guide, route_noise=args.route_noise)
         scale = guide.scale
         for sch, st, inpaint, ns in settings(args.quick, args.steps):
             r = evaluate(

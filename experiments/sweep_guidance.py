@@ -8,7 +8,10 @@ reported), drawn at the network's own map size, with DDIM-10 and endpoint inpain
 every guidance scale (:mod:`dippest_jax.diffusion.guidance`, its other settings at their
 defaults) and every ``--samples`` count, with the same noise; ``--routes`` also sweeps the
 weight of the route valley (``GuidanceConfig.route``, networks with propagated fields) and
-``--progress`` the weight of the waypoints' progress along it (``GuidanceConfig.progress``);
+``--progress`` the weight of the waypoints' progress along it (``GuidanceConfig.progress``),
+``--caps`` the cap on the field gradients that term reads (``GuidanceConfig.progress_cap``),
+``--route-noises`` the per-sample route perturbation (``GuidanceConfig.route_noise``, which
+acts from the second sample on: sweep it with ``--samples 8``);
 ``--iters`` sweeps the band steps per reverse step (``GuidanceConfig.iters``) and ``--sigmas``
 sets the obstacle cost's blur scales for the whole sweep (``GuidanceConfig.sigmas``). Prints
 and writes (``--out``, JSON and a Markdown table) success, success where the straight
@@ -50,6 +53,22 @@ def main(argv=None):
         "each swept with every route weight and scale",
     )
     p.add_argument(
+        "--caps",
+        type=float,
+        nargs="+",
+        default=[0],
+        help="caps on the progress term's field gradients (GuidanceConfig.progress_cap; 0 = "
+        "none), each swept with every progress weight",
+    )
+    p.add_argument(
+        "--route-noises",
+        type=float,
+        nargs="+",
+        default=[0],
+        help="per-sample route perturbations (GuidanceConfig.route_noise; 0 = off), each swept "
+        "with the rest",
+    )
+    p.add_argument(
         "--iters",
         type=int,
         nargs="+",
@@ -82,6 +101,10 @@ def main(argv=None):
         p.error(f"--routes: expected finite numbers >= 0, got {args.routes}")
     if any(not 0 <= r < float("inf") for r in args.progress):
         p.error(f"--progress: expected finite numbers >= 0, got {args.progress}")
+    if any(not 0 <= c < float("inf") for c in args.caps):
+        p.error(f"--caps: expected finite numbers >= 0, got {args.caps}")
+    if any(not 0 <= c < float("inf") for c in args.route_noises):
+        p.error(f"--route-noises: expected finite numbers >= 0, got {args.route_noises}")
     if any(k < 1 for k in args.iters):
         p.error(f"--iters: expected counts >= 1, got {args.iters}")
     if any(not 0 < x < float("inf") for x in args.sigmas):
@@ -105,20 +128,26 @@ def main(argv=None):
         blocked = ~straight_line_free(probs["free"], probs["start"], probs["goal"])
         for ns in args.samples:
             grid = [
-                (k, q, w, s)
+                (k, c, q, w, s, z)
+                for z in args.route_noises
                 for k in args.iters
+                for c in args.caps
                 for q in args.progress
                 for w in args.routes
                 for s in args.scales
             ]
-            for iters, prog, route, scale in grid:
+            for iters, cap, prog, route, scale, noise in grid:
                 if (route or prog) and not scale:
                     continue  # the route terms act through guidance: scale 0 is off
+                if not prog and cap != args.caps[0]:
+                    continue  # the cap acts on the progress term only: one row without it
                 t0 = time.perf_counter()
                 guide = GuidanceConfig(
                     scale=float(scale),
                     route=float(route),
                     progress=prog,
+                    progress_cap=float(cap) if prog else 0.0,
+                    route_noise=float(noise) if route or prog else 0.0,
                     iters=iters,
                     sigmas=tuple(args.sigmas),
                 )
@@ -130,6 +159,8 @@ def main(argv=None):
                     scale=float(scale),
                     route=float(route),
                     progress=float(prog),
+                    progress_cap=guide.progress_cap,
+                    route_noise=guide.route_noise,
                     iters=iters,
                     success=float(v.mean()),
                     line_blocked=float(v[blocked].mean()) if blocked.any() else float("nan"),
@@ -138,9 +169,9 @@ def main(argv=None):
                 rows.append(row)
                 print(
                     f"{ck} samples {ns} scale {scale:g} route {route:g} progress {prog:g} "
-                    f"iters {iters}: success {row['success']:.3f}, line blocked "
-                    f"{row['line_blocked']:.3f}, length ratio {row['length_ratio']:.3f} "
-                    f"({time.perf_counter() - t0:.1f} s)",
+                    f"cap {guide.progress_cap:g} noise {guide.route_noise:g} iters {iters}: "
+                    f"success {row['success']:.3f}, line blocked {row['line_blocked']:.3f}, "
+                    f"length ratio {row['length_ratio']:.3f} ({time.perf_counter() - t0:.1f} s)",
                     flush=True,
                 )
     meta = dict(
@@ -151,13 +182,13 @@ def main(argv=None):
         f"Seed {args.seed}, {args.n} problems, DDIM-10 with inpainting, obstacle cost blurred "
         f"at {', '.join(f'{x:g}' for x in args.sigmas)} px.",
         "",
-        "| checkpoint | samples | scale | route | progress | iters | success | line blocked "
-        "| length ratio |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| checkpoint | samples | scale | route | progress | cap | route noise | iters "
+        "| success | line blocked | length ratio |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     lines += [
         f"| {r['checkpoint']} | {r['samples']} | {r['scale']:g} | {r['route']:g} | "
-        f"{r['progress']:g} | {r['iters']} | "
+        f"{r['progress']:g} | {r['progress_cap']:g} | {r['route_noise']:g} | {r['iters']} | "
         f"{r['success'] * 100:.1f} % | {r['line_blocked'] * 100:.1f} % | {r['length_ratio']:.3f} |"
         for r in rows
     ]
@@ -171,7 +202,17 @@ def main(argv=None):
             update_metadata(
                 ck,
                 guidance={
-                    **{k: best[k] for k in ("scale", "route", "progress", "iters")},
+                    **{
+                        k: best[k]
+                        for k in (
+                            "scale",
+                            "route",
+                            "progress",
+                            "progress_cap",
+                            "route_noise",
+                            "iters",
+                        )
+                    },
                     "sigmas": list(args.sigmas),
                 },
                 guidance_sweep={
@@ -180,18 +221,22 @@ def main(argv=None):
                     "scales": [float(s) for s in args.scales],
                     "routes": [float(w) for w in args.routes],
                     "progress_weights": [float(w) for w in args.progress],
+                    "caps": [float(c) for c in args.caps],
+                    "route_noises": [float(c) for c in args.route_noises],
                     "iters_swept": list(args.iters),
                 },
             )
             print(
                 f"{ck}: recorded guidance scale {best['scale']:g}, route {best['route']:g}, "
-                f"progress {best['progress']:g}, iters {best['iters']}, sigmas {args.sigmas}"
+                f"progress {best['progress']:g}, cap {best['progress_cap']:g}, route noise "
+                f"{best['route_noise']:g}, iters {best['iters']}, sigmas {args.sigmas}"
             )
 
 
 def best_scale(rows: list[dict]) -> dict:
     """The row of the highest success at the fewest samples among ``rows`` (one checkpoint's),
-    ties broken by the shorter paths, then by the smaller scale, route and progress weight, then
+    ties broken by the shorter paths, then by the smaller scale, route and progress weight, cap
+    and route noise, then
     by the fewer band steps."""
     few = min(r["samples"] for r in rows)
     cand = [r for r in rows if r["samples"] == few]
@@ -204,6 +249,8 @@ def best_scale(rows: list[dict]) -> dict:
             r["scale"],
             r.get("route", 0.0),
             r.get("progress", 0.0),
+            r.get("progress_cap", 0.0),
+            r.get("route_noise", 0.0),
             r.get("iters", 0),
         ),
     )

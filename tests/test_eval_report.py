@@ -103,6 +103,8 @@ def test_guidance_sweep_names_bad_arguments(capsys):
         (["--samples", "0"], "--samples"),
         (["--progress", "-1"], "--progress"),
         (["--iters", "0"], "--iters"),
+        (["--caps", "-1"], "--caps"),
+        (["--route-noises", "nan"], "--route-noises"),
         (["--sigmas", "0"], "--sigmas"),
         (["--n", "0"], "--n"),
     ):

@@ -222,3 +222,76 @@ def test_the_shipped_map_reading_checkpoint_plans_round_a_wall_with_its_recorded
     res = planner.plan(img, s, e, jax.random.key(0), free_masks=free[None])
     assert bool(res.valid[0]), np.asarray(res.paths[0])
     assert float(np.asarray(res.paths[0])[:, 0].max()) > 70  # it goes through the gap
+
+
+def test_route_noise_gives_each_sample_its_own_route_and_keeps_the_first():
+    """GuidanceConfig.route_noise: the first sample is the plan without it (the same keys),
+    the others follow fields of perturbed costs; batched equals single; bad values and
+    networks without propagated fields are clear errors."""
+    from dippest_jax import model as M
+    from dippest_jax.diffusion.guidance import check_guidance_config, route_noise
+    from tests.helpers import TINY_NET
+
+    g = GuidanceConfig(scale=5.0, route=20.0, progress=2.0, route_noise=1.0)
+    n = np.asarray(route_noise(g, jax.random.key(0), 3, 8, 8))
+    assert n.shape == (3, 8, 8) and np.all(n[0] == 0) and np.isfinite(n).all()
+    assert 0.3 < n[1:].std() < 3.0
+    cfg = M.make_config(**TINY_NET, local={"channels": 16, "propagate": 8})
+    planner = Planner(cfg, M.init_params(cfg, jax.random.key(3)), "tiny", horizon_buckets=(16,))
+    free = _block_map()
+    img = np.repeat(np.where(free, 255, 0).astype(np.uint8)[None, ..., None], 3, -1)
+    imgs = np.concatenate([img, img[:, ::-1]])
+    s, e = np.float32([[20, 52], [20, 30]]), np.float32([[80, 52], [70, 80]])
+    keys = jax.random.split(jax.random.key(4), 2)
+
+    def run(gd, sl=slice(None)):
+        kw = dict(guidance=gd, num_samples=3, horizon=16)
+        return np.asarray(planner.plan(imgs[sl], s[sl], e[sl], keys[sl], **kw).samples)
+
+    plain = run(GuidanceConfig(scale=5.0, route=20.0, progress=2.0))
+    noisy = run(g)
+    assert np.isfinite(noisy).all()
+    np.testing.assert_allclose(noisy[:, 0], plain[:, 0], atol=1e-4)
+    assert not np.allclose(noisy[:, 1:], plain[:, 1:], atol=1e-2)
+    # each problem's perturbations come from its own key: batched equals single (with a light
+    # route weight; strong route terms on an untrained network amplify float rounding)
+    mild = GuidanceConfig(scale=5.0, route=0.5, route_noise=1.0)
+    np.testing.assert_allclose(run(mild, slice(1, 2))[0], run(mild)[1], atol=0.02)
+    for bad in (GuidanceConfig(route_noise=-1.0), GuidanceConfig(route_noise_cells=0.0)):
+        with pytest.raises(ValueError, match="guidance.route_noise"):
+            check_guidance_config(bad)
+    from dippest_jax.planning.dippest import DiPPeSTConfig
+
+    with pytest.raises(ValueError, match="guidance.route_noise"):  # global plans only
+        DiPPeSTConfig(model=cfg, guidance=g)
+    flat = Planner(M.make_config(**TINY_NET), planner.params, "tiny", horizon_buckets=(16,))
+    with pytest.raises(ValueError, match="route_noise"):
+        flat.params = M.init_params(flat.cfg, jax.random.key(0))
+        flat.plan(img, s[:1], e[:1], keys[:1], guidance=GuidanceConfig(scale=5.0, route_noise=1.0))
+
+
+def test_the_progress_cap_bounds_the_field_gradients_and_keeps_their_direction():
+    """GuidanceConfig.progress_cap: fields that jump between two cells (a wall in a maze) have
+    steep gradients once resized; capped, no gradient is longer than cap / max(H, W), each
+    keeps its direction, and those already shorter are unchanged."""
+    from dippest_jax.diffusion.guidance import check_guidance_config, route_fields
+
+    fmap = np.zeros((8, 8, 16), np.float32)
+    xx = np.arange(8, dtype=np.float32)[None, :].repeat(8, 0)
+    fmap[..., 10] = xx / 80 + np.where(xx >= 4, 1.0, 0.0)  # a jump of 1 between cells 3 and 4
+    fmap[..., 11] = (7 - xx) / 80 + np.where(xx < 4, 1.0, 0.0)
+    raw = np.asarray(route_fields(jnp.asarray(fmap), (32, 32)))
+    cap = np.asarray(route_fields(jnp.asarray(fmap), (32, 32), cap=1.0))
+    np.testing.assert_array_equal(cap[..., :2], raw[..., :2])  # the fields themselves
+    most = 1.0 / 32
+    for k in (2, 4):
+        r, c = raw[..., k : k + 2], cap[..., k : k + 2]
+        assert np.linalg.norm(r, axis=-1).max() > 5 * most  # the jump is steep
+        assert np.linalg.norm(c, axis=-1).max() <= most * (1 + 1e-5)
+        short = np.linalg.norm(r, axis=-1) <= most
+        np.testing.assert_allclose(c[short], r[short], atol=1e-7)
+        cross = r[..., 0] * c[..., 1] - r[..., 1] * c[..., 0]
+        np.testing.assert_allclose(cross, 0.0, atol=1e-6)
+        assert np.all(np.sum(r * c, -1) >= 0)
+    with pytest.raises(ValueError, match="guidance.progress_cap"):
+        check_guidance_config(GuidanceConfig(progress_cap=-1.0))

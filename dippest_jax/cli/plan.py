@@ -71,6 +71,7 @@ def run(args) -> int:
         "guidance": planner.guidance.scale if args.guidance is None else args.guidance,
         "route": planner.guidance.route,
         "progress": planner.guidance.progress,
+        "progress_cap": planner.guidance.progress_cap,
         "band_steps": planner.guidance.iters,
         "valid": valid,
         "diagnosis": why,
@@ -80,6 +81,8 @@ def run(args) -> int:
     if args.json:
         Path(args.json).write_text(json.dumps(record, indent=1) + "\n")
     terms = [f"{k} {record[k]:g}" for k in ("route", "progress") if record[k]]
+    if record["progress"] and record["progress_cap"]:
+        terms.append(f"cap {record['progress_cap']:g}")
     if planner.guidance.iters != GuidanceConfig.iters:
         terms.append(f"{planner.guidance.iters} band steps")
     terms = ", ".join(terms)

@@ -66,10 +66,32 @@ class GuidanceConfig:
     # a / (a + b) = tau_i: interior points are spread along the route in order, as the
     # training paths are, instead of gathering where the valley is deepest; 0 = off
     progress: float = 0.0
+    # the most the progress term's field gradients may be, in units of a unit cost's gradient
+    # (1 / the image's longer side, per pixel; the fields rise about that fast along a free
+    # route). Between two cells of the network's feature map that a wall separates, the fields
+    # jump, and their bilinear resize has gradients tens of times steeper there; uncapped,
+    # they fling waypoints across a maze. 0 = no cap
+    progress_cap: float = 0.0
+    # per-sample routes (models with LocalConfig.propagate): every sample of a problem but the
+    # first multiplies the network's learned step costs by exp(route_noise * n), n a Gaussian
+    # field of unit variance smoothed over route_noise_cells cells of the feature map, and
+    # recomputes its fields from them (the wavefront, the local map features the U-Net reads
+    # and the route terms above); the first sample keeps the network's own. Each sample then
+    # follows the least-cost route of a perturbed cost (perturb-and-MAP, Papandreou & Yuille,
+    # ICCV 2011), so a problem's samples spread over the routes the network finds nearly as
+    # cheap instead of all taking the one it ranks first; 0 = off (every sample the same
+    # fields)
+    route_noise: float = 0.0
+    route_noise_cells: float = 2.0
 
     @property
     def on(self) -> bool:
         return self.scale > 0
+
+    @property
+    def per_sample_routes(self) -> bool:
+        """Whether each sample gets its own perturbed fields (``route_noise`` with guidance on)."""
+        return self.on and self.route_noise > 0
 
 
 def check_guidance_config(g: GuidanceConfig) -> None:
@@ -87,6 +109,18 @@ def check_guidance_config(g: GuidanceConfig) -> None:
         raise ValueError(f"guidance.route: expected a finite number >= 0, got {g.route!r}")
     if not np.isfinite(g.progress) or g.progress < 0:
         raise ValueError(f"guidance.progress: expected a finite number >= 0, got {g.progress!r}")
+    if not np.isfinite(g.progress_cap) or g.progress_cap < 0:
+        raise ValueError(
+            f"guidance.progress_cap: expected a finite number >= 0, got {g.progress_cap!r}"
+        )
+    if not np.isfinite(g.route_noise) or g.route_noise < 0:
+        raise ValueError(
+            f"guidance.route_noise: expected a finite number >= 0, got {g.route_noise!r}"
+        )
+    if not np.isfinite(g.route_noise_cells) or g.route_noise_cells <= 0:
+        raise ValueError(
+            f"guidance.route_noise_cells: expected a finite number > 0, got {g.route_noise_cells!r}"
+        )
     if not isinstance(g.spread, tuple) or any(
         isinstance(f, bool) or not isinstance(f, int | float) or not np.isfinite(f) or f < 0
         for f in g.spread
@@ -151,13 +185,19 @@ def route_cost(local_map: jax.Array, shape: tuple[int, int]) -> jax.Array:
     return jax.image.resize(both - jnp.min(both), shape, "linear")
 
 
-def route_fields(local_map: jax.Array, shape: tuple[int, int]) -> jax.Array:
+def route_fields(local_map: jax.Array, shape: tuple[int, int], cap: float = 0.0) -> jax.Array:
     """local_map [h, w, C] of a propagating model -> [H, W, 6] = shape: its two clipped fields
     a = d_start and b = d_goal resized as in :func:`route_cost`, then (da/dx, da/dy, db/dx,
     db/dy) per pixel (:func:`gradient_field`): what the progress term of
-    ``GuidanceConfig.progress`` reads at the waypoints."""
+    ``GuidanceConfig.progress`` reads at the waypoints. ``cap`` > 0: each gradient's length
+    at most cap / max(H, W) (``GuidanceConfig.progress_cap``), its direction kept."""
     ab = jax.image.resize(_fields_of(local_map), shape + (2,), "linear")
-    return jnp.concatenate([ab, gradient_field(ab[..., 0]), gradient_field(ab[..., 1])], -1)
+    grads = [gradient_field(ab[..., 0]), gradient_field(ab[..., 1])]
+    if cap > 0:
+        most = cap / max(shape)
+        norm = lambda v: jnp.sqrt(jnp.sum(v * v, axis=-1, keepdims=True) + 1e-20)
+        grads = [v * jnp.minimum(1.0, most / norm(v)) for v in grads]
+    return jnp.concatenate([ab] + grads, -1)
 
 
 def _progress_grad(f: jax.Array, tau: jax.Array) -> jax.Array:
@@ -190,6 +230,21 @@ def _sample_bilinear(cost: jax.Array, p: jax.Array) -> jax.Array:
     c00, c01 = cost[y0, x0], cost[y0, x0 + 1]
     c10, c11 = cost[y0 + 1, x0], cost[y0 + 1, x0 + 1]
     return (1 - fy) * ((1 - fx) * c00 + fx * c01) + fy * ((1 - fx) * c10 + fx * c11)
+
+
+def route_noise(g: GuidanceConfig, key, num_samples: int, h: int, w: int) -> jax.Array:
+    """[num_samples, h, w] float32: each sample's log-cost perturbation under
+    ``g.route_noise`` (:class:`GuidanceConfig`): white noise (drawn on a border of the blur's
+    radius) blurred by a Gaussian of ``g.route_noise_cells`` cells, rescaled to unit
+    variance, times ``g.route_noise``; all zeros for the first sample."""
+    k = _gauss(g.route_noise_cells)
+    r = len(k) // 2
+    z = jax.random.normal(key, (num_samples, h + 2 * r, w + 2 * r), jnp.float32)
+    kk = jnp.asarray(k)
+    z = jax.lax.conv_general_dilated(z[:, None], kk[None, None, :, None], (1, 1), "VALID")
+    z = jax.lax.conv_general_dilated(z, kk[None, None, None, :], (1, 1), "VALID")[:, 0]
+    z = z * (g.route_noise / float(np.sum(k * k)))  # the blur's variance is sum(k^2)^2
+    return z.at[0].set(0.0)
 
 
 def sample_scales(g: GuidanceConfig, num_samples: int) -> np.ndarray | None:
@@ -241,5 +296,6 @@ __all__ = [
     "obstacle_cost",
     "route_cost",
     "route_fields",
+    "route_noise",
     "sample_scales",
 ]

@@ -40,6 +40,7 @@ from dippest_jax.diffusion.guidance import (
     guide_eps,
     route_cost,
     route_fields,
+    route_noise,
     sample_scales,
 )
 from dippest_jax.diffusion.schedulers import (
@@ -60,6 +61,7 @@ from dippest_jax.model import (
     pixels_to_net,
     predict_noise_from_cond,
     predict_noise_from_film,
+    reroute,
 )
 
 HORIZON_MULTIPLE = 8
@@ -270,11 +272,13 @@ def _xla_step(model_cfg, scfg, sched, coef, params, cond, film, start, goal, fie
     return step
 
 
-def _samples_local(model_cfg, local_map, x):
-    """local_map [h, w, C] of one problem (or None), x [S, T, 2] its samples -> [S, T, C]."""
+def _samples_local(model_cfg, local_map, x, per_sample: bool = False):
+    """local_map [h, w, C] of one problem (or None; with ``per_sample`` [S, h, w, C], one per
+    sample), x [S, T, 2] its samples -> [S, T, C]."""
     if local_map is None:
         return None
-    return jax.vmap(lambda xi: local_features(model_cfg, local_map[None], xi[None])[0])(x)
+    read = lambda m, xi: local_features(model_cfg, m[None], xi[None])[0]
+    return jax.vmap(read, (0 if per_sample else None, 0))(local_map, x)
 
 
 def _fused_step(model_cfg, scfg, sched, coef, fparams, film, start, goal, field, noise,
@@ -285,18 +289,19 @@ def _fused_step(model_cfg, scfg, sched, coef, fparams, film, start, goal, field,
     dt = jnp.dtype(model_cfg.compute_dtype)
     kc = scfg.exec.kernels
     solver = sampler_solver(scfg)
+    per = scfg.guidance.per_sample_routes
     upd = jax.vmap(
-        partial(_update, model_cfg, scfg, solver, sched, coef, start, goal, field),
-        (0, 0, None, 0, None if scales is None else 0),
+        partial(_update, model_cfg, scfg, solver, sched, coef, start, goal),
+        (0 if per else None, 0, 0, None, 0, None if scales is None else 0),
     )
 
     def step(xc, i):
         x = xc[0] if solver.init is not None else xc
-        loc = _samples_local(model_cfg, local_map, x)
+        loc = _samples_local(model_cfg, local_map, x, per)
         eps = fused.unet_eps(
             model_cfg.unet, fparams, x, film, i[None], local=loc, dtype=dt, kernels=kc
         )
-        return upd(xc, eps, i, None if noise is None else noise[i], scales)
+        return upd(field, xc, eps, i, None if noise is None else noise[i], scales)
 
     return step
 
@@ -330,7 +335,8 @@ def _fused_tail_step(model_cfg, scfg, sched, coef, fparams, film, start, goal, n
 def _denoise_problem(model_cfg, scfg, sched, coef, params, loop_params, fparams, cond, start,
                      goal, field, key, local_map, init_paths):  # fmt: skip
     """All of one problem's samples -> [S, T, 2] (network frame); init_paths [S, T, 2] or None
-    (the warm start's paths)."""
+    (the warm start's paths). With ``guidance.per_sample_routes`` field and local_map have a
+    leading samples axis [S, ...]: each sample's own."""
     n = sched.timesteps.shape[0]
     first = scfg.first_step if init_paths is not None else 0
     unroll = scfg.exec.unroll
@@ -342,13 +348,15 @@ def _denoise_problem(model_cfg, scfg, sched, coef, params, loop_params, fparams,
     scales = sample_scales(scfg.guidance, scfg.num_samples) if scfg.guidance.on else None
     if scfg.exec.conv != "pallas":
 
-        def one(key, init_path, scale):
+        def one(key, init_path, scale, field, local_map):
             x, step_keys = _init_noise(scfg, start, goal, key, n, sched=sched, init_path=init_path)
             step = _xla_step(model_cfg, scfg, sched, coef, loop_params, cond, film, start, goal,
                              field, local_map, step_keys, scale)  # fmt: skip
             return path_of(denoise_loop(step, with_carry(x), n, unroll, first))
 
-        return jax.vmap(one, (0, 0, None if scales is None else 0))(keys, init_paths, scales)
+        per = 0 if scfg.guidance.per_sample_routes else None
+        axes = (0, 0, None if scales is None else 0, per, per)
+        return jax.vmap(one, axes)(keys, init_paths, scales, field, local_map)
     init = partial(_init_noise, scfg, start, goal, n_steps=n, predraw=True, sched=sched)
     x, noise = jax.vmap(lambda k, p: init(k, init_path=p))(keys, init_paths)
     noise = None if noise is None else jnp.swapaxes(noise, 0, 1)  # [steps, samples, T, 2]
@@ -377,10 +385,14 @@ def sample(
     check_batch(("images", "starts", "goals", "keys"), images, starts, goals, keys)
     ex = scfg.exec if scfg.exec.resolved else resolve_exec(model_cfg, scfg, images.shape[0])
     enc_cfg = with_exec_dtype(model_cfg, ex)
-    cond, local_maps = encode_problem(enc_cfg, params, images, starts, goals, ex.encoder_conv)
-    return sample_from_cond(
-        model_cfg, scfg.replace(exec=ex), params, cond, starts, goals, keys, costs, local_maps
+    per = scfg.guidance.per_sample_routes
+    cond, local_maps, *route = encode_problem(
+        enc_cfg, params, images, starts, goals, ex.encoder_conv, with_costs=per
     )
+    return sample_from_cond(
+        model_cfg, scfg.replace(exec=ex), params, cond, starts, goals, keys, costs, local_maps,
+        route_costs=route[0] if per else None,
+    )  # fmt: skip
 
 
 def sample_from_cond(
@@ -394,13 +406,16 @@ def sample_from_cond(
     costs=None,
     local_maps=None,
     init_paths=None,
+    route_costs=None,
 ):
     """:func:`sample` with the conditioning given: cond [B, global_cond_dim] and, for models
     with local map features, local_maps [B, h, w, C] (both from ``model.encode_problem``),
     starts/goals [B, 2] network frame (used for inpainting), keys [B], costs as in
     :func:`sample` -> paths [B, num_samples, T, 2]. For callers that encode an image once and
     plan several times. init_paths [B, num_samples, T, 2] (network frame): the warm start's
-    paths (``scfg.warm_steps``), e.g. the previous plan."""
+    paths (``scfg.warm_steps``), e.g. the previous plan. route_costs: the wavefront's input
+    (``encode_problem(..., with_costs=True)``), which ``guidance.route_noise`` perturbs per
+    sample (needed then, ignored otherwise)."""
     check_sampler_config(model_cfg, scfg)
     if init_paths is not None:
         check_array(
@@ -433,10 +448,35 @@ def sample_from_cond(
                     f"guidance.{name}: the route terms need a model with propagated fields "
                     "(model.local.propagate > 0); set it to 0 for this model"
                 )
+        if scfg.guidance.per_sample_routes:
+            if not (model_cfg.local is not None and model_cfg.local.propagate):
+                raise ValueError(
+                    "guidance.route_noise: per-sample routes need a model with propagated "
+                    "fields (model.local.propagate > 0); set it to 0 for this model"
+                )
+            if route_costs is None:
+                raise ValueError(
+                    "route_costs: guidance.route_noise > 0 perturbs the network's step costs; "
+                    "pass encode_problem(..., with_costs=True)'s last output"
+                )
+            check_array("route_costs[0]", route_costs[0], 4, local_maps.shape[:3] + (8,))
+            check_array("route_costs[1]", route_costs[1], 3, (cond.shape[0], 2, 2))
+    g = scfg.guidance
+    per = g.per_sample_routes
+    if per:  # each sample's own local map [B, S, h, w, C] from perturbed costs
+        sweeps = model_cfg.local.propagate
+        local_maps = jax.vmap(partial(_rerouted_maps, g, scfg.num_samples, sweeps))(
+            keys, local_maps.astype(jnp.float32), *route_costs
+        )
+    if g.on:
         hw = costs.shape[1:]
-        if scfg.guidance.route > 0:
-            valley = jax.vmap(lambda m: route_cost(m, hw))(local_maps.astype(jnp.float32))
-            costs = costs + scfg.guidance.route * valley
+        # per problem, or per sample ([S, ...] inside the batch's map) with per-sample routes
+        each = (lambda f: jax.vmap(jax.vmap(f))) if per else jax.vmap
+        if per:
+            costs = jnp.broadcast_to(costs[:, None], (cond.shape[0], scfg.num_samples) + hw)
+        if g.route > 0:
+            valley = each(lambda m: route_cost(m, hw))(local_maps.astype(jnp.float32))
+            costs = costs + g.route * valley
     ex = scfg.exec if scfg.exec.resolved else resolve_exec(model_cfg, scfg, cond.shape[0])
     scfg = scfg.replace(exec=ex)
     model_cfg = with_exec_dtype(model_cfg, ex)
@@ -445,12 +485,27 @@ def sample_from_cond(
     coef = solver.table(sched) if solver.linear else None  # [S, 6]: linear rules
     loop_params = _loop_params(model_cfg, params) if ex.hoist_film else params
     fparams = fused.prepare_params(loop_params["unet"]) if ex.conv == "pallas" else None
-    fields = jax.vmap(gradient_field)(costs) if scfg.guidance.on else None  # once per call
-    if scfg.guidance.on and scfg.guidance.progress > 0:
-        ab = jax.vmap(lambda m: route_fields(m, hw))(local_maps.astype(jnp.float32))
+    fields = each(gradient_field)(costs) if g.on else None  # once per call
+    if g.on and g.progress > 0:
+        ab = each(lambda m: route_fields(m, hw, g.progress_cap))(local_maps.astype(jnp.float32))
         fields = jnp.concatenate([fields, ab], axis=-1)
     one = partial(_denoise_problem, model_cfg, scfg, sched, coef, params, loop_params, fparams)
     return jax.vmap(one)(cond, starts, goals, fields, keys, local_maps, init_paths)
+
+
+# the stream of a problem's key that draws its route perturbations (guidance.route_noise)
+ROUTE_NOISE_STREAM = 0x726F75
+
+
+def _rerouted_maps(g: GuidanceConfig, num_samples: int, sweeps: int, key, local_map, cost, seeds):
+    """One problem's local map [h, w, C], step costs [h, w, 8] and seeds [2, 2] -> each
+    sample's local map [S, h, w, C], its fields from the costs times exp(``route_noise``)
+    (:func:`dippest_jax.diffusion.guidance.route_noise`; the first sample's unperturbed)."""
+    h, w = cost.shape[:2]
+    n = route_noise(g, jax.random.fold_in(key, ROUTE_NOISE_STREAM), num_samples, h, w)
+    c = cost[None].astype(jnp.float32) * jnp.exp(n)[..., None]
+    maps = jnp.broadcast_to(local_map[None], (num_samples,) + local_map.shape)
+    return reroute(maps, c, jnp.broadcast_to(seeds[None], (num_samples, 2, 2)), sweeps)
 
 
 def make_sample_fn(model_cfg: ModelConfig, scfg: SamplerConfig):

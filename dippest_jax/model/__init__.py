@@ -28,6 +28,7 @@ from dippest_jax.model.config import (
     make_config,
     tiny_config,
 )
+from dippest_jax.model.networks import reroute
 
 __all__ = [
     "EncoderConfig",
@@ -53,5 +54,6 @@ __all__ = [
     "predict_noise",
     "predict_noise_from_cond",
     "predict_noise_from_film",
+    "reroute",
     "tiny_config",
 ]

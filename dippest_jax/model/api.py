@@ -34,8 +34,8 @@ def _encoder(cfg: ModelConfig, conv_impl: str = "xla", return_maps: bool = False
     return ResNetEncoder(cfg.encoder, _dtype(cfg), conv_impl, return_maps)
 
 
-def _local_head(cfg: ModelConfig, conv_impl: str = "xla") -> LocalHead:
-    return LocalHead(cfg.local, cfg.encoder.group_size, _dtype(cfg), conv_impl)
+def _local_head(cfg: ModelConfig, conv_impl: str = "xla", with_cost: bool = False) -> LocalHead:
+    return LocalHead(cfg.local, cfg.encoder.group_size, _dtype(cfg), conv_impl, with_cost)
 
 
 def image_channels(cfg: ModelConfig) -> int:
@@ -176,11 +176,14 @@ def encode_problem(
     goal,
     conv_impl: str = "xla",
     with_fields: bool = False,
+    with_costs: bool = False,
 ):
     """image [B, H, W, 3] float in [0, 1], start/goal [B, 2] network frame -> (global_cond
     [B, D], local_map [B, h, w, C] or None without ``cfg.local``); with ``with_fields`` also
-    the distance-field head's output [B, h, w, 2] (or None). Everything the sampler needs of a
-    problem, computed once per problem."""
+    the distance-field head's output [B, h, w, 2] (or None); with ``with_costs`` also, for a
+    model with ``cfg.local.propagate``, its wavefront's input (step costs [B, h, w, 8], seeds
+    [B, 2, 2]; :func:`dippest_jax.model.networks.reroute`), else None. Everything the sampler
+    needs of a problem, computed once per problem."""
     h, w = cfg.layout.image_size
     check_array("image", image, 4, (None, h, w, 3), kind="float")
     check_range("image", image, 0.0, 1.0)
@@ -192,7 +195,7 @@ def encode_problem(
     if cfg.local is None:
         feature = _encoder(cfg, conv_impl).apply({"params": params["encoder"]}, image)
         cond = make_global_cond(cfg, feature, start, goal)
-        return (cond, None, None) if with_fields else (cond, None)
+        return (cond, None) + (None,) * (with_fields + with_costs)
     x = image
     if cfg.local.endpoints:
         x = jnp.concatenate([image, endpoint_heatmaps(cfg, start, goal)], axis=-1)
@@ -202,10 +205,14 @@ def encode_problem(
     if cfg.local.propagate:
         fh, fw = x.shape[1:3] if cfg.local.stride == 1 else maps[first_map(cfg.local)].shape[1:3]
         seeds = endpoint_cells(cfg, start, goal, fh, fw)
-    head = _local_head(cfg, conv_impl)
-    local, fields = head.apply({"params": params["local"]}, maps, seeds, x)
+    want_cost = with_costs and bool(cfg.local.propagate)
+    head = _local_head(cfg, conv_impl, want_cost)
+    local, fields, *cost = head.apply({"params": params["local"]}, maps, seeds, x)
     cond = make_global_cond(cfg, pooled, start, goal)
-    return (cond, local, fields) if with_fields else (cond, local)
+    out = (cond, local) + ((fields,) if with_fields else ())
+    if with_costs:
+        out = out + (((cost[0], seeds) if want_cost else None),)
+    return out
 
 
 def bilinear(fmap, pts) -> jax.Array:

@@ -255,6 +255,16 @@ def field_features(d) -> jax.Array:
     return jnp.concatenate([dc, grads], axis=-1)
 
 
+def reroute(local_map, cost, seeds, sweeps: int):
+    """local_map [B, h, w, C] of a propagating :class:`LocalHead`, the step costs cost
+    [B, h, w, 8] (e.g. its own, perturbed), seeds [B, 2, 2] -> the local map whose field
+    channels (the last ``FIELD_FEATURES``) are those of ``sweeps`` wavefront sweeps of
+    ``cost``, the other channels unchanged."""
+    d = wavefront(cost, seeds, sweeps)
+    c = local_map.shape[-1]
+    return jnp.concatenate([local_map[..., : c - FIELD_FEATURES], field_features(d)], -1)
+
+
 def first_map(c: LocalConfig) -> int:
     """The index of the finest encoder map (strides 2, 4, ...) a LocalHead fuses down to: the
     map at ``c.stride``, or the stride-2 map for stride 1 (resized up)."""
@@ -279,6 +289,9 @@ class LocalHead(nn.Module):
     group_size: int
     dtype: jnp.dtype = jnp.float32
     conv_impl: str = "xla"
+    # with ``cfg.propagate``: also return the learned step costs [B, h, w, 8] the wavefront
+    # read (what :func:`reroute` perturbs)
+    with_cost: bool = False
 
     @nn.compact
     def __call__(self, maps, seeds=None, image=None):
@@ -318,9 +331,10 @@ class LocalHead(nn.Module):
             cost = nn.softplus(head(cost_in)) + 1e-3
             d = wavefront(cost, seeds, c.propagate)
             y = jnp.concatenate([y[..., : c.channels - FIELD_FEATURES], field_features(d)], -1)
-            return y, (d if c.fields else None)
+            out = (y, (d if c.fields else None))
+            return out + (cost,) if self.with_cost else out
         fields = nn.Dense(2, name="fields")(y) if c.fields else None
-        return y, fields
+        return (y, fields, None) if self.with_cost else (y, fields)
 
 
 def sinusoidal_embedding(k, dim: int):

@@ -115,6 +115,11 @@ class DiPPeSTConfig:
 
     def __post_init__(self):
         check_guidance_config(self.guidance)
+        if self.guidance.route_noise > 0:
+            raise ValueError(
+                "guidance.route_noise: the local planner's candidates share one frame's fields "
+                "(per-sample routes are for global plans); set it to 0"
+            )
         if not isinstance(self.schedule, NoiseSchedule):
             raise TypeError(f"schedule: expected a NoiseSchedule, got {self.schedule!r}")
         if self.fallback not in ("keep", "stop"):
