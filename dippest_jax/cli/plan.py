@@ -72,6 +72,7 @@ def run(args) -> int:
         "route": planner.guidance.route,
         "progress": planner.guidance.progress,
         "progress_cap": planner.guidance.progress_cap,
+        "route_noise": planner.guidance.route_noise,
         "band_steps": planner.guidance.iters,
         "valid": valid,
         "diagnosis": why,
@@ -83,6 +84,8 @@ def run(args) -> int:
     terms = [f"{k} {record[k]:g}" for k in ("route", "progress") if record[k]]
     if record["progress"] and record["progress_cap"]:
         terms.append(f"cap {record['progress_cap']:g}")
+    if record["route_noise"] and args.samples > 1:
+        terms.append(f"route noise {record['route_noise']:g}")
     if planner.guidance.iters != GuidanceConfig.iters:
         terms.append(f"{planner.guidance.iters} band steps")
     terms = ", ".join(terms)
