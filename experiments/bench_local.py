@@ -86,7 +86,8 @@ def main(argv=None):
         type=_guidance_arg,
         default=0.0,
         help="obstacle-cost guidance of every candidate (DiPPeSTConfig.guidance): a scale (0 = "
-        "off) or 'recorded', the checkpoint's own (its route terms and band steps included)",
+        "off) or 'recorded', the checkpoint's own (its route terms and band steps included; its "
+        "route noise left out: a frame's candidates share one set of fields)",
     )
     p.add_argument(
         "--breakdown",
@@ -119,6 +120,8 @@ def main(argv=None):
     planner = load_planner(args.checkpoint)
     mcfg, params = planner.cfg, planner.params
     guide = planner.guidance if args.guidance == "recorded" else GuidanceConfig(scale=args.guidance)
+    # a frame's candidates share its fields: per-sample routes are for global plans
+    guide = dataclasses.replace(guide, route_noise=0.0)
     guide_record = dataclasses.asdict(guide) if guide.on else 0.0
     info = run_info(planner.source)
     rows, parts = [], []
