@@ -248,15 +248,15 @@ def test_route_noise_gives_each_sample_its_own_route_and_keeps_the_first():
         kw = dict(guidance=gd, num_samples=3, horizon=16)
         return np.asarray(planner.plan(imgs[sl], s[sl], e[sl], keys[sl], **kw).samples)
 
-    plain = run(GuidanceConfig(scale=5.0, route=20.0, progress=2.0))
-    noisy = run(g)
+    # a light route weight: strong route terms on an untrained network amplify float rounding
+    mild = GuidanceConfig(scale=5.0, route=0.5, route_noise=1.0)
+    plain = run(GuidanceConfig(scale=5.0, route=0.5))
+    noisy = run(mild)
     assert np.isfinite(noisy).all()
     np.testing.assert_allclose(noisy[:, 0], plain[:, 0], atol=1e-4)
     assert not np.allclose(noisy[:, 1:], plain[:, 1:], atol=1e-2)
-    # each problem's perturbations come from its own key: batched equals single (with a light
-    # route weight; strong route terms on an untrained network amplify float rounding)
-    mild = GuidanceConfig(scale=5.0, route=0.5, route_noise=1.0)
-    np.testing.assert_allclose(run(mild, slice(1, 2))[0], run(mild)[1], atol=0.02)
+    # each problem's perturbations come from its own key: batched equals single
+    np.testing.assert_allclose(run(mild, slice(1, 2))[0], noisy[1], atol=0.02)
     for bad in (GuidanceConfig(route_noise=-1.0), GuidanceConfig(route_noise_cells=0.0)):
         with pytest.raises(ValueError, match="guidance.route_noise"):
             check_guidance_config(bad)
