@@ -463,6 +463,8 @@ def sample_from_cond(
             check_array("route_costs[1]", route_costs[1], 3, (cond.shape[0], 2, 2))
     g = scfg.guidance
     per = g.per_sample_routes
+    # per problem, or per sample ([S, ...] inside the batch's map) with per-sample routes
+    each = (lambda f: jax.vmap(jax.vmap(f))) if per else jax.vmap
     if per:  # each sample's own local map [B, S, h, w, C] from perturbed costs
         sweeps = model_cfg.local.propagate
         local_maps = jax.vmap(partial(_rerouted_maps, g, scfg.num_samples, sweeps))(
@@ -470,8 +472,6 @@ def sample_from_cond(
         )
     if g.on:
         hw = costs.shape[1:]
-        # per problem, or per sample ([S, ...] inside the batch's map) with per-sample routes
-        each = (lambda f: jax.vmap(jax.vmap(f))) if per else jax.vmap
         if per:
             costs = jnp.broadcast_to(costs[:, None], (cond.shape[0], scfg.num_samples) + hw)
         if g.route > 0:

@@ -260,9 +260,13 @@ def reroute(local_map, cost, seeds, sweeps: int):
     [B, h, w, 8] (e.g. its own, perturbed), seeds [B, 2, 2] -> the local map whose field
     channels (the last ``FIELD_FEATURES``) are those of ``sweeps`` wavefront sweeps of
     ``cost``, the other channels unchanged."""
-    d = wavefront(cost, seeds, sweeps)
-    c = local_map.shape[-1]
-    return jnp.concatenate([local_map[..., : c - FIELD_FEATURES], field_features(d)], -1)
+    return _with_fields(local_map, wavefront(cost, seeds, sweeps))
+
+
+def _with_fields(y, d):
+    """y [B, h, w, C], d [B, h, w, 2] -> y with its last ``FIELD_FEATURES`` channels replaced
+    by :func:`field_features` of d."""
+    return jnp.concatenate([y[..., : y.shape[-1] - FIELD_FEATURES], field_features(d)], -1)
 
 
 def first_map(c: LocalConfig) -> int:
@@ -290,7 +294,7 @@ class LocalHead(nn.Module):
     dtype: jnp.dtype = jnp.float32
     conv_impl: str = "xla"
     # with ``cfg.propagate``: also return the learned step costs [B, h, w, 8] the wavefront
-    # read (what :func:`reroute` perturbs)
+    # read (what :func:`reroute` perturbs); ignored without it
     with_cost: bool = False
 
     @nn.compact
@@ -330,11 +334,10 @@ class LocalHead(nn.Module):
             head = nn.Dense(8, bias_init=nn.initializers.constant(-3.0), name="cost")
             cost = nn.softplus(head(cost_in)) + 1e-3
             d = wavefront(cost, seeds, c.propagate)
-            y = jnp.concatenate([y[..., : c.channels - FIELD_FEATURES], field_features(d)], -1)
-            out = (y, (d if c.fields else None))
+            out = (_with_fields(y, d), (d if c.fields else None))
             return out + (cost,) if self.with_cost else out
         fields = nn.Dense(2, name="fields")(y) if c.fields else None
-        return (y, fields, None) if self.with_cost else (y, fields)
+        return y, fields
 
 
 def sinusoidal_embedding(k, dim: int):
