@@ -118,11 +118,20 @@ def main(argv=None):
         help="with --guided: the per-sample route perturbation in place of the recorded one "
         "(GuidanceConfig.route_noise; 0 = off)",
     )
+    p.add_argument(
+        "--route-start",
+        type=float,
+        default=None,
+        help="with --guided: the fraction of the reverse process run from each sample's route "
+        "in place of the recorded one (GuidanceConfig.route_start; 0 = off)",
+    )
     args = p.parse_args(argv)
     for name in ("progress_cap", "route_noise"):
         v = getattr(args, name)
         if v is not None and not (args.guided and 0 <= v < float("inf")):
             p.error(f"--{name.replace('_', '-')}: expected a number >= 0 with --guided, got {v}")
+    if args.route_start is not None and not (args.guided and 0 <= args.route_start <= 1):
+        p.error(f"--route-start: expected a number in [0, 1] with --guided, got {args.route_start}")
     try:
         samples = [int(s) for s in args.samples.split(",")]
     except ValueError:
@@ -144,6 +153,8 @@ def main(argv=None):
         used = dataclasses.replace(used, progress_cap=args.progress_cap)
     if args.route_noise is not None:
         used = dataclasses.replace(used, route_noise=args.route_noise)
+    if args.route_start is not None:
+        used = dataclasses.replace(used, route_start=args.route_start)
     for ns in samples:
         for name in VARIANTS:
             images, seed = variant_images(probs["free"], name)

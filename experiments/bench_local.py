@@ -120,8 +120,9 @@ def main(argv=None):
     planner = load_planner(args.checkpoint)
     mcfg, params = planner.cfg, planner.params
     guide = planner.guidance if args.guidance == "recorded" else GuidanceConfig(scale=args.guidance)
-    # a frame's candidates share its fields: per-sample routes are for global plans
-    guide = dataclasses.replace(guide, route_noise=0.0)
+    # a frame's candidates share its fields and start from noise or the previous plan: the
+    # per-sample routes and the route start are for global plans
+    guide = dataclasses.replace(guide, route_noise=0.0, route_start=0.0)
     guide_record = dataclasses.asdict(guide) if guide.on else 0.0
     info = run_info(planner.source)
     rows, parts = [], []

@@ -149,6 +149,13 @@ def main(argv=None):
         "the network's own fields)",
     )
     p.add_argument(
+        "--route-start",
+        type=float,
+        default=None,
+        help="the fraction of the reverse process run from each sample's route "
+        "(GuidanceConfig.route_start; 0 = every sample from noise)",
+    )
+    p.add_argument(
         "--image-input",
         choices=("rgb", "floor"),
         default=None,
@@ -167,6 +174,8 @@ def main(argv=None):
         p.error(f"--progress-cap: expected a finite number >= 0, got {args.progress_cap}")
     if args.route_noise is not None and not 0 <= args.route_noise < float("inf"):
         p.error(f"--route-noise: expected a finite number >= 0, got {args.route_noise}")
+    if args.route_start is not None and not 0 <= args.route_start <= 1:
+        p.error(f"--route-start: expected a number in [0, 1], got {args.route_start}")
     if args.spread is not None and not all(0 <= f < float("inf") for f in args.spread):
         p.error(f"--spread: expected finite numbers >= 0, got {args.spread}")
 
@@ -204,6 +213,8 @@ def main(argv=None):
             guide = dataclasses.replace(guide, progress_cap=args.progress_cap)
         if args.route_noise is not None:
             guide = dataclasses.replace(guide, route_noise=args.route_noise)
+        if args.route_start is not None:
+            guide = dataclasses.replace(guide, route_start=args.route_start)
         scale = guide.scale
         for sch, st, inpaint, ns in settings(args.quick, args.steps):
             r = evaluate(

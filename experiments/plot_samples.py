@@ -7,8 +7,9 @@ One row per setting, one column per problem (``--problems``: indices into ``--n`
 ``--seed``, drawn at the network's map size): the map with the ``--samples`` samples (DDIM-10,
 inpainting; red valid, orange not) over the exact shortest path (grey). The rows are the
 checkpoint's recorded guidance with the route noise off and the progress cap off
-(``GuidanceConfig.route_noise`` = 0, ``progress_cap`` = 0), with the cap, and as recorded; all
-rows use the same keys.
+(``GuidanceConfig.route_noise`` = 0, ``progress_cap`` = 0), with the cap, with the route noise
+too, and as recorded (with ``route_start``: every sample from its route); all rows use the same
+keys.
 """
 
 from __future__ import annotations
@@ -50,7 +51,8 @@ def main(argv=None):
     rows = (
         ("no cap, no route noise", dataclasses.replace(g, progress_cap=0.0, route_noise=0.0)),
         ("progress cap", dataclasses.replace(g, route_noise=0.0)),
-        ("cap and route noise (recorded)", g),
+        ("cap and route noise", dataclasses.replace(g, route_start=0.0)),
+        ("route start (recorded)", g),
     )
     grey = (150, 150, 150)
     tiles = []

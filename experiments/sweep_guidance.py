@@ -11,7 +11,9 @@ weight of the route valley (``GuidanceConfig.route``, networks with propagated f
 ``--progress`` the weight of the waypoints' progress along it (``GuidanceConfig.progress``),
 ``--caps`` the cap on the field gradients that term reads (``GuidanceConfig.progress_cap``),
 ``--route-noises`` the per-sample route perturbation (``GuidanceConfig.route_noise``, which
-acts from the second sample on: sweep it with ``--samples 8``);
+acts from the second sample on: sweep it with ``--samples 8``), ``--noise-cells`` its smoothing
+length (``GuidanceConfig.route_noise_cells``), ``--route-starts`` the fraction of the reverse
+process run from each sample's route (``GuidanceConfig.route_start``);
 ``--iters`` sweeps the band steps per reverse step (``GuidanceConfig.iters``) and ``--sigmas``
 sets the obstacle cost's blur scales for the whole sweep (``GuidanceConfig.sigmas``). Prints
 and writes (``--out``, JSON and a Markdown table) success, success where the straight
@@ -69,6 +71,22 @@ def main(argv=None):
         "with the rest",
     )
     p.add_argument(
+        "--noise-cells",
+        type=float,
+        nargs="+",
+        default=[2.0],
+        help="smoothing lengths of the route perturbation, in feature cells "
+        "(GuidanceConfig.route_noise_cells), each swept with every route noise > 0",
+    )
+    p.add_argument(
+        "--route-starts",
+        type=float,
+        nargs="+",
+        default=[0],
+        help="fractions of the reverse process run from each sample's route "
+        "(GuidanceConfig.route_start; 0 = from noise), each swept with the rest",
+    )
+    p.add_argument(
         "--iters",
         type=int,
         nargs="+",
@@ -105,6 +123,10 @@ def main(argv=None):
         p.error(f"--caps: expected finite numbers >= 0, got {args.caps}")
     if any(not 0 <= c < float("inf") for c in args.route_noises):
         p.error(f"--route-noises: expected finite numbers >= 0, got {args.route_noises}")
+    if any(not 0 < c < float("inf") for c in args.noise_cells):
+        p.error(f"--noise-cells: expected finite numbers > 0, got {args.noise_cells}")
+    if any(not 0 <= c <= 1 for c in args.route_starts):
+        p.error(f"--route-starts: expected numbers in [0, 1], got {args.route_starts}")
     if any(k < 1 for k in args.iters):
         p.error(f"--iters: expected counts >= 1, got {args.iters}")
     if any(not 0 < x < float("inf") for x in args.sigmas):
@@ -128,7 +150,9 @@ def main(argv=None):
         blocked = ~straight_line_free(probs["free"], probs["start"], probs["goal"])
         for ns in args.samples:
             grid = [
-                (k, c, q, w, s, z)
+                (k, c, q, w, s, z, a, nc)
+                for nc in args.noise_cells
+                for a in args.route_starts
                 for z in args.route_noises
                 for k in args.iters
                 for c in args.caps
@@ -136,11 +160,13 @@ def main(argv=None):
                 for w in args.routes
                 for s in args.scales
             ]
-            for iters, cap, prog, route, scale, noise in grid:
+            for iters, cap, prog, route, scale, noise, start, cells in grid:
                 if (route or prog) and not scale:
                     continue  # the route terms act through guidance: scale 0 is off
                 if not prog and cap != args.caps[0]:
                     continue  # the cap acts on the progress term only: one row without it
+                if not noise and cells != args.noise_cells[0]:
+                    continue  # the smoothing acts on the route noise only
                 t0 = time.perf_counter()
                 guide = GuidanceConfig(
                     scale=float(scale),
@@ -148,6 +174,8 @@ def main(argv=None):
                     progress=prog,
                     progress_cap=float(cap) if prog else 0.0,
                     route_noise=float(noise) if route or prog else 0.0,
+                    route_noise_cells=float(cells),
+                    route_start=float(start) if scale else 0.0,
                     iters=iters,
                     sigmas=tuple(args.sigmas),
                 )
@@ -161,6 +189,8 @@ def main(argv=None):
                     progress=float(prog),
                     progress_cap=guide.progress_cap,
                     route_noise=guide.route_noise,
+                    route_noise_cells=guide.route_noise_cells,
+                    route_start=guide.route_start,
                     iters=iters,
                     success=float(v.mean()),
                     line_blocked=float(v[blocked].mean()) if blocked.any() else float("nan"),
@@ -169,7 +199,9 @@ def main(argv=None):
                 rows.append(row)
                 print(
                     f"{ck} samples {ns} scale {scale:g} route {route:g} progress {prog:g} "
-                    f"cap {guide.progress_cap:g} noise {guide.route_noise:g} iters {iters}: "
+                    f"cap {guide.progress_cap:g} noise {guide.route_noise:g} "
+                    f"cells {guide.route_noise_cells:g} start {guide.route_start:g} "
+                    f"iters {iters}: "
                     f"success {row['success']:.3f}, line blocked {row['line_blocked']:.3f}, "
                     f"length ratio {row['length_ratio']:.3f} ({time.perf_counter() - t0:.1f} s)",
                     flush=True,
@@ -182,13 +214,14 @@ def main(argv=None):
         f"Seed {args.seed}, {args.n} problems, DDIM-10 with inpainting, obstacle cost blurred "
         f"at {', '.join(f'{x:g}' for x in args.sigmas)} px.",
         "",
-        "| checkpoint | samples | scale | route | progress | cap | route noise | iters "
-        "| success | line blocked | length ratio |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| checkpoint | samples | scale | route | progress | cap | route noise | noise cells "
+        "| route start | iters | success | line blocked | length ratio |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     lines += [
         f"| {r['checkpoint']} | {r['samples']} | {r['scale']:g} | {r['route']:g} | "
-        f"{r['progress']:g} | {r['progress_cap']:g} | {r['route_noise']:g} | {r['iters']} | "
+        f"{r['progress']:g} | {r['progress_cap']:g} | {r['route_noise']:g} | "
+        f"{r.get('route_noise_cells', 2.0):g} | {r.get('route_start', 0.0):g} | {r['iters']} | "
         f"{r['success'] * 100:.1f} % | {r['line_blocked'] * 100:.1f} % | {r['length_ratio']:.3f} |"
         for r in rows
     ]
@@ -210,6 +243,8 @@ def main(argv=None):
                             "progress",
                             "progress_cap",
                             "route_noise",
+                            "route_noise_cells",
+                            "route_start",
                             "iters",
                         )
                     },
@@ -223,21 +258,23 @@ def main(argv=None):
                     "progress_weights": [float(w) for w in args.progress],
                     "caps": [float(c) for c in args.caps],
                     "route_noises": [float(c) for c in args.route_noises],
+                    "route_starts": [float(c) for c in args.route_starts],
+                    "noise_cells": [float(c) for c in args.noise_cells],
                     "iters_swept": list(args.iters),
                 },
             )
             print(
                 f"{ck}: recorded guidance scale {best['scale']:g}, route {best['route']:g}, "
                 f"progress {best['progress']:g}, cap {best['progress_cap']:g}, route noise "
-                f"{best['route_noise']:g}, iters {best['iters']}, sigmas {args.sigmas}"
+                f"{best['route_noise']:g}, route start {best['route_start']:g}, iters "
+                f"{best['iters']}, sigmas {args.sigmas}"
             )
 
 
 def best_scale(rows: list[dict]) -> dict:
     """The row of the highest success at the fewest samples among ``rows`` (one checkpoint's),
     ties broken by the shorter paths, then by the smaller scale, route and progress weight, cap
-    and route noise, then
-    by the fewer band steps."""
+    route noise and route start, then by the fewer band steps."""
     few = min(r["samples"] for r in rows)
     cand = [r for r in rows if r["samples"] == few]
     ratio = lambda r: r["length_ratio"] if r["length_ratio"] == r["length_ratio"] else 1e9  # noqa: E731
@@ -251,6 +288,8 @@ def best_scale(rows: list[dict]) -> dict:
             r.get("progress", 0.0),
             r.get("progress_cap", 0.0),
             r.get("route_noise", 0.0),
+            r.get("route_noise_cells", 2.0),
+            r.get("route_start", 0.0),
             r.get("iters", 0),
         ),
     )

@@ -215,6 +215,7 @@ def test_the_shipped_map_reading_checkpoint_plans_round_a_wall_with_its_recorded
     planner = load_planner(REPO_ROOT / "checkpoints" / "dipper_wave_small")
     g = planner.guidance
     assert g.iters == 256 and g.route > 0 and g.progress > 0 and g.sigmas == (1.0,)
+    assert g.route_start > 0  # each sample starts from its route
     free = np.ones((100, 100), bool)
     free[48:53, 0:70] = False  # a wall from the left edge, open on the right
     img = np.repeat(np.where(free, 255, 0).astype(np.uint8)[None, ..., None], 3, -1)
@@ -268,6 +269,68 @@ def test_route_noise_gives_each_sample_its_own_route_and_keeps_the_first():
     with pytest.raises(ValueError, match="route_noise"):
         flat.params = M.init_params(flat.cfg, jax.random.key(0))
         flat.plan(img, s[:1], e[:1], keys[:1], guidance=GuidanceConfig(scale=5.0, route_noise=1.0))
+
+
+def test_route_start_begins_each_sample_on_its_route():
+    """GuidanceConfig.route_start: the route path runs from the start through the traced cells'
+    centres to the goal at <= 1 network px a point, padded by the goal; the sampler runs the
+    fraction asked of the reverse process (at least one step) from it; batched equals single;
+    bad values and the local planner are clear errors."""
+    from dippest_jax import model as M
+    from dippest_jax.diffusion.guidance import check_guidance_config
+    from dippest_jax.diffusion.sampler import _route_path
+    from dippest_jax.model.networks import wavefront
+    from tests.helpers import TINY_NET
+
+    cfg = M.make_config(**TINY_NET, local={"channels": 16, "propagate": 8})
+    hh, ww = cfg.layout.image_size
+    h, w = hh // 2, ww // 2  # the stride-2 feature map
+    cost = jnp.ones((h, w, 8), jnp.float32)
+    seeds = jnp.array([[1, 1], [w - 2, 1]], jnp.int32)  # along row 1
+    d = wavefront(cost[None], seeds[None], 64)[0, ..., 1]
+    start_px, goal_px = np.float32([2.6, 2.4]), np.float32([ww - 4.5, 2.8])
+    net = lambda p: M.pixels_to_net(cfg, jnp.asarray(p))
+    t = 8 * (ww // 8 + 2)  # room for the route at 1 px a point
+    path = np.asarray(M.net_to_pixels(cfg, _route_path(cfg, t, d, cost, seeds, net(start_px),
+                                                       net(goal_px))))  # fmt: skip
+    np.testing.assert_allclose(path[0], start_px, atol=1e-4)
+    np.testing.assert_allclose(path[-1], goal_px, atol=1e-4)
+    step = np.linalg.norm(np.diff(path, axis=0), axis=-1)
+    assert step.max() <= 1.0 + 1e-4 and (step[-5:] < 1e-5).all()  # padded by the goal
+    assert np.abs(path[:, 1] - 2.5).max() < 0.6  # along the row of cells' centres
+    short = np.asarray(M.net_to_pixels(cfg, _route_path(cfg, 16, d, cost, seeds, net(start_px),
+                                                        net(goal_px))))  # fmt: skip
+    np.testing.assert_allclose(short[[0, -1]], [start_px, goal_px], atol=1e-4)  # spread out
+    g = GuidanceConfig(scale=5.0, route_start=0.1)
+    assert g.route_warm_steps(10) == 1 and g.route_warm_steps(100) == 10
+    assert GuidanceConfig(scale=5.0, route_start=0.01).route_warm_steps(10) == 1
+    assert GuidanceConfig(route_start=0.5).route_warm_steps(10) is None  # guidance off
+    planner = Planner(cfg, M.init_params(cfg, jax.random.key(3)), "tiny", horizon_buckets=(16,))
+    free = _block_map()
+    img = np.repeat(np.where(free, 255, 0).astype(np.uint8)[None, ..., None], 3, -1)
+    imgs = np.concatenate([img, img[:, ::-1]])
+    s, e = np.float32([[20, 52], [20, 30]]), np.float32([[80, 52], [70, 80]])
+    keys = jax.random.split(jax.random.key(4), 2)
+
+    def run(gd, sl=slice(None)):
+        kw = dict(guidance=gd, num_samples=2, horizon=16)
+        return np.asarray(planner.plan(imgs[sl], s[sl], e[sl], keys[sl], **kw).samples)
+
+    plain = run(GuidanceConfig(scale=5.0, route=0.5))
+    routed = run(GuidanceConfig(scale=5.0, route=0.5, route_start=0.2))
+    assert np.isfinite(routed).all() and not np.allclose(routed, plain, atol=1e-2)
+    np.testing.assert_allclose(
+        run(GuidanceConfig(scale=5.0, route=0.5, route_start=0.2), slice(1, 2))[0],
+        routed[1],
+        atol=0.02,
+    )
+    for bad in (-0.1, 1.5, float("nan")):
+        with pytest.raises(ValueError, match="guidance.route_start"):
+            check_guidance_config(GuidanceConfig(route_start=bad))
+    from dippest_jax.planning.dippest import DiPPeSTConfig
+
+    with pytest.raises(ValueError, match="guidance.route_start"):
+        DiPPeSTConfig(model=cfg, guidance=GuidanceConfig(scale=5.0, route_start=0.1))
 
 
 def test_the_progress_cap_bounds_the_field_gradients_and_keeps_their_direction():

@@ -247,6 +247,46 @@ def test_the_wavefront_finds_least_cost_distances_around_walls():
     assert 8 + 4 < d[0, 4] < 100  # the far side, through the gap in the bottom row
 
 
+def test_trace_route_follows_the_least_cost_route_to_the_goal():
+    """networks.trace_route: the chain of each cell's best neighbour toward the goal, traced by
+    doubling, equals a step-by-step NumPy descent; the route's step costs add up to d_goal at
+    the start; it ends at the goal's cell and repeats it; round a wall it goes through the
+    gap."""
+    from dippest_jax.model.networks import WAVE_OFFSETS, trace_route, wavefront
+
+    rng = np.random.default_rng(0)
+    h, w = 7, 9
+    cost = rng.uniform(0.1, 1.0, (1, h, w, 8)).astype(np.float32)
+    seeds = np.array([[[1, 2], [7, 5]]], np.int32)  # (x, y): start, goal
+    d = np.asarray(wavefront(jnp.asarray(cost), jnp.asarray(seeds), 100))[0, ..., 1]
+    cells = np.asarray(trace_route(jnp.asarray(d), jnp.asarray(cost[0]), jnp.asarray(seeds[0])))
+    assert cells.shape == (h * w, 2)
+    x, y, ref, total = 1, 2, [], 0.0
+    for _ in range(h * w):
+        if (x, y) != (7, 5):
+            nb = [
+                (d[y + dy, x + dx] + cost[0, y, x, k] * np.hypot(dy, dx), k, y + dy, x + dx)
+                for k, (dy, dx) in enumerate(WAVE_OFFSETS)
+                if 0 <= y + dy < h and 0 <= x + dx < w
+            ]
+            _, k, y2, x2 = min(nb)
+            total += cost[0, y, x, k] * np.hypot(*WAVE_OFFSETS[k])
+            x, y = x2, y2
+        ref.append((x, y))
+    np.testing.assert_array_equal(cells, np.array(ref))
+    np.testing.assert_allclose(total, d[2, 1], rtol=1e-5)
+    assert tuple(cells[-1]) == (7, 5)
+    # a wall of costly cells down column 4 with a gap in the bottom row
+    wall = np.ones((1, 9, 9), np.float32)
+    wall[0, :-1, 4] = 100.0
+    step = np.repeat(wall[..., None], 8, -1)
+    ends = jnp.array([[[0, 0], [8, 0]]], jnp.int32)
+    d = wavefront(jnp.asarray(step), ends, 40)[0, ..., 1]
+    route = np.asarray(trace_route(d, jnp.asarray(step[0]), ends[0]))
+    assert (route[:, 1].max() == 8) and tuple(route[-1]) == (8, 0)
+    assert not any(x == 4 and y < 8 for x, y in route)  # never through the wall
+
+
 def test_the_wavefront_gradient_equals_differentiating_its_sweeps():
     """The custom gradient (subtree sums over the least-cost tree) against autodiff through
     the unrolled sweeps, for both kinds of cost."""

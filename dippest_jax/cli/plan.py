@@ -73,6 +73,7 @@ def run(args) -> int:
         "progress": planner.guidance.progress,
         "progress_cap": planner.guidance.progress_cap,
         "route_noise": planner.guidance.route_noise,
+        "route_start": planner.guidance.route_start,
         "band_steps": planner.guidance.iters,
         "valid": valid,
         "diagnosis": why,
@@ -86,6 +87,8 @@ def run(args) -> int:
         terms.append(f"cap {record['progress_cap']:g}")
     if record["route_noise"] and args.samples > 1:
         terms.append(f"route noise {record['route_noise']:g}")
+    if record["route_start"] and record["guidance"]:
+        terms.append(f"route start {record['route_start']:g}")
     if planner.guidance.iters != GuidanceConfig.iters:
         terms.append(f"{planner.guidance.iters} band steps")
     terms = ", ".join(terms)

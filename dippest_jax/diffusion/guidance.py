@@ -83,6 +83,16 @@ class GuidanceConfig:
     # fields)
     route_noise: float = 0.0
     route_noise_cells: float = 2.0
+    # start every sample from its route (models with LocalConfig.propagate): the least-cost
+    # route of the sample's fields (the network's own, or perturbed by route_noise), traced
+    # from the start's cell to the goal's (:func:`dippest_jax.model.networks.trace_route`) and
+    # resampled at about one network pixel a point as the training paths are, is noised to the
+    # timestep this fraction of the reverse process before its end, and only those steps run
+    # (SDEdit, Meng et al., arXiv 2108.01073; at least one step). The denoiser and the band
+    # then smooth the route's staircase of cells and push it off the obstacles instead of
+    # finding its way from noise; 0 = off (every sample from pure noise). A caller's own warm
+    # start (the sampler's init_paths) takes precedence
+    route_start: float = 0.0
 
     @property
     def on(self) -> bool:
@@ -90,8 +100,15 @@ class GuidanceConfig:
 
     @property
     def per_sample_routes(self) -> bool:
-        """Whether each sample gets its own perturbed fields (``route_noise`` with guidance on)."""
-        return self.on and self.route_noise > 0
+        """Whether the sampler recomputes each sample's fields from the network's step costs
+        (``route_noise`` or ``route_start`` with guidance on)."""
+        return self.on and (self.route_noise > 0 or self.route_start > 0)
+
+    def route_warm_steps(self, steps: int) -> int | None:
+        """The reverse steps run from the route out of ``steps`` (None: ``route_start`` off)."""
+        if not (self.on and self.route_start > 0):
+            return None
+        return max(1, min(steps, round(self.route_start * steps)))
 
 
 def check_guidance_config(g: GuidanceConfig) -> None:
@@ -116,6 +133,10 @@ def check_guidance_config(g: GuidanceConfig) -> None:
     if not np.isfinite(g.route_noise) or g.route_noise < 0:
         raise ValueError(
             f"guidance.route_noise: expected a finite number >= 0, got {g.route_noise!r}"
+        )
+    if not (np.isfinite(g.route_start) and 0 <= g.route_start <= 1):
+        raise ValueError(
+            f"guidance.route_start: expected a number in [0, 1], got {g.route_start!r}"
         )
     if not np.isfinite(g.route_noise_cells) or g.route_noise_cells <= 0:
         raise ValueError(

@@ -61,7 +61,9 @@ from dippest_jax.model import (
     pixels_to_net,
     predict_noise_from_cond,
     predict_noise_from_film,
-    reroute,
+    trace_route,
+    wavefront,
+    with_fields,
 )
 
 HORIZON_MULTIPLE = 8
@@ -450,14 +452,15 @@ def sample_from_cond(
                 )
         if scfg.guidance.per_sample_routes:
             if not (model_cfg.local is not None and model_cfg.local.propagate):
+                name = "route_noise" if scfg.guidance.route_noise > 0 else "route_start"
                 raise ValueError(
-                    "guidance.route_noise: per-sample routes need a model with propagated "
+                    f"guidance.{name}: per-sample routes need a model with propagated "
                     "fields (model.local.propagate > 0); set it to 0 for this model"
                 )
             if route_costs is None:
                 raise ValueError(
-                    "route_costs: guidance.route_noise > 0 perturbs the network's step costs; "
-                    "pass encode_problem(..., with_costs=True)'s last output"
+                    "route_costs: guidance.route_noise > 0 or route_start > 0 reads the "
+                    "network's step costs; pass encode_problem(..., with_costs=True)'s last output"
                 )
             check_array("route_costs[0]", route_costs[0], 4, local_maps.shape[:3] + (8,))
             check_array("route_costs[1]", route_costs[1], 3, (cond.shape[0], 2, 2))
@@ -467,9 +470,15 @@ def sample_from_cond(
     each = (lambda f: jax.vmap(jax.vmap(f))) if per else jax.vmap
     if per:  # each sample's own local map [B, S, h, w, C] from perturbed costs
         sweeps = model_cfg.local.propagate
-        local_maps = jax.vmap(partial(_rerouted_maps, g, scfg.num_samples, sweeps))(
+        local_maps, d, cost = jax.vmap(partial(_rerouted_maps, g, scfg.num_samples, sweeps))(
             keys, local_maps.astype(jnp.float32), *route_costs
         )
+        warm = g.route_warm_steps(scfg.steps)
+        if warm is not None and init_paths is None:  # each sample from its own route
+            init_paths = jax.vmap(
+                jax.vmap(partial(_route_path, model_cfg, scfg.horizon), (0, 0, None, None, None)),
+            )(d[..., 1], cost, route_costs[1], starts, goals)
+            scfg = scfg.replace(warm_steps=warm)
     if g.on:
         hw = costs.shape[1:]
         if per:
@@ -500,12 +509,37 @@ ROUTE_NOISE_STREAM = 0x726F75
 def _rerouted_maps(g: GuidanceConfig, num_samples: int, sweeps: int, key, local_map, cost, seeds):
     """One problem's local map [h, w, C], step costs [h, w, 8] and seeds [2, 2] -> each
     sample's local map [S, h, w, C], its fields from the costs times exp(``route_noise``)
-    (:func:`dippest_jax.diffusion.guidance.route_noise`; the first sample's unperturbed)."""
+    (:func:`dippest_jax.diffusion.guidance.route_noise`; the first sample's unperturbed), the
+    fields [S, h, w, 2] (unclipped) and the costs [S, h, w, 8] they were propagated from."""
     h, w = cost.shape[:2]
     n = route_noise(g, jax.random.fold_in(key, ROUTE_NOISE_STREAM), num_samples, h, w)
     c = cost[None].astype(jnp.float32) * jnp.exp(n)[..., None]
     maps = jnp.broadcast_to(local_map[None], (num_samples,) + local_map.shape)
-    return reroute(maps, c, jnp.broadcast_to(seeds[None], (num_samples, 2, 2)), sweeps)
+    d = wavefront(c, jnp.broadcast_to(seeds[None], (num_samples, 2, 2)), sweeps)
+    return with_fields(maps, d), d, c
+
+
+def _route_path(model_cfg: ModelConfig, horizon: int, d_goal, cost, seeds, start, goal):
+    """One sample's field to the goal d_goal [h, w], its step costs [h, w, 8], the seeds
+    [2, 2] and start, goal [2] (network frame) -> [horizon, 2] network frame: the start, the
+    centres of the cells of :func:`dippest_jax.model.networks.trace_route` and the goal,
+    resampled along their length at one network pixel a point (fewer points where the route
+    is longer than the horizon allows) and padded by repeating the goal, as the training
+    paths are (``guidance.route_start``)."""
+    h, w = d_goal.shape
+    hh, ww = model_cfg.layout.image_size
+    cells = trace_route(d_goal, cost, seeds).astype(jnp.float32)
+    centres = (cells + 0.5) * jnp.array([ww / w, hh / h], jnp.float32) - 0.5  # network pixels
+    poly = jnp.concatenate(
+        [net_to_pixels(model_cfg, start)[None], centres, net_to_pixels(model_cfg, goal)[None]]
+    )
+    s = jnp.concatenate(
+        [jnp.zeros(1), jnp.cumsum(jnp.linalg.norm(jnp.diff(poly, axis=0), axis=-1))]
+    )
+    n = jnp.minimum(jnp.ceil(s[-1]).astype(jnp.int32) + 1, horizon)
+    u = jnp.minimum(jnp.arange(horizon) * s[-1] / jnp.maximum(n - 1, 1), s[-1])
+    path = jnp.stack([jnp.interp(u, s, poly[:, 0]), jnp.interp(u, s, poly[:, 1])], -1)
+    return pixels_to_net(model_cfg, path)
 
 
 def make_sample_fn(model_cfg: ModelConfig, scfg: SamplerConfig):

@@ -260,10 +260,43 @@ def reroute(local_map, cost, seeds, sweeps: int):
     [B, h, w, 8] (e.g. its own, perturbed), seeds [B, 2, 2] -> the local map whose field
     channels (the last ``FIELD_FEATURES``) are those of ``sweeps`` wavefront sweeps of
     ``cost``, the other channels unchanged."""
-    return _with_fields(local_map, wavefront(cost, seeds, sweeps))
+    return with_fields(local_map, wavefront(cost, seeds, sweeps))
 
 
-def _with_fields(y, d):
+def trace_route(d_goal, cost, seeds) -> jax.Array:
+    """d_goal [h, w] (the :func:`wavefront` field to the goal), its step costs cost [h, w, 8]
+    and seeds [2, 2] (the start's and the goal's cells, int x, y) -> cells [h w, 2] int32
+    (x, y): the least-cost route from the start's cell, each cell followed by the neighbour
+    through which its d_goal was reached, ending at the goal's cell and repeating it from
+    there. Every cell's successor is found at once and the chain is followed by doubling (the
+    2^j-th successor of every cell from the 2^(j-1)-th), so tracing ``h w`` cells takes about
+    log2(h w) gathers rather than ``h w`` sequential steps. Cells the wavefront did not reach
+    keep a successor among their equally unreached neighbours: a route from such a start is
+    not a route."""
+    h, w = d_goal.shape
+    offs = jnp.array(WAVE_OFFSETS, jnp.int32)  # (dy, dx)
+    lens = jnp.sqrt(jnp.sum(offs.astype(jnp.float32) ** 2, -1))
+    pad = jnp.pad(d_goal.astype(jnp.float32), 1, constant_values=2 * FIELD_BIG)
+    yy, xx = jnp.meshgrid(jnp.arange(h), jnp.arange(w), indexing="ij")
+    through = (
+        jnp.stack([pad[1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w] for dy, dx in WAVE_OFFSETS], -1)
+        + cost.astype(jnp.float32) * lens
+    )
+    k = jnp.argmin(through, axis=-1)
+    ny = jnp.clip(yy + offs[k, 0], 0, h - 1)
+    nx = jnp.clip(xx + offs[k, 1], 0, w - 1)
+    goal = seeds[1, 1] * w + seeds[1, 0]
+    succ = (ny * w + nx).reshape(-1).at[goal].set(goal)
+    n = h * w
+    steps = jnp.arange(1, n + 1)
+    pos = jnp.full((n,), seeds[0, 1] * w + seeds[0, 0])
+    for j in range(max(1, (n + 1).bit_length())):
+        pos = jnp.where((steps >> j) & 1 == 1, succ[pos], pos)
+        succ = succ[succ]
+    return jnp.stack([pos % w, pos // w], -1).astype(jnp.int32)
+
+
+def with_fields(y, d):
     """y [B, h, w, C], d [B, h, w, 2] -> y with its last ``FIELD_FEATURES`` channels replaced
     by :func:`field_features` of d."""
     return jnp.concatenate([y[..., : y.shape[-1] - FIELD_FEATURES], field_features(d)], -1)
@@ -334,7 +367,7 @@ class LocalHead(nn.Module):
             head = nn.Dense(8, bias_init=nn.initializers.constant(-3.0), name="cost")
             cost = nn.softplus(head(cost_in)) + 1e-3
             d = wavefront(cost, seeds, c.propagate)
-            out = (_with_fields(y, d), (d if c.fields else None))
+            out = (with_fields(y, d), (d if c.fields else None))
             return out + (cost,) if self.with_cost else out
         fields = nn.Dense(2, name="fields")(y) if c.fields else None
         return y, fields

@@ -120,6 +120,11 @@ class DiPPeSTConfig:
                 "guidance.route_noise: the local planner's candidates share one frame's fields "
                 "(per-sample routes are for global plans); set it to 0"
             )
+        if self.guidance.route_start > 0:
+            raise ValueError(
+                "guidance.route_start: the local planner starts its candidates from noise or "
+                "from the previous plan (warm_steps), not from the route; set it to 0"
+            )
         if not isinstance(self.schedule, NoiseSchedule):
             raise TypeError(f"schedule: expected a NoiseSchedule, got {self.schedule!r}")
         if self.fallback not in ("keep", "stop"):
