@@ -4,11 +4,12 @@
 # CHECKPOINT (default checkpoints/dipper_wave_small) and OLD (default checkpoints/dipper_bw, the
 # default planner it would replace). Parts, each under its own limit:
 #   1. the one-environment DiPPeST frame (bench_local.py, DDIM-10 and DDPM-100) with the
-#      checkpoint's recorded guidance, its parts timed alone (--breakdown);
+#      checkpoint's recorded guidance (less its route noise and route start, which are for
+#      global plans), its parts timed alone (--breakdown);
 #   2. the same frame without guidance (the network alone), and with GEMM convolutions;
 #   3. the shipped dipper_fast frame, the figure the local planner is tuned with;
 #   4. bench_quality.py on CHECKPOINT: every denoising method's held-out success (1 and 8
-#      samples), latency at batch 1 and plans/s at batch 1,024, with its guidance;
+#      samples), latency at batch 1 and plans/s at batch 1,024, with its guidance (all of it);
 #   5. bench_quality.py on OLD, DDIM-10 only: the same figures for the planner it replaces.
 # Results in OUTDIR/results.tgz. SCALE (default 1) scales every part's time limit and budget
 # (a CPU smoke test: SCALE=0.5); N (default 200) the held-out problems of parts 4 and 5.

@@ -14,8 +14,8 @@
 # sweep_guidance.py --record on the validation seed (guidance scales SCALES, default 5 10, with
 # each route-valley weight of ROUTES, default 0, e.g. ROUTES="2 5" for a config with propagated
 # fields, each progress weight of PROGRESS, default 0, band steps ITERS, default 256, blur
-# scales SIGMAS, default 1, progress caps CAPS, default 1; the route noise ROUTE_NOISE, default
-# 0.5, is recorded as given), then on the held-out seed eval_global.py --quick (DDIM-10, 1 and 8
+# scales SIGMAS, default 1, progress caps CAPS, default 1, route starts ROUTE_STARTS, default
+# 0 0.2; the route noise ROUTE_NOISE, default 0.5, is recorded as given), then on the held-out seed eval_global.py --quick (DDIM-10, 1 and 8
 # samples) and ablate_map.py --guided (the blank-image ablation), both with the recorded
 # guidance; 200 problems each (EVAL_N). Their tables go into logs.tgz, the evaluated model's
 # config.json (its recorded guidance) to OUTDIR/model_config.json, their summary lines to the
@@ -54,7 +54,7 @@ if [ "$eval_s" -gt 0 ]; then
   timeout $((limit - SECONDS - 60)) python experiments/sweep_guidance.py --n $n \
     --scales ${SCALES:-5 10} --routes ${ROUTES:-0} --progress ${PROGRESS:-0} \
     --iters ${ITERS:-256} --sigmas ${SIGMAS:-1} --caps ${CAPS:-1} \
-    --route-noises ${ROUTE_NOISE:-0.5} --record \
+    --route-noises ${ROUTE_NOISE:-0.5} --route-starts ${ROUTE_STARTS:-0 0.2} --record \
     --checkpoint /tmp/runs/model_eval --out /tmp/runs/sweep > /tmp/runs/sweep.log 2>&1
   grep -h "scale" /tmp/runs/sweep.log | grep -v "^|" | tail -n 4
   timeout $((limit - SECONDS - 30)) python experiments/eval_global.py --quick --n $n \
