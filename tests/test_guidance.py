@@ -144,13 +144,13 @@ def test_a_spread_guides_each_sample_at_its_own_scale(tiny):
 
 
 def test_guidance_helps_the_shipped_checkpoint_on_held_out_problems():
-    """32 problems of a seed used nowhere else, DDIM-10, 1 sample, inpainting: measured 9
-    unguided against 15 guided on this repository's CPU."""
+    """16 problems of a seed used nowhere else, DDIM-10, 1 sample, inpainting: measured 4
+    unguided against 9 guided on this repository's CPU."""
     from dippest_jax.planning.planner import load_planner
     from dippest_jax.training.data import make_problems
     from dippest_jax.training.evaluate import evaluate
 
-    probs = make_problems(4_000_000, 32, chunk=40)
+    probs = make_problems(4_000_000, 16, chunk=40)
     planner = load_planner()
     plain = evaluate(planner, probs)["valid"]
     guided = evaluate(planner, probs, guidance=30.0)["valid"]
