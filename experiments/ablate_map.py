@@ -148,13 +148,9 @@ def main(argv=None):
     probs = make_problems(args.seed, args.n, **problem_kw(planner))  # the network's map size
     line = straight_line_free(probs["free"], probs["start"], probs["goal"])
     rows, paths = [], {}
-    used = planner.guidance  # what --guided plans with
-    if args.progress_cap is not None:
-        used = dataclasses.replace(used, progress_cap=args.progress_cap)
-    if args.route_noise is not None:
-        used = dataclasses.replace(used, route_noise=args.route_noise)
-    if args.route_start is not None:
-        used = dataclasses.replace(used, route_start=args.route_start)
+    names = ("progress_cap", "route_noise", "route_start")
+    given = {k: getattr(args, k) for k in names if getattr(args, k) is not None}
+    used = dataclasses.replace(planner.guidance, **given)  # what --guided plans with
     for ns in samples:
         for name in VARIANTS:
             images, seed = variant_images(probs["free"], name)

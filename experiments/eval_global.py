@@ -203,18 +203,15 @@ def main(argv=None):
     for ck in args.checkpoint:
         planner = planners[ck]
         guide = planner.guidance if args.guidance is None else GuidanceConfig(scale=args.guidance)
-        if args.spread is not None:
-            guide = dataclasses.replace(guide, spread=tuple(args.spread))
-        if args.route is not None:
-            guide = dataclasses.replace(guide, route=args.route)
-        if args.progress is not None:
-            guide = dataclasses.replace(guide, progress=args.progress)
-        if args.progress_cap is not None:
-            guide = dataclasses.replace(guide, progress_cap=args.progress_cap)
-        if args.route_noise is not None:
-            guide = dataclasses.replace(guide, route_noise=args.route_noise)
-        if args.route_start is not None:
-            guide = dataclasses.replace(guide, route_start=args.route_start)
+        given = dict(
+            spread=None if args.spread is None else tuple(args.spread),
+            route=args.route,
+            progress=args.progress,
+            progress_cap=args.progress_cap,
+            route_noise=args.route_noise,
+            route_start=args.route_start,
+        )
+        guide = dataclasses.replace(guide, **{k: v for k, v in given.items() if v is not None})
         scale = guide.scale
         for sch, st, inpaint, ns in settings(args.quick, args.steps):
             r = evaluate(

@@ -225,6 +225,18 @@ def test_the_shipped_map_reading_checkpoint_plans_round_a_wall_with_its_recorded
     assert float(np.asarray(res.paths[0])[:, 0].max()) > 70  # it goes through the gap
 
 
+def _two_routed_problems(cfg):
+    """A planner of ``cfg`` (untrained, one horizon bucket of 16) and two problems on the block
+    map, the second mirrored: (planner, image [1, ...], images [2, ...], starts, goals, keys)."""
+    from dippest_jax import model as M
+
+    planner = Planner(cfg, M.init_params(cfg, jax.random.key(3)), "tiny", horizon_buckets=(16,))
+    img = np.repeat(np.where(_block_map(), 255, 0).astype(np.uint8)[None, ..., None], 3, -1)
+    imgs = np.concatenate([img, img[:, ::-1]])
+    s, e = np.float32([[20, 52], [20, 30]]), np.float32([[80, 52], [70, 80]])
+    return planner, img, imgs, s, e, jax.random.split(jax.random.key(4), 2)
+
+
 def test_route_noise_gives_each_sample_its_own_route_and_keeps_the_first():
     """GuidanceConfig.route_noise: the first sample is the plan without it (the same keys),
     the others follow fields of perturbed costs; batched equals single; bad values and
@@ -238,12 +250,7 @@ def test_route_noise_gives_each_sample_its_own_route_and_keeps_the_first():
     assert n.shape == (3, 8, 8) and np.all(n[0] == 0) and np.isfinite(n).all()
     assert 0.3 < n[1:].std() < 3.0
     cfg = M.make_config(**TINY_NET, local={"channels": 16, "propagate": 8})
-    planner = Planner(cfg, M.init_params(cfg, jax.random.key(3)), "tiny", horizon_buckets=(16,))
-    free = _block_map()
-    img = np.repeat(np.where(free, 255, 0).astype(np.uint8)[None, ..., None], 3, -1)
-    imgs = np.concatenate([img, img[:, ::-1]])
-    s, e = np.float32([[20, 52], [20, 30]]), np.float32([[80, 52], [70, 80]])
-    keys = jax.random.split(jax.random.key(4), 2)
+    planner, img, imgs, s, e, keys = _two_routed_problems(cfg)
 
     def run(gd, sl=slice(None)):
         kw = dict(guidance=gd, num_samples=3, horizon=16)
@@ -305,12 +312,7 @@ def test_route_start_begins_each_sample_on_its_route():
     assert g.route_warm_steps(10) == 1 and g.route_warm_steps(100) == 10
     assert GuidanceConfig(scale=5.0, route_start=0.01).route_warm_steps(10) == 1
     assert GuidanceConfig(route_start=0.5).route_warm_steps(10) is None  # guidance off
-    planner = Planner(cfg, M.init_params(cfg, jax.random.key(3)), "tiny", horizon_buckets=(16,))
-    free = _block_map()
-    img = np.repeat(np.where(free, 255, 0).astype(np.uint8)[None, ..., None], 3, -1)
-    imgs = np.concatenate([img, img[:, ::-1]])
-    s, e = np.float32([[20, 52], [20, 30]]), np.float32([[80, 52], [70, 80]])
-    keys = jax.random.split(jax.random.key(4), 2)
+    planner, _, imgs, s, e, keys = _two_routed_problems(cfg)
 
     def run(gd):  # as in the route-noise test above: its plain plan is compiled already
         kw = dict(guidance=gd, num_samples=3, horizon=16)

@@ -533,6 +533,8 @@ def _route_path(model_cfg: ModelConfig, horizon: int, d_goal, cost, seeds, start
     poly = jnp.concatenate(
         [net_to_pixels(model_cfg, start)[None], centres, net_to_pixels(model_cfg, goal)[None]]
     )
+    # spaced and padded as training.data.shortest.resample spaces the training paths (a layer
+    # above this one: docs/architecture.md)
     s = jnp.concatenate(
         [jnp.zeros(1), jnp.cumsum(jnp.linalg.norm(jnp.diff(poly, axis=0), axis=-1))]
     )

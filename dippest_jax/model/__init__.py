@@ -28,7 +28,7 @@ from dippest_jax.model.config import (
     make_config,
     tiny_config,
 )
-from dippest_jax.model.networks import reroute, trace_route, wavefront, with_fields
+from dippest_jax.model.networks import trace_route, wavefront, with_fields
 
 __all__ = [
     "EncoderConfig",
@@ -54,7 +54,6 @@ __all__ = [
     "predict_noise",
     "predict_noise_from_cond",
     "predict_noise_from_film",
-    "reroute",
     "trace_route",
     "wavefront",
     "with_fields",

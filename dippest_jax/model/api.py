@@ -182,7 +182,7 @@ def encode_problem(
     [B, D], local_map [B, h, w, C] or None without ``cfg.local``); with ``with_fields`` also
     the distance-field head's output [B, h, w, 2] (or None); with ``with_costs`` also, for a
     model with ``cfg.local.propagate``, its wavefront's input (step costs [B, h, w, 8], seeds
-    [B, 2, 2]; :func:`dippest_jax.model.networks.reroute`), else None. Everything the sampler
+    [B, 2, 2]; :func:`dippest_jax.model.networks.wavefront`), else None. Everything the sampler
     needs of a problem, computed once per problem."""
     h, w = cfg.layout.image_size
     check_array("image", image, 4, (None, h, w, 3), kind="float")

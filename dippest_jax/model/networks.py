@@ -255,14 +255,6 @@ def field_features(d) -> jax.Array:
     return jnp.concatenate([dc, grads], axis=-1)
 
 
-def reroute(local_map, cost, seeds, sweeps: int):
-    """local_map [B, h, w, C] of a propagating :class:`LocalHead`, the step costs cost
-    [B, h, w, 8] (e.g. its own, perturbed), seeds [B, 2, 2] -> the local map whose field
-    channels (the last ``FIELD_FEATURES``) are those of ``sweeps`` wavefront sweeps of
-    ``cost``, the other channels unchanged."""
-    return with_fields(local_map, wavefront(cost, seeds, sweeps))
-
-
 def trace_route(d_goal, cost, seeds) -> jax.Array:
     """d_goal [h, w] (the :func:`wavefront` field to the goal), its step costs cost [h, w, 8]
     and seeds [2, 2] (the start's and the goal's cells, int x, y) -> cells [h w, 2] int32
@@ -327,7 +319,7 @@ class LocalHead(nn.Module):
     dtype: jnp.dtype = jnp.float32
     conv_impl: str = "xla"
     # with ``cfg.propagate``: also return the learned step costs [B, h, w, 8] the wavefront
-    # read (what :func:`reroute` perturbs); ignored without it
+    # read (what the sampler's per-sample routes perturb); ignored without it
     with_cost: bool = False
 
     @nn.compact
