@@ -86,12 +86,13 @@ def test_split_convolutions_give_the_same_step():
     np.testing.assert_allclose(split, whole, rtol=1e-5, atol=1e-5)
 
 
-def test_fused_step_equals_the_network_for_the_shipped_checkpoint():
-    """The shipped (64, 128, 256) U-Net, kernel 5: the 2-channel input padded to 16, the
-    512-channel skip concatenation read as two inputs, 8 rows at the lowest level."""
-    from dippest_jax.planning.planner import load_planner
+def test_fused_step_equals_the_network_for_the_shipped_paper_size_checkpoint():
+    """The shipped paper-design (64, 128, 256) U-Net of ``checkpoints/dipper_bw``, kernel 5: the
+    2-channel input padded to 16, the 512-channel skip concatenation read as two inputs, 8 rows
+    at the lowest level."""
+    from dippest_jax.planning.planner import REPO_ROOT, load_planner
 
-    planner = load_planner(None)
+    planner = load_planner(REPO_ROOT / "checkpoints" / "dipper_bw")
     cfg, params = planner.cfg, planner.params
     film = _film(cfg, params, [99, 40])
     x = jax.random.normal(jax.random.key(0), (2, 32, 2))

@@ -2,6 +2,8 @@
 noise estimate, its wiring into the sampler and planner, and that it helps the shipped
 checkpoint."""
 
+from pathlib import Path
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -143,18 +145,20 @@ def test_a_spread_guides_each_sample_at_its_own_scale(tiny):
     np.testing.assert_allclose(run(GuidanceConfig(scale=30.0, spread=(1.0,))), full, atol=1e-6)
 
 
-def test_guidance_helps_the_shipped_checkpoint_on_held_out_problems():
-    """16 problems of a seed used nowhere else, DDIM-10, 1 sample, inpainting: measured 4
-    unguided against 9 guided on this repository's CPU."""
-    from dippest_jax.planning.planner import load_planner
+def test_the_default_planner_reads_the_map_with_its_recorded_guidance():
+    """The default checkpoint (``dipper_wave_small``) on 16 problems of a seed used nowhere
+    else, DDIM-10, 1 sample, inpainting: measured 5 unguided against 14 with the guidance it
+    records on this repository's CPU."""
+    from dippest_jax.planning.planner import DEFAULT_CHECKPOINT, load_planner
     from dippest_jax.training.data import make_problems
-    from dippest_jax.training.evaluate import evaluate
+    from dippest_jax.training.evaluate import evaluate, problem_kw
 
-    probs = make_problems(4_000_000, 16, chunk=40)
     planner = load_planner()
-    plain = evaluate(planner, probs)["valid"]
-    guided = evaluate(planner, probs, guidance=30.0)["valid"]
-    assert guided.sum() >= plain.sum() + 3, (plain.sum(), guided.sum())
+    assert Path(planner.source) == DEFAULT_CHECKPOINT and planner.guidance.route_start > 0
+    probs = make_problems(4_000_000, 16, chunk=40, **problem_kw(planner))
+    plain = evaluate(planner, probs, guidance=0.0)["valid"]
+    guided = evaluate(planner, probs)["valid"]
+    assert guided.sum() >= 12 and guided.sum() >= plain.sum() + 6, (plain.sum(), guided.sum())
 
 
 def test_the_route_valley_is_zero_on_the_route_and_steers_a_propagating_network():

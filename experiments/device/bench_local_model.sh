@@ -2,7 +2,7 @@
 # A map-reading checkpoint's speed on one GPU (<= 9.5 minutes), with the guidance it records:
 #   bash experiments/device/bench_local_model.sh OUTDIR [CHECKPOINT] [OLD]
 # CHECKPOINT (default checkpoints/dipper_wave_small) and OLD (default checkpoints/dipper_bw, the
-# default planner it would replace). Parts, each under its own limit:
+# paper design it replaced as the default). Parts, each under its own limit:
 #   1. the one-environment DiPPeST frame (bench_local.py, DDIM-10 and DDPM-100) with the
 #      checkpoint's recorded guidance (less its route noise and route start, which are for
 #      global plans), its parts timed alone (--breakdown);
