@@ -285,8 +285,8 @@ def test_route_noise_gives_each_sample_its_own_route_and_keeps_the_first():
 def test_route_start_begins_each_sample_on_its_route():
     """GuidanceConfig.route_start: the route path runs from the start through the traced cells'
     centres to the goal at <= 1 network px a point, padded by the goal; the sampler runs the
-    fraction asked of the reverse process (at least one step) from it; bad values and the
-    local planner are clear errors."""
+    fraction asked of the reverse process (at least one step) from it; batched equals single;
+    bad values and the local planner are clear errors."""
     from dippest_jax import model as M
     from dippest_jax.diffusion.guidance import check_guidance_config
     from dippest_jax.diffusion.sampler import _route_path
@@ -318,13 +318,18 @@ def test_route_start_begins_each_sample_on_its_route():
     assert GuidanceConfig(route_start=0.5).route_warm_steps(10) is None  # guidance off
     planner, _, imgs, s, e, keys = _two_routed_problems(cfg)
 
-    def run(gd):  # as in the route-noise test above: its plain plan is compiled already
+    def run(gd, sl=slice(None)):  # as in the route-noise test: its plain plan is compiled
         kw = dict(guidance=gd, num_samples=3, horizon=16)
-        return np.asarray(planner.plan(imgs, s, e, keys, **kw).samples)
+        return np.asarray(planner.plan(imgs[sl], s[sl], e[sl], keys[sl], **kw).samples)
 
     plain = run(GuidanceConfig(scale=5.0, route=0.5))
     routed = run(GuidanceConfig(scale=5.0, route=0.5, route_start=0.2))
     assert np.isfinite(routed).all() and not np.allclose(routed, plain, atol=1e-2)
+    np.testing.assert_allclose(
+        run(GuidanceConfig(scale=5.0, route=0.5, route_start=0.2), slice(1, 2))[0],
+        routed[1],
+        atol=0.02,
+    )
     for bad in (-0.1, 1.5, float("nan")):
         with pytest.raises(ValueError, match="guidance.route_start"):
             check_guidance_config(GuidanceConfig(route_start=bad))
