@@ -130,6 +130,7 @@ def test_dippest_drives_the_legged_go1_in_eval_sim(tiny_ckpt, tmp_path):
         assert np.all(r["path_length"] > 0) and np.allclose(r["time"], 0.2, atol=1e-3)
     res = json.loads((out / "results.json").read_text())
     assert res["config"]["world"] == "legged" and res["table1"]["dippest"]["n"] == 2
+    assert res["guidance"] is None  # the tiny checkpoint records none: 'recorded' is off
 
 
 @pytest.mark.slow

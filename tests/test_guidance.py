@@ -364,3 +364,30 @@ def test_the_progress_cap_bounds_the_field_gradients_and_keeps_their_direction()
         assert np.all(np.sum(r * c, -1) >= 0)
     with pytest.raises(ValueError, match="guidance.progress_cap"):
         check_guidance_config(GuidanceConfig(progress_cap=-1.0))
+
+
+def test_frame_guidance_keeps_the_recorded_settings_without_the_global_plan_terms(tiny):
+    """DiPPeST's frames (and eval-sim's --guidance): 'recorded' is the checkpoint's guidance
+    less its route noise and route start, a scale replaces only the scale, 'none' and 0 turn it
+    off, and a bad value is refused by name."""
+    from dippest_jax.planning.dippest import DiPPeSTConfig, frame_guidance
+    from dippest_jax.sim.evaluate import PlannerKnobs
+
+    rec = GuidanceConfig(
+        scale=5.0, route=2.0, progress=30.0, iters=16, route_noise=0.5, route_start=0.2
+    )
+    g = frame_guidance(rec, "recorded")
+    assert (g.scale, g.route, g.progress, g.iters) == (5.0, 2.0, 30.0, 16)
+    assert g.route_noise == 0.0 and g.route_start == 0.0
+    # a frame accepts it (it refuses route noise and route start)
+    DiPPeSTConfig(model=tiny[0], guidance=g)
+    assert frame_guidance(rec, 10).scale == 10.0 and frame_guidance(rec, 10).route == 2.0
+    assert not frame_guidance(rec, "none").on and not frame_guidance(rec, 0).on
+    assert not frame_guidance(GuidanceConfig(), "recorded").on
+    own = GuidanceConfig(scale=1.0)
+    assert frame_guidance(rec, own) is own
+    for bad in ("loud", -1.0, True):
+        with pytest.raises(ValueError, match="guidance: expected 'recorded', 'none'"):
+            frame_guidance(rec, bad)
+    with pytest.raises(ValueError, match="guidance: expected"):
+        PlannerKnobs(guidance="loud")

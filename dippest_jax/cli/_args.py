@@ -14,6 +14,25 @@ GUIDANCE_HELP = (
 )
 
 
+FRAME_GUIDANCE_HELP = (
+    "guidance of DiPPeST's candidates (dippest_jax.planning.dippest.frame_guidance): "
+    "'recorded' (the checkpoint's own, as `dippest plan` uses it; the default), 'none' (the "
+    "paper's sampler) or a scale (the recorded settings at that scale)"
+)
+
+
+def frame_guidance_spec(text: str):
+    """--guidance of the closed-loop commands: 'recorded', 'none' or a scale >= 0."""
+    if text in ("recorded", "none"):
+        return text
+    try:
+        return nonneg_float(text)
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(
+            f"expected 'recorded', 'none' or a finite number >= 0, got {text!r}"
+        ) from None
+
+
 def nonneg_float(text: str) -> float:
     try:
         v = float(text)

@@ -6,6 +6,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from dippest_jax.cli._args import FRAME_GUIDANCE_HELP, frame_guidance_spec
+
 
 def _names(text: str) -> tuple[str, ...]:
     if text.strip().lower() in ("", "none"):
@@ -56,6 +58,7 @@ def run(args) -> int:
         lk_window=args.lk_window,
         lk_levels=args.lk_levels,
         warm_steps=args.warm_steps,
+        guidance=args.guidance,
     )
     cfg = SimEvalConfig(
         world=args.world,
@@ -236,6 +239,9 @@ def add_parser(sub) -> None:
         type=int,
         help="warm-started replanning: each frame denoises this many steps from the previous "
         "plan (default: from pure noise, as the paper)",
+    )
+    p.add_argument(
+        "--guidance", type=frame_guidance_spec, default="recorded", help=FRAME_GUIDANCE_HELP
     )
     p.add_argument("--waypoints", type=int, default=16, help="tracked waypoints (16)")
     p.add_argument("--lk-window", type=int, help="LK window (default: LKConfig's)")

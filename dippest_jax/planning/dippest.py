@@ -528,3 +528,28 @@ def for_batch(cfg: DiPPeSTConfig, n_envs: int, horizons) -> DiPPeSTConfig:
     ``horizons`` (:func:`batch_exec`): for callers that vmap ``init`` / ``step`` themselves
     (inside a vmap the sampler sees one environment)."""
     return dataclasses.replace(cfg, exec=batch_exec(cfg, n_envs, horizons))
+
+
+def frame_guidance(recorded: GuidanceConfig, spec="recorded") -> GuidanceConfig:
+    """The guidance of DiPPeST's frames from a checkpoint's recorded guidance
+    (``Planner.guidance``) and ``spec``: ``"recorded"`` (the checkpoint's own, less its route
+    noise and route start: a frame's candidates share its fields and start from noise or the
+    previous plan), ``"none"`` or 0 (off: the paper's sampler), a scale > 0 (the recorded
+    settings at that scale), or a :class:`GuidanceConfig` (as given)."""
+    if isinstance(spec, GuidanceConfig):
+        return spec
+    if spec == "none":
+        return GuidanceConfig()
+    if spec == "recorded":
+        g = recorded
+    elif isinstance(spec, int | float) and not isinstance(spec, bool) and spec >= 0:
+        if spec == 0:
+            return GuidanceConfig()
+        g = dataclasses.replace(recorded, scale=float(spec))
+    else:
+        raise ValueError(
+            f"guidance: expected 'recorded', 'none', a scale >= 0 or a GuidanceConfig, got {spec!r}"
+        )
+    g = dataclasses.replace(g, route_noise=0.0, route_start=0.0)
+    check_guidance_config(g)
+    return g

@@ -45,6 +45,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from dippest_jax.diffusion.guidance import GuidanceConfig
 from dippest_jax.planning import dippest
 from dippest_jax.planning.dippest import DiPPeSTConfig
 from dippest_jax.planning.lk import LKConfig
@@ -106,6 +107,13 @@ class PlannerKnobs:
     # warm-started replanning: each frame denoises this many steps from the previous plan
     # (DiPPeSTConfig.warm_steps; None: from pure noise, as the paper)
     warm_steps: int | None = None
+    # obstacle-cost guidance of every frame's candidates (dippest.frame_guidance): "recorded"
+    # (the checkpoint's own, as `dippest plan` samples with it; off for a checkpoint that
+    # records none), "none" (the paper's sampler), a scale, or a GuidanceConfig
+    guidance: object = "recorded"
+
+    def __post_init__(self):
+        dippest.frame_guidance(GuidanceConfig(), self.guidance)  # a bad value fails here
 
 
 @dataclass(frozen=True)
@@ -526,6 +534,7 @@ def planned_config(cfg: SimEvalConfig, planner, env_cfg, global_planner=None) ->
         replans=k.replans,
         warm_steps=k.warm_steps,
         frame_hw=(env_cfg.camera.height, env_cfg.camera.width),
+        guidance=dippest.frame_guidance(planner.guidance, k.guidance),
     )
     spf = max(1, int(round(1.0 / (cfg.plan_hz * env_cfg.dt))))
     return PlannedConfig(
@@ -700,6 +709,8 @@ def run_sim_eval(
         rec = {k: np.concatenate([p[k] for p in parts]) for k in RESULT_KEYS}
         per_cell[cell] = {"records": rec, "timing": timing}
     results = report(cfg, per_cell, sources)
+    g = dippest.frame_guidance(planner.guidance, cfg.planner.guidance)
+    results["guidance"] = json.loads(json.dumps(dataclasses.asdict(g))) if g.on else None
     write_outputs(out, cfg, results)
     return results
 
@@ -833,6 +844,17 @@ def _pct(v) -> str:
     return "–" if not np.isfinite(x) else f"{100 * x:.1f} ({100 * lo:.0f}–{100 * hi:.0f})"
 
 
+def _guidance_line(g: dict | None) -> str:
+    if not g:
+        return "DiPPeST samples without guidance (the paper's sampler)."
+    terms = [f"scale {g['scale']:g}"]
+    terms += [f"{k} {g[k]:g}" for k in ("route", "progress") if g.get(k)]
+    return (
+        f"DiPPeST's candidates are drawn with the checkpoint's obstacle-cost guidance "
+        f"({', '.join(terms)}, {g['iters']} band steps a denoising step)."
+    )
+
+
 def markdown(results: dict) -> str:
     cfg = results["config"]
     lines = [
@@ -842,6 +864,8 @@ def markdown(results: dict) -> str:
         f"{cfg.get('blockers', 0)} obstacle(s) on each start-goal line; success in % with the "
         "95 % interval in brackets. CA: no collision; GR: goal reached; mSR: their mean (the "
         "paper's); SR: reached without a collision.",
+        "",
+        _guidance_line(results.get("guidance")),
         "",
         "## Table I (static and dynamic settings pooled)",
         "",

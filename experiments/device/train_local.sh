@@ -21,11 +21,17 @@
 # config.json (its recorded guidance) to OUTDIR/model_config.json, their summary lines to the
 # output.
 # CONFIG_LOCAL picks another local-design config, e.g. experiments/configs/dipper_local_prop.json
-# (propagated fields on a 50 px network).
+# (propagated fields on a 50 px network). INIT warm-starts a fresh run from a model checkpoint
+# folder's weights (dippest train --init-from), e.g. INIT=checkpoints/dipper_wave_small with
+# CONFIG_LOCAL=experiments/configs/dipper_wave_small_gpu_ft.json (its network, batch 256).
+# AUTOTUNE (default 0) is XLA's GPU autotuning level: with it on, compiling the four buckets'
+# steps of dipper_local_fine.json took 373 s of a 570-s run on an H200 (2026-12-20), leaving
+# one training step; the compile time is printed at the end.
 set -u
 out=${1:?outdir}; mode=${2:-train}; state_in=${3:-}
 limit=${CALL_LIMIT_S:-585}; cmp_s=${CMP_S:-130}; eval_s=${EVAL_S:-0}
 export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false PYTHONPATH=$PWD:${PYTHONPATH:-}
+export XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_autotune_level=${AUTOTUNE:-0}"
 nvidia-smi --query-gpu=name --format=csv,noheader
 rm -rf /tmp/runs; mkdir -p $out/state /tmp/runs  # a warm machine keeps /tmp: start clean
 if [ "$mode" = compare ]; then
@@ -37,6 +43,7 @@ if [ "$mode" = compare ]; then
 fi
 resume=()
 [ -n "$state_in" ] && resume=(--resume-from "$state_in")
+[ -n "${INIT:-}" ] && [ -z "$state_in" ] && resume=(--init-from "$INIT")
 echo "== local design (at ${SECONDS}s)"
 python -m dippest_jax.cli train --config ${CONFIG_LOCAL:-experiments/configs/dipper_local.json} \
   --run-dir /tmp/runs/local "${resume[@]}" --state-out $out/state \
@@ -44,6 +51,8 @@ python -m dippest_jax.cli train --config ${CONFIG_LOCAL:-experiments/configs/dip
 echo "== rc $? at ${SECONDS}s"
 tr '\r' '\n' < /tmp/runs/local.log | grep -v '^train \|^data ' | tail -n 8
 grep -h val_success /tmp/runs/local/loss.jsonl; tail -n 1 /tmp/runs/local/loss.jsonl
+python -c "import json; m = json.load(open('/tmp/runs/local/model/config.json'))['metadata']; \
+print({k: m.get(k) for k in ('steps', 'train_wall_s', 'compile_s', 'data_wall_s')})"
 if [ "$eval_s" -gt 0 ]; then
   echo "== held-out evaluation (at ${SECONDS}s)"
   cfg=${CONFIG_LOCAL:-experiments/configs/dipper_local.json}
