@@ -1,0 +1,116 @@
+"""Where DiPPeST's closed-loop episodes touch an obstacle, and what the frames before planned
+(the kinematic world of ``dippest eval-sim``, its scenes and seeds): for each episode, the first
+frame at which the robot's disc touches an obstacle, and for that frame and the three before it
+the robot's clearance, the planner's validity flag, the smallest clearance of the local plan's
+floor points (deprojected with the depth image) and the clearance of its last point, the local
+goal. A plan through an obstacle's footprint has a clearance <= 0.
+
+    python experiments/diagnose_collisions.py --episodes 8 --frames 60 --out out/diagnose.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--episodes", type=int, default=8)
+    ap.add_argument("--frames", type=int, default=60, help="frames to run (5 a simulated s)")
+    ap.add_argument("--setting", default="static_medium")
+    ap.add_argument("--blockers", type=int, default=1)
+    ap.add_argument("--guidance", default="none", help="'recorded', 'none' or a scale")
+    ap.add_argument("--checkpoint", help="DiPPeR checkpoint (default: the shipped one)")
+    ap.add_argument("--out", help="JSON of the per-episode rows")
+    args = ap.parse_args(argv)
+    guidance = args.guidance if args.guidance in ("recorded", "none") else float(args.guidance)
+
+    import jax
+    import jax.numpy as jnp
+
+    from dippest_jax.planning.planner import load_planner
+    from dippest_jax.sim import evaluate as E
+    from dippest_jax.sim.planned import make_planned_rollout
+    from mjx_env import world as W
+    from mjx_env.kinematic import obstacle_clearance
+    from mjx_env.scene import scene_at
+
+    n = args.episodes
+    cfg = E.SimEvalConfig(
+        episodes=n,
+        chunk=n,
+        methods=("dippest",),
+        settings=(args.setting,),
+        ablations=(),
+        blockers=args.blockers,
+        planner=E.PlannerKnobs(guidance=guidance),
+    )
+    planner = load_planner(args.checkpoint)
+    cell = E.Cell("dippest", args.setting)
+    env_cfg = E.cell_env(cfg, cell)
+    pcfg = dataclasses.replace(E.planned_config(cfg, planner, env_cfg), n_frames=args.frames)
+    k_env, k_plan = E.episode_keys(cfg.seed, cell, 0, n)
+    envs = jax.vmap(lambda k: W.reset(env_cfg, k))(k_env)
+    roll = jax.jit(make_planned_rollout(env_cfg, pcfg, env_chunk=None))
+    _, log = roll(planner.params, envs, k_plan, None)
+    pose, t = np.asarray(log.pose), np.asarray(log.time)
+    valid, pxy, pok = np.asarray(log.valid), np.asarray(log.path_xy), np.asarray(log.path_ok)
+    radius = env_cfg.robot_radius
+    rows = []
+    for e in range(n):
+        sc = jax.tree.map(lambda a, e=e: a[e], envs.scene)
+
+        def clear(f, xy, sc=sc, e=e):
+            return float(obstacle_clearance(scene_at(sc, t[e, f]), jnp.asarray(xy)))
+
+        robot = np.array([clear(f, pose[e, f, :2]) for f in range(args.frames)])
+        hit = np.nonzero(robot < radius)[0]
+        row = {"episode": e, "first_contact_frame": int(hit[0]) if len(hit) else None}
+        frames = []
+        if len(hit):
+            for f in range(max(0, int(hit[0]) - 3), int(hit[0]) + 1):
+                pts = pxy[e, f][pok[e, f]]
+                plan = [clear(f, p) for p in pts] if len(pts) else [float("nan")]
+                frames.append(
+                    {
+                        "frame": f,
+                        "time_s": round(float(t[e, f]), 2),
+                        "robot_clearance_m": round(float(robot[f]), 3),
+                        "valid": bool(valid[e, f]),
+                        "plan_min_clearance_m": round(min(plan), 3),
+                        "local_goal_clearance_m": round(plan[-1], 3),
+                    }
+                )
+        row["frames"] = frames
+        rows.append(row)
+        print(f"episode {e}: first contact at frame {row['first_contact_frame']}")
+        for fr in frames:
+            print("   ", fr)
+    hits = [r for r in rows if r["first_contact_frame"] is not None]
+    last = [r["frames"][-2] for r in hits if len(r["frames"]) > 1]  # the frame before contact
+    summary = {
+        "episodes": n,
+        "touched": len(hits),
+        "valid_plan_through_an_obstacle_before_contact": sum(
+            fr["valid"] and fr["plan_min_clearance_m"] <= 0.0 for fr in last
+        ),
+        "local_goal_within_robot_radius_before_contact": sum(
+            fr["local_goal_clearance_m"] < radius for fr in last
+        ),
+        "robot_radius_m": radius,
+    }
+    print(summary)
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        info = {"args": vars(args), "summary": summary, "rows": rows}
+        Path(args.out).write_text(json.dumps(info, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
