@@ -10,7 +10,9 @@
 #   3. the shipped dipper_fast frame, the figure the local planner is tuned with;
 #   4. bench_quality.py on CHECKPOINT: every denoising method's held-out success (1 and 8
 #      samples), latency at batch 1 and plans/s at batch 1,024, with its guidance (all of it);
-#   5. bench_quality.py on OLD, DDIM-10 only: the same figures for the planner it replaces.
+#   5. bench_quality.py on OLD, DDIM-10 only: the same figures for the planner it replaces;
+#   6. bench_descend.py: the guidance's band steps alone, the library's loop against unrolled
+#      and one-gather forms (what bounds the guided frame: 33.6 ms of 34.6 on an H200).
 # Results in OUTDIR/results.tgz. SCALE (default 1) scales every part's time limit and budget
 # (a CPU smoke test: SCALE=0.5); N (default 200) the held-out problems of parts 4 and 5.
 source "$(dirname "$0")/_bench_common.sh"
@@ -30,4 +32,6 @@ part $(t 200) python experiments/bench_quality.py --checkpoint $ck --n $n \
   --out $res/bench_quality_new.json
 part $(t 60) python experiments/bench_quality.py --checkpoint $old --n $n --methods ddim10 \
   --out $res/bench_quality_old.json
+part $(t 120) python experiments/bench_descend.py --batches 4,4096 --unrolls 4,16,64 --reps 20 \
+  --out $res/bench_descend.json
 echo "== done at ${SECONDS}s"
