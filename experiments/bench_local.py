@@ -26,6 +26,8 @@ from pathlib import Path
 
 from common import add_common_args, add_exec_args, exec_config, run_info
 
+from dippest_jax.cli._args import frame_guidance_spec
+
 PAPER_S_PER_FRAME = 0.42
 SCHEDULERS = {"ddim10": ("ddim", 10), "ddpm100": ("ddpm", 100), "ddim5": ("ddim", 5)}
 TARGETS_MS = {("ddpm100", 1): 10.0, ("ddim10", 1): 2.0, ("ddim10", 1024): 100.0}
@@ -51,19 +53,6 @@ def frames(n: int, seed: int = 1000000):
     return first, nxt, probs["goal"][idx]
 
 
-def _guidance_arg(v: str):
-    """--guidance: 'recorded', or a scale >= 0."""
-    if v == "recorded":
-        return v
-    try:
-        scale = float(v)
-    except ValueError:
-        scale = -1.0
-    if not 0 <= scale < float("inf"):
-        raise argparse.ArgumentTypeError(f"expected a number >= 0 or 'recorded', got {v!r}")
-    return scale
-
-
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--envs", default="1,64,1024,4096")
@@ -83,11 +72,12 @@ def main(argv=None):
     )
     p.add_argument(
         "--guidance",
-        type=_guidance_arg,
+        type=frame_guidance_spec,
         default=0.0,
-        help="obstacle-cost guidance of every candidate (DiPPeSTConfig.guidance): a scale (0 = "
-        "off) or 'recorded', the checkpoint's own (its route terms and band steps included; its "
-        "route noise left out: a frame's candidates share one set of fields)",
+        help="obstacle-cost guidance of every candidate (DiPPeSTConfig.guidance, "
+        "dippest.frame_guidance): 'recorded', the checkpoint's own (its route terms and band "
+        "steps included; its route noise and route start left out: a frame's candidates share "
+        "one set of fields), 'none' or 0 (off), or a scale (the recorded settings at that scale)",
     )
     p.add_argument(
         "--breakdown",
@@ -112,17 +102,20 @@ def main(argv=None):
     import jax
     import jax.numpy as jnp
 
-    from dippest_jax.diffusion.guidance import GuidanceConfig
-    from dippest_jax.planning.dippest import DiPPeSTConfig, batch_exec, init, make_batched, step
+    from dippest_jax.planning.dippest import (
+        DiPPeSTConfig,
+        batch_exec,
+        frame_guidance,
+        init,
+        make_batched,
+        step,
+    )
     from dippest_jax.planning.lk import LKConfig
     from dippest_jax.planning.planner import load_planner
 
     planner = load_planner(args.checkpoint)
     mcfg, params = planner.cfg, planner.params
-    guide = planner.guidance if args.guidance == "recorded" else GuidanceConfig(scale=args.guidance)
-    # a frame's candidates share its fields and start from noise or the previous plan: the
-    # per-sample routes and the route start are for global plans
-    guide = dataclasses.replace(guide, route_noise=0.0, route_start=0.0)
+    guide = frame_guidance(planner.guidance, args.guidance)
     guide_record = dataclasses.asdict(guide) if guide.on else 0.0
     info = run_info(planner.source)
     rows, parts = [], []

@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from dippest_jax.cli._args import frame_guidance_spec
+
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -24,14 +26,14 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", type=int, default=60, help="frames to run (5 a simulated s)")
     ap.add_argument("--setting", default="static_medium")
     ap.add_argument("--blockers", type=int, default=1)
-    ap.add_argument("--guidance", default="none", help="'recorded', 'none' or a scale")
+    ap.add_argument(
+        "--guidance", type=frame_guidance_spec, default="none", help="'recorded', 'none' or a scale"
+    )
     ap.add_argument("--checkpoint", help="DiPPeR checkpoint (default: the shipped one)")
     ap.add_argument("--out", help="JSON of the per-episode rows")
     args = ap.parse_args(argv)
-    guidance = args.guidance if args.guidance in ("recorded", "none") else float(args.guidance)
 
     import jax
-    import jax.numpy as jnp
 
     from dippest_jax.planning.planner import load_planner
     from dippest_jax.sim import evaluate as E
@@ -48,7 +50,7 @@ def main(argv=None) -> int:
         settings=(args.setting,),
         ablations=(),
         blockers=args.blockers,
-        planner=E.PlannerKnobs(guidance=guidance),
+        planner=E.PlannerKnobs(guidance=args.guidance),
     )
     planner = load_planner(args.checkpoint)
     cell = E.Cell("dippest", args.setting)
@@ -62,20 +64,22 @@ def main(argv=None) -> int:
     valid, pxy, pok = np.asarray(log.valid), np.asarray(log.path_xy), np.asarray(log.path_ok)
     radius = env_cfg.robot_radius
     rows = []
+
+    # clearance [E, F] of the robot and [E, F, T] of the plan's floor points, at each frame's time
+    def clear_at(scene, time, xy):
+        return jax.vmap(obstacle_clearance, (None, 0))(scene_at(scene, time), xy)
+
+    per_frame = jax.vmap(clear_at, (None, 0, 0))  # over frames
+    robot_all = np.asarray(jax.vmap(per_frame)(envs.scene, t, pose[..., None, :2]))[..., 0]
+    plan_all = np.asarray(jax.vmap(per_frame)(envs.scene, t, pxy))
     for e in range(n):
-        sc = jax.tree.map(lambda a, e=e: a[e], envs.scene)
-
-        def clear(f, xy, sc=sc, e=e):
-            return float(obstacle_clearance(scene_at(sc, t[e, f]), jnp.asarray(xy)))
-
-        robot = np.array([clear(f, pose[e, f, :2]) for f in range(args.frames)])
+        robot = robot_all[e]
         hit = np.nonzero(robot < radius)[0]
         row = {"episode": e, "first_contact_frame": int(hit[0]) if len(hit) else None}
         frames = []
         if len(hit):
             for f in range(max(0, int(hit[0]) - 3), int(hit[0]) + 1):
-                pts = pxy[e, f][pok[e, f]]
-                plan = [clear(f, p) for p in pts] if len(pts) else [float("nan")]
+                plan = plan_all[e, f][pok[e, f]].tolist() or [float("nan")]
                 frames.append(
                     {
                         "frame": f,

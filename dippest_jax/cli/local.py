@@ -8,8 +8,7 @@ from dippest_jax.cli._args import GUIDANCE_HELP, nonneg_float, point
 def run(args) -> int:
     import jax
 
-    from dippest_jax.diffusion.guidance import GuidanceConfig
-    from dippest_jax.planning.dippest import DiPPeSTConfig
+    from dippest_jax.planning.dippest import DiPPeSTConfig, frame_guidance
     from dippest_jax.planning.footage import load_frames, run_on_frames
     from dippest_jax.planning.planner import load_planner
 
@@ -26,7 +25,7 @@ def run(args) -> int:
         steps=args.steps,
         frame_hw=(h, w),
         current_px=tuple(args.start),
-        guidance=GuidanceConfig(scale=args.guidance),
+        guidance=frame_guidance(planner.guidance, args.guidance),
     )
     last = [0.0]
 

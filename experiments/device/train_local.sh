@@ -16,8 +16,8 @@
 # fields, each progress weight of PROGRESS, default 0, band steps ITERS, default 256, blur
 # scales SIGMAS, default 1, progress caps CAPS, default 1, route starts ROUTE_STARTS, default
 # 0 0.2; the route noise ROUTE_NOISE, default 0.5, is recorded as given), then on the held-out
-# seed eval_global.py --quick (DDIM-10, 1 and 8 samples) and ablate_map.py --guided (the blank-image ablation), both with the recorded
-# guidance; 200 problems each (EVAL_N). Their tables go into logs.tgz, the evaluated model's
+# seed eval_global.py --quick (DDIM-10, 1 and 8 samples) and ablate_map.py --guided (the
+# blank-image ablation), both with the recorded guidance; 200 problems each (EVAL_N). Their tables go into logs.tgz, the evaluated model's
 # config.json (its recorded guidance) to OUTDIR/model_config.json, their summary lines to the
 # output.
 # CONFIG_LOCAL picks another local-design config, e.g. experiments/configs/dipper_local_prop.json
