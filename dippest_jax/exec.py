@@ -27,6 +27,13 @@ DTYPES = ("float32", "bfloat16", "float16")
 # 140.4 vs 145.2 ms); cuDNN's were faster at 524,288 (1,024 environments x 4 candidates x 128
 # points, the width-32 network: 116.4 vs 205.8 ms). The threshold sits between the last two.
 AUTO_MATMUL_MAX_ROWS = 131_072
+# The guidance's band steps (dippest_jax.diffusion.guidance.descend, 256 a denoising step with the
+# shipped guidance) unrolled this many at a time on a GPU: on an H200 (2026-12-20,
+# experiments/bench_descend.py) a denoising step's 256 band steps took 1.14 ms unrolled 16 against
+# 5.92 ms one at a time for 4 paths (the one-environment frame), 5.49 against 7.05 ms for 4,096;
+# unrolling 4 or 64 was within 10 % of 16. On the CPU they are within noise and unrolling only
+# lengthens compiling, so there it stays 1.
+AUTO_BAND_UNROLL = 16
 # ... and the fused Pallas step (where the call can take it) up to this many path points: at the
 # DiPPeST frame of one environment (4 candidates of 64 points) 3.37 against 3.90 ms DDIM-10 and
 # 21.6 against 28.9 ms DDPM-100 on an H100 (docs/benchmarks.md)
@@ -92,6 +99,7 @@ class ExecConfig:
     tracker: str = "auto"
     dtype: str | None = None
     unroll: int = 1
+    band_unroll: int | str = "auto"
     hoist_film: bool = True
     kernels: KernelConfig = field(default_factory=KernelConfig)
     bucket_group: int | None = 256
@@ -109,6 +117,9 @@ class ExecConfig:
             raise ValueError(f"exec.dtype: expected None or one of {DTYPES}, got {self.dtype!r}")
         if isinstance(self.unroll, bool) or not isinstance(self.unroll, int) or self.unroll < 1:
             raise ValueError(f"exec.unroll: expected an int >= 1, got {self.unroll!r}")
+        b = self.band_unroll
+        if b != "auto" and (isinstance(b, bool) or not isinstance(b, int) or b < 1):
+            raise ValueError(f"exec.band_unroll: expected 'auto' or an int >= 1, got {b!r}")
         if self.conv == "pallas" and not self.hoist_film:
             raise ValueError("exec.conv: 'pallas' needs hoist_film=True (it reads the FiLM table)")
         g = self.bucket_group
@@ -122,7 +133,7 @@ class ExecConfig:
 
     @property
     def resolved(self) -> bool:
-        return "auto" not in (self.conv, self.encoder_conv, self.tracker)
+        return "auto" not in (self.conv, self.encoder_conv, self.tracker, self.band_unroll)
 
     def resolve(
         self,
@@ -136,7 +147,8 @@ class ExecConfig:
         on ``backend`` (None: the default). ``pallas_ok``: the model and horizons can take the
         fused step. On a GPU: conv "pallas" up to AUTO_PALLAS_MAX_ROWS where allowed, else
         "matmul" up to AUTO_MATMUL_MAX_ROWS, else "xla"; encoder_conv "matmul" for one image,
-        else "xla"; tracker "pallas". Elsewhere "xla" and "jax" (Pallas' interpreter is slow).
+        else "xla"; tracker "pallas"; band_unroll AUTO_BAND_UNROLL. Elsewhere "xla", "jax"
+        (Pallas' interpreter is slow) and 1.
         Concrete choices are kept."""
         gpu = (backend or jax.default_backend()) == "gpu"
         conv, enc, trk = self.conv, self.encoder_conv, self.tracker
@@ -151,7 +163,10 @@ class ExecConfig:
             enc = "matmul" if gpu and n_envs == 1 else "xla"
         if trk == "auto":
             trk = "pallas" if gpu else "jax"
-        return self.replace(conv=conv, encoder_conv=enc, tracker=trk)
+        band = self.band_unroll
+        if band == "auto":
+            band = AUTO_BAND_UNROLL if gpu else 1
+        return self.replace(conv=conv, encoder_conv=enc, tracker=trk, band_unroll=band)
 
 
 def check_exec(value, name: str = "exec") -> ExecConfig:

@@ -211,6 +211,7 @@ def _exec_record(ex) -> dict:
         tracker=ex.tracker,
         dtype=ex.dtype or "model",
         unroll=ex.unroll,
+        band_unroll=ex.band_unroll,
         hoist_film=ex.hoist_film,
         kernels=ex.kernels.__dict__,
     )

@@ -53,6 +53,12 @@ def add_exec_args(p: argparse.ArgumentParser) -> None:
     )
     g.add_argument("--unroll", type=int, default=1, help="the denoising scan's unroll factor")
     g.add_argument(
+        "--band-unroll",
+        default="auto",
+        type=lambda v: v if v == "auto" else int(v),
+        help="the guidance's band-step loop's unroll factor ('auto': 16 on a GPU, else 1)",
+    )
+    g.add_argument(
         "--film-in-loop",
         action="store_true",
         help="compute FiLM vectors inside the loop instead of before it",
@@ -110,6 +116,7 @@ def exec_config(args):
         tracker=args.tracker,
         dtype=args.dtype,
         unroll=args.unroll,
+        band_unroll=args.band_unroll,
         hoist_film=not args.film_in_loop,
         kernels=kc,
     )

@@ -89,7 +89,7 @@ def contact_sheet(problems, paths, valid, n_each=8):
 def with_image_input(planner, image_input: str):
     """``planner`` whose network reads its images as ``image_input`` (the weights unchanged)."""
     layout = dataclasses.replace(planner.cfg.layout, image_input=image_input)
-    return dataclasses.replace(planner, cfg=planner.cfg.replace(layout=layout), _cache={})
+    return dataclasses.replace(planner, cfg=planner.cfg.replace(layout=layout))
 
 
 def main(argv=None):

@@ -62,8 +62,10 @@ def initial_metrics() -> dict:
         "reached": f,
         "fell": f,
         "failed": f,
-        "time_to_goal": jnp.array(jnp.inf),
-        "path_length": jnp.zeros(()),
+        # strongly typed, as a step's outputs are: a weak-typed leaf in a reset's state makes a
+        # jitted step compile a second time at its second call
+        "time_to_goal": jnp.array(jnp.inf, jnp.float32),
+        "path_length": jnp.zeros((), jnp.float32),
     }
 
 

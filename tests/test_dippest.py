@@ -143,7 +143,7 @@ def test_step_with_local_map_features(setup):
     assert 0 <= int(pl.n_replans) <= cfg.replans + 1
 
 
-@pytest.mark.parametrize("guided", [False, True])
+@pytest.mark.parametrize("guided", [pytest.param(False, marks=pytest.mark.slow), True])
 def test_batched_equals_single_environment(setup, guided):
     cfg, params = setup
     if guided:  # obstacle-cost guidance on the validity mask: per environment, so still equal
@@ -196,6 +196,7 @@ def test_grouped_buckets_equal_every_bucket(setup):
     np.testing.assert_allclose(np.asarray(s_a.last_path), np.asarray(s_b.last_path), atol=1e-3)
 
 
+@pytest.mark.slow  # batched steps against single ones: test_grouped_buckets_equal_every_bucket
 def test_batch_horizon_max_equals_single_with_that_bucket(setup):
 
     cfg, params = setup
@@ -227,6 +228,7 @@ def test_batch_horizon_max_equals_single_with_that_bucket(setup):
         DiPPeSTConfig(model=cfg.model, batch_horizon="min")
 
 
+@pytest.mark.slow  # the sampler's (test_sampler.py) and tracker's (test_lk.py) choices in a step
 def test_execution_choices_give_the_same_plan(setup):
     """The Pallas tracker (its interpreter here) and the encoder's GEMM convolutions change how
     a frame is computed, not the plan."""

@@ -117,20 +117,20 @@ def _legged_args(methods, chunk, ckpt, out):
 
 
 def test_dippest_drives_the_legged_go1_in_eval_sim(tiny_ckpt, tmp_path):
-    """The legged world (the shipped policy walking in MJX), DiPPeST and the straight line: the
-    Go1 walks on plans from its own head camera, and the episodes end with their world's
-    metrics."""
+    """The legged world (the shipped policy walking in MJX) with DiPPeST: the Go1 walks on plans
+    from its own head camera, and the episodes end with their world's metrics (the straight
+    line walks it in the slow test below)."""
     from dippest_jax.cli import main
 
     out = tmp_path / "legged"
-    assert main(_legged_args("dippest,line", 2, tiny_ckpt, out)) == 0
+    assert main(_legged_args("dippest", 2, tiny_ckpt, out)) == 0
     recs = _records(out)
     for r in recs.values():
         assert not r["failed"].any() and not r["plan_failed"].any()
         assert np.all(r["path_length"] > 0) and np.allclose(r["time"], 0.2, atol=1e-3)
     res = json.loads((out / "results.json").read_text())
     assert res["config"]["world"] == "legged" and res["table1"]["dippest"]["n"] == 2
-    assert res["guidance"] is None  # the tiny checkpoint records none: 'recorded' is off
+    assert res["guidance"] is None  # the default: the paper's sampler
 
 
 @pytest.mark.slow

@@ -55,7 +55,7 @@ def test_fused_step_equals_the_network(tiny, horizon=8):
         np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-5)
 
 
-@pytest.mark.parametrize("stages", [1, 2])
+@pytest.mark.parametrize("stages", [pytest.param(1, marks=pytest.mark.slow), 2])
 def test_static_and_pipelined_chunk_loops_give_the_same_step(tiny, stages):
     """``num_stages`` > 1 (the default) makes the input-channel chunks a loop, 1 a static chain
     of them (small chunks force several)."""
@@ -67,6 +67,7 @@ def test_static_and_pipelined_chunk_loops_give_the_same_step(tiny, stages):
     _assert_fused_equals_network(cfg, params, x, film, 0, kc=kc)
 
 
+@pytest.mark.slow  # a launch option of the step test_fused_step_equals_the_network checks
 def test_split_convolutions_give_the_same_step():
     """``split_k``: the big convolutions as partial sums over input-channel slices (one kernel)
     and a second kernel for the sum, bias, GroupNorm, Mish, FiLM / residual. Levels of 32 and 64
@@ -86,6 +87,7 @@ def test_split_convolutions_give_the_same_step():
     np.testing.assert_allclose(split, whole, rtol=1e-5, atol=1e-5)
 
 
+@pytest.mark.slow  # test_fused_step_equals_the_network at the shipped paper size
 def test_fused_step_equals_the_network_for_the_shipped_paper_size_checkpoint():
     """The shipped paper-design (64, 128, 256) U-Net of ``checkpoints/dipper_bw``, kernel 5: the
     2-channel input padded to 16, the 512-channel skip concatenation read as two inputs, 8 rows

@@ -53,6 +53,11 @@ def test_band_step_pushes_a_path_out_of_an_obstacle_and_holds_the_endpoints():
     assert blocked(out) == 0  # every point left the square
     assert bool(score_path(jnp.asarray(free), jnp.asarray(out), path[0], path[-1])["valid"])
     assert np.asarray(out)[1:-1, 1].mean() > 60  # around the near (lower) side, y grows down
+    # the loop unrolled (ExecConfig.band_unroll, a GPU's default) computes the same steps
+    g = GuidanceConfig(scale=30.0, iters=40)
+    one = np.asarray(descend(g, gradient_field(cost), path))
+    np.testing.assert_allclose(np.asarray(descend(g, gradient_field(cost), path, unroll=16)), one,
+                               atol=1e-4)  # fmt: skip
 
 
 def test_guided_eps_gives_the_moved_clean_path():

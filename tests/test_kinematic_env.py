@@ -109,8 +109,11 @@ def test_batched_equals_single_and_presets():
     reset_b, step_b, obs_b = make_batched(cfg)
     keys = jax.random.split(jax.random.key(3), 3)
     sb = reset_b(keys)
+    types = jax.tree.map(jax.typeof, sb)
     tw = jnp.array([[0.5, 0.0, 0.1], [0.3, 0.1, -0.2], [0.8, 0.0, 0.0]])
     sb = step_b(sb, tw)
+    # a step keeps every dtype and weak type of the state: a jitted step compiles once
+    assert jax.tree.map(jax.typeof, sb) == types
     rgb_b, depth_b = obs_b(sb)
     for e in range(3):
         s = step(cfg, reset(cfg, keys[e]), tw[e])

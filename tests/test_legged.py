@@ -32,6 +32,7 @@ def batched(world):
 def test_reset_places_the_go1_at_the_start_and_steps_advance_time(world, batched):
     reset, step, observe = batched
     s = reset(jax.random.split(jax.random.key(1), 2))
+    types = jax.tree.map(jax.typeof, s)  # dtypes and weak types: a step keeps every one
     np.testing.assert_allclose(np.asarray(s.pose), np.asarray(s.scene.start), atol=1e-5)
     z = np.asarray(s.physics.pipeline_state.qpos)[:, 2]
     assert np.all((z > 0.2) & (z < 0.45))  # standing trunk height
@@ -50,6 +51,8 @@ def test_reset_places_the_go1_at_the_start_and_steps_advance_time(world, batched
     twist = np.array([[0.5, 0.0, 0.2], [np.nan, 0.0, 0.0]], np.float32)
     for _ in range(3):
         s = step(s, twist)
+    # so a jitted step compiles once, not again at its second call
+    assert jax.tree.map(jax.typeof, s) == types
     np.testing.assert_allclose(np.asarray(s.time), [3 * world.env.dt, 0.0], atol=1e-6)
     assert bool(s.failed[1]) and not bool(s.failed[0])
     assert bool(s.collided[0]) and not bool(s.collided[1])

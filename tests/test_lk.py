@@ -35,7 +35,11 @@ def motions(w, h):
     }
 
 
-@pytest.mark.parametrize("motion", ["shift", "rotate", "scale"])
+# rotation and scale: the same checks at more motions (run with --slow)
+MORE_MOTIONS = [pytest.param(m, marks=pytest.mark.slow) for m in ("rotate", "scale")]
+
+
+@pytest.mark.parametrize("motion", ["shift", *MORE_MOTIONS])
 def test_accuracy_against_ground_truth_and_opencv(motion):
     base = textured(1)
     h, w = base.shape
@@ -141,7 +145,7 @@ def test_fixed_trip_loop_equals_while_loop():
         LKConfig(loop="unrolled")
 
 
-@pytest.mark.parametrize("motion", ["shift", "rotate", "scale"])
+@pytest.mark.parametrize("motion", ["shift", *MORE_MOTIONS])
 def test_pallas_kernel_equals_xla_tracker(motion):
     """track(impl="pallas") (Pallas' interpreter here) gives track()'s result: the same kept
     flags, points and errors up to float summation order, for points inside, at the edge of and

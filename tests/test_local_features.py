@@ -336,6 +336,7 @@ def test_a_propagating_head_feeds_its_fields_to_the_waypoints(rng):
         _cfg(channels=16, propagate=-1)
 
 
+@pytest.mark.slow  # test_a_propagating_head_feeds_its_fields_to_the_waypoints at stride 1
 def test_a_full_resolution_head_propagates_over_every_pixel(rng):
     cfg = _cfg(stride=1, propagate=8)
     params = M.init_params(cfg, jax.random.key(3))

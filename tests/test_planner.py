@@ -1,3 +1,4 @@
+import dataclasses
 import json
 import subprocess
 import sys
@@ -45,6 +46,22 @@ def test_plan_returns_scored_pixel_paths(planner, example):
     if np.any(res.sample_valid):
         lens = np.where(res.sample_valid[0], res.sample_length[0], np.inf)
         assert float(res.length[0]) == pytest.approx(lens.min())
+
+
+def test_a_replaced_network_plans_with_its_own_program(planner, example):
+    """``dataclasses.replace`` with another network (here another image input) plans with that
+    network, not with the programs compiled for the first: the copy starts its own cache."""
+    img, s, g = example
+    img = (img * 0.5 + 60).astype(np.uint8)  # grey on grey: the floor-relative input differs
+    kw = dict(steps=2, num_samples=1, horizon=16)
+    first = planner.plan(img, s, g, jax.random.key(0), **kw)
+    layout = dataclasses.replace(planner.cfg.layout, image_input="floor")
+    other = dataclasses.replace(planner, cfg=planner.cfg.replace(layout=layout))
+    got = other.plan(img, s, g, jax.random.key(0), **kw)
+    fresh = Planner(other.cfg, planner.params, "tiny", horizon_buckets=(16, 32))
+    want = fresh.plan(img, s, g, jax.random.key(0), **kw)
+    np.testing.assert_array_equal(np.asarray(got.paths), np.asarray(want.paths))
+    assert not np.allclose(np.asarray(got.paths), np.asarray(first.paths))
 
 
 def test_the_free_mask_is_the_same_from_numpy_and_jax(rng):

@@ -42,5 +42,5 @@ def test_joystick_task_reset_reward_fall_and_bad_actions():
     assert float(dones[1]) == 1.0
 
     # NaN actions are treated as zero: observations and rewards stay finite
-    end, _ = run(st, jnp.full(ACTION_SIZE, jnp.nan))
+    end, _ = run(st, jnp.full(ACTION_SIZE, jnp.nan, jnp.float32))  # strong: no second compile
     assert bool(jnp.all(jnp.isfinite(end.obs))) and np.isfinite(float(end.reward))

@@ -99,7 +99,7 @@ def test_bad_inputs_are_caught_outside_jit(tiny, rng):
         fn(params, img, s, g, keys[:1])
 
 
-@pytest.mark.parametrize("scheduler", ["ddim", "ddpm"])
+@pytest.mark.parametrize("scheduler", ["ddim", pytest.param("ddpm", marks=pytest.mark.slow)])
 def test_execution_choices_keep_the_result(tiny, rng, scheduler):
     """Hoisting FiLM out of the loop, computing convolutions as GEMMs and the fused Pallas step
     (with and without its fused tail) change no output."""
@@ -202,10 +202,13 @@ def test_exec_auto_on_gpu_depends_on_the_call_size():
     assert conv(None, True) == "matmul"
     assert conv(64, True, ExecConfig(conv="xla")) == "xla"
     gpu = ExecConfig().resolve(64, 1, False, "gpu")
-    assert (gpu.encoder_conv, gpu.tracker) == ("matmul", "pallas")
+    assert (gpu.encoder_conv, gpu.tracker, gpu.band_unroll) == ("matmul", "pallas", 16)
     assert ExecConfig().resolve(64, 2, False, "gpu").encoder_conv == "xla"
     cpu = ExecConfig().resolve(64, 1, True, "cpu")
-    assert (cpu.conv, cpu.encoder_conv, cpu.tracker) == ("xla", "xla", "jax")
+    assert (cpu.conv, cpu.encoder_conv, cpu.tracker, cpu.band_unroll) == ("xla", "xla", "jax", 1)
+    assert ExecConfig(band_unroll=4).resolve(64, 1, False, "gpu").band_unroll == 4
+    with pytest.raises(ValueError, match="exec.band_unroll"):
+        ExecConfig(band_unroll=0)
     mcfg = make_config(width=32, down_dims=(64, 128, 256), step_embed_dim=64)  # the shipped size
     assert pallas_ok(mcfg, 64) and pallas_ok(mcfg, (32, 64, 128))
     assert not pallas_ok(mcfg, 192) and not pallas_ok(mcfg, (64, 96))  # not powers of two

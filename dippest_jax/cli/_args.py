@@ -16,8 +16,9 @@ GUIDANCE_HELP = (
 
 FRAME_GUIDANCE_HELP = (
     "guidance of DiPPeST's candidates (dippest_jax.planning.dippest.frame_guidance): "
-    "'recorded' (the checkpoint's own, as `dippest plan` uses it; the default), 'none' (the "
-    "paper's sampler) or a scale (the recorded settings at that scale)"
+    "'recorded' (the checkpoint's own, as `dippest plan` uses it), 'none' (the paper's "
+    "sampler; the default: on a GPU recorded guidance made 1,024 legged robots' frames several "
+    "times slower, docs/simulation.md) or a scale (the recorded settings at that scale)"
 )
 
 

@@ -240,9 +240,7 @@ def add_parser(sub) -> None:
         help="warm-started replanning: each frame denoises this many steps from the previous "
         "plan (default: from pure noise, as the paper)",
     )
-    p.add_argument(
-        "--guidance", type=frame_guidance_spec, default="recorded", help=FRAME_GUIDANCE_HELP
-    )
+    p.add_argument("--guidance", type=frame_guidance_spec, default="none", help=FRAME_GUIDANCE_HELP)
     p.add_argument("--waypoints", type=int, default=16, help="tracked waypoints (16)")
     p.add_argument("--lk-window", type=int, help="LK window (default: LKConfig's)")
     p.add_argument("--lk-levels", type=int, help="LK pyramid levels (default: LKConfig's)")

@@ -276,11 +276,14 @@ def sample_scales(g: GuidanceConfig, num_samples: int) -> np.ndarray | None:
     return np.asarray([g.scale * x for x in f], np.float32)
 
 
-def descend(g: GuidanceConfig, field: jax.Array, p: jax.Array, scale=None) -> jax.Array:
+def descend(
+    g: GuidanceConfig, field: jax.Array, p: jax.Array, scale=None, unroll: int = 1
+) -> jax.Array:
     """``g.iters`` band steps of the module docstring, first and last point held:
     field [H, W, 2] (:func:`gradient_field`), or [H, W, 8] with ``g.progress`` (then
     :func:`route_fields` follows), p [T, 2] pixels -> [T, 2] pixels; ``scale`` (a traced
-    scalar) in place of ``g.scale``."""
+    scalar) in place of ``g.scale``. ``unroll``: the loop's unroll factor (the same result;
+    ``ExecConfig.band_unroll``)."""
     scale = g.scale if scale is None else scale
     t = p.shape[0]
     tau = jnp.arange(1, t - 1, dtype=jnp.float32) / max(t - 1, 1)
@@ -294,15 +297,16 @@ def descend(g: GuidanceConfig, field: jax.Array, p: jax.Array, scale=None) -> ja
         step = -scale * grad + g.smooth * band
         return q.at[1:-1].add(step)
 
-    return jax.lax.fori_loop(0, g.iters, body, p)
+    return jax.lax.fori_loop(0, g.iters, body, p, unroll=max(1, min(unroll, g.iters)))
 
 
-def guide_eps(g: GuidanceConfig, field, x0, x_t, a_t, to_px, to_net, scale=None):
+def guide_eps(g: GuidanceConfig, field, x0, x_t, a_t, to_px, to_net, scale=None, unroll=1):
     """The guided noise estimate eps' of the module docstring (network frame). field: the cost
     map's :func:`gradient_field`; x0: the scheduler's clean-path estimate at this step
     (:func:`dippest_jax.diffusion.schedulers.pred_x0`); to_px / to_net map [T, 2] between the
-    network frame and the field's pixels; scale: this sample's (:func:`sample_scales`)."""
-    x0_new = to_net(descend(g, field, to_px(x0), scale))
+    network frame and the field's pixels; scale: this sample's (:func:`sample_scales`);
+    unroll: :func:`descend`'s."""
+    x0_new = to_net(descend(g, field, to_px(x0), scale, unroll))
     return (x_t - jnp.sqrt(a_t) * x0_new) / jnp.sqrt(1.0 - a_t)
 
 

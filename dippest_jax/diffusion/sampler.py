@@ -207,7 +207,9 @@ def _update(model_cfg, scfg, solver, sched, coef, start, goal, field, xc, eps, i
         t = sched.timesteps[i]
         a_t = sched.alphas_cumprod[t]
         x0 = x0_estimate(sched, step_coefficients(sched, t), eps, x)
-        guided = guide_eps(scfg.guidance, field, x0, x, a_t, to_px, to_net, scale)
+        guided = guide_eps(
+            scfg.guidance, field, x0, x, a_t, to_px, to_net, scale, scfg.exec.band_unroll
+        )
         eps = guided if scale is None else jnp.where(scale > 0, guided, eps)
     x, carry = solver.apply(sched, carry, i, x, eps, noise, coef)
     x = _pin(scfg, start, goal, x)

@@ -154,7 +154,9 @@ class Planner:
     # record; None: its input size (``cfg.layout.image_size``). Larger when the network reads
     # resized maps (``TrainConfig.net_size``).
     map_size: int | None = None
-    _cache: dict = field(default_factory=dict, repr=False)
+    # compiled plans by call settings; not an argument, so ``dataclasses.replace`` (another
+    # network, other weights) starts an empty one instead of sharing this one's programs
+    _cache: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def plan(
         self,

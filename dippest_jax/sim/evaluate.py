@@ -107,10 +107,10 @@ class PlannerKnobs:
     # warm-started replanning: each frame denoises this many steps from the previous plan
     # (DiPPeSTConfig.warm_steps; None: from pure noise, as the paper)
     warm_steps: int | None = None
-    # obstacle-cost guidance of every frame's candidates (dippest.frame_guidance): "recorded"
-    # (the checkpoint's own, as `dippest plan` samples with it; off for a checkpoint that
-    # records none), "none" (the paper's sampler), a scale, or a GuidanceConfig
-    guidance: object = "recorded"
+    # obstacle-cost guidance of every frame's candidates (dippest.frame_guidance): "none" (the
+    # paper's sampler; the default), "recorded" (the checkpoint's own, as `dippest plan`
+    # samples with it; off for a checkpoint that records none), a scale, or a GuidanceConfig
+    guidance: object = "none"
 
     def __post_init__(self):
         dippest.frame_guidance(GuidanceConfig(), self.guidance)  # a bad value fails here
