@@ -324,6 +324,7 @@ def test_cli_local_writes_video(tiny, one_level, tmp_path):
     )
 
 
+@pytest.mark.slow  # the sampler's warm start: test_solvers.py; here in a step
 def test_warm_started_replanning(setup):
     """``warm_steps``: each frame starts from the previous plan moved with the image and runs
     only the last steps; warm_steps = steps is the cold start (the same plan); fewer steps give

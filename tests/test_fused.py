@@ -172,6 +172,7 @@ def test_the_coefficient_table_gives_the_schedulers_updates():
             np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-5, atol=1e-5)
 
 
+@pytest.mark.slow  # a launch option of the fused step
 def test_fused_tail_gives_the_same_paths():
     """``KernelConfig.fused_tail`` (the default): the final convolution, the scheduler's update
     (DDPM, with its noise) and the inpainting in one kernel a step give the paths of the

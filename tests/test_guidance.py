@@ -133,6 +133,7 @@ def test_guided_planning_batched_equals_single_and_stays_finite(tiny):
     assert not np.allclose(np.asarray(off.samples), np.asarray(both.samples))
 
 
+@pytest.mark.slow  # an option the shipped guidance leaves off
 def test_a_spread_guides_each_sample_at_its_own_scale(tiny):
     """``GuidanceConfig.spread``: sample i is the sample that guidance of scale * spread[i % n]
     gives it (the same keys), a factor 0 the unguided sample; spread (1.0,) changes nothing."""

@@ -89,6 +89,7 @@ def test_init_is_seeded():
     jax.tree.map(lambda u, v: np.testing.assert_array_equal(np.asarray(u), np.asarray(v)), a, b)
 
 
+@pytest.mark.slow  # an encoder option no shipped network uses
 def test_flatten_pool_keeps_where_and_round_trips(tmp_path):
     from dippest_jax.io import checkpoint
 

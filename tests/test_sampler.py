@@ -147,6 +147,7 @@ def test_an_execution_choice_is_part_of_the_compiled_functions_key(tiny, rng):
     np.testing.assert_allclose(np.asarray(a.paths), np.asarray(b.paths), atol=1e-4)
 
 
+@pytest.mark.slow  # the bf16 form of the loop
 def test_bfloat16_loop_reads_precast_kernels_with_the_same_result(tiny, rng, monkeypatch):
     """In bf16 the loop's kernels are cast once before it; the layers would cast them anyway."""
     import dataclasses

@@ -176,6 +176,7 @@ print(json.dumps({"devices": jax.device_count(), "sum": float(total)}))
 """
 
 
+@pytest.mark.slow  # several devices: test_parallel.py's in planning
 def test_data_parallel_on_two_cpu_devices_matches_one(problems, tmp_path):
     np.savez(tmp_path / "problems.npz", **{k: v[:32] for k, v in problems.items()})
     procs = {}
