@@ -52,7 +52,7 @@ def pytest_addoption(parser):
     parser.addoption(
         "--slow",
         action="store_true",
-        help="also run the tests marked slow: larger variants of faster tests (~10 min more)",
+        help="also run the tests marked slow: larger variants of faster tests (~12 min more)",
     )
 
 

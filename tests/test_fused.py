@@ -244,6 +244,7 @@ def test_the_fused_step_launches_the_kernels_the_docs_count(dims, kc, want):
     assert _pallas_calls(jax.make_jaxpr(step)(xb).jaxpr) == want
 
 
+@pytest.mark.slow  # the fused step with local features (GPU only)
 def test_the_fused_step_reads_local_map_features():
     """A network with local map features (``LocalConfig``): the fused step, given the features
     at the waypoints as the first block's second input, equals the flax network; sampling with

@@ -130,6 +130,7 @@ def test_jit_and_vmap_over_environments():
         np.testing.assert_allclose(np.asarray(q[e]), np.asarray(qe), atol=1e-4)
 
 
+@pytest.mark.slow  # an internal form of the tracker's loop
 def test_fixed_trip_loop_equals_while_loop():
     base = textured(3)
     h, w = base.shape

@@ -54,6 +54,7 @@ def test_pixel_frame_mapping():
     np.testing.assert_allclose(np.asarray(M.pixels_to_net(yx, jnp.array([99.0, 0.0]))), [0, 1])
 
 
+@pytest.mark.slow  # the bf16 option
 def test_bf16_compute_is_close(tiny, rng):
     cfg, params = tiny
     args = [jnp.asarray(a) for a in random_problem(rng, 2)]

@@ -99,7 +99,8 @@ def test_bad_inputs_are_caught_outside_jit(tiny, rng):
         fn(params, img, s, g, keys[:1])
 
 
-@pytest.mark.parametrize("scheduler", ["ddim", pytest.param("ddpm", marks=pytest.mark.slow)])
+@pytest.mark.slow  # the fused step: test_fused.py; GEMM convolutions: the cache-key test below
+@pytest.mark.parametrize("scheduler", ["ddim", "ddpm"])
 def test_execution_choices_keep_the_result(tiny, rng, scheduler):
     """Hoisting FiLM out of the loop, computing convolutions as GEMMs and the fused Pallas step
     (with and without its fused tail) change no output."""

@@ -125,6 +125,7 @@ def test_a_family_mix_weights_the_training_maps():
         TrainConfig(families=("mazes",))
 
 
+@pytest.mark.slow  # an option the shipped recipe leaves off
 def test_colour_fraction_mixes_black_and_white_and_coloured_maps(problems):
     from dippest_jax.training.train import make_batch
 
