@@ -3,9 +3,9 @@ map-reading planner's DiPPeST frame that bounds it on a GPU (256 band steps in e
 denoising steps: docs/speedups.md, "Against the targets"), in the library's form and in
 variants that compute the same thing up to float rounding: the ``fori_loop`` unrolled ``k``
 iterations at a time, and the four bilinear taps gathered in one ``take`` from the flattened
-field. On the 2-core CPU they are within noise of one another (2026-12-20); the question is the
-GPU's, where the 256-step loop of every denoising step costs ~13 us a band step (33.6 ms a
-frame).
+field. On the 2-core CPU they are within noise of one another (2026-12-20); on an H200 unrolling
+16 made the loop 5.2x faster for 4 paths (docs/speedups.md), so the library now unrolls it on a
+GPU (``ExecConfig.band_unroll``); "library" here is ``descend``'s one-at-a-time default.
 
     python experiments/bench_descend.py --batches 4,4096 --unrolls 4,16,64 \
         --out out/bench_descend.json

@@ -17,8 +17,9 @@ GUIDANCE_HELP = (
 FRAME_GUIDANCE_HELP = (
     "guidance of DiPPeST's candidates (dippest_jax.planning.dippest.frame_guidance): "
     "'recorded' (the checkpoint's own, as `dippest plan` uses it), 'none' (the paper's "
-    "sampler; the default: on a GPU recorded guidance made 1,024 legged robots' frames several "
-    "times slower, docs/simulation.md) or a scale (the recorded settings at that scale)"
+    "sampler; the default: with recorded guidance a first chunk of 1,024 legged robots did not "
+    "finish in 230 s on a GPU, against 133 s unguided, docs/simulation.md) or a scale (the "
+    "recorded settings at that scale)"
 )
 
 
