@@ -220,7 +220,7 @@ def add_parser(sub) -> None:
         "--videos",
         type=int,
         default=2,
-        help="episodes of each method on the first setting written as MP4 (2)",
+        help="episodes of each Table I cell (method and setting) written as MP4 (2)",
     )
     p.add_argument("--checkpoint", help="DiPPeR checkpoint (default: the shipped one)")
     p.add_argument("--global-checkpoint", help="another checkpoint for the frame-0 global plan")
