@@ -15,7 +15,7 @@ denoising steps), then the colourised maps. Writes
 1 sample). ``--guidance S`` runs everything with obstacle-cost guidance of scale S
 (:mod:`dippest_jax.diffusion.guidance`, an extension of the paper's sampler; 30 is the shipped
 checkpoints' tuned value); without it each checkpoint plans with the guidance it records
-(``Planner.guidance``; ``dipper_wave_small`` records one, the paper-design checkpoints none).
+(``Planner.guidance``; ``dipper_wave`` records one, the paper-design checkpoints none).
 ``--image-input floor`` reads the images as a network with ``LayoutConfig.image_input="floor"``
 does (floor-relative luminance), whatever the checkpoint records: a network trained on
 black-and-white maps only, read so, is already a floor-input network.

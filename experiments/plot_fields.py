@@ -15,7 +15,7 @@ until no neighbour is lower, and counts the route clean where it ends next to th
 and at most 5 % of its cell centres fall on obstacle pixels. Prints the clean fraction by
 family and writes it to ``--out`` as JSON:
 
-    python experiments/plot_fields.py --checkpoint checkpoints/dipper_wave_small --score 200 \
+    python experiments/plot_fields.py --checkpoint checkpoints/dipper_wave --score 200 \
         --seed 3000000 --out out/fields_score.json
 """
 

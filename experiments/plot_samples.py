@@ -1,6 +1,6 @@
 r"""Draw every sample of a few held-out problems under several guidance settings.
 
-    python experiments/plot_samples.py --checkpoint checkpoints/dipper_wave_small \
+    python experiments/plot_samples.py --checkpoint checkpoints/dipper_wave \
         --problems 84 87 128 --out docs/samples_guidance.png
 
 One row per setting, one column per problem (``--problems``: indices into ``--n`` problems of
@@ -23,7 +23,7 @@ import numpy as np
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    p.add_argument("--checkpoint", default="checkpoints/dipper_wave_small")
+    p.add_argument("--checkpoint", default="checkpoints/dipper_wave")
     p.add_argument("--problems", type=int, nargs="+", default=[84, 87, 128])
     p.add_argument("--n", type=int, default=200, help="problems drawn (the indices' range)")
     p.add_argument("--seed", type=int, default=10**6, help="generator seed (held-out)")

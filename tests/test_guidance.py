@@ -152,8 +152,8 @@ def test_a_spread_guides_each_sample_at_its_own_scale(tiny):
 
 
 def test_the_default_planner_reads_the_map_with_its_recorded_guidance():
-    """The default checkpoint (``dipper_wave_small``) on 16 problems of a seed used nowhere
-    else, DDIM-10, 1 sample, inpainting: measured 5 unguided against 14 with the guidance it
+    """The default checkpoint (``dipper_wave``) on 16 problems of a seed used nowhere
+    else, DDIM-10, 1 sample, inpainting: measured 4 unguided against 15 with the guidance it
     records on this repository's CPU."""
     from dippest_jax.planning.planner import DEFAULT_CHECKPOINT, load_planner
     from dippest_jax.training.data import make_problems
@@ -217,12 +217,12 @@ def test_the_progress_term_spreads_the_waypoints_along_the_route_in_order():
 
 
 def test_the_shipped_map_reading_checkpoint_plans_round_a_wall_with_its_recorded_guidance():
-    """checkpoints/dipper_wave_small plans with the guidance it records (256 band steps, route
+    """checkpoints/dipper_wave plans with the guidance it records (256 band steps, route
     and progress terms): a wall across the straight line with one gap is planned round, and
     the plan is valid on the map."""
     from dippest_jax.planning.planner import REPO_ROOT, load_planner
 
-    planner = load_planner(REPO_ROOT / "checkpoints" / "dipper_wave_small")
+    planner = load_planner(REPO_ROOT / "checkpoints" / "dipper_wave")
     g = planner.guidance
     assert g.iters == 256 and g.route > 0 and g.progress > 0 and g.sigmas == (1.0,)
     assert g.route_start > 0  # each sample starts from its route

@@ -234,6 +234,35 @@ def test_warm_start_loads_weights_and_checks_the_model(tmp_path):
         init_state(dataclasses.replace(other, init_from=str(tmp_path / "src")))
 
 
+def test_warm_start_moves_a_network_to_larger_images(tmp_path):
+    """A propagating map-reading network trained on 50 px images warm-starts the same network
+    on 100 px images with more wavefront sweeps (no weight depends on either); a change that
+    does change a weight's shape is still refused."""
+    from dippest_jax.io import checkpoint
+    from dippest_jax.model import init_params
+    from dippest_jax.training.train import init_state
+
+    local = dict(channels=16, stride=2, endpoints=True, fields=True, sigma=1.0, propagate=8)
+    model = dict(width=16, blocks=(1, 1, 1, 1), down_dims=(16, 32), kernel_size=3,
+                 step_embed_dim=16, local=local)  # fmt: skip
+    small = tiny_train_config(model=model, net_size=50, buckets=(64,))
+    cfg = small.model_config()
+    assert cfg.layout.image_size == (50, 50)
+    src = init_params(cfg, jax.random.key(3))
+    checkpoint.save(tmp_path / "src", cfg, src, metadata={"steps": 5})
+    big = tiny_train_config(model={**model, "local": {**local, "propagate": 16}}, buckets=(128,))
+    assert big.model_config().layout.image_size == (100, 100)
+    state = init_state(dataclasses.replace(big, init_from=str(tmp_path / "src")))
+    for a, b in zip(jax.tree.leaves(src), jax.tree.leaves(state.params), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    wider = tiny_train_config(model={**model, "local": {**local, "channels": 32}})
+    with pytest.raises(ValueError, match="init_from"):
+        init_state(dataclasses.replace(wider, init_from=str(tmp_path / "src")))
+    no_prop = tiny_train_config(model={**model, "local": {**local, "propagate": 0}})
+    with pytest.raises(ValueError, match="init_from"):
+        init_state(dataclasses.replace(no_prop, init_from=str(tmp_path / "src")))
+
+
 def test_encoder_warm_start_keeps_a_new_unet(tmp_path):
     from dippest_jax.io import checkpoint
     from dippest_jax.model import init_params

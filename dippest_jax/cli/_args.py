@@ -9,7 +9,7 @@ ASSETS = Path(__file__).resolve().parents[1] / "assets"
 EXAMPLE_MAP = ASSETS / "example_map.png"
 GUIDANCE_HELP = (
     "obstacle-cost guidance scale (dippest_jax.diffusion.guidance; 0 = off, the paper's "
-    "sampler; 30 for the paper-design checkpoints, 5 for dipper_wave_small; "
+    "sampler; 30 for the paper-design checkpoints, 2 for dipper_wave; "
     "experiments/sweep_guidance.py picks one for a network)"
 )
 

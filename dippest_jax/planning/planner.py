@@ -31,7 +31,7 @@ from dippest_jax.model import ModelConfig, net_to_pixels, pixels_to_net
 from dippest_jax.planning.validity import default_free_masks, score_paths, select_best
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
-DEFAULT_CHECKPOINT = REPO_ROOT / "checkpoints" / "dipper_wave_small"
+DEFAULT_CHECKPOINT = REPO_ROOT / "checkpoints" / "dipper_wave"
 CHECKPOINT_ENV = "DIPPEST_CHECKPOINT"
 MIN_HORIZON, MAX_HORIZON = 16, 512
 

@@ -236,15 +236,25 @@ def init_state(tc: TrainConfig) -> TrainState:
     )
 
 
+# layout fields a warm start may change (no weight depends on them)
+WARM_START_FREE_LAYOUT = ("image_input", "image_size")
+
+
 def _warm_start_params(tc: TrainConfig, cfg: ModelConfig) -> dict:
     src_cfg, params = checkpoint.load(tc.init_from)
 
-    # the weights fit whatever the dtype and the image input (layout.image_input changes no
-    # shape: a black-and-white map is its own floor-relative image, so an "rgb" network trained
-    # on such maps warm-starts a "floor" one)
+    # the weights fit whatever the dtype, the image input, the image size and the wavefront's
+    # sweep count: none of them changes a weight's shape (a black-and-white map is its own
+    # floor-relative image, so an "rgb" network trained on such maps warm-starts a "floor" one;
+    # the encoder is convolutional and average-pooled, so a network trained on 50 px images
+    # warm-starts one on 100 px images, whose wavefront then needs more sweeps)
     def comparable(c: ModelConfig) -> dict:
         d = c.replace(compute_dtype="float32").to_dict()
-        d["layout"].pop("image_input")
+        for k in WARM_START_FREE_LAYOUT:
+            d["layout"].pop(k)
+        if d.get("local"):
+            d["local"].pop("propagate")
+            d["local"]["propagates"] = c.local.propagate > 0
         return d
 
     mine, theirs = comparable(cfg), comparable(src_cfg)
@@ -252,6 +262,15 @@ def _warm_start_params(tc: TrainConfig, cfg: ModelConfig) -> dict:
         raise ValueError(
             f"init_from: checkpoint {tc.init_from} has model config {theirs}, "
             f"but this TrainConfig's model is {mine}"
+        )
+    want = jax.eval_shape(lambda: init_params(cfg, jax.random.key(0)))
+    got = jax.tree.map(lambda a: jax.ShapeDtypeStruct(np.shape(a), np.float32), params)
+    same = jax.tree.structure(want) == jax.tree.structure(got) and all(
+        a.shape == b.shape for a, b in zip(jax.tree.leaves(want), jax.tree.leaves(got), strict=True)
+    )
+    if not same:
+        raise ValueError(
+            f"init_from: checkpoint {tc.init_from}'s weights do not have this model's shapes"
         )
     return params
 

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # A map-reading checkpoint's speed on one GPU (<= 9.5 minutes), with the guidance it records:
 #   bash experiments/device/bench_local_model.sh OUTDIR [CHECKPOINT] [OLD]
-# CHECKPOINT (default checkpoints/dipper_wave_small) and OLD (default checkpoints/dipper_bw, the
+# CHECKPOINT (default checkpoints/dipper_wave) and OLD (default checkpoints/dipper_bw, the
 # paper design it replaced as the default). Parts, each under its own limit:
 #   1. the one-environment DiPPeST frame (bench_local.py, DDIM-10 and DDPM-100) with the
 #      checkpoint's recorded guidance (less its route noise and route start, which are for
@@ -18,7 +18,7 @@
 # (a CPU smoke test: SCALE=0.5); N (default 200) the held-out problems of parts 4 and 5.
 # FRAME_ONLY=1: parts 1 (DDIM-10 only) and 2 alone, less GEMM convolutions (~3.5 min).
 source "$(dirname "$0")/_bench_common.sh"
-ck=${2:-checkpoints/dipper_wave_small}; old=${3:-checkpoints/dipper_bw}
+ck=${2:-checkpoints/dipper_wave}; old=${3:-checkpoints/dipper_bw}
 sc=${SCALE:-1}; n=${N:-200}
 t() { python -c "print(int($1 * $sc))"; }
 L=experiments/bench_local.py

@@ -22,8 +22,10 @@
 # output.
 # CONFIG_LOCAL picks another local-design config, e.g. experiments/configs/dipper_local_prop.json
 # (propagated fields on a 50 px network). INIT warm-starts a fresh run from a model checkpoint
-# folder's weights (dippest train --init-from), e.g. INIT=checkpoints/dipper_wave_small with
-# CONFIG_LOCAL=experiments/configs/dipper_wave_small_gpu_ft.json (its network, batch 256).
+# folder's weights (dippest train --init-from), e.g. INIT=checkpoints/dipper_wave with
+# CONFIG_LOCAL=experiments/configs/dipper_wave_100_gpu_ft.json (its network on 100 px images,
+# 128 sweeps, batch 256) or dipper_wave_small_gpu_ft.json (the same weights on 50 px images, as
+# they were trained: a warm start may change the image size and the sweep count).
 # AUTOTUNE (default 0) is XLA's GPU autotuning level: with it on, compiling the four buckets'
 # steps of dipper_local_fine.json took 373 s of a 570-s run on an H200 (2026-12-20), leaving
 # one training step; the compile time is printed at the end.
