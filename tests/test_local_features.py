@@ -99,6 +99,50 @@ def test_round_trip_through_save_and_load(local_model, tmp_path, rng):
     np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
+def test_a_rescaled_checkpoint_runs_the_same_weights_on_larger_images(tmp_path, rng):
+    """checkpoint.rescale: a propagating network saved at 32 px runs at 64 px with twice the
+    sweeps and new horizon buckets; the weights and the rest of the metadata are the source's;
+    the planner plans finite paths with it; a bad request names its argument."""
+    from dippest_jax.planning.planner import load_planner
+
+    lay = M.LayoutConfig(image_size=(32, 32))
+    cfg = M.make_config(**TINY_NET, local={"channels": 16, "propagate": 8}, layout=lay)
+    params = M.init_params(cfg, jax.random.key(2))
+    meta = {"steps": 9, "schedule": {"horizon_buckets": [16]}, "guidance": {"scale": 5.0}}
+    checkpoint.save(tmp_path / "src", cfg, params, "float16", metadata=meta)
+    new, out = checkpoint.rescale(tmp_path / "src", tmp_path / "big", 64, 16, buckets=[16, 32])
+    assert new.layout.image_size == (64, 64) and new.local.propagate == 16
+    assert new.replace(layout=cfg.layout, local=cfg.local) == cfg
+    cfg2, params2 = checkpoint.load(out)
+    assert cfg2 == new
+    src_params = checkpoint.load(tmp_path / "src")[1]
+    for a, b in zip(jax.tree.leaves(src_params), jax.tree.leaves(params2), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    side = checkpoint.load_config(out)[1]
+    assert side["weights_dtype"] == "float16"
+    m = side["metadata"]
+    assert m["steps"] == 9 and m["guidance"] == {"scale": 5.0}
+    assert m["schedule"]["horizon_buckets"] == [16, 32]
+    assert m["rescaled_from"]["image_size"] == [32, 32] and m["rescaled_from"]["propagate"] == 8
+    planner = load_planner(out, guidance=0.0)
+    assert planner.cfg.layout.image_size == (64, 64)
+    img = rng.integers(0, 256, (1, 64, 64, 3)).astype(np.uint8)
+    res = planner.plan(img, np.float32([[5, 5]]), np.float32([[58, 58]]), jax.random.key(0))
+    assert np.isfinite(np.asarray(res.paths)).all()
+    with pytest.raises(ValueError, match="image_size"):
+        checkpoint.rescale(tmp_path / "src", tmp_path / "x", 8)
+    with pytest.raises(ValueError, match="buckets"):
+        checkpoint.rescale(tmp_path / "src", tmp_path / "x", 64, buckets=[4])
+    plain = _cfg()
+    checkpoint.save(tmp_path / "plain", plain, M.init_params(plain, jax.random.key(0)))
+    with pytest.raises(ValueError, match="propagate"):
+        checkpoint.rescale(tmp_path / "plain", tmp_path / "x", 64, 16)
+    paper = M.make_config(**TINY_NET)
+    checkpoint.save(tmp_path / "paper", paper, M.init_params(paper, jax.random.key(0)))
+    with pytest.raises(ValueError, match="source"):
+        checkpoint.rescale(tmp_path / "paper", tmp_path / "x", 64)
+
+
 def test_gradients_reach_the_encoder_through_the_gather(rng):
     # no global image feature in the conditioning: the only path from the encoder to the
     # noise prediction is the local map sampled at the waypoints

@@ -7,6 +7,7 @@ any missing, unexpected or mis-shaped key raises ``ValueError`` naming it.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 from typing import Any
@@ -104,6 +105,50 @@ def update_metadata(directory, **fields) -> dict:
     side["metadata"] = {**side.get("metadata", {}), **fields}
     (Path(directory) / CONFIG_FILE).write_text(json.dumps(side, indent=2) + "\n")  # as save()
     return side["metadata"]
+
+
+def rescale(
+    source, out, image_size: int, propagate: int | None = None, buckets=None
+) -> tuple[ModelConfig, Path]:
+    """Write to ``out`` a checkpoint of ``source``'s map-reading (``LocalConfig``) network that
+    runs on ``image_size`` px images with ``propagate`` wavefront sweeps (default: the
+    source's) and, if given, the horizon ``buckets``; returns (its config, its folder). The
+    encoder is convolutional and average-pooled and the sweep count is no weight, so the
+    weights are copied unchanged (in the source's dtype). The metadata keeps the source's
+    (training record, schedule, recorded guidance) and records what changed under
+    ``rescaled_from``."""
+    cfg, params = load(source)
+    _, side = load_config(source)
+    if cfg.local is None:
+        raise ValueError(f"source: {source} is not a map-reading (LocalConfig) network")
+    if isinstance(image_size, bool) or not isinstance(image_size, int) or image_size < 16:
+        raise ValueError(f"image_size: expected an int >= 16, got {image_size!r}")
+    if propagate is not None and (
+        isinstance(propagate, bool) or not isinstance(propagate, int) or propagate < 1
+        or not cfg.local.propagate
+    ):  # fmt: skip
+        raise ValueError(
+            f"propagate: expected a sweep count >= 1 for a network with propagated fields, got "
+            f"{propagate!r} (the source's propagate: {cfg.local.propagate})"
+        )
+    if buckets is not None and (
+        not buckets or any(isinstance(b, bool) or not isinstance(b, int) or b < 8 for b in buckets)
+    ):
+        raise ValueError(f"buckets: expected horizons (ints >= 8), got {buckets!r}")
+    local = cfg.local if propagate is None else dataclasses.replace(cfg.local, propagate=propagate)
+    layout = dataclasses.replace(cfg.layout, image_size=(image_size, image_size))
+    new = cfg.replace(layout=layout, local=local)
+    meta = dict(side.get("metadata") or {})
+    schedule = dict(meta.get("schedule") or {})
+    meta["rescaled_from"] = {
+        "checkpoint": str(source),
+        "image_size": list(cfg.layout.image_size),
+        "propagate": cfg.local.propagate,
+        "horizon_buckets": schedule.get("horizon_buckets"),
+    }
+    if buckets is not None:
+        meta["schedule"] = {**schedule, "horizon_buckets": [int(b) for b in buckets]}
+    return new, save(out, new, params, side["weights_dtype"], metadata=meta)
 
 
 def template(cfg: ModelConfig):
