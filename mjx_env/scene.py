@@ -50,6 +50,10 @@ class SceneConfig:
     # the straight line is blocked and a planner must detour; they take the first slots
     blockers: int = 0
     blocker_size: tuple[float, float] = (0.3, 0.5)  # m: radius / half extent, uniform
+    # 0: each blocker is its slot's primitive, 0.6-1.0 m tall, which hides the goal behind it
+    # from the head camera; > 0: every blocker is a box this many m tall (a low box keeps the
+    # goal in view, as DiPPeST assumes: arXiv 2405.19232, Sec. V-B)
+    blocker_height: float = 0.0
 
 
 PRESETS = {
@@ -144,7 +148,8 @@ def _place_blockers(cfg: SceneConfig, key, kind, xy, size, z, active, vel, a, b)
     """The first ``cfg.blockers`` slots as static obstacles on the segment a-b: at fractions
     (j + 1) / (blockers + 1) of it (jittered by a fifth of the spacing), up to 0.15 m off it,
     sized uniformly in ``cfg.blocker_size`` (drawn from their own key: the other obstacles
-    are those of the scene without blockers)."""
+    are those of the scene without blockers); boxes ``cfg.blocker_height`` m tall if it is
+    set."""
     nb = cfg.blockers
     kb = jax.random.split(jax.random.fold_in(key, 7919), 4)
     f = (jnp.arange(nb) + 1.0) / (nb + 1) + jax.random.uniform(
@@ -157,6 +162,10 @@ def _place_blockers(cfg: SceneConfig, key, kind, xy, size, z, active, vel, a, b)
     r = jax.random.uniform(kb[2], (nb,), minval=cfg.blocker_size[0], maxval=cfg.blocker_size[1])
     h = jax.random.uniform(kb[3], (nb,), minval=0.3, maxval=0.5)
     kd = kind[:nb]
+    if cfg.blocker_height > 0:  # low boxes
+        kd = jnp.full_like(kd, BOX)
+        h = jnp.full_like(h, cfg.blocker_height / 2)
+        kind = kind.at[:nb].set(kd)
     sz = jnp.where(
         (kd == BOX)[:, None],
         jnp.stack([r, r, h], -1),

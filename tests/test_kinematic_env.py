@@ -175,6 +175,44 @@ def test_blockers_cut_the_start_goal_line_and_leave_the_rest_of_the_scene():
         np.testing.assert_array_equal(s0.goal, s2.goal)
 
 
+def test_low_blockers_are_boxes_that_keep_the_goal_in_the_head_cameras_view():
+    """``SceneConfig.blocker_height``: the blockers become boxes that tall, still on the
+    start-goal line; from the start, the head camera's depth at the goal's pixel is what it is
+    without the blocker past a 0.1 m box (the goal stays in view), and nearer (the blocker)
+    with the default tall blockers."""
+    import dataclasses
+
+    from mjx_env.kinematic import head_camera_pose, observe, obstacle_clearance
+    from mjx_env.registry import make_env
+    from mjx_env.scene import random_scene
+
+    env = make_env("kinematic_static_medium")
+    tall = dataclasses.replace(env.scene, blockers=1)
+    low = dataclasses.replace(tall, blocker_height=0.1)
+    hidden = {"tall": 0, "low": 0}
+    for i in range(4):
+        k = jax.random.key(i)
+
+        def goal_depth(sc_cfg, k=k):
+            sc = random_scene(sc_cfg, k)
+            st = reset(dataclasses.replace(env, scene=sc_cfg), k, sc)
+            _, depth = observe(env, st)
+            g = jnp.array([sc.goal[0], sc.goal[1], 0.0])
+            uv, _ = project(env.camera, world_to_cam(head_camera_pose(env, st), g))
+            return sc, float(depth[int(round(float(uv[1]))), int(round(float(uv[0])))])
+
+        _, free = goal_depth(env.scene)
+        for name, sc_cfg in (("tall", tall), ("low", low)):
+            sc, d = goal_depth(sc_cfg)
+            line = jnp.linspace(sc.start[:2], sc.goal, 60)
+            assert float(jnp.min(jax.vmap(lambda p, s=sc: obstacle_clearance(s, p))(line))) < 0
+            hidden[name] += d < free - 0.5
+        assert int(sc.kind[0]) == BOX
+        np.testing.assert_allclose(np.asarray(sc.size[0, 2]), 0.05, atol=1e-6)
+        np.testing.assert_allclose(np.asarray(sc.pos[0, 2]), 0.05, atol=1e-6)
+    assert hidden == {"tall": 4, "low": 0}, hidden
+
+
 def test_dynamic_obstacle_moves_and_hits_a_standing_robot():
     # a sphere of radius 0.2 at (0, 1.5) walking at -0.5 m/s in y towards a robot at the origin:
     # contact when 1.5 - 0.5 t - 0.2 < robot_radius 0.25, i.e. t > 2.1 s

@@ -73,6 +73,7 @@ def run(args) -> int:
         sizes=args.sizes,
         resolution=args.res,
         blockers=args.blockers,
+        blocker_height=args.blocker_height,
         seconds=args.seconds,
         plan_hz=args.plan_hz,
         seed=args.seed,
@@ -211,6 +212,13 @@ def add_parser(sub) -> None:
         default=1,
         help="static obstacles put on each scene's start-goal segment, so the straight line is "
         "blocked (default 1; 0: the presets as they are, which keep a passage along it)",
+    )
+    p.add_argument(
+        "--blocker-height",
+        type=float,
+        default=0.0,
+        help="0 (default): blockers 0.6-1.0 m tall, which hide the goal from the head camera; "
+        "> 0: boxes this many m tall (0.1 keeps the goal in view, as DiPPeST assumes)",
     )
     p.add_argument("--res", type=_size, default=(100, 100), help="Table I's head camera WxH")
     p.add_argument("--seconds", type=float, default=30.0, help="simulated s an episode may take")

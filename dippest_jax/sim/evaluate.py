@@ -152,10 +152,13 @@ class SimEvalConfig:
     # blockers): the presets keep a passage along it free, so without them the straight line
     # reaches the goal; with them every method must detour
     blockers: int = 1
+    # 0: blockers of 0.6-1.0 m, which hide the goal from the head camera; > 0: boxes this many
+    # m tall (SceneConfig.blocker_height; 0.1 keeps the goal in the robot eye's view)
+    blocker_height: float = 0.0
     seconds: float = 30.0  # simulated time an episode may take
     plan_hz: float = 5.0  # planning frames a simulated second
     seed: int = 0
-    videos: int = 2  # episodes of each method on the first setting written as MP4
+    videos: int = 2  # episodes of each Table I cell (method and setting) written as MP4
     planner: PlannerKnobs = field(default_factory=PlannerKnobs)
     follower: FollowerConfig = field(default_factory=FollowerConfig)
     oracle: OracleConfig = field(default_factory=OracleConfig)
@@ -197,6 +200,9 @@ class SimEvalConfig:
         b = self.blockers
         if isinstance(b, bool) or not isinstance(b, int) or b < 0:
             raise ValueError(f"blockers: expected an int >= 0, got {b!r}")
+        bh = self.blocker_height
+        if isinstance(bh, bool) or not isinstance(bh, int | float) or not 0 <= bh < 10:
+            raise ValueError(f"blocker_height: expected 0 or a height in m (< 10), got {bh!r}")
         if not (self.seconds > 0 and self.plan_hz > 0):
             raise ValueError(
                 f"seconds, plan_hz: expected > 0, got {self.seconds!r}, {self.plan_hz!r}"
@@ -496,7 +502,9 @@ def cell_env(cfg: SimEvalConfig, cell: Cell):
     env_cfg = make_env(
         f"{mode}_{cell.setting}", view=cell.view, resolution=cell.resolution, max_time=cfg.seconds
     )
-    scene = dataclasses.replace(env_cfg.scene, blockers=cfg.blockers)
+    scene = dataclasses.replace(
+        env_cfg.scene, blockers=cfg.blockers, blocker_height=float(cfg.blocker_height)
+    )
     if cell.colourful:
         scene = dataclasses.replace(scene, **COLOURFUL)
     return dataclasses.replace(env_cfg, scene=scene)
@@ -855,13 +863,19 @@ def _guidance_line(g: dict | None) -> str:
     )
 
 
+def _blocker_words(cfg: dict) -> str:
+    h = cfg.get("blocker_height", 0.0)
+    return f" (boxes {h:g} m tall)" if cfg.get("blockers", 0) and h > 0 else ""
+
+
 def markdown(results: dict) -> str:
     cfg = results["config"]
     lines = [
         f"# Simulation evaluation ({cfg['world']} world), {results['date']}, {results['device']}",
         "",
         f"Episodes of {cfg['seconds']:g} s simulated, planning at {cfg['plan_hz']:g} Hz, "
-        f"{cfg.get('blockers', 0)} obstacle(s) on each start-goal line; success in % with the "
+        f"{cfg.get('blockers', 0)} obstacle(s) on each start-goal line"
+        f"{_blocker_words(cfg)}; success in % with the "
         "95 % interval in brackets. CA: no collision; GR: goal reached; mSR: their mean (the "
         "paper's); SR: reached without a collision.",
         "",
