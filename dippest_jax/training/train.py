@@ -263,12 +263,9 @@ def _warm_start_params(tc: TrainConfig, cfg: ModelConfig) -> dict:
             f"init_from: checkpoint {tc.init_from} has model config {theirs}, "
             f"but this TrainConfig's model is {mine}"
         )
-    want = jax.eval_shape(lambda: init_params(cfg, jax.random.key(0)))
-    got = jax.tree.map(lambda a: jax.ShapeDtypeStruct(np.shape(a), np.float32), params)
-    same = jax.tree.structure(want) == jax.tree.structure(got) and all(
-        a.shape == b.shape for a, b in zip(jax.tree.leaves(want), jax.tree.leaves(got), strict=True)
-    )
-    if not same:
+    # an image size can change a shape (a flatten-pooled encoder's conditioning width)
+    want = jax.tree.map(lambda a: tuple(a.shape), checkpoint.template(cfg))
+    if jax.tree.map(np.shape, params) != want:
         raise ValueError(
             f"init_from: checkpoint {tc.init_from}'s weights do not have this model's shapes"
         )
