@@ -18,6 +18,7 @@ import jax
 CONV_CHOICES = ("xla", "matmul", "pallas")  # the U-Net's 1-D convolutions / the whole step
 ENCODER_CONV_CHOICES = ("xla", "matmul")  # the image encoder's 2-D convolutions
 TRACKER_CHOICES = ("jax", "pallas")  # Lucas-Kanade tracking
+BAND_CHOICES = ("xla", "pallas")  # the guidance's band steps
 DTYPES = ("float32", "bfloat16", "float16")
 
 # "auto" picks GEMM convolutions on GPU up to this many path points per U-Net call (batch x
@@ -34,6 +35,15 @@ AUTO_MATMUL_MAX_ROWS = 131_072
 # unrolling 4 or 64 was within 10 % of 16. On the CPU they are within noise and unrolling only
 # lengthens compiling, so there it stays 1.
 AUTO_BAND_UNROLL = 16
+# The wavefront of a model with propagated fields (LocalConfig.propagate sweeps) stops once its
+# fields stop changing, checked every this many sweeps (unrolled between checks): the same
+# fields bit for bit, in about a route's length of sweeps instead of all of them, with one loop
+# trip per group instead of per sweep (networks.wavefront). 0: every sweep, one a scan step.
+AUTO_WAVE_CHECK = 8
+# The guidance's band steps on a GPU: "xla" (a loop of small kernels, unrolled band_unroll at a
+# time) or "pallas" (a path's whole descent in one program of one kernel,
+# dippest_jax.diffusion.band_pallas; horizons that are not a power of two fall back to "xla")
+AUTO_BAND_IMPL = "xla"
 # ... and the fused Pallas step (where the call can take it) up to this many path points: at the
 # DiPPeST frame of one environment (4 candidates of 64 points) 3.37 against 3.90 ms DDIM-10 and
 # 21.6 against 28.9 ms DDPM-100 on an H100 (docs/benchmarks.md)
@@ -86,8 +96,11 @@ class ExecConfig:
     convolutions, "xla" or "matmul"; tracker: Lucas-Kanade tracking in "jax" (vmapped XLA) or
     "pallas" (one kernel); "auto" resolves each from the backend and the call's size
     (:meth:`resolve`). dtype: the networks' compute dtype (None: the model config's). unroll:
-    the denoising scan's unroll factor. hoist_film: compute every step's FiLM vectors before
-    the loop (they do not depend on x_t). kernels: the fused step's launch (:class:`KernelConfig`).
+    the denoising scan's unroll factor. band_unroll: the guidance's band steps' unroll factor.
+    wave_check: the wavefront's early stop, every this many sweeps (0: none; the same fields
+    either way). band_impl: the band steps in "xla" or one "pallas" kernel a path. hoist_film:
+    compute every step's FiLM vectors before the loop (they do not depend on x_t). kernels: the
+    fused step's launch (:class:`KernelConfig`).
     bucket_group: DiPPeST's batched step with a horizon bucket per environment sorts the
     environments by bucket and samples them in groups of this many, each group only at the
     buckets its environments need (a vmap of the one-environment step, None, samples every
@@ -100,6 +113,8 @@ class ExecConfig:
     dtype: str | None = None
     unroll: int = 1
     band_unroll: int | str = "auto"
+    wave_check: int | str = "auto"
+    band_impl: str = "auto"
     hoist_film: bool = True
     kernels: KernelConfig = field(default_factory=KernelConfig)
     bucket_group: int | None = 256
@@ -109,6 +124,7 @@ class ExecConfig:
             ("conv", CONV_CHOICES),
             ("encoder_conv", ENCODER_CONV_CHOICES),
             ("tracker", TRACKER_CHOICES),
+            ("band_impl", BAND_CHOICES),
         ):
             v = getattr(self, name)
             if v != "auto" and v not in choices:
@@ -120,6 +136,9 @@ class ExecConfig:
         b = self.band_unroll
         if b != "auto" and (isinstance(b, bool) or not isinstance(b, int) or b < 1):
             raise ValueError(f"exec.band_unroll: expected 'auto' or an int >= 1, got {b!r}")
+        v = self.wave_check
+        if v != "auto" and (isinstance(v, bool) or not isinstance(v, int) or v < 0):
+            raise ValueError(f"exec.wave_check: expected 'auto' or an int >= 0, got {v!r}")
         if self.conv == "pallas" and not self.hoist_film:
             raise ValueError("exec.conv: 'pallas' needs hoist_film=True (it reads the FiLM table)")
         g = self.bucket_group
@@ -133,7 +152,10 @@ class ExecConfig:
 
     @property
     def resolved(self) -> bool:
-        return "auto" not in (self.conv, self.encoder_conv, self.tracker, self.band_unroll)
+        return "auto" not in (
+            self.conv, self.encoder_conv, self.tracker, self.band_unroll, self.wave_check,
+            self.band_impl,
+        )  # fmt: skip
 
     def resolve(
         self,
@@ -148,8 +170,8 @@ class ExecConfig:
         fused step. On a GPU: conv "pallas" up to AUTO_PALLAS_MAX_ROWS where allowed, else
         "matmul" up to AUTO_MATMUL_MAX_ROWS, else "xla"; encoder_conv "matmul" for one image,
         else "xla"; tracker "pallas"; band_unroll AUTO_BAND_UNROLL. Elsewhere "xla", "jax"
-        (Pallas' interpreter is slow) and 1.
-        Concrete choices are kept."""
+        (Pallas' interpreter is slow) and 1. wave_check AUTO_WAVE_CHECK everywhere; band_impl
+        AUTO_BAND_IMPL on a GPU, else "xla". Concrete choices are kept."""
         gpu = (backend or jax.default_backend()) == "gpu"
         conv, enc, trk = self.conv, self.encoder_conv, self.tracker
         if conv == "auto":
@@ -166,7 +188,14 @@ class ExecConfig:
         band = self.band_unroll
         if band == "auto":
             band = AUTO_BAND_UNROLL if gpu else 1
-        return self.replace(conv=conv, encoder_conv=enc, tracker=trk, band_unroll=band)
+        wave = AUTO_WAVE_CHECK if self.wave_check == "auto" else self.wave_check
+        bimpl = self.band_impl
+        if bimpl == "auto":
+            bimpl = AUTO_BAND_IMPL if gpu else "xla"
+        return self.replace(
+            conv=conv, encoder_conv=enc, tracker=trk, band_unroll=band, wave_check=wave,
+            band_impl=bimpl,
+        )  # fmt: skip
 
 
 def check_exec(value, name: str = "exec") -> ExecConfig:

@@ -6,6 +6,8 @@ iterations at a time, and the four bilinear taps gathered in one ``take`` from t
 field. On the 2-core CPU they are within noise of one another (2026-12-20); on an H200 unrolling
 16 made the loop 5.2x faster for 4 paths (docs/speedups.md), so the library now unrolls it on a
 GPU (``ExecConfig.band_unroll``); "library" here is ``descend``'s one-at-a-time default.
+"pallas" is the whole loop in one kernel a path (``ExecConfig.band_impl="pallas"``,
+``dippest_jax.diffusion.band_pallas``; in Pallas' interpreter off a GPU, slow).
 
     python experiments/bench_descend.py --batches 4,4096 --unrolls 4,16,64 \
         --out out/bench_descend.json
@@ -63,6 +65,7 @@ def variants(g, unrolls):
 
     lib, one = body_of(G._sample_bilinear), body_of(one_gather)
     out = {"library (fori_loop)": lambda f, p: G.descend(g, f, p)}
+    out["pallas (one kernel a path)"] = lambda f, p: G.descend(g, f, p, impl="pallas")
     for k in unrolls:
         out[f"unroll {k}"] = lambda f, p, k=k: lib(f, p, k)
     out["one gather"] = lambda f, p: one(f, p, 1)

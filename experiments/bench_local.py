@@ -212,6 +212,8 @@ def _exec_record(ex) -> dict:
         dtype=ex.dtype or "model",
         unroll=ex.unroll,
         band_unroll=ex.band_unroll,
+        wave_check=ex.wave_check,
+        band_impl=ex.band_impl,
         hoist_film=ex.hoist_film,
         kernels=ex.kernels.__dict__,
     )

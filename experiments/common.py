@@ -59,6 +59,19 @@ def add_exec_args(p: argparse.ArgumentParser) -> None:
         help="the guidance's band-step loop's unroll factor ('auto': 16 on a GPU, else 1)",
     )
     g.add_argument(
+        "--band-impl",
+        default="auto",
+        choices=("auto", "xla", "pallas"),
+        help="the guidance's band steps as XLA loops or one Pallas kernel a path (GPU)",
+    )
+    g.add_argument(
+        "--wave-check",
+        default="auto",
+        type=lambda v: v if v == "auto" else int(v),
+        help="the wavefront's early stop, checked every this many sweeps (0: all sweeps, one a "
+        "scan step; the same fields either way; 'auto': 8)",
+    )
+    g.add_argument(
         "--film-in-loop",
         action="store_true",
         help="compute FiLM vectors inside the loop instead of before it",
@@ -117,6 +130,8 @@ def exec_config(args):
         dtype=args.dtype,
         unroll=args.unroll,
         band_unroll=args.band_unroll,
+        wave_check=args.wave_check,
+        band_impl=args.band_impl,
         hoist_film=not args.film_in_loop,
         kernels=kc,
     )

@@ -60,6 +60,62 @@ def test_band_step_pushes_a_path_out_of_an_obstacle_and_holds_the_endpoints():
                                atol=1e-4)  # fmt: skip
 
 
+def test_the_band_kernel_takes_the_loops_steps():
+    """band_pallas.descend (ExecConfig.band_impl "pallas"; Pallas' interpreter here) moves the
+    points as guidance.descend does, with the progress term, a traced scale, batched; a
+    horizon that is not a power of two falls back to the loop; a field without the channels
+    the guidance reads is an error."""
+    from dippest_jax.diffusion import band_pallas
+
+    rng = np.random.default_rng(0)
+    t = jnp.linspace(0.0, 1.0, 32)[:, None]
+    path = jnp.array([10.0, 20.0]) * (1 - t) + jnp.array([85.0, 70.0]) * t
+    paths = jnp.stack([path, path + 2.0, path - 3.0])
+    scales = jnp.array([2.0, 0.5, 1.0])
+    for progress, c in ((0.0, 2), (30.0, 8)):
+        g = GuidanceConfig(scale=2.0, iters=24, progress=progress, progress_cap=1.0)
+        field = jnp.asarray(rng.normal(0.0, 0.02, (60, 80, c)).astype(np.float32))
+        ref = jax.vmap(lambda p, s, g=g, f=field: descend(g, f, p, s))(paths, scales)
+        band = lambda p, s, g=g, f=field: descend(g, f, p, s, impl="pallas")
+        got = jax.jit(jax.vmap(band))(paths, scales)
+        np.testing.assert_allclose(np.asarray(got), np.asarray(ref), atol=1e-4)
+        assert float(jnp.max(jnp.abs(ref - paths))) > 0.1  # the band did move the points
+    odd = path[:30]
+    np.testing.assert_array_equal(
+        np.asarray(descend(g, field, odd, impl="pallas")), np.asarray(descend(g, field, odd))
+    )
+    with pytest.raises(ValueError, match="field: expected 8 channels"):
+        band_pallas.descend(g, field[..., :2], path)
+    with pytest.raises(ValueError, match="impl"):
+        descend(g, field, path, impl="cuda")
+
+
+def test_guided_planning_with_the_band_kernel_equals_the_loop(tiny):
+    from dippest_jax.exec import ExecConfig
+
+    cfg, params = tiny
+    free = _block_map()
+    img = np.repeat(np.where(free, 255, 0).astype(np.uint8)[None, ..., None], 3, -1)
+    s, g = np.float32([[20, 52]]), np.float32([[80, 52]])
+    keys = jax.random.split(jax.random.key(2), 1)
+    planner = Planner(cfg, params, "tiny", horizon_buckets=(16, 32))
+    out = {}
+    for impl in ("xla", "pallas"):
+        out[impl] = np.asarray(
+            planner.plan(
+                img,
+                s,
+                g,
+                keys,
+                guidance=30.0,
+                num_samples=2,
+                horizon=32,
+                exec=ExecConfig(band_impl=impl),
+            ).samples  # fmt: skip
+        )
+    np.testing.assert_allclose(out["pallas"], out["xla"], atol=1e-3)
+
+
 def test_guided_eps_gives_the_moved_clean_path():
     sched = make_scheduler("ddim", 10)
     t = sched.timesteps[3]

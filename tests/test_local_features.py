@@ -291,6 +291,28 @@ def test_the_wavefront_finds_least_cost_distances_around_walls():
     assert 8 + 4 < d[0, 4] < 100  # the far side, through the gap in the bottom row
 
 
+def test_the_wavefront_early_stop_gives_every_sweeps_fields_bit_for_bit():
+    """wavefront(..., check=k) (ExecConfig.wave_check) stops once a group of k sweeps changes
+    nothing: the fields of all the sweeps exactly, converged or cut short, batched, and the
+    same gradient."""
+    from dippest_jax.model.networks import wavefront
+
+    rng = np.random.default_rng(3)
+    cost = rng.uniform(0.02, 0.2, (3, 20, 20, 8)).astype(np.float32)
+    cost[:, 2:18, 9] = 30.0  # a wall with gaps at both ends
+    cost = jnp.asarray(cost)
+    seeds = jnp.asarray(rng.integers(0, 20, (3, 2, 2)))
+    for sweeps in (5, 13, 64):  # cut short (nothing converged), nearly, and converged
+        ref = np.asarray(wavefront(cost, seeds, sweeps))
+        for check in (1, 4, 8, 16):
+            got = jax.jit(lambda c, s, n=sweeps, k=check: wavefront(c, s, n, k))(cost, seeds)
+            np.testing.assert_array_equal(np.asarray(got), ref, err_msg=f"{sweeps} {check}")
+    one = np.asarray(wavefront(cost[1:2], seeds[1:2], 64, 8))
+    np.testing.assert_array_equal(one[0], np.asarray(wavefront(cost, seeds, 64, 8))[1])
+    grad = lambda k: np.asarray(jax.grad(lambda c: wavefront(c, seeds, 64, k).sum())(cost))
+    np.testing.assert_array_equal(grad(8), grad(0))
+
+
 def test_trace_route_follows_the_least_cost_route_to_the_goal():
     """networks.trace_route: the chain of each cell's best neighbour toward the goal, traced by
     doubling, equals a step-by-step NumPy descent; the route's step costs add up to d_goal at

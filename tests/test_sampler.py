@@ -187,7 +187,12 @@ def test_exec_auto_resolves_per_backend(tiny, rng):
 
 def test_exec_auto_on_gpu_depends_on_the_call_size():
     from dippest_jax.diffusion.sampler import pallas_ok
-    from dippest_jax.exec import AUTO_MATMUL_MAX_ROWS, AUTO_PALLAS_MAX_ROWS
+    from dippest_jax.exec import (
+        AUTO_BAND_IMPL,
+        AUTO_MATMUL_MAX_ROWS,
+        AUTO_PALLAS_MAX_ROWS,
+        AUTO_WAVE_CHECK,
+    )
     from dippest_jax.model import make_config
     from dippest_jax.planning.dippest import DiPPeSTConfig, batch_exec
 
@@ -208,9 +213,16 @@ def test_exec_auto_on_gpu_depends_on_the_call_size():
     assert ExecConfig().resolve(64, 2, False, "gpu").encoder_conv == "xla"
     cpu = ExecConfig().resolve(64, 1, True, "cpu")
     assert (cpu.conv, cpu.encoder_conv, cpu.tracker, cpu.band_unroll) == ("xla", "xla", "jax", 1)
+    assert (cpu.wave_check, cpu.band_impl) == (AUTO_WAVE_CHECK, "xla")
+    assert (gpu.wave_check, gpu.band_impl) == (AUTO_WAVE_CHECK, AUTO_BAND_IMPL)
     assert ExecConfig(band_unroll=4).resolve(64, 1, False, "gpu").band_unroll == 4
+    assert ExecConfig(wave_check=0, band_impl="pallas").resolve(64, 1, False, "cpu").resolved
     with pytest.raises(ValueError, match="exec.band_unroll"):
         ExecConfig(band_unroll=0)
+    with pytest.raises(ValueError, match="exec.wave_check"):
+        ExecConfig(wave_check=-1)
+    with pytest.raises(ValueError, match="exec.band_impl"):
+        ExecConfig(band_impl="cuda")
     mcfg = make_config(width=32, down_dims=(64, 128, 256), step_embed_dim=64)  # the shipped size
     assert pallas_ok(mcfg, 64) and pallas_ok(mcfg, (32, 64, 128))
     assert not pallas_ok(mcfg, 192) and not pallas_ok(mcfg, (64, 96))  # not powers of two

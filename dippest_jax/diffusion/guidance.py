@@ -277,13 +277,22 @@ def sample_scales(g: GuidanceConfig, num_samples: int) -> np.ndarray | None:
 
 
 def descend(
-    g: GuidanceConfig, field: jax.Array, p: jax.Array, scale=None, unroll: int = 1
-) -> jax.Array:
+    g: GuidanceConfig, field: jax.Array, p: jax.Array, scale=None, unroll: int = 1,
+    impl: str = "xla",
+) -> jax.Array:  # fmt: skip
     """``g.iters`` band steps of the module docstring, first and last point held:
     field [H, W, 2] (:func:`gradient_field`), or [H, W, 8] with ``g.progress`` (then
     :func:`route_fields` follows), p [T, 2] pixels -> [T, 2] pixels; ``scale`` (a traced
     scalar) in place of ``g.scale``. ``unroll``: the loop's unroll factor (the same result;
-    ``ExecConfig.band_unroll``)."""
+    ``ExecConfig.band_unroll``). ``impl`` "pallas": the whole loop in one kernel
+    (:mod:`dippest_jax.diffusion.band_pallas`, ``ExecConfig.band_impl``; the same steps, up to
+    float rounding) where T is a power of two, else this loop."""
+    if impl == "pallas" and p.shape[0] >= 2 and p.shape[0] & (p.shape[0] - 1) == 0:
+        from dippest_jax.diffusion import band_pallas
+
+        return band_pallas.descend(g, field, p, scale)
+    if impl not in ("xla", "pallas"):
+        raise ValueError(f"impl: expected 'xla' or 'pallas', got {impl!r}")
     scale = g.scale if scale is None else scale
     t = p.shape[0]
     tau = jnp.arange(1, t - 1, dtype=jnp.float32) / max(t - 1, 1)
@@ -300,13 +309,15 @@ def descend(
     return jax.lax.fori_loop(0, g.iters, body, p, unroll=max(1, min(unroll, g.iters)))
 
 
-def guide_eps(g: GuidanceConfig, field, x0, x_t, a_t, to_px, to_net, scale=None, unroll=1):
+def guide_eps(
+    g: GuidanceConfig, field, x0, x_t, a_t, to_px, to_net, scale=None, unroll=1, impl="xla"
+):
     """The guided noise estimate eps' of the module docstring (network frame). field: the cost
     map's :func:`gradient_field`; x0: the scheduler's clean-path estimate at this step
     (:func:`dippest_jax.diffusion.schedulers.pred_x0`); to_px / to_net map [T, 2] between the
     network frame and the field's pixels; scale: this sample's (:func:`sample_scales`);
-    unroll: :func:`descend`'s."""
-    x0_new = to_net(descend(g, field, to_px(x0), scale, unroll))
+    unroll, impl: :func:`descend`'s."""
+    x0_new = to_net(descend(g, field, to_px(x0), scale, unroll, impl))
     return (x_t - jnp.sqrt(a_t) * x0_new) / jnp.sqrt(1.0 - a_t)
 
 

@@ -208,8 +208,9 @@ def _update(model_cfg, scfg, solver, sched, coef, start, goal, field, xc, eps, i
         a_t = sched.alphas_cumprod[t]
         x0 = x0_estimate(sched, step_coefficients(sched, t), eps, x)
         guided = guide_eps(
-            scfg.guidance, field, x0, x, a_t, to_px, to_net, scale, scfg.exec.band_unroll
-        )
+            scfg.guidance, field, x0, x, a_t, to_px, to_net, scale, scfg.exec.band_unroll,
+            scfg.exec.band_impl,
+        )  # fmt: skip
         eps = guided if scale is None else jnp.where(scale > 0, guided, eps)
     x, carry = solver.apply(sched, carry, i, x, eps, noise, coef)
     x = _pin(scfg, start, goal, x)
@@ -391,8 +392,9 @@ def sample(
     enc_cfg = with_exec_dtype(model_cfg, ex)
     per = scfg.guidance.per_sample_routes
     cond, local_maps, *route = encode_problem(
-        enc_cfg, params, images, starts, goals, ex.encoder_conv, with_costs=per
-    )
+        enc_cfg, params, images, starts, goals, ex.encoder_conv, with_costs=per,
+        wave_check=ex.wave_check,
+    )  # fmt: skip
     return sample_from_cond(
         model_cfg, scfg.replace(exec=ex), params, cond, starts, goals, keys, costs, local_maps,
         route_costs=route[0] if per else None,
@@ -468,13 +470,14 @@ def sample_from_cond(
             check_array("route_costs[1]", route_costs[1], 3, (cond.shape[0], 2, 2))
     g = scfg.guidance
     per = g.per_sample_routes
+    ex = scfg.exec if scfg.exec.resolved else resolve_exec(model_cfg, scfg, cond.shape[0])
+    scfg = scfg.replace(exec=ex)
     # per problem, or per sample ([S, ...] inside the batch's map) with per-sample routes
     each = (lambda f: jax.vmap(jax.vmap(f))) if per else jax.vmap
     if per:  # each sample's own local map [B, S, h, w, C] from perturbed costs
         sweeps = model_cfg.local.propagate
-        local_maps, d, cost = jax.vmap(partial(_rerouted_maps, g, scfg.num_samples, sweeps))(
-            keys, local_maps.astype(jnp.float32), *route_costs
-        )
+        reroute = partial(_rerouted_maps, g, scfg.num_samples, sweeps, ex.wave_check)
+        local_maps, d, cost = jax.vmap(reroute)(keys, local_maps.astype(jnp.float32), *route_costs)
         warm = g.route_warm_steps(scfg.steps)
         if warm is not None and init_paths is None:  # each sample from its own route
             init_paths = jax.vmap(
@@ -488,8 +491,6 @@ def sample_from_cond(
         if g.route > 0:
             valley = each(lambda m: route_cost(m, hw))(local_maps.astype(jnp.float32))
             costs = costs + g.route * valley
-    ex = scfg.exec if scfg.exec.resolved else resolve_exec(model_cfg, scfg, cond.shape[0])
-    scfg = scfg.replace(exec=ex)
     model_cfg = with_exec_dtype(model_cfg, ex)
     sched = make_sampler_scheduler(scfg)
     solver = sampler_solver(scfg)
@@ -508,7 +509,9 @@ def sample_from_cond(
 ROUTE_NOISE_STREAM = 0x726F75
 
 
-def _rerouted_maps(g: GuidanceConfig, num_samples: int, sweeps: int, key, local_map, cost, seeds):
+def _rerouted_maps(
+    g: GuidanceConfig, num_samples: int, sweeps: int, check: int, key, local_map, cost, seeds
+):
     """One problem's local map [h, w, C], step costs [h, w, 8] and seeds [2, 2] -> each
     sample's local map [S, h, w, C], its fields from the costs times exp(``route_noise``)
     (:func:`dippest_jax.diffusion.guidance.route_noise`; the first sample's unperturbed), the
@@ -517,7 +520,7 @@ def _rerouted_maps(g: GuidanceConfig, num_samples: int, sweeps: int, key, local_
     n = route_noise(g, jax.random.fold_in(key, ROUTE_NOISE_STREAM), num_samples, h, w)
     c = cost[None].astype(jnp.float32) * jnp.exp(n)[..., None]
     maps = jnp.broadcast_to(local_map[None], (num_samples,) + local_map.shape)
-    d = wavefront(c, jnp.broadcast_to(seeds[None], (num_samples, 2, 2)), sweeps)
+    d = wavefront(c, jnp.broadcast_to(seeds[None], (num_samples, 2, 2)), sweeps, check)
     return with_fields(maps, d), d, c
 
 

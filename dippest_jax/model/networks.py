@@ -180,29 +180,59 @@ def _relax(d, steps, with_best: bool = False):
     return (m, best) if with_best else jnp.minimum(d, m)
 
 
-def _wave_forward(steps, seeds, sweeps: int):
+def _sweep(d, steps, n: int):
+    """``n`` sweeps of :func:`_relax`, unrolled."""
+    for _ in range(n):
+        d = _relax(d, steps)
+    return d
+
+
+def _wave_forward(steps, seeds, sweeps: int, check: int = 0):
     """steps [B, 8, h, w], seeds [B, S, 2] -> (d, d0), each [B, S, h, w]: the fields after
-    ``sweeps`` sweeps, and where they started (0 at the seeds, FIELD_BIG elsewhere)."""
+    ``sweeps`` sweeps, and where they started (0 at the seeds, FIELD_BIG elsewhere).
+
+    ``check`` > 0: the sweeps run ``check`` at a time (unrolled) in a while loop that stops
+    after the first group that changed no cell. A sweep only lowers distances, so a group
+    that changed nothing reached the fixed point, where every later sweep changes nothing
+    either: the fields are the ``sweeps``-sweep fields exactly, bit for bit, in fewer sweeps
+    (about a route's length in cells) and fewer loop trips (each a device round trip on a
+    GPU). ``check`` 0: one sweep an iteration of a ``lax.scan``, all ``sweeps`` of them."""
     h, w = steps.shape[-2:]
     yy = jnp.arange(h)[None, None, :, None]
     xx = jnp.arange(w)[None, None, None, :]
     at = (yy == seeds[:, :, 1, None, None]) & (xx == seeds[:, :, 0, None, None])
     d0 = jnp.where(at, 0.0, FIELD_BIG).astype(jnp.float32)
-    d, _ = jax.lax.scan(lambda d, _: (_relax(d, steps), None), d0, None, length=sweeps)
+    if check <= 0:
+        d, _ = jax.lax.scan(lambda d, _: (_relax(d, steps), None), d0, None, length=sweeps)
+        return jnp.minimum(d, FIELD_BIG), d0
+    groups, rest = divmod(sweeps, check)
+
+    def cond(state):
+        i, _, changed = state
+        return (i < groups) & changed
+
+    def body(state):
+        i, d, _ = state
+        new = _sweep(d, steps, check)
+        return i + 1, new, jnp.any(new < d)
+
+    _, d, changed = jax.lax.while_loop(cond, body, (jnp.int32(0), d0, jnp.bool_(True)))
+    if rest:  # the sweeps a whole group would overrun, only while the fields still change
+        d = jax.lax.cond(changed, lambda d: _sweep(d, steps, rest), lambda d: d, d)
     return jnp.minimum(d, FIELD_BIG), d0
 
 
-@functools.partial(jax.custom_vjp, nondiff_argnums=(2,))
-def _wave(steps, seeds, sweeps: int):
-    return _wave_forward(steps, seeds, sweeps)[0]
+@functools.partial(jax.custom_vjp, nondiff_argnums=(2, 3))
+def _wave(steps, seeds, sweeps: int, check: int = 0):
+    return _wave_forward(steps, seeds, sweeps, check)[0]
 
 
-def _wave_fwd(steps, seeds, sweeps):
-    d, d0 = _wave_forward(steps, seeds, sweeps)
+def _wave_fwd(steps, seeds, sweeps, check):
+    d, d0 = _wave_forward(steps, seeds, sweeps, check)
     return d, (steps, seeds, d, d0)
 
 
-def _wave_bwd(sweeps, res, g):
+def _wave_bwd(sweeps, check, res, g):
     """The exact gradient without the sweeps' intermediates: a converged cell's distance is its
     parent's plus the step between them, so a step's cost receives the upstream gradient of
     every cell below it in the least-cost tree (the subtree sums, gathered by ``sweeps`` sweeps
@@ -229,7 +259,7 @@ def _wave_bwd(sweeps, res, g):
 _wave.defvjp(_wave_fwd, _wave_bwd)
 
 
-def wavefront(cost, seeds, sweeps: int) -> jax.Array:
+def wavefront(cost, seeds, sweeps: int, check: int = 0) -> jax.Array:
     """cost [B, h, w] or [B, h, w, 8] > 0, seeds [B, S, 2] int cells (x = column, y = row) ->
     [B, h, w, S]: for each seed the least cost of an 8-connected path from it to every cell.
     With cost [B, h, w] a step costs the mean of its two cells' costs times its length (1, or
@@ -239,8 +269,10 @@ def wavefront(cost, seeds, sweeps: int) -> jax.Array:
     ``sweeps`` Bellman-Ford sweeps (each relaxes every cell from its 8 neighbours at once):
     exact for every cell whose least-cost path has at most ``sweeps`` steps; cells not reached
     stay at ``FIELD_BIG``. Differentiable in ``cost``, with a gradient that keeps nothing of the
-    sweeps (``_wave_bwd``)."""
-    d = _wave(_wave_steps(cost), seeds.astype(jnp.int32), sweeps)
+    sweeps (``_wave_bwd``). ``check`` > 0 stops early once the fields stop changing, checked
+    every ``check`` sweeps, with the same result (an execution choice: ``ExecConfig.wave_check``;
+    :func:`_wave_forward`)."""
+    d = _wave(_wave_steps(cost), seeds.astype(jnp.int32), sweeps, check)
     return jnp.moveaxis(d, 1, 3)
 
 
@@ -321,6 +353,8 @@ class LocalHead(nn.Module):
     # with ``cfg.propagate``: also return the learned step costs [B, h, w, 8] the wavefront
     # read (what the sampler's per-sample routes perturb); ignored without it
     with_cost: bool = False
+    # the wavefront's early stop (:func:`wavefront`'s ``check``; the same fields for any value)
+    wave_check: int = 0
 
     @nn.compact
     def __call__(self, maps, seeds=None, image=None):
@@ -358,7 +392,7 @@ class LocalHead(nn.Module):
             # 0.05 at the start, about a cell's cost in FIELD_NORM units
             head = nn.Dense(8, bias_init=nn.initializers.constant(-3.0), name="cost")
             cost = nn.softplus(head(cost_in)) + 1e-3
-            d = wavefront(cost, seeds, c.propagate)
+            d = wavefront(cost, seeds, c.propagate, self.wave_check)
             out = (with_fields(y, d), (d if c.fields else None))
             return out + (cost,) if self.with_cost else out
         fields = nn.Dense(2, name="fields")(y) if c.fields else None

@@ -251,7 +251,9 @@ def _encode(cfg: DiPPeSTConfig, params, frame, start_px, goal_px):
     s = pixels_to_net(cfg.model, start_px[None], cfg.frame_hw)
     g = pixels_to_net(cfg.model, goal_px[None], cfg.frame_hw)
     model = with_exec_dtype(cfg.model, ex)
-    cond, local_map = encode_problem(model, params, img, s, g, ex.encoder_conv)
+    cond, local_map = encode_problem(
+        model, params, img, s, g, ex.encoder_conv, wave_check=ex.wave_check
+    )
     return cond[0], None if local_map is None else local_map[0]
 
 
