@@ -62,9 +62,9 @@ def test_band_step_pushes_a_path_out_of_an_obstacle_and_holds_the_endpoints():
 
 def test_the_band_kernel_takes_the_loops_steps():
     """band_pallas.descend (ExecConfig.band_impl "pallas"; Pallas' interpreter here) moves the
-    points as guidance.descend does, with the progress term, a traced scale, batched; a
-    horizon that is not a power of two falls back to the loop; a field without the channels
-    the guidance reads is an error."""
+    points as guidance.descend does, with the progress term, a traced scale, batched, and on
+    a horizon that is not a power of two (padded inside); a field without the channels the
+    guidance reads is an error."""
     from dippest_jax.diffusion import band_pallas
 
     rng = np.random.default_rng(0)
@@ -80,10 +80,11 @@ def test_the_band_kernel_takes_the_loops_steps():
         got = jax.jit(jax.vmap(band))(paths, scales)
         np.testing.assert_allclose(np.asarray(got), np.asarray(ref), atol=1e-4)
         assert float(jnp.max(jnp.abs(ref - paths))) > 0.1  # the band did move the points
-    odd = path[:30]
-    np.testing.assert_array_equal(
-        np.asarray(descend(g, field, odd, impl="pallas")), np.asarray(descend(g, field, odd))
-    )
+    odd = path[:24]  # 24 points: padded to 32 in the kernel
+    np.testing.assert_allclose(
+        np.asarray(descend(g, field, odd, impl="pallas")), np.asarray(descend(g, field, odd)),
+        atol=1e-4,
+    )  # fmt: skip
     with pytest.raises(ValueError, match="field: expected 8 channels"):
         band_pallas.descend(g, field[..., :2], path)
     with pytest.raises(ValueError, match="impl"):
