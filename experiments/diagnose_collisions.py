@@ -1,7 +1,8 @@
 """Where DiPPeST's closed-loop episodes touch an obstacle, and what the frames before planned
 (the kinematic world of ``dippest eval-sim``, its scenes and seeds): for each episode, the first
 frame at which the robot's disc touches an obstacle, and for that frame and the three before it
-the robot's clearance, the planner's validity flag, the smallest clearance of the local plan's
+the robot's clearance and its nearest obstacle (0: the blocker on the start-goal line), the
+planner's validity flag, the smallest clearance of the local plan's
 floor points (deprojected with the depth image) and the clearance of its last point, the local
 goal. A plan through an obstacle's footprint has a clearance <= 0.
 
@@ -26,6 +27,10 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", type=int, default=60, help="frames to run (5 a simulated s)")
     ap.add_argument("--setting", default="static_medium")
     ap.add_argument("--blockers", type=int, default=1)
+    ap.add_argument("--blocker-height", type=float, default=0.0, help="as dippest eval-sim's")
+    ap.add_argument("--margin", type=float, default=0.0, help="as dippest eval-sim's (m)")
+    ap.add_argument("--fallback", choices=("keep", "stop"), default="keep")
+    ap.add_argument("--check-region", choices=("roi", "frame"), default="roi")
     ap.add_argument(
         "--guidance", type=frame_guidance_spec, default="none", help="'recorded', 'none' or a scale"
     )
@@ -34,6 +39,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     import jax
+    import jax.numpy as jnp
 
     from dippest_jax.planning.planner import load_planner
     from dippest_jax.sim import evaluate as E
@@ -50,7 +56,11 @@ def main(argv=None) -> int:
         settings=(args.setting,),
         ablations=(),
         blockers=args.blockers,
-        planner=E.PlannerKnobs(guidance=args.guidance),
+        blocker_height=args.blocker_height,
+        margin=args.margin,
+        planner=E.PlannerKnobs(
+            guidance=args.guidance, fallback=args.fallback, check_region=args.check_region
+        ),
     )
     planner = load_planner(args.checkpoint)
     cell = E.Cell("dippest", args.setting)
@@ -69,7 +79,18 @@ def main(argv=None) -> int:
     def clear_at(scene, time, xy):
         return jax.vmap(obstacle_clearance, (None, 0))(scene_at(scene, time), xy)
 
+    def nearest_at(scene, time, xy):  # the index of the obstacle nearest xy [2]
+        sc = scene_at(scene, time)
+        one = lambda i: obstacle_clearance(
+            sc.replace(active=sc.active & (jnp.arange(n_obs) == i)), xy
+        )
+        return jnp.argmin(jax.vmap(one)(jnp.arange(n_obs)))
+
+    n_obs = envs.scene.active.shape[-1]
     per_frame = jax.vmap(clear_at, (None, 0, 0))  # over frames
+    nearest_all = np.asarray(
+        jax.vmap(jax.vmap(nearest_at, (None, 0, 0)))(envs.scene, t, pose[..., :2])
+    )
     robot_all = np.asarray(jax.vmap(per_frame)(envs.scene, t, pose[..., None, :2]))[..., 0]
     plan_all = np.asarray(jax.vmap(per_frame)(envs.scene, t, pxy))
     for e in range(n):
@@ -88,6 +109,7 @@ def main(argv=None) -> int:
                         "valid": bool(valid[e, f]),
                         "plan_min_clearance_m": round(min(plan), 3),
                         "local_goal_clearance_m": round(plan[-1], 3),
+                        "obstacle": int(nearest_all[e, f]),  # the nearest (0: the blocker)
                     }
                 )
         row["frames"] = frames
@@ -108,6 +130,8 @@ def main(argv=None) -> int:
         ),
         "robot_radius_m": radius,
     }
+    blocker = [r for r in hits if r["frames"][-1]["obstacle"] == 0]
+    summary["first_contact_with_the_blocker"] = len(blocker)
     print(summary)
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)

@@ -134,3 +134,63 @@ def test_frame_size_must_match_the_camera(tiny, one_level):
 
     bad = ["video", "--planner", "dippest", "--env", "policy_static_medium", "--policy", "/nope"]
     assert main(bad) == 2  # a policy world's missing policy is named before any work
+
+
+def test_the_depth_margin_widens_obstacles_on_the_floor(tiny):
+    """sim.margin.inflate (PlannedConfig.margin): with the depth image, the floor pixels whose
+    points lie within the margin of an obstacle's footprint take the obstacles' colour, and
+    no others; margin 0 leaves the image as it is; the closed loop's planner_view applies it."""
+    from dippest_jax.sim.margin import inflate, obstacle_pixels
+    from dippest_jax.sim.planned import planner_view
+    from mjx_env.kinematic import head_camera_pose, obstacle_clearance
+    from mjx_env.registry import make_env
+
+    env = make_env("kinematic_static_medium")
+    env = dataclasses.replace(env, scene=dataclasses.replace(env.scene, blockers=1,
+                                                             blocker_height=0.1))  # fmt: skip
+    st = reset(env, jax.random.key(0))
+    rgb, depth = observe(env, st)
+    pose = head_camera_pose(env, st)
+    same, obst = inflate(env.camera, pose, rgb, depth, 0.0)
+    np.testing.assert_array_equal(np.asarray(same), np.asarray(rgb))
+    out, grown = inflate(env.camera, pose, rgb, depth, 0.3)
+    _, floor, pts = obstacle_pixels(env.camera, pose, depth)
+    clear = np.asarray(
+        jax.vmap(lambda p: obstacle_clearance(st.scene, p))(pts[..., :2].reshape(-1, 2))
+    )
+    clear = clear.reshape(depth.shape)
+    painted = np.asarray(grown & ~obst)
+    changed = np.any(np.asarray(out) != np.asarray(rgb), -1)
+    assert painted.sum() > 50 and not changed[~painted].any()
+    assert clear[painted].max() < 0.3 + 0.1  # within the margin (and the grid's cells)
+    # round the blocker (a box in full view; obstacles out of the image or hidden behind
+    # others cannot be widened), every floor pixel well inside the margin
+    box = st.scene.replace(active=st.scene.active & (jnp.arange(st.scene.active.shape[0]) == 0))
+    to_box = jax.vmap(lambda p: obstacle_clearance(box, p))(pts[..., :2].reshape(-1, 2))
+    near = np.asarray(floor) & (np.asarray(to_box).reshape(depth.shape) < 0.3 - 0.1)
+    assert near.sum() > 20 and painted[near].all()
+    with pytest.raises(ValueError, match="margin"):
+        inflate(env.camera, pose, rgb, depth, -1.0)
+    dcfg = DiPPeSTConfig(model=tiny[0], frame_hw=(env.camera.height, env.camera.width))
+    pcfg = PlannedConfig(dcfg, margin=0.3)
+    np.testing.assert_array_equal(np.asarray(planner_view(env, pcfg, st)[0]), np.asarray(out))
+    with pytest.raises(ValueError, match="margin"):
+        PlannedConfig(dcfg, margin=-0.1)
+
+
+def test_with_the_stop_fallback_a_robot_stands_on_a_frame_with_no_valid_plan(tiny):
+    """DiPPeSTConfig.fallback "stop" in the closed loop: a frame whose candidates all fail the
+    validity check walks nothing (the follower's safe stop), where "keep" walks the previous
+    plan; the tiny untrained network's candidates fail on most frames."""
+    env_cfg, pcfg = _configs(tiny, n_frames=3, steps_per_frame=2)
+    envs = jax.vmap(partial(reset, env_cfg))(jax.random.split(jax.random.key(4), 2))
+    keys = jax.random.split(jax.random.key(1), 2)
+    stop = dataclasses.replace(pcfg, planner=dataclasses.replace(pcfg.planner, fallback="stop"))
+    final, log = make_planned_rollout(env_cfg, stop, env_chunk=None)(tiny[1], envs, keys)
+    poses = np.concatenate([np.asarray(log.pose), np.asarray(final.env.pose)[:, None]], 1)
+    invalid = ~np.asarray(log.valid)
+    assert invalid.any()
+    np.testing.assert_array_equal(poses[:, 1:][invalid], poses[:, :-1][invalid])
+    assert not np.asarray(log.path_ok)[invalid].any()
+    with pytest.raises(ValueError, match="check_region"):
+        dataclasses.replace(pcfg.planner, check_region="image")

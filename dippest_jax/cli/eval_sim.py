@@ -58,6 +58,8 @@ def run(args) -> int:
         lk_window=args.lk_window,
         lk_levels=args.lk_levels,
         warm_steps=args.warm_steps,
+        fallback=args.fallback,
+        check_region=args.check_region,
         guidance=args.guidance,
     )
     cfg = SimEvalConfig(
@@ -74,6 +76,7 @@ def run(args) -> int:
         resolution=args.res,
         blockers=args.blockers,
         blocker_height=args.blocker_height,
+        margin=args.margin,
         seconds=args.seconds,
         plan_hz=args.plan_hz,
         seed=args.seed,
@@ -220,6 +223,13 @@ def add_parser(sub) -> None:
         help="0 (default): blockers 0.6-1.0 m tall, which hide the goal from the head camera; "
         "> 0: boxes this many m tall (0.1 keeps the goal in view, as DiPPeST assumes)",
     )
+    p.add_argument(
+        "--margin",
+        type=float,
+        default=0.0,
+        help="m by which DiPPeST's and DiPPeR's camera images widen every obstacle, from the "
+        "depth image (an extension; e.g. 0.25, the robot's radius; default 0: the paper's)",
+    )
     p.add_argument("--res", type=_size, default=(100, 100), help="Table I's head camera WxH")
     p.add_argument("--seconds", type=float, default=30.0, help="simulated s an episode may take")
     p.add_argument("--plan-hz", type=float, default=5.0, help="planning frames a simulated s")
@@ -241,6 +251,21 @@ def add_parser(sub) -> None:
         type=_ints,
         default=(),
         help="horizon buckets, e.g. 64,128 (default: the checkpoint's)",
+    )
+    p.add_argument(
+        "--fallback",
+        choices=("keep", "stop"),
+        default="keep",
+        help="what DiPPeST walks when no candidate of a frame is valid: 'keep' (default; the "
+        "previous valid plan, moved with the image) or 'stop' (stand and plan again)",
+    )
+    p.add_argument(
+        "--check-region",
+        choices=("roi", "frame"),
+        default="roi",
+        help="where DiPPeST's local candidates must keep to the local goal's intensities: "
+        "'roi' (default; inside the ROI box too) or 'frame' (anywhere; a detour may leave "
+        "the ROI)",
     )
     p.add_argument(
         "--warm-steps",

@@ -92,6 +92,11 @@ class DiPPeSTConfig:
     steps: int = 10
     replans: int = 3  # R: candidates = R + 1
     fallback: str = "keep"  # or "stop"
+    # where a local candidate's pixels must lie within tau of px_int: "roi" (inside the ROI
+    # box as well: a candidate that leaves the box is rejected) or "frame" (anywhere in the
+    # frame: the ROI sets px_int and the local goal, and a detour may leave it). Sec. IV-C
+    # evaluates the trajectory "within the ROI"; which of the two it means is not said
+    check_region: str = "roi"
     current_px: tuple[float, float] | None = None  # default: bottom-centre of the frame
     frame_hw: tuple[int, int] = (100, 100)
     batch_horizon: str = "own"  # batched step: "own" bucket per env, or the batch's "max"
@@ -129,6 +134,8 @@ class DiPPeSTConfig:
             raise TypeError(f"schedule: expected a NoiseSchedule, got {self.schedule!r}")
         if self.fallback not in ("keep", "stop"):
             raise ValueError(f"fallback: expected 'keep' or 'stop', got {self.fallback!r}")
+        if self.check_region not in ("roi", "frame"):
+            raise ValueError(f"check_region: expected 'roi' or 'frame', got {self.check_region!r}")
         if self.batch_horizon not in ("own", "max"):
             raise ValueError(f"batch_horizon: expected 'own' or 'max', got {self.batch_horizon!r}")
         if not isinstance(self.exec, ExecConfig):
@@ -371,7 +378,8 @@ def _moved(state: DiPPeSTState, q, ok_pts):
 
 def _sample_local(cfg: DiPPeSTConfig, params, f: _Frame, t: int):
     """R + 1 candidates at horizon t, the first valid one -> (path [t_max, 2], valid, n)."""
-    allowed = _allowed(f.grey, f.mask, f.px_int, cfg.selection.tau)
+    region = f.mask if cfg.check_region == "roi" else jnp.ones_like(f.mask)
+    allowed = _allowed(f.grey, region, f.px_int, cfg.selection.tau)
     c = _candidates(
         cfg, params, f.enc, cfg.current, f.local_goal, f.k_plan, t, allowed, f.prev_path
     )

@@ -51,7 +51,13 @@ from dippest_jax.planning.dippest import DiPPeSTConfig
 from dippest_jax.planning.lk import LKConfig
 from dippest_jax.sim.dwa import DWAConfig, dwa_path, empty_memory
 from dippest_jax.sim.names import ABLATIONS, METHODS, SETTINGS, VIEWS, WORLDS
-from dippest_jax.sim.planned import PlannedConfig, batch_configs, floor_path, start
+from dippest_jax.sim.planned import (
+    PlannedConfig,
+    batch_configs,
+    floor_path,
+    planner_view,
+    start,
+)
 from dippest_jax.training.data.shortest import distance_field, extract_path, resample
 from mjx_env import world as W
 from mjx_env.follower import FollowerConfig, follow
@@ -111,9 +117,19 @@ class PlannerKnobs:
     # paper's sampler; the default), "recorded" (the checkpoint's own, as `dippest plan`
     # samples with it; off for a checkpoint that records none), a scale, or a GuidanceConfig
     guidance: object = "none"
+    # what a frame with no valid candidate walks (DiPPeSTConfig.fallback): "keep" (the previous
+    # valid plan, moved with the image) or "stop" (stand still and plan again next frame)
+    fallback: str = "keep"
+    # where a local candidate must keep to px_int's intensities (DiPPeSTConfig.check_region):
+    # "roi" (inside the ROI box too) or "frame"
+    check_region: str = "roi"
 
     def __post_init__(self):
         dippest.frame_guidance(GuidanceConfig(), self.guidance)  # a bad value fails here
+        if self.fallback not in ("keep", "stop"):
+            raise ValueError(f"fallback: expected 'keep' or 'stop', got {self.fallback!r}")
+        if self.check_region not in ("roi", "frame"):
+            raise ValueError(f"check_region: expected 'roi' or 'frame', got {self.check_region!r}")
 
 
 @dataclass(frozen=True)
@@ -155,6 +171,9 @@ class SimEvalConfig:
     # 0: blockers of 0.6-1.0 m, which hide the goal from the head camera; > 0: boxes this many
     # m tall (SceneConfig.blocker_height; 0.1 keeps the goal in the robot eye's view)
     blocker_height: float = 0.0
+    # m by which DiPPeST's and DiPPeR's camera images widen every obstacle (from the depth
+    # image; PlannedConfig.margin, an extension); 0 = off, the paper's planner
+    margin: float = 0.0
     seconds: float = 30.0  # simulated time an episode may take
     plan_hz: float = 5.0  # planning frames a simulated second
     seed: int = 0
@@ -203,6 +222,9 @@ class SimEvalConfig:
         bh = self.blocker_height
         if isinstance(bh, bool) or not isinstance(bh, int | float) or not 0 <= bh < 10:
             raise ValueError(f"blocker_height: expected 0 or a height in m (< 10), got {bh!r}")
+        m = self.margin
+        if isinstance(m, bool) or not isinstance(m, int | float) or not 0 <= m < 10:
+            raise ValueError(f"margin: expected 0 or a distance in m (< 10), got {m!r}")
         if not (self.seconds > 0 and self.plan_hz > 0):
             raise ValueError(
                 f"seconds, plan_hz: expected > 0, got {self.seconds!r}, {self.plan_hz!r}"
@@ -370,9 +392,11 @@ def _method(world, method: str, pcfg: PlannedConfig, cfg: SimEvalConfig, n_envs:
             return start(world, c_init, g_params, env, key).planner
 
         def plan(params, carry, envs):  # the whole batch: dippest.step_batch groups buckets
-            rgb, depth = jax.vmap(partial(W.observe, world))(envs)
+            rgb, depth = jax.vmap(partial(planner_view, world, c_step))(envs)
             carry, lp = dippest.step_batch(c_step.planner, params, carry, rgb)
             xy, ok = jax.vmap(partial(floor_path, world))(envs, lp.path, depth)
+            if c_step.planner.fallback == "stop":  # no valid candidate: stand (as planned.frame)
+                ok = ok & lp.valid[:, None]
             info = {
                 "px_var": lp.px_var,
                 "valid": lp.valid,
@@ -541,6 +565,8 @@ def planned_config(cfg: SimEvalConfig, planner, env_cfg, global_planner=None) ->
         steps=k.steps,
         replans=k.replans,
         warm_steps=k.warm_steps,
+        fallback=k.fallback,
+        check_region=k.check_region,
         frame_hw=(env_cfg.camera.height, env_cfg.camera.width),
         guidance=dippest.frame_guidance(planner.guidance, k.guidance),
     )
@@ -552,6 +578,7 @@ def planned_config(cfg: SimEvalConfig, planner, env_cfg, global_planner=None) ->
         follower=cfg.follower,
         global_model=None if global_planner is None else global_planner.cfg,
         global_schedule=None if global_planner is None else global_planner.schedule,
+        margin=float(cfg.margin),
     )
 
 

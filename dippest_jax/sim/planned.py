@@ -35,6 +35,7 @@ from dippest_jax.diffusion.schedulers import NoiseSchedule
 from dippest_jax.model import ModelConfig
 from dippest_jax.planning import dippest
 from dippest_jax.planning.dippest import DiPPeSTConfig, DiPPeSTState
+from dippest_jax.sim.margin import inflate
 from mjx_env.camera import cam_to_world, deproject, project, world_to_cam
 from mjx_env.follower import FollowerConfig, follow
 from mjx_env.kinematic import check_chunk, chunked_vmap
@@ -53,12 +54,18 @@ class PlannedConfig:
     global_model: ModelConfig | None = None
     # that network's noise schedule (None: the local planner's, ``planner.schedule``)
     global_schedule: NoiseSchedule | None = None
+    # m by which every obstacle in the camera image is widened before the planner sees it
+    # (dippest_jax.sim.margin.inflate, from the depth image; an extension); 0 = off, the paper
+    margin: float = 0.0
 
     def __post_init__(self):
         for name in ("n_frames", "steps_per_frame"):
             v = getattr(self, name)
             if not isinstance(v, int) or v < 1:
                 raise ValueError(f"{name}: expected an int >= 1, got {v!r}")
+        m = self.margin
+        if isinstance(m, bool) or not isinstance(m, int | float) or not 0 <= m < 10:
+            raise ValueError(f"margin: expected a distance in m in [0, 10), got {m!r}")
         if self.global_model is not None and not isinstance(self.global_model, ModelConfig):
             raise ValueError(
                 f"global_model: expected a ModelConfig or None, got {type(self.global_model)}"
@@ -143,11 +150,21 @@ def batch_configs(pcfg: PlannedConfig, n_envs: int) -> tuple[PlannedConfig, Plan
     return c_init, c_step
 
 
+def planner_view(world, pcfg: PlannedConfig, env: EnvState):
+    """The head camera's (rgb, depth) as the planner sees them: with ``pcfg.margin`` every
+    obstacle in rgb widened by that many metres (:func:`dippest_jax.sim.margin.inflate`)."""
+    rgb, depth = observe(world, env)
+    if pcfg.margin > 0:
+        cam = env_config(world).camera
+        rgb, _ = inflate(cam, camera_pose(world, env), rgb, depth, float(pcfg.margin))
+    return rgb, depth
+
+
 def start(world, pcfg: PlannedConfig, params, env: EnvState, key) -> PlannedState:
     """One environment's first frame: the global plan from the head camera toward the goal
     (``params`` are ``pcfg.global_model``'s weights when it is set)."""
     dcfg = global_planner(pcfg)
-    rgb, _ = observe(world, env)
+    rgb, _ = planner_view(world, pcfg, env)
     ps = dippest.init(dcfg, params, rgb, dcfg.current, goal_pixel(world, env), key)
     return PlannedState(env=env, planner=ps)
 
@@ -155,9 +172,11 @@ def start(world, pcfg: PlannedConfig, params, env: EnvState, key) -> PlannedStat
 def frame(world, pcfg: PlannedConfig, params, s: PlannedState):
     """One environment's frame: plan on the head camera's image, then walk the plan for
     ``steps_per_frame`` control steps -> (state, FrameLog)."""
-    rgb, depth = observe(world, s.env)
+    rgb, depth = planner_view(world, pcfg, s.env)
     ps, plan = dippest.step(pcfg.planner, params, s.planner, rgb)
     xy, ok = floor_path(world, s.env, plan.path, depth)
+    if pcfg.planner.fallback == "stop":  # no valid candidate: stand (the follower's safe stop)
+        ok = ok & plan.valid
 
     def walk(env, _):
         twist = follow(pcfg.follower, xy, ok, env.pose[:2], env.pose[2], env.scene.goal)
@@ -249,5 +268,6 @@ __all__ = [
     "frame",
     "goal_pixel",
     "make_planned_rollout",
+    "planner_view",
     "start",
 ]
