@@ -62,6 +62,8 @@ def test_eval_sim_runs_every_method_on_the_same_scenes(tiny_ckpt, tmp_path, caps
         assert np.all(np.isfinite(r["path_length"])) and np.all(r["path_length"] > 0)
     dip = recs["dippest-static_medium-robot_eye-64x48"]
     assert np.all(dip["valid_rate"] >= 0) and np.all(np.isfinite(dip["px_var"]))
+    cell = next(c for c in res["cells"] if c["method"] == "dippest")
+    assert cell["valid_rate"] == pytest.approx(float(dip["valid_rate"].mean()))
     assert np.all(np.isnan(recs["line-static_medium-robot_eye-64x48"]["px_var"]))
     # the same scenes: a second run of one method gives the same episodes
     again = tmp_path / "again"
@@ -237,8 +239,10 @@ def test_statistics():
     rec["collided"] = np.array([1, 0, 0, 0])
     rec["reached"] = np.array([1, 1, 0, 0])
     rec["px_var"] = np.array([0.01, 0.1, 0.2, 0.45])  # 2, 20, 40, 90 %
+    rec["valid_rate"] = np.array([1.0, 0.5, 0.0, 0.5])
     s = E.summarise(rec)
     assert s["ca"] == 0.75 and s["gr"] == 0.5 and s["msr"] == pytest.approx(0.625)
+    assert s["valid_rate"] == 0.5  # the share of frames with a valid local plan
     assert s["sr"] == 0.25  # reached without a collision: episode 1 only
     bins = E.roi_bins(rec)
     assert [b["n"] for b in bins] == [1, 0, 1, 1, 0, 1]
@@ -263,6 +267,12 @@ def test_eval_config_errors_name_the_argument():
         E.SimEvalConfig(episodes=0)
     with pytest.raises(ValueError, match="sizes"):
         E.SimEvalConfig(sizes=((100,),))
+    with pytest.raises(ValueError, match="margin"):
+        E.SimEvalConfig(margin=-0.3)
+    with pytest.raises(ValueError, match="fallback"):
+        E.PlannerKnobs(fallback="wait")
+    with pytest.raises(ValueError, match="check_region"):
+        E.PlannerKnobs(check_region="image")
     cfg = E.SimEvalConfig()
     cells = cfg.cells()
     # DiPPeST on the ablation setting at the robot's eye is shared by Table I and two studies

@@ -301,6 +301,10 @@ def summarise(rec: dict) -> dict:
     out["msr"], out["msr_ci"] = m, [lo, hi]
     for name in ("fell", "failed", "plan_failed"):
         out[name] = int(rec[name].astype(bool).sum())
+    # the share of an episode's frames whose local plan passed the validity check (1 for the
+    # methods without one), averaged over the episodes
+    vr = rec.get("valid_rate")
+    out["valid_rate"] = float(np.mean(vr)) if vr is not None and n else float("nan")
     t = rec["time_to_goal"][gr]
     out["time_to_goal_s"] = float(t.mean()) if t.size else float("nan")
     out["path_length_m"] = float(rec["path_length"][gr].mean()) if gr.any() else float("nan")
@@ -890,9 +894,29 @@ def _guidance_line(g: dict | None) -> str:
     )
 
 
+def _valid(c: dict) -> str:
+    """The share of frames with a valid local plan, in percent (DiPPeST's cells; "–" for the
+    methods without a validity check and for runs that did not record it)."""
+    v = c.get("valid_rate", float("nan"))
+    return "–" if c["method"] != "dippest" or not math.isfinite(v) else f"{100 * v:.1f}"
+
+
 def _blocker_words(cfg: dict) -> str:
     h = cfg.get("blocker_height", 0.0)
     return f" (boxes {h:g} m tall)" if cfg.get("blockers", 0) and h > 0 else ""
+
+
+def _extension_words(cfg: dict) -> str:
+    """The run's departures from the paper's closed loop, as a sentence ("" for none)."""
+    words = []
+    if cfg.get("margin", 0.0) > 0:
+        words.append(f"obstacles widened by {cfg['margin']:g} m on the floor (--margin)")
+    knobs = cfg.get("planner", {})
+    if knobs.get("fallback", "keep") == "stop":
+        words.append("a frame with no valid candidate stands still (--fallback stop)")
+    if knobs.get("check_region", "roi") == "frame":
+        words.append("candidates checked over the whole frame (--check-region frame)")
+    return (" Extensions: " + "; ".join(words) + ".") if words else ""
 
 
 def markdown(results: dict) -> str:
@@ -906,7 +930,7 @@ def markdown(results: dict) -> str:
         "95 % interval in brackets. CA: no collision; GR: goal reached; mSR: their mean (the "
         "paper's); SR: reached without a collision.",
         "",
-        _guidance_line(results.get("guidance")),
+        _guidance_line(results.get("guidance")) + _extension_words(cfg),
         "",
         "## Table I (static and dynamic settings pooled)",
         "",
@@ -922,8 +946,8 @@ def markdown(results: dict) -> str:
         "## Every cell",
         "",
         "| Method | setting | view | image | CA | GR | mSR | SR | falls | failed | plan not "
-        "finite | time to goal (s) | env-frames/s |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "finite | valid plans | time to goal (s) | env-frames/s |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for c in results["cells"]:
         w, h = c["resolution"]
@@ -931,7 +955,7 @@ def markdown(results: dict) -> str:
         lines.append(
             f"| {METHOD_NAMES[c['method']]} | {setting} | {c['view']} | {w}x{h} | {_rates(c)} | "
             f"{_pct([c['msr'], *c['msr_ci']])} | {_pct([c['sr'], *c['sr_ci']])} | {c['fell']} | "
-            f"{c['failed']} | {c['plan_failed']} | {_num(c['time_to_goal_s'])} | "
+            f"{c['failed']} | {c['plan_failed']} | {_valid(c)} | {_num(c['time_to_goal_s'])} | "
             f"{c['env_frames_per_s']:.0f} |"
         )
     abl = results["ablations"]
