@@ -57,6 +57,7 @@ from dippest_jax.sim.planned import (
     floor_path,
     planner_view,
     start,
+    walkable,
 )
 from dippest_jax.training.data.shortest import distance_field, extract_path, resample
 from mjx_env import world as W
@@ -399,8 +400,7 @@ def _method(world, method: str, pcfg: PlannedConfig, cfg: SimEvalConfig, n_envs:
             rgb, depth = jax.vmap(partial(planner_view, world, c_step))(envs)
             carry, lp = dippest.step_batch(c_step.planner, params, carry, rgb)
             xy, ok = jax.vmap(partial(floor_path, world))(envs, lp.path, depth)
-            if c_step.planner.fallback == "stop":  # no valid candidate: stand (as planned.frame)
-                ok = ok & lp.valid[:, None]
+            ok = walkable(c_step.planner, ok, lp.valid)
             info = {
                 "px_var": lp.px_var,
                 "valid": lp.valid,

@@ -160,6 +160,16 @@ def planner_view(world, pcfg: PlannedConfig, env: EnvState):
     return rgb, depth
 
 
+def walkable(dcfg: DiPPeSTConfig, ok, valid):
+    """The plan's points the follower may walk: ``ok`` [..., T] (their depth is valid), none of
+    them where the frame had no valid candidate (``valid`` [...]) and ``dcfg.fallback`` is
+    "stop" (the follower's safe stop: the robot stands; the planner's stop path, the
+    bottom-centre pixel, lies on the floor ahead of it and would be walked)."""
+    if dcfg.fallback != "stop":
+        return ok
+    return ok & jnp.asarray(valid)[..., None]
+
+
 def start(world, pcfg: PlannedConfig, params, env: EnvState, key) -> PlannedState:
     """One environment's first frame: the global plan from the head camera toward the goal
     (``params`` are ``pcfg.global_model``'s weights when it is set)."""
@@ -175,8 +185,7 @@ def frame(world, pcfg: PlannedConfig, params, s: PlannedState):
     rgb, depth = planner_view(world, pcfg, s.env)
     ps, plan = dippest.step(pcfg.planner, params, s.planner, rgb)
     xy, ok = floor_path(world, s.env, plan.path, depth)
-    if pcfg.planner.fallback == "stop":  # no valid candidate: stand (the follower's safe stop)
-        ok = ok & plan.valid
+    ok = walkable(pcfg.planner, ok, plan.valid)
 
     def walk(env, _):
         twist = follow(pcfg.follower, xy, ok, env.pose[:2], env.pose[2], env.scene.goal)
@@ -270,4 +279,5 @@ __all__ = [
     "make_planned_rollout",
     "planner_view",
     "start",
+    "walkable",
 ]
