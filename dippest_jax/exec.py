@@ -42,7 +42,7 @@ AUTO_BAND_UNROLL = 16
 AUTO_WAVE_CHECK = 8
 # The guidance's band steps on a GPU: "xla" (a loop of small kernels, unrolled band_unroll at a
 # time) or "pallas" (a path's whole descent in one program of one kernel,
-# dippest_jax.diffusion.band_pallas; horizons that are not a power of two fall back to "xla")
+# dippest_jax.diffusion.band_pallas)
 AUTO_BAND_IMPL = "xla"
 # ... and the fused Pallas step (where the call can take it) up to this many path points: at the
 # DiPPeST frame of one environment (4 candidates of 64 points) 3.37 against 3.90 ms DDIM-10 and

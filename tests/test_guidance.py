@@ -81,10 +81,9 @@ def test_the_band_kernel_takes_the_loops_steps():
         np.testing.assert_allclose(np.asarray(got), np.asarray(ref), atol=1e-4)
         assert float(jnp.max(jnp.abs(ref - paths))) > 0.1  # the band did move the points
     odd = path[:24]  # 24 points: padded to 32 in the kernel
-    np.testing.assert_allclose(
-        np.asarray(descend(g, field, odd, impl="pallas")), np.asarray(descend(g, field, odd)),
-        atol=1e-4,
-    )  # fmt: skip
+    ref = np.asarray(descend(g, field, odd))
+    np.testing.assert_allclose(np.asarray(band_pallas.descend(g, field, odd)), ref, atol=1e-4)
+    assert np.abs(ref - np.asarray(odd)).max() > 0.1
     with pytest.raises(ValueError, match="field: expected 8 channels"):
         band_pallas.descend(g, field[..., :2], path)
     with pytest.raises(ValueError, match="impl"):

@@ -9,8 +9,8 @@ the band term's neighbours (p_{i-1}, p_{i+1}) are read by masked sums over a [T,
 register tensor has no shift in Triton). The arithmetic is :func:`descend`'s, step for step;
 results equal it up to float rounding (``tests/test_guidance.py``). Written for Pallas' Triton
 backend; elsewhere it runs in Pallas' interpreter (exact, slow). Triton's shapes are powers of
-two: the horizon T must be one (the sampler's buckets are), and a field's channels (2, or 8 with
-the progress term) are.
+two: a path is padded to one (its last point repeated, never moved, read by no real point), and
+a field's channels (2, or 8 with the progress term) are.
 """
 
 from __future__ import annotations
@@ -23,19 +23,16 @@ NUM_WARPS = 4  # Triton warps per program (one program descends one path)
 _LANES = 8  # the scalar row: scale
 
 
-def _pow2(n: int) -> bool:
-    return n >= 1 and n & (n - 1) == 0
-
-
-def _kernel(g, h: int, w: int, c: int, s_ref, f_ref, x_ref, y_ref, ox_ref, oy_ref):
-    t = x_ref.shape[0]
+def _kernel(g, h: int, w: int, c: int, t: int, s_ref, f_ref, x_ref, y_ref, ox_ref, oy_ref):
+    """One path of ``t`` points in refs padded to a power of two ``tp`` >= t."""
+    tp = x_ref.shape[0]
     lane = jax.lax.broadcasted_iota(jnp.int32, (_LANES,), 0)
     scale = jnp.sum(jnp.where(lane == 0, s_ref[pl.ds(0, _LANES)], 0.0))
-    i = jax.lax.broadcasted_iota(jnp.int32, (t,), 0)
+    i = jax.lax.broadcasted_iota(jnp.int32, (tp,), 0)
     inner = (i > 0) & (i < t - 1)
     tau = i.astype(jnp.float32) / max(t - 1, 1)
-    ri = jax.lax.broadcasted_iota(jnp.int32, (t, t), 0)
-    cj = jax.lax.broadcasted_iota(jnp.int32, (t, t), 1)
+    ri = jax.lax.broadcasted_iota(jnp.int32, (tp, tp), 0)
+    cj = jax.lax.broadcasted_iota(jnp.int32, (tp, tp), 1)
     nxt, prv = cj == ri + 1, cj == ri - 1
 
     def shifted(v, m):
@@ -77,7 +74,7 @@ def _kernel(g, h: int, w: int, c: int, s_ref, f_ref, x_ref, y_ref, ox_ref, oy_re
 
 def descend(g, field, p, scale=None, *, interpret: bool | None = None) -> jax.Array:
     """:func:`dippest_jax.diffusion.guidance.descend` in one kernel: field [H, W, C] (C = 2, or 8
-    with ``g.progress``), p [T, 2] pixels (T a power of two) -> [T, 2] pixels; ``scale`` (a
+    with ``g.progress``), p [T, 2] pixels (any T >= 2; padded inside) -> [T, 2] pixels; ``scale`` (a
     traced scalar) in place of ``g.scale``. ``interpret`` None: Pallas' interpreter off the
     GPU. Vmapped over paths, one program per path."""
     h, w, c = field.shape
@@ -85,8 +82,8 @@ def descend(g, field, p, scale=None, *, interpret: bool | None = None) -> jax.Ar
     want = 8 if g.progress > 0 else 2
     if c < want:
         raise ValueError(f"field: expected {want} channels for this guidance, got {c}")
-    if not _pow2(t) or t < 2:
-        raise ValueError(f"p: the band kernel needs a power-of-two horizon >= 2, got T = {t}")
+    if t < 2:
+        raise ValueError(f"p: expected a path of T >= 2 points, got shape {p.shape}")
     if h < 2 or w < 2:
         raise ValueError(f"field: expected at least 2 x 2 pixels, got {h} x {w}")
     if interpret is None:
@@ -94,15 +91,16 @@ def descend(g, field, p, scale=None, *, interpret: bool | None = None) -> jax.Ar
     s = g.scale if scale is None else scale
     srow = jnp.zeros((_LANES,), jnp.float32).at[0].set(jnp.asarray(s, jnp.float32))
     flat = field[..., :want].astype(jnp.float32).reshape(-1)
-    p = p.astype(jnp.float32)
+    tp = 1 << (t - 1).bit_length()
+    p = jnp.pad(p.astype(jnp.float32), ((0, tp - t), (0, 0)), mode="edge")
     kw = {}
     if not interpret:
         from jax.experimental.pallas import triton as pltriton
 
         kw["compiler_params"] = pltriton.CompilerParams(num_warps=NUM_WARPS, num_stages=1)
-    kern = lambda *refs: _kernel(g, h, w, want, *refs)
-    vec = jax.ShapeDtypeStruct((t,), jnp.float32)
+    kern = lambda *refs: _kernel(g, h, w, want, t, *refs)
+    vec = jax.ShapeDtypeStruct((tp,), jnp.float32)
     ox, oy = pl.pallas_call(kern, out_shape=(vec, vec), grid=(1,), interpret=interpret, **kw)(
         srow, flat, p[:, 0], p[:, 1]
     )
-    return jnp.stack([ox, oy], -1)
+    return jnp.stack([ox, oy], -1)[:t]

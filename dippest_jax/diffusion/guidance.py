@@ -286,12 +286,12 @@ def descend(
     scalar) in place of ``g.scale``. ``unroll``: the loop's unroll factor (the same result;
     ``ExecConfig.band_unroll``). ``impl`` "pallas": the whole loop in one kernel
     (:mod:`dippest_jax.diffusion.band_pallas`, ``ExecConfig.band_impl``; the same steps, up to
-    float rounding) where T is a power of two, else this loop."""
-    if impl == "pallas" and p.shape[0] >= 2 and p.shape[0] & (p.shape[0] - 1) == 0:
+    float rounding)."""
+    if impl == "pallas":
         from dippest_jax.diffusion import band_pallas
 
         return band_pallas.descend(g, field, p, scale)
-    if impl not in ("xla", "pallas"):
+    if impl != "xla":
         raise ValueError(f"impl: expected 'xla' or 'pallas', got {impl!r}")
     scale = g.scale if scale is None else scale
     t = p.shape[0]
