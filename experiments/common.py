@@ -23,6 +23,10 @@ def add_common_args(p: argparse.ArgumentParser, out: str, reps: int = 10, budget
     p.add_argument("--out", default=out, help=f"JSON file of the run (default {out})")
 
 
+def _auto_or_int(v: str):
+    return v if v == "auto" else int(v)
+
+
 def add_exec_args(p: argparse.ArgumentParser) -> None:
     """The execution choices of ``dippest_jax.exec.ExecConfig`` (the same result up to float
     rounding; "auto" resolves from the backend and the call's size)."""
@@ -55,7 +59,7 @@ def add_exec_args(p: argparse.ArgumentParser) -> None:
     g.add_argument(
         "--band-unroll",
         default="auto",
-        type=lambda v: v if v == "auto" else int(v),
+        type=_auto_or_int,
         help="the guidance's band-step loop's unroll factor ('auto': 16 on a GPU, else 1)",
     )
     g.add_argument(
@@ -67,7 +71,7 @@ def add_exec_args(p: argparse.ArgumentParser) -> None:
     g.add_argument(
         "--wave-check",
         default="auto",
-        type=lambda v: v if v == "auto" else int(v),
+        type=_auto_or_int,
         help="the wavefront's early stop, checked every this many sweeps (0: all sweeps, one a "
         "scan step; the same fields either way; 'auto': 8)",
     )

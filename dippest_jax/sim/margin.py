@@ -55,12 +55,8 @@ def inflate(intr: Intrinsics, pose, rgb, depth, margin: float, min_height: float
     n = int(round(2 * extent / cell))
     origin = pose[1][:2] - extent
 
-    def cells(xy):
-        ij = jnp.floor((xy - origin) / cell).astype(jnp.int32)
-        inside = jnp.all((ij >= 0) & (ij < n), -1)
-        return ij, inside
-
-    ij, inside = cells(pts[..., :2])
+    ij = jnp.floor((pts[..., :2] - origin) / cell).astype(jnp.int32)  # each pixel's cell
+    inside = jnp.all((ij >= 0) & (ij < n), -1)
     mark = (obst & inside).reshape(-1).astype(jnp.float32)
     flat = jnp.clip(ij[..., 1], 0, n - 1) * n + jnp.clip(ij[..., 0], 0, n - 1)  # row y, col x
     grid = jnp.zeros((n * n,), jnp.float32).at[flat.reshape(-1)].max(mark).reshape(n, n)
