@@ -29,10 +29,15 @@ def main(argv=None) -> int:
     ap.add_argument("--blockers", type=int, default=1)
     ap.add_argument("--blocker-height", type=float, default=0.0, help="as dippest eval-sim's")
     ap.add_argument("--margin", type=float, default=0.0, help="as dippest eval-sim's (m)")
-    ap.add_argument("--fallback", choices=("keep", "stop"), default="keep")
+    ap.add_argument("--fallback", choices=("keep", "stop", "floor"), default="keep")
+    ap.add_argument("--tracker", choices=("lk", "odometry"), default="lk")
+    ap.add_argument("--goal-turn", type=float, help="as dippest eval-sim's (rad)")
     ap.add_argument("--check-region", choices=("roi", "frame"), default="roi")
     ap.add_argument(
         "--guidance", type=frame_guidance_spec, default="none", help="'recorded', 'none' or a scale"
+    )
+    ap.add_argument(
+        "--global-guidance", type=frame_guidance_spec, help="the frame-0 plan's (default: same)"
     )
     ap.add_argument("--checkpoint", help="DiPPeR checkpoint (default: the shipped one)")
     ap.add_argument("--out", help="JSON of the per-episode rows")
@@ -59,7 +64,12 @@ def main(argv=None) -> int:
         blocker_height=args.blocker_height,
         margin=args.margin,
         planner=E.PlannerKnobs(
-            guidance=args.guidance, fallback=args.fallback, check_region=args.check_region
+            guidance=args.guidance,
+            global_guidance=args.global_guidance,
+            fallback=args.fallback,
+            check_region=args.check_region,
+            tracker=args.tracker,
+            goal_turn=args.goal_turn,
         ),
     )
     planner = load_planner(args.checkpoint)
@@ -117,6 +127,21 @@ def main(argv=None) -> int:
         print(f"episode {e}: first contact at frame {row['first_contact_frame']}")
         for fr in frames:
             print("   ", fr)
+    # the tracked goal against the goal's true pixel at the same pose (the tracker's error)
+    from dippest_jax.sim.planned import goal_pixel
+
+    env0 = jax.tree.map(lambda a: a[:, None], envs)
+    true_goal = jax.vmap(jax.vmap(lambda e, p: goal_pixel(env_cfg, e.replace(pose=p)), (None, 0)))(
+        jax.tree.map(lambda a: a[:, 0], env0), log.pose
+    )
+    goal_err = np.linalg.norm(np.asarray(log.goal_px) - np.asarray(true_goal), axis=-1)  # [E, F]
+    kept = np.asarray(log.n_kept)  # [E, F]
+    at = [f for f in (0, 4, 9, 19, 39) if f < kept.shape[1]]
+    mean_kept = [round(float(kept[:, f].mean()), 1) for f in at]
+    n_wp = pcfg.planner.n_waypoints
+    print(f"tracked waypoints kept after frames {[f + 1 for f in at]}: {mean_kept} of {n_wp}")
+    med_err = [round(float(np.median(goal_err[:, f])), 1) for f in at]
+    print(f"tracked goal's error (px, median over episodes) after those frames: {med_err}")
     hits = [r for r in rows if r["first_contact_frame"] is not None]
     last = [r["frames"][-2] for r in hits if len(r["frames"]) > 1]  # the frame before contact
     summary = {
@@ -129,6 +154,8 @@ def main(argv=None) -> int:
             fr["local_goal_clearance_m"] < radius for fr in last
         ),
         "robot_radius_m": radius,
+        "waypoints_kept_after_frame": {f + 1: round(float(kept[:, f].mean()), 2) for f in at},
+        "goal_error_px_after_frame": {f + 1: m for f, m in zip(at, med_err, strict=True)},
     }
     blocker = [r for r in hits if r["frames"][-1]["obstacle"] == 0]
     summary["first_contact_with_the_blocker"] = len(blocker)

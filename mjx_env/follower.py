@@ -19,6 +19,15 @@ class FollowerConfig:
     goal_fov: float = 0.6  # rad: beyond this bearing to the goal, the correction acts
     goal_gain: float = 0.8  # rad/s per rad of bearing beyond goal_fov
     stop_radius: float = 0.3  # m
+    # beyond this bearing to the goal (rad) the robot turns in place toward it instead of
+    # walking the path, so that a planner that plans in the camera image keeps the goal in
+    # view (an extension of the twist correction above); None: off
+    goal_turn: float | None = None
+
+    def __post_init__(self):
+        g = self.goal_turn
+        if g is not None and (isinstance(g, bool) or not 0 < g <= 3.1416):
+            raise ValueError(f"goal_turn: expected a bearing in (0, pi] rad or None, got {g!r}")
 
 
 def follow(cfg: FollowerConfig, path_xy, path_ok, pos_xy, yaw, goal_xy):
@@ -28,7 +37,8 @@ def follow(cfg: FollowerConfig, path_xy, path_ok, pos_xy, yaw, goal_xy):
     Pure pursuit: the first valid path point after the closest one that is at least
     ``lookahead`` away (else the last valid point) at body-frame (x, y) gives curvature
     2 y / d^2; wz = vx * curvature. Twist correction:
-    when the goal's bearing exceeds goal_fov, wz gains goal_gain * (bearing - goal_fov). Within
+    when the goal's bearing exceeds goal_fov, wz gains goal_gain * (bearing - goal_fov). Beyond
+    ``goal_turn`` (when set) the robot turns in place toward the goal at wz_max. Within
     stop_radius of the goal, or with no valid path point, the command is zero (a safe stop).
     """
     c, s = jnp.cos(yaw), jnp.sin(yaw)
@@ -53,6 +63,10 @@ def follow(cfg: FollowerConfig, path_xy, path_ok, pos_xy, yaw, goal_xy):
     wz = wz + cfg.goal_gain * excess
     vx = jnp.clip(vx, cfg.vx_min, cfg.vx_max)
     wz = jnp.clip(wz, -cfg.wz_max, cfg.wz_max)
+    if cfg.goal_turn is not None:
+        turn = jnp.abs(bearing) > cfg.goal_turn
+        vx = jnp.where(turn, 0.0, vx)
+        wz = jnp.where(turn, jnp.sign(bearing) * cfg.wz_max, wz)
     stop = (jnp.linalg.norm(g) < cfg.stop_radius) | ~jnp.any(path_ok)
     twist = jnp.stack([vx, jnp.zeros_like(vx), wz])
     return jnp.where(stop | ~jnp.all(jnp.isfinite(twist)), 0.0, twist)

@@ -92,6 +92,22 @@ def test_goal_correction_stop_and_no_path():
     assert np.all(np.isfinite(np.asarray(tw)))
 
 
+def test_goal_turn_turns_in_place_toward_a_goal_out_of_view():
+    """FollowerConfig.goal_turn: beyond that bearing the robot stands and turns toward the goal
+    (here to its left, while the path runs straight ahead); within it the path is walked."""
+    path = jnp.stack([jnp.linspace(0, 2, 20), jnp.zeros(20)], -1)
+    ok = jnp.ones(20, bool)
+    cfg = FollowerConfig(goal_turn=0.75)
+    tw = np.asarray(follow(cfg, path, ok, jnp.zeros(2), 0.0, jnp.array([0.0, 3.0])))
+    np.testing.assert_allclose(tw, [0.0, 0.0, cfg.wz_max])
+    tw = np.asarray(follow(cfg, path, ok, jnp.zeros(2), 0.0, jnp.array([3.0, 1.0])))
+    np.testing.assert_allclose(
+        tw, np.asarray(follow(CFG, path, ok, jnp.zeros(2), 0.0, jnp.array([3.0, 1.0])))
+    )
+    with pytest.raises(ValueError, match="goal_turn"):
+        FollowerConfig(goal_turn=-1.0)
+
+
 def test_vmapped_equals_single():
     rng = np.random.default_rng(2)
     paths = jnp.asarray(rng.uniform(-2, 2, (4, 10, 2)), jnp.float32)

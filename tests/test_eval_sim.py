@@ -37,17 +37,22 @@ def _records(out):
 def test_eval_sim_runs_every_method_on_the_same_scenes(tiny_ckpt, tmp_path, capsys):
     """The kinematic world, all five methods on two scenes and the view study: the table, the
     results, the plot and a video a method exist, every episode ran its time or ended for a
-    recorded reason, and a method run again alone meets the same scenes (same episodes)."""
+    recorded reason, and a method run again alone meets the same scenes (same episodes).
+    DiPPeST runs with the closed-loop extensions (held floor plan, odometry tracks, goal
+    turn)."""
     from dippest_jax.cli import main
 
     out = tmp_path / "ev"
     args = (
         "eval-sim --settings static_medium --episodes 2 --chunk 2 --seconds 2 --plan-hz 5 "
-        "--videos 1 --ablations view --views robot_eye"
+        "--videos 1 --ablations view --views robot_eye --fallback floor --tracker odometry "
+        "--goal-turn 0.75"
     ).split() + ["--checkpoint", tiny_ckpt, "--out", str(out), *TINY]
     assert main(args) == 0
     printed = capsys.readouterr().out
     assert "| DiPPeST |" in printed and "| oracle (exact, true map) |" in printed
+    for flag in ("--fallback floor", "--tracker odometry", "--goal-turn"):
+        assert f"({flag})" in printed
     res = json.loads((out / "results.json").read_text())
     assert set(res["table1"]) == set(E.METHODS)
     assert (out / "table.md").read_text().startswith("# Simulation evaluation (kinematic")
@@ -271,6 +276,8 @@ def test_eval_config_errors_name_the_argument():
         E.SimEvalConfig(margin=-0.3)
     with pytest.raises(ValueError, match="fallback"):
         E.PlannerKnobs(fallback="wait")
+    with pytest.raises(ValueError, match="guidance"):
+        E.PlannerKnobs(global_guidance="some")
     with pytest.raises(ValueError, match="check_region"):
         E.PlannerKnobs(check_region="image")
     cfg = E.SimEvalConfig()

@@ -194,3 +194,73 @@ def test_with_the_stop_fallback_a_robot_stands_on_a_frame_with_no_valid_plan(tin
     assert not np.asarray(log.path_ok)[invalid].any()
     with pytest.raises(ValueError, match="check_region"):
         dataclasses.replace(pcfg.planner, check_region="image")
+
+
+def test_the_floor_fallback_walks_the_last_valid_plan_where_it_was_put(tiny):
+    """PlannedConfig.hold_floor (eval-sim's --fallback floor): a frame with no valid candidate
+    walks the floor points of the last valid plan (at first the global plan's, deprojected at
+    the start), unchanged, and a valid frame walks its own plan and holds it. The frame-0 plan
+    takes ``global_guidance`` where the local frames keep theirs."""
+    from dippest_jax.diffusion.guidance import GuidanceConfig
+    from dippest_jax.sim.planned import batch_configs, global_planner, start
+
+    env_cfg, pcfg = _configs(tiny, n_frames=4, steps_per_frame=2, hold_floor=True)
+    envs = jax.vmap(partial(reset, env_cfg))(jax.random.split(jax.random.key(4), 2))
+    keys = jax.random.split(jax.random.key(1), 2)
+    _, log = make_planned_rollout(env_cfg, pcfg, env_chunk=None)(tiny[1], envs, keys)
+    c0 = batch_configs(pcfg, 2)[0]  # the rollout's frame-0 config
+    s0 = jax.jit(jax.vmap(partial(start, env_cfg, c0, tiny[1])))(envs, keys)
+    valid, xy = np.asarray(log.valid), np.asarray(log.path_xy)
+    ok = np.asarray(log.path_ok)
+    assert (~valid).any()
+    for e in range(2):
+        held, held_ok = np.asarray(s0.held_xy[e]), np.asarray(s0.held_ok[e])
+        for f in range(valid.shape[1]):
+            if not valid[e, f]:
+                # (the global plan computed apart: equal up to the compiled programs' rounding)
+                np.testing.assert_allclose(xy[e, f], held, atol=1e-5)
+                np.testing.assert_array_equal(ok[e, f], held_ok)
+            held, held_ok = xy[e, f], ok[e, f]
+    with pytest.raises(ValueError, match="hold_floor"):
+        stop = dataclasses.replace(pcfg.planner, fallback="stop")
+        PlannedConfig(stop, hold_floor=True)
+    g = GuidanceConfig(scale=2.0)
+    both = PlannedConfig(pcfg.planner, global_guidance=g)
+    assert global_planner(both).guidance == g and both.planner.guidance == GuidanceConfig()
+    c_init, c_step = batch_configs(both, 2)
+    assert c_init.planner.guidance == g and c_step.planner.guidance == GuidanceConfig()
+    with pytest.raises(ValueError, match="global_guidance"):
+        PlannedConfig(pcfg.planner, global_guidance=2.0)
+
+
+def test_odometry_tracks_put_floor_points_back_on_their_pixels(tiny):
+    """PlannedConfig.tracker "odometry": a floor point deprojected from a pixel projects back
+    onto that pixel (within the nearest-pixel rounding), the goal onto ``goal_pixel``, a point
+    behind the robot is not tracked; a rollout with these tracks plans and walks, and its last
+    frame's goal is the goal's pixel then."""
+    from dippest_jax.sim.planned import odometry_tracks
+
+    env_cfg, pcfg = _configs(tiny, n_frames=2, steps_per_frame=2, tracker="odometry")
+    env = reset(env_cfg, jax.random.key(4))
+    _, depth = observe(env_cfg, env)
+    px = jnp.array([[32.0, 46.0], [20.0, 45.0], [44.0, 44.0]])  # the floor just ahead
+    xy, ok = floor_path(env_cfg, env, px, depth)
+    assert bool(ok.all())
+    yaw = env.pose[2]
+    behind = env.pose[:2] - 2.0 * jnp.stack([jnp.cos(yaw), jnp.sin(yaw)])
+    q, ok_q = odometry_tracks(env_cfg, env, jnp.concatenate([xy, behind[None]]), jnp.ones(4, bool))
+    np.testing.assert_allclose(q[:3], px, atol=0.75)
+    np.testing.assert_array_equal(np.asarray(ok_q), [True, True, True, False, True])
+    np.testing.assert_allclose(q[4], goal_pixel(env_cfg, env), atol=1e-5)
+    envs = jax.vmap(partial(reset, env_cfg))(jax.random.split(jax.random.key(4), 2))
+    keys = jax.random.split(jax.random.key(1), 2)
+    final, log = make_planned_rollout(env_cfg, pcfg, env_chunk=None)(tiny[1], envs, keys)
+    assert np.isfinite(np.asarray(log.path_xy)).all()
+    last = jax.tree.map(lambda a: a[0], final.env).replace(pose=log.pose[0, -1])
+    np.testing.assert_allclose(final.planner.goal[0], goal_pixel(env_cfg, last), atol=1e-4)
+    with pytest.raises(ValueError, match="tracker"):
+        PlannedConfig(pcfg.planner, tracker="flow")
+    s0 = jax.tree.map(lambda a: a[0], final.planner)
+    rgb, _ = observe(env_cfg, env)
+    with pytest.raises(ValueError, match="tracked points"):
+        dippest.step(pcfg.planner, tiny[1], s0, rgb, (q[:3], ok_q[:3]))

@@ -60,7 +60,10 @@ def run(args) -> int:
         warm_steps=args.warm_steps,
         fallback=args.fallback,
         check_region=args.check_region,
+        tracker=args.tracker,
+        goal_turn=args.goal_turn,
         guidance=args.guidance,
+        global_guidance=args.global_guidance,
     )
     cfg = SimEvalConfig(
         world=args.world,
@@ -254,10 +257,12 @@ def add_parser(sub) -> None:
     )
     p.add_argument(
         "--fallback",
-        choices=("keep", "stop"),
+        choices=("keep", "stop", "floor"),
         default="keep",
         help="what DiPPeST walks when no candidate of a frame is valid: 'keep' (default; the "
-        "previous valid plan, moved with the image) or 'stop' (stand and plan again)",
+        "previous valid plan, moved with the image), 'stop' (stand and plan again) or 'floor' "
+        "(an extension: the last valid plan where it was put on the floor, at first the "
+        "global plan)",
     )
     p.add_argument(
         "--check-region",
@@ -268,12 +273,33 @@ def add_parser(sub) -> None:
         "the ROI)",
     )
     p.add_argument(
+        "--tracker",
+        choices=("lk", "odometry"),
+        default="lk",
+        help="how each frame finds DiPPeST's waypoints and goal: 'lk' (default; pyramidal LK "
+        "on the image, as the paper) or 'odometry' (an extension: their floor points "
+        "projected from the robot's pose; LK needs texture, the rendered floor has none)",
+    )
+    p.add_argument(
+        "--goal-turn",
+        type=float,
+        help="an extension: DiPPeST's robot turns in place toward the goal when the goal's "
+        "bearing exceeds this many rad (e.g. 0.75, about half the head camera's field of "
+        "view), so the goal stays in the image it plans on (default: off)",
+    )
+    p.add_argument(
         "--warm-steps",
         type=int,
         help="warm-started replanning: each frame denoises this many steps from the previous "
         "plan (default: from pure noise, as the paper)",
     )
     p.add_argument("--guidance", type=frame_guidance_spec, default="none", help=FRAME_GUIDANCE_HELP)
+    p.add_argument(
+        "--global-guidance",
+        type=frame_guidance_spec,
+        help="guidance of the frame-0 global plan (DiPPeST's and DiPPeR only's), in the forms "
+        "of --guidance (default: the same as --guidance)",
+    )
     p.add_argument("--waypoints", type=int, default=16, help="tracked waypoints (16)")
     p.add_argument("--lk-window", type=int, help="LK window (default: LKConfig's)")
     p.add_argument("--lk-levels", type=int, help="LK pyramid levels (default: LKConfig's)")

@@ -328,12 +328,16 @@ class _Frame:
     prev_path: jax.Array  # [t_max, 2] the previous plan moved with the image
 
 
-def _prepare(cfg: DiPPeSTConfig, params, state: DiPPeSTState, frame) -> _Frame:
+def _prepare(cfg: DiPPeSTConfig, params, state: DiPPeSTState, frame, tracked=None) -> _Frame:
     sel = cfg.selection
     key, k_plan = jax.random.split(state.key)
-    pyr = build_pyramid(cfg.lk, to_gray(frame))
-    pts = jnp.concatenate([state.waypoints, state.goal[None]])
-    q, ok_pts, _ = track(cfg.lk, state.prev_pyr, pyr, pts, cfg.exec.tracker)  # eq. (2)
+    if tracked is None:
+        pyr = build_pyramid(cfg.lk, to_gray(frame))
+        pts = jnp.concatenate([state.waypoints, state.goal[None]])
+        q, ok_pts, _ = track(cfg.lk, state.prev_pyr, pyr, pts, cfg.exec.tracker)  # eq. (2)
+    else:  # the caller's tracks (e.g. from odometry); the pyramid is LK's only
+        pyr = state.prev_pyr
+        q, ok_pts = _check_tracked(cfg, tracked)
     kept = state.kept & ok_pts[:-1]
     goal = jnp.where(ok_pts[-1], q[-1], state.goal)
     cur = cfg.current
@@ -424,18 +428,47 @@ def _by_bucket(cfg: DiPPeSTConfig, horizon, sample):
     return jax.lax.switch(b_idx, [lambda _, t=t: sample(t) for t in buckets], None)
 
 
-def step(cfg: DiPPeSTConfig, params, state: DiPPeSTState, frame):
-    """frame [H, W, 3] uint8 -> (new state, LocalPlan)."""
+def _check_tracked(cfg: DiPPeSTConfig, tracked):
+    if not isinstance(tracked, tuple | list) or len(tracked) != 2:
+        raise ValueError(
+            "tracked: expected (points [n_waypoints + 1, 2], ok [n_waypoints + 1]), got "
+            f"{type(tracked).__name__}"
+        )
+    q, ok = tracked
+    n = cfg.n_waypoints + 1
+    check_array("tracked points", q, 2, (n, 2), kind="float")
+    check_array("tracked ok", ok, 1, (n,))
+    if ok.dtype != jnp.bool_:
+        raise ValueError(f"tracked ok: expected a bool array, got {ok.dtype}")
+    return q.astype(jnp.float32), ok
+
+
+def step(cfg: DiPPeSTConfig, params, state: DiPPeSTState, frame, tracked=None):
+    """frame [H, W, 3] uint8 -> (new state, LocalPlan).
+
+    ``tracked``: None (the waypoints and the goal tracked into ``frame`` by pyramidal LK, eq.
+    2, as the paper) or the caller's tracks (points [n_waypoints + 1, 2] in ``frame``'s pixels,
+    the waypoints then the goal, and ok [n_waypoints + 1] bool), e.g. from the robot's odometry
+    (:mod:`dippest_jax.sim.planned`'s ``tracker="odometry"``; an extension)."""
     _check_frame(cfg, frame)
-    f = _prepare(cfg, params, state, frame)
+    f = _prepare(cfg, params, state, frame, tracked)
     path, valid, n_rep = _by_bucket(cfg, f.horizon, lambda t: _sample_local(cfg, params, f, t))
     return _finish(cfg, state, f, path, valid, n_rep, f.horizon)
 
 
-def _step_batch_max(cfg: DiPPeSTConfig, params, states: DiPPeSTState, frames):
+def _prepare_batch(cfg: DiPPeSTConfig, params, states, frames, tracked):
+    if tracked is None:
+        return jax.vmap(partial(_prepare, cfg), in_axes=(None, 0, 0))(params, states, frames)
+    tracked = tuple(tracked)
+    return jax.vmap(lambda s, fr, q, ok: _prepare(cfg, params, s, fr, (q, ok)))(
+        states, frames, *tracked
+    )
+
+
+def _step_batch_max(cfg: DiPPeSTConfig, params, states: DiPPeSTState, frames, tracked=None):
     """The batched step of ``batch_horizon="max"``: every environment samples at the batch's
     largest bucket, so exactly one bucket is computed (a scalar ``lax.switch``)."""
-    f = jax.vmap(partial(_prepare, cfg), in_axes=(None, 0, 0))(params, states, frames)
+    f = _prepare_batch(cfg, params, states, frames, tracked)
     h = jnp.max(f.horizon)
     sample_b = lambda t: jax.vmap(lambda fe: _sample_local(cfg, params, fe, t))(f)
     path, valid, n_rep = _by_bucket(cfg, h, sample_b)
@@ -443,13 +476,15 @@ def _step_batch_max(cfg: DiPPeSTConfig, params, states: DiPPeSTState, frames):
     return jax.vmap(partial(_finish, cfg))(states, f, path, valid, n_rep, hb)
 
 
-def _step_batch_grouped(cfg: DiPPeSTConfig, params, states: DiPPeSTState, frames, group: int):
+def _step_batch_grouped(
+    cfg: DiPPeSTConfig, params, states: DiPPeSTState, frames, group: int, tracked=None
+):
     """The batched step of ``batch_horizon="own"`` (each environment at its own bucket, as it
     would plan alone) computing each environment's bucket only: the environments sorted by
     bucket, in groups of ``group``; each group samples a bucket only when one of its
     environments needs it (``lax.cond``), so a batch costs about the sum of its own horizons
     instead of every bucket for every environment."""
-    f = jax.vmap(partial(_prepare, cfg), in_axes=(None, 0, 0))(params, states, frames)
+    f = _prepare_batch(cfg, params, states, frames, tracked)
     n = frames.shape[0]
     g = min(group, n)
     m = -(-n // g) * g
@@ -484,17 +519,20 @@ def _step_batch_grouped(cfg: DiPPeSTConfig, params, states: DiPPeSTState, frames
     return jax.vmap(partial(_finish, cfg))(states, f, path, valid, n_rep, f.horizon)
 
 
-def step_batch(cfg: DiPPeSTConfig, params, states: DiPPeSTState, frames):
+def step_batch(cfg: DiPPeSTConfig, params, states: DiPPeSTState, frames, tracked=None):
     """``step`` for a batch of environments (states and frames [E, H, W, 3] stacked), by
     ``cfg.batch_horizon``: "own", each environment at its own bucket, exactly as alone (sorted
     groups of ``cfg.exec.bucket_group``; None: a vmap of ``step``, every bucket computed), or
     "max", the batch's largest bucket for all (one bucket computed). Resolve ``cfg.exec`` for
-    the batch first (:func:`for_batch`)."""
+    the batch first (:func:`for_batch`). ``tracked``: None (LK) or ``step``'s, stacked."""
     if cfg.batch_horizon == "max":
-        return _step_batch_max(cfg, params, states, frames)
+        return _step_batch_max(cfg, params, states, frames, tracked)
     if cfg.exec.bucket_group is None or len(cfg.horizon_buckets) == 1:
-        return jax.vmap(partial(step, cfg), in_axes=(None, 0, 0))(params, states, frames)
-    return _step_batch_grouped(cfg, params, states, frames, cfg.exec.bucket_group)
+        if tracked is None:
+            return jax.vmap(partial(step, cfg), in_axes=(None, 0, 0))(params, states, frames)
+        one = lambda s, fr, q, ok: step(cfg, params, s, fr, (q, ok))
+        return jax.vmap(one)(states, frames, *tuple(tracked))
+    return _step_batch_grouped(cfg, params, states, frames, cfg.exec.bucket_group, tracked)
 
 
 def make_batched(cfg: DiPPeSTConfig):

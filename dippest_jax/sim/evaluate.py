@@ -52,11 +52,14 @@ from dippest_jax.planning.lk import LKConfig
 from dippest_jax.sim.dwa import DWAConfig, dwa_path, empty_memory
 from dippest_jax.sim.names import ABLATIONS, METHODS, SETTINGS, VIEWS, WORLDS
 from dippest_jax.sim.planned import (
+    TRACKERS,
     PlannedConfig,
     batch_configs,
     floor_path,
+    hold,
     planner_view,
     start,
+    tracks,
     walkable,
 )
 from dippest_jax.training.data.shortest import distance_field, extract_path, resample
@@ -99,6 +102,9 @@ class OracleConfig:
     border: float = 1.0  # m of free floor around the scene's arena
 
 
+FALLBACKS = ("keep", "stop", "floor")
+
+
 @dataclass(frozen=True)
 class PlannerKnobs:
     """The DiPPeST settings of the run (the rest are :class:`DiPPeSTConfig`'s defaults)."""
@@ -118,17 +124,33 @@ class PlannerKnobs:
     # paper's sampler; the default), "recorded" (the checkpoint's own, as `dippest plan`
     # samples with it; off for a checkpoint that records none), a scale, or a GuidanceConfig
     guidance: object = "none"
-    # what a frame with no valid candidate walks (DiPPeSTConfig.fallback): "keep" (the previous
-    # valid plan, moved with the image) or "stop" (stand still and plan again next frame)
+    # the frame-0 global plan's guidance (PlannedConfig.global_guidance), the same forms; None:
+    # the same as ``guidance``
+    global_guidance: object = None
+    # what a frame with no valid candidate walks: "keep" (DiPPeSTConfig.fallback: the previous
+    # valid plan, moved with the image), "stop" (stand still and plan again next frame) or
+    # "floor" (the last valid plan's floor points where they were deprojected, at first the
+    # global plan's: PlannedConfig.hold_floor)
     fallback: str = "keep"
     # where a local candidate must keep to px_int's intensities (DiPPeSTConfig.check_region):
     # "roi" (inside the ROI box too) or "frame"
     check_region: str = "roi"
+    # how each frame finds the waypoints and the goal (PlannedConfig.tracker): "lk" (the
+    # paper's) or "odometry" (from the robot's pose; an extension)
+    tracker: str = "lk"
+    # DiPPeST's robot turns in place toward the goal when the goal's bearing exceeds this
+    # (rad; FollowerConfig.goal_turn, an extension), keeping it in the camera's view; None: off
+    goal_turn: float | None = None
 
     def __post_init__(self):
+        FollowerConfig(goal_turn=self.goal_turn)  # a bad value fails here
+        if self.tracker not in TRACKERS:
+            raise ValueError(f"tracker: expected one of {TRACKERS}, got {self.tracker!r}")
         dippest.frame_guidance(GuidanceConfig(), self.guidance)  # a bad value fails here
-        if self.fallback not in ("keep", "stop"):
-            raise ValueError(f"fallback: expected 'keep' or 'stop', got {self.fallback!r}")
+        if self.global_guidance is not None:
+            dippest.frame_guidance(GuidanceConfig(), self.global_guidance)
+        if self.fallback not in FALLBACKS:
+            raise ValueError(f"fallback: expected one of {FALLBACKS}, got {self.fallback!r}")
         if self.check_region not in ("roi", "frame"):
             raise ValueError(f"check_region: expected 'roi' or 'frame', got {self.check_region!r}")
 
@@ -393,14 +415,19 @@ def _method(world, method: str, pcfg: PlannedConfig, cfg: SimEvalConfig, n_envs:
 
     if method == "dippest":
 
-        def init(params, g_params, env, key):
-            return start(world, c_init, g_params, env, key).planner
+        def init(params, g_params, env, key):  # the carry: the closed loop's state less env
+            return start(world, c_init, g_params, env, key).replace(env=None)
 
         def plan(params, carry, envs):  # the whole batch: dippest.step_batch groups buckets
             rgb, depth = jax.vmap(partial(planner_view, world, c_step))(envs)
-            carry, lp = dippest.step_batch(c_step.planner, params, carry, rgb)
+            tracked = None
+            if c_step.tracker != "lk":
+                tracked = jax.vmap(partial(tracks, world, c_step))(envs, carry)
+            states, lp = dippest.step_batch(c_step.planner, params, carry.planner, rgb, tracked)
             xy, ok = jax.vmap(partial(floor_path, world))(envs, lp.path, depth)
             ok = walkable(c_step.planner, ok, lp.valid)
+            xy, ok, held_xy, held_ok = hold(c_step, xy, ok, lp.valid, carry.held_xy, carry.held_ok)
+            carry = carry.replace(planner=states, held_xy=held_xy, held_ok=held_ok)
             info = {
                 "px_var": lp.px_var,
                 "valid": lp.valid,
@@ -489,9 +516,14 @@ def make_episode_fns(world, method: str, pcfg: PlannedConfig, cfg: SimEvalConfig
         )
         return envs.replace(done=envs.done | bad), carry, xy, ok, tally
 
+    # the goal turn keeps the goal in the camera's view for DiPPeST's image plans only
+    fol = pcfg.follower
+    if method != "dippest":
+        fol = dataclasses.replace(fol, goal_turn=None)
+
     def walk_one(env, xy, ok):
         def body(e, _):
-            twist = follow(pcfg.follower, xy, ok, e.pose[:2], e.pose[2], e.scene.goal)
+            twist = follow(fol, xy, ok, e.pose[:2], e.pose[2], e.scene.goal)
             return W.step(world, e, twist), None
 
         return jax.lax.scan(body, env, None, length=pcfg.steps_per_frame)[0]
@@ -569,20 +601,27 @@ def planned_config(cfg: SimEvalConfig, planner, env_cfg, global_planner=None) ->
         steps=k.steps,
         replans=k.replans,
         warm_steps=k.warm_steps,
-        fallback=k.fallback,
+        fallback="keep" if k.fallback == "floor" else k.fallback,
         check_region=k.check_region,
         frame_hw=(env_cfg.camera.height, env_cfg.camera.width),
         guidance=dippest.frame_guidance(planner.guidance, k.guidance),
     )
+    g_src = planner if global_planner is None else global_planner
+    g_guide = None
+    if k.global_guidance is not None:
+        g_guide = dippest.frame_guidance(g_src.guidance, k.global_guidance)
     spf = max(1, int(round(1.0 / (cfg.plan_hz * env_cfg.dt))))
     return PlannedConfig(
         planner=d,
         n_frames=int(math.ceil(cfg.seconds / (spf * env_cfg.dt) - 1e-9)),
         steps_per_frame=spf,
-        follower=cfg.follower,
+        follower=dataclasses.replace(cfg.follower, goal_turn=k.goal_turn),
         global_model=None if global_planner is None else global_planner.cfg,
         global_schedule=None if global_planner is None else global_planner.schedule,
         margin=float(cfg.margin),
+        global_guidance=g_guide,
+        hold_floor=k.fallback == "floor",
+        tracker=k.tracker,
     )
 
 
@@ -696,7 +735,8 @@ def run_sim_eval(
                 fns[key_m] = make_episode_fns(shared, cell.method, pcfg, cfg, chunk)
             init_f, plan_f, walk_f = fns[key_m]
             # one walking program for every cell: walking reads no camera and no scene preset
-            walk_f = fns.setdefault(("walk", chunk), walk_f)
+            goal_turn = pcfg.follower.goal_turn if cell.method == "dippest" else None
+            walk_f = fns.setdefault(("walk", chunk, goal_turn), walk_f)
             k_env, k_plan = episode_keys(cfg.seed, cell, first, chunk)
             rec_k = min(cfg.videos, chunk, n_eps) if first == 0 and _in_table(cfg, cell) else 0
             t0 = time.perf_counter()
@@ -749,7 +789,13 @@ def run_sim_eval(
         per_cell[cell] = {"records": rec, "timing": timing}
     results = report(cfg, per_cell, sources)
     g = dippest.frame_guidance(planner.guidance, cfg.planner.guidance)
-    results["guidance"] = json.loads(json.dumps(dataclasses.asdict(g))) if g.on else None
+    as_json = lambda g: json.loads(json.dumps(dataclasses.asdict(g))) if g.on else None
+    results["guidance"] = as_json(g)
+    if cfg.planner.global_guidance is not None:
+        g_src = planner if global_planner is None else global_planner
+        results["global_guidance"] = as_json(
+            dippest.frame_guidance(g_src.guidance, cfg.planner.global_guidance)
+        )
     write_outputs(out, cfg, results)
     return results
 
@@ -883,14 +929,29 @@ def _pct(v) -> str:
     return "–" if not np.isfinite(x) else f"{100 * x:.1f} ({100 * lo:.0f}–{100 * hi:.0f})"
 
 
-def _guidance_line(g: dict | None) -> str:
-    if not g:
-        return "DiPPeST samples without guidance (the paper's sampler)."
+def _guidance_terms(g: dict) -> str:
     terms = [f"scale {g['scale']:g}"]
     terms += [f"{k} {g[k]:g}" for k in ("route", "progress") if g.get(k)]
+    return f"{', '.join(terms)}, {g['iters']} band steps a denoising step"
+
+
+def _guidance_line(g: dict | None, g0=False) -> str:
+    """``g``: the local frames' guidance (None: off); ``g0``: the frame-0 global plan's (False:
+    the same as ``g``; None: off)."""
+    if not g:
+        line = "DiPPeST samples without guidance (the paper's sampler)."
+    else:
+        line = (
+            "DiPPeST's candidates are drawn with the checkpoint's obstacle-cost guidance "
+            f"({_guidance_terms(g)})."
+        )
+    if g0 is False or g0 == g:
+        return line
+    if not g0:
+        return line + " Its frame-0 global plan (and DiPPeR only's) samples without guidance."
     return (
-        f"DiPPeST's candidates are drawn with the checkpoint's obstacle-cost guidance "
-        f"({', '.join(terms)}, {g['iters']} band steps a denoising step)."
+        line + " Its frame-0 global plan (and DiPPeR only's) is drawn with obstacle-cost "
+        f"guidance ({_guidance_terms(g0)})."
     )
 
 
@@ -914,6 +975,18 @@ def _extension_words(cfg: dict) -> str:
     knobs = cfg.get("planner", {})
     if knobs.get("fallback", "keep") == "stop":
         words.append("a frame with no valid candidate stands still (--fallback stop)")
+    if knobs.get("fallback", "keep") == "floor":
+        words.append(
+            "a frame with no valid candidate walks the last valid plan where it was put on the "
+            "floor (--fallback floor)"
+        )
+    if knobs.get("goal_turn") is not None:
+        words.append(
+            f"DiPPeST's robot turns toward the goal beyond a bearing of {knobs['goal_turn']:g} "
+            "rad (--goal-turn)"
+        )
+    if knobs.get("tracker", "lk") == "odometry":
+        words.append("waypoints and goal tracked from the robot's pose (--tracker odometry)")
     if knobs.get("check_region", "roi") == "frame":
         words.append("candidates checked over the whole frame (--check-region frame)")
     return (" Extensions: " + "; ".join(words) + ".") if words else ""
@@ -930,7 +1003,8 @@ def markdown(results: dict) -> str:
         "95 % interval in brackets. CA: no collision; GR: goal reached; mSR: their mean (the "
         "paper's); SR: reached without a collision.",
         "",
-        _guidance_line(results.get("guidance")) + _extension_words(cfg),
+        _guidance_line(results.get("guidance"), results.get("global_guidance", False))
+        + _extension_words(cfg),
         "",
         "## Table I (static and dynamic settings pooled)",
         "",

@@ -31,6 +31,7 @@ import flax.struct
 import jax
 import jax.numpy as jnp
 
+from dippest_jax.diffusion.guidance import GuidanceConfig
 from dippest_jax.diffusion.schedulers import NoiseSchedule
 from dippest_jax.model import ModelConfig
 from dippest_jax.planning import dippest
@@ -41,6 +42,8 @@ from mjx_env.follower import FollowerConfig, follow
 from mjx_env.kinematic import check_chunk, chunked_vmap
 from mjx_env.world import State as EnvState
 from mjx_env.world import camera_pose, env_config, observe, step
+
+TRACKERS = ("lk", "odometry")
 
 
 @dataclass(frozen=True)
@@ -57,6 +60,19 @@ class PlannedConfig:
     # m by which every obstacle in the camera image is widened before the planner sees it
     # (dippest_jax.sim.margin.inflate, from the depth image; an extension); 0 = off, the paper
     margin: float = 0.0
+    # the first frame's global plan with this guidance instead of the local plans'
+    # (``planner.guidance``); None: the same as theirs. An extension: e.g. the checkpoint's
+    # recorded guidance for the one global plan and the paper's unguided sampler every frame
+    global_guidance: GuidanceConfig | None = None
+    # on a frame with no valid candidate, walk the last valid plan's floor points where they
+    # were deprojected (the robot's odometry keeps a plan in place; at first the global plan's)
+    # instead of the planner's fallback path deprojected anew; needs ``planner.fallback`` "keep"
+    hold_floor: bool = False
+    # how each frame finds the waypoints and the goal in the new image: "lk" (pyramidal LK,
+    # eq. 2, as the paper) or "odometry" (an extension: the waypoints' floor points, put on the
+    # floor with the depth image when they were planned, and the goal projected into the
+    # camera from the robot's pose; LK needs texture, and the rendered floor has none)
+    tracker: str = "lk"
 
     def __post_init__(self):
         for name in ("n_frames", "steps_per_frame"):
@@ -66,6 +82,18 @@ class PlannedConfig:
         m = self.margin
         if isinstance(m, bool) or not isinstance(m, int | float) or not 0 <= m < 10:
             raise ValueError(f"margin: expected a distance in m in [0, 10), got {m!r}")
+        if self.tracker not in TRACKERS:
+            raise ValueError(f"tracker: expected one of {TRACKERS}, got {self.tracker!r}")
+        g = self.global_guidance
+        if g is not None and not isinstance(g, GuidanceConfig):
+            raise ValueError(f"global_guidance: expected a GuidanceConfig or None, got {g!r}")
+        if not isinstance(self.hold_floor, bool):
+            raise ValueError(f"hold_floor: expected a bool, got {self.hold_floor!r}")
+        if self.hold_floor and self.planner.fallback != "keep":
+            raise ValueError(
+                "hold_floor: walks the last valid plan on a frame with no valid candidate, so "
+                f"planner.fallback must be 'keep', got {self.planner.fallback!r}"
+            )
         if self.global_model is not None and not isinstance(self.global_model, ModelConfig):
             raise ValueError(
                 f"global_model: expected a ModelConfig or None, got {type(self.global_model)}"
@@ -76,6 +104,10 @@ class PlannedConfig:
 class PlannedState:
     env: EnvState
     planner: DiPPeSTState
+    held_xy: jax.Array  # [t_max, 2] the last valid plan's floor points (world; hold_floor)
+    held_ok: jax.Array  # [t_max] their walkable flags
+    wp_xy: jax.Array  # [n_waypoints, 2] the waypoints' floor points (tracker "odometry")
+    wp_ok: jax.Array  # [n_waypoints] whether each has one (its depth was valid)
 
 
 @flax.struct.dataclass
@@ -90,6 +122,8 @@ class FrameLog:
     valid: jax.Array  # the planner's validity check
     n_replans: jax.Array
     horizon: jax.Array
+    n_kept: jax.Array  # the tracked waypoints still kept after this frame's tracking
+    goal_px: jax.Array  # [2] the goal's pixel as this frame's tracking put it
 
 
 def check_configs(world, pcfg: PlannedConfig) -> None:
@@ -131,11 +165,15 @@ def floor_path(world, env: EnvState, path_px, depth):
 
 def global_planner(pcfg: PlannedConfig) -> DiPPeSTConfig:
     """The planner config of the first frame's global plan: ``pcfg.planner`` with
-    ``pcfg.global_model`` as its network when that is set."""
+    ``pcfg.global_model`` as its network and ``pcfg.global_guidance`` as its guidance when
+    they are set."""
+    d = pcfg.planner
+    if pcfg.global_guidance is not None:
+        d = dataclasses.replace(d, guidance=pcfg.global_guidance)
     if pcfg.global_model is None:
-        return pcfg.planner
-    sched = pcfg.global_schedule or pcfg.planner.schedule
-    return dataclasses.replace(pcfg.planner, model=pcfg.global_model, schedule=sched)
+        return d
+    sched = pcfg.global_schedule or d.schedule
+    return dataclasses.replace(d, model=pcfg.global_model, schedule=sched)
 
 
 def batch_configs(pcfg: PlannedConfig, n_envs: int) -> tuple[PlannedConfig, PlannedConfig]:
@@ -145,7 +183,8 @@ def batch_configs(pcfg: PlannedConfig, n_envs: int) -> tuple[PlannedConfig, Plan
     network (``global_model`` folded in)."""
     d = pcfg.planner
     g = dippest.for_batch(global_planner(pcfg), n_envs, d.global_horizon)
-    c_init = dataclasses.replace(pcfg, planner=g, global_model=None)  # g has its network
+    # g has the global network and guidance folded in
+    c_init = dataclasses.replace(pcfg, planner=g, global_model=None, global_guidance=None)
     c_step = dataclasses.replace(pcfg, planner=dippest.for_batch(d, n_envs, d.horizon_buckets))
     return c_init, c_step
 
@@ -170,22 +209,72 @@ def walkable(dcfg: DiPPeSTConfig, ok, valid):
     return ok & jnp.asarray(valid)[..., None]
 
 
+def hold(pcfg: PlannedConfig, xy, ok, valid, held_xy, held_ok):
+    """(xy, ok, held_xy, held_ok): the floor path a frame walks and the one held for the next
+    frames. With ``pcfg.hold_floor`` a frame with no valid candidate (``valid`` False) walks the
+    held path (the last valid plan's floor points, where they were deprojected) and a valid one
+    replaces it; otherwise the frame's own path, the held one unchanged. Any leading batch
+    shape (``valid`` [...], paths [..., T, 2])."""
+    if not pcfg.hold_floor:
+        return xy, ok, held_xy, held_ok
+    v = jnp.asarray(valid)
+    xy = jnp.where(v[..., None, None], xy, held_xy)
+    ok = jnp.where(v[..., None], ok, held_ok)
+    return xy, ok, xy, ok
+
+
 def start(world, pcfg: PlannedConfig, params, env: EnvState, key) -> PlannedState:
     """One environment's first frame: the global plan from the head camera toward the goal
-    (``params`` are ``pcfg.global_model``'s weights when it is set)."""
+    (``params`` are ``pcfg.global_model``'s weights when it is set), deprojected onto the floor
+    as the held path (:func:`hold`)."""
     dcfg = global_planner(pcfg)
-    rgb, _ = planner_view(world, pcfg, env)
+    rgb, depth = planner_view(world, pcfg, env)
     ps = dippest.init(dcfg, params, rgb, dcfg.current, goal_pixel(world, env), key)
-    return PlannedState(env=env, planner=ps)
+    xy, ok = floor_path(world, env, ps.global_path, depth)
+    wp_xy, wp_ok = floor_path(world, env, ps.waypoints, depth)
+    return PlannedState(
+        env=env, planner=ps, held_xy=xy, held_ok=ok, wp_xy=wp_xy, wp_ok=wp_ok & ps.kept
+    )
+
+
+def odometry_tracks(world, env: EnvState, wp_xy, wp_ok):
+    """The waypoints' floor points ``wp_xy`` [N, 2] (world) and the global goal projected into
+    the head camera at the robot's pose -> (points [N + 1, 2] frame pixels, ok [N + 1]), the
+    form of ``dippest.step``'s ``tracked``: a waypoint is ok when it has a floor point
+    (``wp_ok``), lies in front of the camera and inside the frame; the goal always is
+    (:func:`goal_pixel`, clamped into the frame)."""
+    cam = env_config(world).camera
+    pts = jnp.concatenate([wp_xy, jnp.zeros_like(wp_xy[:, :1])], -1)
+    p = world_to_cam(camera_pose(world, env), pts)
+    front = p[:, 2] > 1e-2
+    uv, _ = project(cam, jnp.where(front[:, None], p, jnp.array([0.0, 0.0, 1.0])))
+    inside = (
+        (uv[:, 0] >= 0)
+        & (uv[:, 0] <= cam.width - 1)
+        & (uv[:, 1] >= 0)
+        & (uv[:, 1] <= cam.height - 1)
+    )
+    ok = wp_ok & front & inside
+    q = jnp.concatenate([jnp.where(ok[:, None], uv, 0.0), goal_pixel(world, env)[None]])
+    return q, jnp.concatenate([ok, jnp.ones(1, bool)])
+
+
+def tracks(world, pcfg: PlannedConfig, env: EnvState, s: PlannedState):
+    """``dippest.step``'s ``tracked`` for ``pcfg.tracker``: None for "lk" (the planner tracks),
+    :func:`odometry_tracks` for "odometry"."""
+    if pcfg.tracker == "lk":
+        return None
+    return odometry_tracks(world, env, s.wp_xy, s.wp_ok)
 
 
 def frame(world, pcfg: PlannedConfig, params, s: PlannedState):
     """One environment's frame: plan on the head camera's image, then walk the plan for
     ``steps_per_frame`` control steps -> (state, FrameLog)."""
     rgb, depth = planner_view(world, pcfg, s.env)
-    ps, plan = dippest.step(pcfg.planner, params, s.planner, rgb)
+    ps, plan = dippest.step(pcfg.planner, params, s.planner, rgb, tracks(world, pcfg, s.env, s))
     xy, ok = floor_path(world, s.env, plan.path, depth)
     ok = walkable(pcfg.planner, ok, plan.valid)
+    xy, ok, held_xy, held_ok = hold(pcfg, xy, ok, plan.valid, s.held_xy, s.held_ok)
 
     def walk(env, _):
         twist = follow(pcfg.follower, xy, ok, env.pose[:2], env.pose[2], env.scene.goal)
@@ -201,8 +290,10 @@ def frame(world, pcfg: PlannedConfig, params, s: PlannedState):
         valid=plan.valid,
         n_replans=plan.n_replans,
         horizon=plan.horizon,
+        n_kept=jnp.sum(ps.kept),
+        goal_px=ps.goal,
     )
-    return PlannedState(env=env, planner=ps), log
+    return s.replace(env=env, planner=ps, held_xy=held_xy, held_ok=held_ok), log
 
 
 def make_planned_rollout(world, pcfg: PlannedConfig, mesh=None, env_chunk: int | None = 1024):
@@ -276,8 +367,11 @@ __all__ = [
     "floor_path",
     "frame",
     "goal_pixel",
+    "hold",
     "make_planned_rollout",
+    "odometry_tracks",
     "planner_view",
     "start",
+    "tracks",
     "walkable",
 ]
