@@ -18,6 +18,14 @@ the frame; a goal behind the camera (or level with it) maps to the top corner on
 the plan heads toward it. Path pixels whose depth is not a finite positive distance (nothing
 hit) are marked invalid and the follower skips them; with no valid point it stops.
 
+Extensions of the paper's loop, each off by default (``PlannedConfig``; measured in
+``docs/simulation.md``, "Getting round the box"): ``margin`` widens obstacles on the floor
+before planning; ``global_guidance`` draws the frame-0 plan with its own guidance;
+``hold_floor`` walks the last valid plan where it was put on the floor when a frame has no
+valid candidate; ``tracker="odometry"`` gives the planner the waypoints and the goal projected
+from the robot's pose instead of LK's tracks; the follower's ``goal_turn`` turns the robot
+toward a goal that has left the image.
+
 Any world runs it (:mod:`mjx_env.world`): the kinematic base (an ``EnvConfig``) or the trained
 Go1 walking in MJX (an :class:`mjx_env.legged.World`), through the same reset / step / observe.
 """
