@@ -199,15 +199,18 @@ def test_with_the_stop_fallback_a_robot_stands_on_a_frame_with_no_valid_plan(tin
 def test_the_floor_fallback_walks_the_last_valid_plan_where_it_was_put(tiny):
     """PlannedConfig.hold_floor (eval-sim's --fallback floor): a frame with no valid candidate
     walks the floor points of the last valid plan (at first the global plan's, deprojected at
-    the start), unchanged, and a valid frame walks its own plan and holds it. The frame-0 plan
-    takes ``global_guidance`` where the local frames keep theirs."""
+    the start), unchanged, and a valid frame walks its own plan and holds it. With
+    ``tracker="odometry"`` every frame's goal is the goal's true pixel at that pose. The frame-0
+    plan takes ``global_guidance`` where the local frames keep theirs."""
     from dippest_jax.diffusion.guidance import GuidanceConfig
     from dippest_jax.sim.planned import batch_configs, global_planner, start
 
-    env_cfg, pcfg = _configs(tiny, n_frames=4, steps_per_frame=2, hold_floor=True)
+    env_cfg, pcfg = _configs(
+        tiny, n_frames=4, steps_per_frame=2, hold_floor=True, tracker="odometry"
+    )
     envs = jax.vmap(partial(reset, env_cfg))(jax.random.split(jax.random.key(4), 2))
     keys = jax.random.split(jax.random.key(1), 2)
-    _, log = make_planned_rollout(env_cfg, pcfg, env_chunk=None)(tiny[1], envs, keys)
+    final, log = make_planned_rollout(env_cfg, pcfg, env_chunk=None)(tiny[1], envs, keys)
     c0 = batch_configs(pcfg, 2)[0]  # the rollout's frame-0 config
     s0 = jax.jit(jax.vmap(partial(start, env_cfg, c0, tiny[1])))(envs, keys)
     valid, xy = np.asarray(log.valid), np.asarray(log.path_xy)
@@ -221,6 +224,13 @@ def test_the_floor_fallback_walks_the_last_valid_plan_where_it_was_put(tiny):
                 np.testing.assert_allclose(xy[e, f], held, atol=1e-5)
                 np.testing.assert_array_equal(ok[e, f], held_ok)
             held, held_ok = xy[e, f], ok[e, f]
+            env_f = jax.tree.map(lambda a, e=e: a[e], envs).replace(pose=log.pose[e, f])
+            np.testing.assert_allclose(log.goal_px[e, f], goal_pixel(env_cfg, env_f), atol=1e-4)
+    assert np.isfinite(xy).all()
+    s_e = jax.tree.map(lambda a: a[0], final.planner)
+    rgb, _ = observe(env_cfg, jax.tree.map(lambda a: a[0], envs))
+    with pytest.raises(ValueError, match="tracked points"):
+        dippest.step(pcfg.planner, tiny[1], s_e, rgb, (jnp.zeros((3, 2)), jnp.ones(3, bool)))
     with pytest.raises(ValueError, match="hold_floor"):
         stop = dataclasses.replace(pcfg.planner, fallback="stop")
         PlannedConfig(stop, hold_floor=True)
@@ -236,11 +246,10 @@ def test_the_floor_fallback_walks_the_last_valid_plan_where_it_was_put(tiny):
 def test_odometry_tracks_put_floor_points_back_on_their_pixels(tiny):
     """PlannedConfig.tracker "odometry": a floor point deprojected from a pixel projects back
     onto that pixel (within the nearest-pixel rounding), the goal onto ``goal_pixel``, a point
-    behind the robot is not tracked; a rollout with these tracks plans and walks, and its last
-    frame's goal is the goal's pixel then."""
+    behind the robot is not tracked (the rollout with these tracks is the floor test's)."""
     from dippest_jax.sim.planned import odometry_tracks
 
-    env_cfg, pcfg = _configs(tiny, n_frames=2, steps_per_frame=2, tracker="odometry")
+    env_cfg, pcfg = _configs(tiny, tracker="odometry")
     env = reset(env_cfg, jax.random.key(4))
     _, depth = observe(env_cfg, env)
     px = jnp.array([[32.0, 46.0], [20.0, 45.0], [44.0, 44.0]])  # the floor just ahead
@@ -252,15 +261,5 @@ def test_odometry_tracks_put_floor_points_back_on_their_pixels(tiny):
     np.testing.assert_allclose(q[:3], px, atol=0.75)
     np.testing.assert_array_equal(np.asarray(ok_q), [True, True, True, False, True])
     np.testing.assert_allclose(q[4], goal_pixel(env_cfg, env), atol=1e-5)
-    envs = jax.vmap(partial(reset, env_cfg))(jax.random.split(jax.random.key(4), 2))
-    keys = jax.random.split(jax.random.key(1), 2)
-    final, log = make_planned_rollout(env_cfg, pcfg, env_chunk=None)(tiny[1], envs, keys)
-    assert np.isfinite(np.asarray(log.path_xy)).all()
-    last = jax.tree.map(lambda a: a[0], final.env).replace(pose=log.pose[0, -1])
-    np.testing.assert_allclose(final.planner.goal[0], goal_pixel(env_cfg, last), atol=1e-4)
     with pytest.raises(ValueError, match="tracker"):
         PlannedConfig(pcfg.planner, tracker="flow")
-    s0 = jax.tree.map(lambda a: a[0], final.planner)
-    rgb, _ = observe(env_cfg, env)
-    with pytest.raises(ValueError, match="tracked points"):
-        dippest.step(pcfg.planner, tiny[1], s0, rgb, (q[:3], ok_q[:3]))
