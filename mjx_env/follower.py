@@ -4,6 +4,7 @@ One robot; vmap over environments."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import jax.numpy as jnp
@@ -26,7 +27,7 @@ class FollowerConfig:
 
     def __post_init__(self):
         g = self.goal_turn
-        if g is not None and (isinstance(g, bool) or not 0 < g <= 3.1416):
+        if g is not None and (isinstance(g, bool) or not 0 < g <= math.pi):
             raise ValueError(f"goal_turn: expected a bearing in (0, pi] rad or None, got {g!r}")
 
 

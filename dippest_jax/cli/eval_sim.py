@@ -284,8 +284,9 @@ def add_parser(sub) -> None:
         "--goal-turn",
         type=float,
         help="an extension: DiPPeST's robot turns in place toward the goal when the goal's "
-        "bearing exceeds this many rad (e.g. 0.75, about half the head camera's field of "
-        "view), so the goal stays in the image it plans on (default: off)",
+        "bearing exceeds this many rad (e.g. 0.75, a little beyond the 0.61 rad from the "
+        "head camera's axis to its image's edge), so the goal comes back into the image it "
+        "plans on (default: off)",
     )
     p.add_argument(
         "--warm-steps",

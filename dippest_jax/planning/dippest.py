@@ -457,11 +457,10 @@ def step(cfg: DiPPeSTConfig, params, state: DiPPeSTState, frame, tracked=None):
 
 
 def _prepare_batch(cfg: DiPPeSTConfig, params, states, frames, tracked):
-    if tracked is None:
-        return jax.vmap(partial(_prepare, cfg), in_axes=(None, 0, 0))(params, states, frames)
-    tracked = tuple(tracked)
-    return jax.vmap(lambda s, fr, q, ok: _prepare(cfg, params, s, fr, (q, ok)))(
-        states, frames, *tracked
+    """``_prepare`` vmapped over environments (``tracked``: None, or stacked tracks)."""
+    tracked = None if tracked is None else tuple(tracked)
+    return jax.vmap(partial(_prepare, cfg), in_axes=(None, 0, 0, 0))(
+        params, states, frames, tracked
     )
 
 
@@ -528,10 +527,10 @@ def step_batch(cfg: DiPPeSTConfig, params, states: DiPPeSTState, frames, tracked
     if cfg.batch_horizon == "max":
         return _step_batch_max(cfg, params, states, frames, tracked)
     if cfg.exec.bucket_group is None or len(cfg.horizon_buckets) == 1:
-        if tracked is None:
-            return jax.vmap(partial(step, cfg), in_axes=(None, 0, 0))(params, states, frames)
-        one = lambda s, fr, q, ok: step(cfg, params, s, fr, (q, ok))
-        return jax.vmap(one)(states, frames, *tuple(tracked))
+        tracked = None if tracked is None else tuple(tracked)
+        return jax.vmap(partial(step, cfg), in_axes=(None, 0, 0, 0))(
+            params, states, frames, tracked
+        )
     return _step_batch_grouped(cfg, params, states, frames, cfg.exec.bucket_group, tracked)
 
 

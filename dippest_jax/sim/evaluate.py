@@ -491,6 +491,23 @@ def _method(world, method: str, pcfg: PlannedConfig, cfg: SimEvalConfig, n_envs:
     return init, plan, False
 
 
+def method_follower(pcfg: PlannedConfig, method: str) -> FollowerConfig:
+    """The follower that walks ``method``'s plans: ``pcfg.follower``, whose goal turn (keeping
+    the goal in the camera's view) is for DiPPeST's image plans only."""
+    if method == "dippest":
+        return pcfg.follower
+    return dataclasses.replace(pcfg.follower, goal_turn=None)
+
+
+def global_guidance(cfg: SimEvalConfig, planner, global_planner=None) -> GuidanceConfig | None:
+    """The frame-0 global plan's guidance of the run (None: the same as the local frames'),
+    from the network that plans it."""
+    if cfg.planner.global_guidance is None:
+        return None
+    src = planner if global_planner is None else global_planner
+    return dippest.frame_guidance(src.guidance, cfg.planner.global_guidance)
+
+
 def make_episode_fns(world, method: str, pcfg: PlannedConfig, cfg: SimEvalConfig, n_envs: int):
     """The jitted batch functions of ``method`` in ``world`` for ``n_envs`` environments:
     (init(params, global_params, envs, keys) -> (carry, Tally),
@@ -516,10 +533,7 @@ def make_episode_fns(world, method: str, pcfg: PlannedConfig, cfg: SimEvalConfig
         )
         return envs.replace(done=envs.done | bad), carry, xy, ok, tally
 
-    # the goal turn keeps the goal in the camera's view for DiPPeST's image plans only
-    fol = pcfg.follower
-    if method != "dippest":
-        fol = dataclasses.replace(fol, goal_turn=None)
+    fol = method_follower(pcfg, method)
 
     def walk_one(env, xy, ok):
         def body(e, _):
@@ -606,10 +620,6 @@ def planned_config(cfg: SimEvalConfig, planner, env_cfg, global_planner=None) ->
         frame_hw=(env_cfg.camera.height, env_cfg.camera.width),
         guidance=dippest.frame_guidance(planner.guidance, k.guidance),
     )
-    g_src = planner if global_planner is None else global_planner
-    g_guide = None
-    if k.global_guidance is not None:
-        g_guide = dippest.frame_guidance(g_src.guidance, k.global_guidance)
     spf = max(1, int(round(1.0 / (cfg.plan_hz * env_cfg.dt))))
     return PlannedConfig(
         planner=d,
@@ -619,7 +629,7 @@ def planned_config(cfg: SimEvalConfig, planner, env_cfg, global_planner=None) ->
         global_model=None if global_planner is None else global_planner.cfg,
         global_schedule=None if global_planner is None else global_planner.schedule,
         margin=float(cfg.margin),
-        global_guidance=g_guide,
+        global_guidance=global_guidance(cfg, planner, global_planner),
         hold_floor=k.fallback == "floor",
         tracker=k.tracker,
     )
@@ -735,8 +745,7 @@ def run_sim_eval(
                 fns[key_m] = make_episode_fns(shared, cell.method, pcfg, cfg, chunk)
             init_f, plan_f, walk_f = fns[key_m]
             # one walking program for every cell: walking reads no camera and no scene preset
-            goal_turn = pcfg.follower.goal_turn if cell.method == "dippest" else None
-            walk_f = fns.setdefault(("walk", chunk, goal_turn), walk_f)
+            walk_f = fns.setdefault(("walk", chunk, method_follower(pcfg, cell.method)), walk_f)
             k_env, k_plan = episode_keys(cfg.seed, cell, first, chunk)
             rec_k = min(cfg.videos, chunk, n_eps) if first == 0 and _in_table(cfg, cell) else 0
             t0 = time.perf_counter()
@@ -791,11 +800,9 @@ def run_sim_eval(
     g = dippest.frame_guidance(planner.guidance, cfg.planner.guidance)
     as_json = lambda g: json.loads(json.dumps(dataclasses.asdict(g))) if g.on else None
     results["guidance"] = as_json(g)
-    if cfg.planner.global_guidance is not None:
-        g_src = planner if global_planner is None else global_planner
-        results["global_guidance"] = as_json(
-            dippest.frame_guidance(g_src.guidance, cfg.planner.global_guidance)
-        )
+    g0 = global_guidance(cfg, planner, global_planner)
+    if g0 is not None:
+        results["global_guidance"] = as_json(g0)
     write_outputs(out, cfg, results)
     return results
 

@@ -240,9 +240,7 @@ def start(world, pcfg: PlannedConfig, params, env: EnvState, key) -> PlannedStat
     ps = dippest.init(dcfg, params, rgb, dcfg.current, goal_pixel(world, env), key)
     xy, ok = floor_path(world, env, ps.global_path, depth)
     wp_xy, wp_ok = floor_path(world, env, ps.waypoints, depth)
-    return PlannedState(
-        env=env, planner=ps, held_xy=xy, held_ok=ok, wp_xy=wp_xy, wp_ok=wp_ok & ps.kept
-    )
+    return PlannedState(env=env, planner=ps, held_xy=xy, held_ok=ok, wp_xy=wp_xy, wp_ok=wp_ok)
 
 
 def odometry_tracks(world, env: EnvState, wp_xy, wp_ok):
