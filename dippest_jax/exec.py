@@ -42,7 +42,9 @@ AUTO_BAND_UNROLL = 16
 AUTO_WAVE_CHECK = 8
 # The guidance's band steps on a GPU: "xla" (a loop of small kernels, unrolled band_unroll at a
 # time) or "pallas" (a path's whole descent in one program of one kernel,
-# dippest_jax.diffusion.band_pallas)
+# dippest_jax.diffusion.band_pallas). On an H100 (2026-12-24, experiments/bench_descend.py) a
+# denoising step's 256 band steps took 1.16 ms unrolled 16 against 3.94 ms in the kernel for 4
+# paths, 5.35 against 84.6 ms for 4,096, so XLA's loop stays the default.
 AUTO_BAND_IMPL = "xla"
 # ... and the fused Pallas step (where the call can take it) up to this many path points: at the
 # DiPPeST frame of one environment (4 candidates of 64 points) 3.37 against 3.90 ms DDIM-10 and

@@ -85,6 +85,13 @@ def main(argv=None):
         help="1 env: also time the frame's parts alone (LK tracking with its pyramid, image "
         "encoder, everything before sampling)",
     )
+    p.add_argument(
+        "--net-size",
+        type=int,
+        help="run a map-reading network on images of this side, px (Planner.at_size: the same "
+        "weights, the wavefront's sweeps scaled with the side; e.g. 50 for dipper_wave, the "
+        "size its weights were trained at); default: the checkpoint's",
+    )
     add_exec_args(p)
     p.add_argument("--report", nargs="+", help="print the table of these JSON files and stop")
     args = p.parse_args(argv)
@@ -114,6 +121,11 @@ def main(argv=None):
     from dippest_jax.planning.planner import load_planner
 
     planner = load_planner(args.checkpoint)
+    if args.net_size:
+        try:
+            planner = planner.at_size(args.net_size)
+        except ValueError as e:
+            p.error(f"--net-size: {e}")
     mcfg, params = planner.cfg, planner.params
     guide = frame_guidance(planner.guidance, args.guidance)
     guide_record = dataclasses.asdict(guide) if guide.on else 0.0
@@ -169,6 +181,7 @@ def main(argv=None):
                 lk_loop=args.lk_loop,
                 guidance=guide_record,
                 batch_horizon=args.batch_horizon,
+                net_size=mcfg.layout.image_size[0],
                 exec=_exec_record(resolved),
                 temp_gib=temp_gib,
                 envs=n,
@@ -190,7 +203,7 @@ def main(argv=None):
                 for part, ms in _breakdown(c1, params, a[1], a[2], args.reps).items():
                     parts.append(
                         dict(scheduler=sname, exec=row["exec"], lk_loop=args.lk_loop, part=part,
-                             ms=ms, frame_ms=med * 1e3)
+                             ms=ms, frame_ms=med * 1e3, net_size=row["net_size"])
                     )  # fmt: skip
                     print(f"  {part}: {ms:.3f} ms of {med * 1e3:.3f}", flush=True)
             Path(args.out).parent.mkdir(parents=True, exist_ok=True)
@@ -240,6 +253,23 @@ def _breakdown(cfg, params, st, fr, reps: int) -> dict:
         "image encoder": (lambda st, fr: dp._encode(cfg, params, fr, cfg.current, st.goal), fr),
         "all before sampling": (lambda st, fr: dp._prepare(cfg, params, st, fr), fr),
     }
+    loc = cfg.model.local
+    if loc is not None and loc.propagate:  # the encoder's wavefront alone, on the frame's costs
+        from dippest_jax.model.api import encode_problem, pixels_to_net
+        from dippest_jax.model.networks import wavefront
+        from dippest_jax.planning.planner import prepare_images
+
+        img = prepare_images(cfg.model, fr[None])
+        s = pixels_to_net(cfg.model, cfg.current[None], cfg.frame_hw)
+        g = pixels_to_net(cfg.model, st.goal[None], cfg.frame_hw)
+        *_, (cost, seeds) = encode_problem(cfg.model, params, img, s, g, with_costs=True)
+        check = cfg.exec.wave_check
+        fns["of it: wavefront"] = (
+            lambda st, cs: wavefront(cs[0], cs[1], loc.propagate, check),
+            (cost, seeds),
+        )
+        order = ("LK tracking + pyramid", "of it: LK tracking (pyramids given)", "image encoder")
+        fns = {k: fns[k] for k in (*order, "of it: wavefront", "all before sampling")}
     out = {}
     for part, (f, arg) in fns.items():
         c = jax.jit(f).lower(st, arg).compile()
@@ -296,6 +326,8 @@ def _label(r) -> str:
         )
     elif g:
         out.append(f"guidance {g:g}")
+    if r.get("net_size") and r["net_size"] != 100:
+        out.append(f"net {r['net_size']} px")
     if e.get("unroll", 1) != 1:
         out.append(f"unroll {e['unroll']}")
     if e.get("label"):

@@ -82,7 +82,7 @@ def test_eval_sim_runs_every_method_on_the_same_scenes(tiny_ckpt, tmp_path, caps
         np.testing.assert_array_equal(r2[k], recs["line-static_medium-robot_eye-64x48"][k])
 
 
-def test_eval_sim_resumes_an_interrupted_run(tiny_ckpt, tmp_path):
+def test_eval_sim_resumes_an_interrupted_run(tiny_ckpt, tmp_path, capsys):
     """Stopped after some chunks and started again with the same arguments, a run redoes
     nothing it finished and ends with the table of a run never interrupted; other arguments on
     the same folder are refused."""
@@ -101,6 +101,18 @@ def test_eval_sim_resumes_an_interrupted_run(tiny_ckpt, tmp_path):
     assert not (cut / "results.json").exists()
     files = sorted((cut / "chunks").rglob("*.npz"))
     assert len(files) == 5
+    # a report of the finished chunks runs nothing and says what it holds
+    assert main(args(cut, "--report-only")) == 0
+    assert len(list((cut / "chunks").rglob("*.npz"))) == 5
+    part = json.loads((cut / "results.json").read_text())
+    assert part["partial"] == {"episodes": 5, "planned": 12}
+    assert [(c["id"], c["n"], c.get("planned")) for c in part["cells"]] == [
+        ("line-static_low-robot_eye-64x48", 3, None),
+        ("oracle-static_low-robot_eye-64x48", 2, 3),
+    ]  # the dynamic setting's cells not started
+    assert part["table1"]["line"]["n"] == 3 and part["table1"]["oracle"]["n"] == 2
+    assert "dCA" not in part["table1"]["line"]
+    assert "**Partial**: 5 of 12 episodes" in (cut / "table.md").read_text()
     stamp = {f: f.stat().st_mtime_ns for f in files}
     assert main(args(cut)) == 0
     assert all(f.stat().st_mtime_ns == t for f, t in stamp.items())  # nothing redone
@@ -111,9 +123,17 @@ def test_eval_sim_resumes_an_interrupted_run(tiny_ckpt, tmp_path):
         for k in E.RESULT_KEYS:
             np.testing.assert_array_equal(a[cell][k], b[cell][k])
     ta = json.loads((whole / "results.json").read_text())["table1"]
-    tb = json.loads((cut / "results.json").read_text())["table1"]
-    assert ta == tb
+    tb = json.loads((cut / "results.json").read_text())
+    assert ta == tb["table1"] and "partial" not in tb
+    assert tb["device"] == E.device_name()  # every chunk records its card
     assert main(args(cut, "--seed", "1")) == 2  # another run's folder
+    # a report of a folder holding no run, and local frames at another size for a network
+    # that cannot take one, are refused by name before anything runs
+    capsys.readouterr()
+    assert main(args(tmp_path / "empty", "--report-only")) == 2
+    assert "no run to report" in capsys.readouterr().err
+    assert main(args(tmp_path / "x", "--local-size", "50")) == 2
+    assert "--local-size" in capsys.readouterr().err
 
 
 def _legged_args(methods, chunk, ckpt, out):

@@ -424,3 +424,29 @@ def test_a_full_resolution_head_propagates_over_every_pixel(rng):
     assert float(jnp.abs(grad["local"]["stem0"]["kernel"]).sum()) > 0
     with pytest.raises(ValueError, match="local.stride"):
         _cfg(stride=1)
+
+
+def test_a_planner_runs_its_network_at_another_input_size(rng):
+    """Planner.at_size: the same weights on images of another side, the wavefront's sweeps
+    scaled with it (or as given); it plans finite paths on the caller's images; a network
+    without local features is refused by name."""
+    from dippest_jax.planning.planner import Planner
+
+    lay = M.LayoutConfig(image_size=(32, 32))
+    cfg = M.make_config(**TINY_NET, local={"channels": 16, "propagate": 8}, layout=lay)
+    params = M.init_params(cfg, jax.random.key(2))
+    planner = Planner(cfg, params, "tiny", horizon_buckets=(16,))
+    small = planner.at_size(16)
+    assert small.cfg.layout.image_size == (16, 16) and small.cfg.local.propagate == 4
+    assert small.params is params and small.horizon_buckets == (16,)
+    assert small.cfg.replace(layout=cfg.layout, local=cfg.local) == cfg
+    assert planner.at_size(64, 12).cfg.local.propagate == 12
+    img = rng.integers(0, 256, (1, 32, 32, 3)).astype(np.uint8)
+    res = small.plan(img, np.float32([[3, 3]]), np.float32([[28, 28]]), jax.random.key(0))
+    assert np.isfinite(np.asarray(res.paths)).all() and res.paths.shape[-1] == 2
+    with pytest.raises(ValueError, match="image_size"):
+        planner.at_size(8)
+    paper = M.make_config(**TINY_NET)
+    flat = Planner(paper, M.init_params(paper, jax.random.key(0)), "paper")
+    with pytest.raises(ValueError, match="not a map-reading network"):
+        flat.at_size(64)

@@ -320,3 +320,38 @@ def test_a_checkpoint_trained_with_its_own_schedule_samples_with_it(problems, tm
                      scheduler="ddpm", steps=100)  # fmt: skip
     with pytest.raises(ValueError, match="beta_schedule"):
         train(tiny_train_config(beta_schedule="cosine"), tmp_path / "bad", problems, progress=False)
+
+
+def test_an_encoder_warm_start_brings_the_map_reading_head_with_it(tmp_path):
+    """init_encoder_from on a map-reading network: the encoder and the local head (same
+    LocalConfig but for the sweep count, another image size) come from the checkpoint, the new
+    U-Net is fresh; a local head of another config is left fresh."""
+    from dippest_jax.io import checkpoint
+    from dippest_jax.model import init_params
+    from dippest_jax.training.train import init_state
+
+    tc = tiny_train_config()
+    local = {"channels": 16, "propagate": 4}
+    src_tc = dataclasses.replace(tc, model={**tc.model, "local": local})
+    shapes = jax.eval_shape(lambda: init_params(src_tc.model_config(), jax.random.key(0)))
+    rng = np.random.default_rng(1)
+    src = jax.tree.map(lambda a: rng.normal(size=a.shape).astype(np.float32), shapes)
+    checkpoint.save(tmp_path / "src", src_tc.model_config(), src)
+    new_model = {**src_tc.model, "down_dims": (16,), "local": {**local, "propagate": 2}}
+    shallow = dataclasses.replace(src_tc, model=new_model, init_encoder_from=str(tmp_path / "src"))
+    state = init_state(shallow)
+    for part in ("encoder", "local"):
+        for a, b in zip(
+            jax.tree.leaves(src[part]), jax.tree.leaves(state.params[part]), strict=True
+        ):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    other = {**new_model, "local": {"channels": 32, "propagate": 4}}
+    state2 = init_state(dataclasses.replace(shallow, model=other))
+    fresh = init_params(
+        dataclasses.replace(shallow, model=other).model_config(),
+        jax.random.fold_in(jax.random.key(tc.seed), 0),
+    )
+    for a, b in zip(
+        jax.tree.leaves(fresh["local"]), jax.tree.leaves(state2.params["local"]), strict=True
+    ):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))

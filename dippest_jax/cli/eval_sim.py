@@ -94,6 +94,12 @@ def run(args) -> int:
     except (FileNotFoundError, ValueError) as e:
         print(f"dippest eval-sim: --checkpoint: {e}", file=sys.stderr)
         return 2
+    if args.local_size:
+        try:  # the local frames at another size; the frame-0 global plan at the checkpoint's
+            glob, planner = glob or planner, planner.at_size(args.local_size)
+        except ValueError as e:
+            print(f"dippest eval-sim: --local-size: {e}", file=sys.stderr)
+            return 2
     policy, policy_src = None, None
     if cfg.world == "legged":
         try:
@@ -115,6 +121,8 @@ def run(args) -> int:
         "global_checkpoint": None if glob is None else _rel(glob.source),
         "policy": None if policy_src is None else _rel(policy_src),
     }
+    if args.local_size:
+        sources["local_size"] = args.local_size
     cells = cfg.cells()
     print(
         f"dippest eval-sim: {len(cells)} cells, {sum(cells.values())} episodes of "
@@ -130,6 +138,7 @@ def run(args) -> int:
         sources=sources,
         progress=lambda m: print(m, flush=True),
         stop_after=args.stop_after,
+        report_only=args.report_only,
     )
     if res is None:
         return 0
@@ -301,6 +310,14 @@ def add_parser(sub) -> None:
         help="guidance of the frame-0 global plan (DiPPeST's and DiPPeR only's), in the forms "
         "of --guidance (default: the same as --guidance)",
     )
+    p.add_argument(
+        "--local-size",
+        type=int,
+        help="DiPPeST's local frames with the checkpoint's network on images of this side, px "
+        "(a map-reading network only; Planner.at_size: the same weights, the wavefront's sweeps "
+        "scaled with the side; e.g. 50 for dipper_wave, the size it was trained at); the "
+        "frame-0 global plan keeps the checkpoint's size (or --global-checkpoint's)",
+    )
     p.add_argument("--waypoints", type=int, default=16, help="tracked waypoints (16)")
     p.add_argument("--lk-window", type=int, help="LK window (default: LKConfig's)")
     p.add_argument("--lk-levels", type=int, help="LK pyramid levels (default: LKConfig's)")
@@ -310,6 +327,12 @@ def add_parser(sub) -> None:
         type=int,
         default=5,
         help="frames of depth points DWA keeps (5; 1 = the current frame only)",
+    )
+    p.add_argument(
+        "--report-only",
+        action="store_true",
+        help="run nothing: write table.md and results.json from the chunks finished so far in "
+        "--out (a run of the same arguments), marked partial",
     )
     p.add_argument("--stop-after", type=int, help=argparse.SUPPRESS)  # tests: stop mid-run
     p.add_argument("--out", default="out/eval_sim", help="output folder (default out/eval_sim)")

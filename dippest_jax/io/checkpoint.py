@@ -107,6 +107,27 @@ def update_metadata(directory, **fields) -> dict:
     return side["metadata"]
 
 
+def rescaled_config(cfg: ModelConfig, image_size: int, propagate: int | None = None) -> ModelConfig:
+    """``cfg`` (a map-reading network: ``cfg.local``) on ``image_size`` px images with
+    ``propagate`` wavefront sweeps (None: ``cfg``'s). The weights fit both: the encoder is
+    convolutional and average-pooled and the sweep count is no weight."""
+    if cfg.local is None:
+        raise ValueError("cfg: not a map-reading (LocalConfig) network; its input size is fixed")
+    if isinstance(image_size, bool) or not isinstance(image_size, int) or image_size < 16:
+        raise ValueError(f"image_size: expected an int >= 16, got {image_size!r}")
+    if propagate is not None and (
+        isinstance(propagate, bool) or not isinstance(propagate, int) or propagate < 1
+        or not cfg.local.propagate
+    ):  # fmt: skip
+        raise ValueError(
+            f"propagate: expected a sweep count >= 1 for a network with propagated fields, got "
+            f"{propagate!r} (the network's propagate: {cfg.local.propagate})"
+        )
+    local = cfg.local if propagate is None else dataclasses.replace(cfg.local, propagate=propagate)
+    layout = dataclasses.replace(cfg.layout, image_size=(image_size, image_size))
+    return cfg.replace(layout=layout, local=local)
+
+
 def rescale(
     source, out, image_size: int, propagate: int | None = None, buckets=None
 ) -> tuple[ModelConfig, Path]:
@@ -121,23 +142,11 @@ def rescale(
     _, side = load_config(source)
     if cfg.local is None:
         raise ValueError(f"source: {source} is not a map-reading (LocalConfig) network")
-    if isinstance(image_size, bool) or not isinstance(image_size, int) or image_size < 16:
-        raise ValueError(f"image_size: expected an int >= 16, got {image_size!r}")
-    if propagate is not None and (
-        isinstance(propagate, bool) or not isinstance(propagate, int) or propagate < 1
-        or not cfg.local.propagate
-    ):  # fmt: skip
-        raise ValueError(
-            f"propagate: expected a sweep count >= 1 for a network with propagated fields, got "
-            f"{propagate!r} (the source's propagate: {cfg.local.propagate})"
-        )
     if buckets is not None and (
         not buckets or any(isinstance(b, bool) or not isinstance(b, int) or b < 8 for b in buckets)
     ):
         raise ValueError(f"buckets: expected horizons (ints >= 8), got {buckets!r}")
-    local = cfg.local if propagate is None else dataclasses.replace(cfg.local, propagate=propagate)
-    layout = dataclasses.replace(cfg.layout, image_size=(image_size, image_size))
-    new = cfg.replace(layout=layout, local=local)
+    new = rescaled_config(cfg, image_size, propagate)
     meta = dict(side.get("metadata") or {})
     schedule = dict(meta.get("schedule") or {})
     meta["rescaled_from"] = {

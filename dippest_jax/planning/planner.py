@@ -158,6 +158,23 @@ class Planner:
     # network, other weights) starts an empty one instead of sharing this one's programs
     _cache: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
+    def at_size(self, image_size: int, propagate: int | None = None) -> Planner:
+        """This planner's network (a map-reading one, ``cfg.local``) on ``image_size`` px
+        images, its weights unchanged (:func:`dippest_jax.io.checkpoint.rescaled_config`), e.g.
+        ``dipper_wave`` at 50 px, the size its weights were trained at, for fast local frames.
+        ``propagate``: wavefront sweeps (None: this planner's scaled with the side, at least 1).
+        Its guidance and schedule are kept (the guidance was picked at this planner's size)."""
+        if self.cfg.local is None:
+            raise ValueError(
+                f"image_size: {self.source} is not a map-reading network; only those (with "
+                "LocalConfig) run at another input size"
+            )
+        if propagate is None and self.cfg.local.propagate and isinstance(image_size, int):
+            side = self.cfg.layout.image_size[0]
+            propagate = max(1, round(self.cfg.local.propagate * image_size / side))
+        cfg = checkpoint.rescaled_config(self.cfg, image_size, propagate)
+        return dataclasses.replace(self, cfg=cfg)
+
     def plan(
         self,
         images,

@@ -687,6 +687,7 @@ def run_sim_eval(
     sources: dict | None = None,
     progress=print,
     stop_after: int | None = None,
+    report_only: bool = False,
 ) -> dict | None:
     """Run every cell of ``cfg`` (:meth:`SimEvalConfig.cells`) and write ``out``: chunks/ (one
     file a finished chunk), results.json, table.md, the ablation plots (roi_variance.png,
@@ -697,12 +698,16 @@ def run_sim_eval(
 
     A folder that already holds chunks of the same run resumes it; one of another run is an
     error. ``stop_after``: run at most this many chunks now, then return None (tests, and runs
-    split across time limits). -> the results (also in results.json)."""
+    split across time limits). ``report_only``: run nothing; write the results of the chunks
+    finished so far (a cell with none is left out; the results say ``"partial"`` and each cell
+    its finished and planned episodes). -> the results (also in results.json)."""
     if cfg.world == "legged" and policy is None:
         raise ValueError(
             "policy: the legged world needs the Go1 policy (mjx_env.legged.load_policy)"
         )
     out = Path(out)
+    if report_only and not (out / "config.json").is_file():
+        raise ValueError(f"out: {out} holds no run to report (no config.json)")
     _check_out(out, {"config": cfg.to_record(), "sources": dict(sources or {})})
     base_world = None
     if cfg.world == "legged":
@@ -717,6 +722,7 @@ def run_sim_eval(
     total = sum(cells.values())
     fns: dict = {}
     done_eps, ran_eps, ran_s, ran_chunks = 0, 0, 0.0, 0
+    devices: set[str] = set()  # the cards the chunks ran on
     per_cell: dict[Cell, dict] = {}
     for cell, n_eps in cells.items():
         env_cfg = cell_env(cfg, cell)
@@ -729,8 +735,11 @@ def run_sim_eval(
                 with np.load(f) as z:
                     parts.append({k: z[k][: min(chunk, n_eps - first)] for k in RESULT_KEYS})
                     timing.append({k: float(z[k]) for k in ("wall_s", "env_frames", "compiled")})
+                    devices.add(str(z["device"]) if "device" in z else UNRECORDED_DEVICE)
                 done_eps += len(parts[-1]["collided"])
                 continue
+            if report_only:
+                break
             if stop_after is not None and ran_chunks >= stop_after:
                 progress(f"stopped after {ran_chunks} chunks; run again to resume")
                 return None
@@ -778,7 +787,9 @@ def run_sim_eval(
                 "env_frames": float(frames_run * chunk),
                 "compiled": float(compiled),
             }
-            _save_npz(f, **rec, **{k: np.float64(v) for k, v in t_rec.items()})
+            dev = device_name()
+            _save_npz(f, **rec, **{k: np.float64(v) for k, v in t_rec.items()}, device=dev)
+            devices.add(dev)
             parts.append(rec)
             timing.append(t_rec)
             if rec_k:
@@ -794,9 +805,15 @@ def run_sim_eval(
                 f"{rate:.{1 if rate >= 1 else 3}f} episodes/s, "
                 f"~{_fmt_s((total - done_eps) / rate)} left"
             )
+        if not parts:  # report_only: a cell not started
+            continue
         rec = {k: np.concatenate([p[k] for p in parts]) for k in RESULT_KEYS}
-        per_cell[cell] = {"records": rec, "timing": timing}
+        per_cell[cell] = {"records": rec, "timing": timing, "planned": n_eps}
     results = report(cfg, per_cell, sources)
+    if devices:
+        results["device"] = ", ".join(sorted(devices))
+    if report_only:
+        results["partial"] = {"episodes": done_eps, "planned": total}
     g = dippest.frame_guidance(planner.guidance, cfg.planner.guidance)
     as_json = lambda g: json.loads(json.dumps(dataclasses.asdict(g))) if g.on else None
     results["guidance"] = as_json(g)
@@ -845,6 +862,9 @@ def _pool(per_cell: dict, cells) -> dict:
     return {k: np.concatenate([r[k] for r in recs]) for k in RESULT_KEYS} if recs else None
 
 
+UNRECORDED_DEVICE = "a card not recorded in its chunks"
+
+
 def device_name() -> str:
     """The card the run used (for a CPU: its model and core count)."""
     dev = jax.devices()[0]
@@ -869,7 +889,11 @@ def report(cfg: SimEvalConfig, per_cell: dict, sources: dict | None = None) -> d
         s = summarise(v["records"])
         eps = s["n"] / max(sum(t["wall_s"] for t in v["timing"]), 1e-9)
         tp = _throughput(v["timing"])
-        cells.append({"id": c.id, **dataclasses.asdict(c), **s, **tp, "episodes_per_s": eps})
+        planned = v.get("planned", s["n"])
+        cells.append(
+            {"id": c.id, **dataclasses.asdict(c), **s, **tp, "episodes_per_s": eps}
+            | ({"planned": planned} if planned != s["n"] else {})
+        )
     table = {}
     main = [c for c in per_cell if _in_table(cfg, c)]
     for m in cfg.methods:
@@ -882,6 +906,8 @@ def report(cfg: SimEvalConfig, per_cell: dict, sources: dict | None = None) -> d
             row[f"{kind}CA"] = [s["ca"], *s["ca_ci"]]
             row[f"{kind}GR"] = [s["gr"], *s["gr_ci"]]
         rec = _pool(per_cell, [c for c in main if c.method == m])
+        if rec is None:  # a partial report: no cell of this method finished yet
+            continue
         s = summarise(rec)
         parts = [row[k][0] for k in ("sCA", "sGR", "dCA", "dGR") if k in row]
         score = (~rec["collided"].astype(bool)).astype(float) + rec["reached"].astype(float)
@@ -892,15 +918,22 @@ def report(cfg: SimEvalConfig, per_cell: dict, sources: dict | None = None) -> d
     abl = {}
     a = cfg.ablation_setting
     r0 = tuple(cfg.resolution)
-    if "roi_variance" in cfg.ablations:
-        c = Cell("dippest", a, resolution=r0, colourful=True)
+    # (a partial report leaves out the cells not started)
+    if (
+        "roi_variance" in cfg.ablations
+        and (c := Cell("dippest", a, resolution=r0, colourful=True)) in per_cell
+    ):
         abl["roi_variance"] = roi_bins(per_cell[c]["records"])
     if "view" in cfg.ablations:
         cs = [(v, Cell("dippest", a, view=v, resolution=r0)) for v in cfg.views]
-        abl["view"] = [{"view": v, **summarise(per_cell[c]["records"])} for v, c in cs]
+        abl["view"] = [
+            {"view": v, **summarise(per_cell[c]["records"])} for v, c in cs if c in per_cell
+        ]
     if "size" in cfg.ablations:
         cs = [(list(r), Cell("dippest", a, resolution=tuple(r))) for r in cfg.sizes]
-        abl["size"] = [{"resolution": r, **summarise(per_cell[c]["records"])} for r, c in cs]
+        abl["size"] = [
+            {"resolution": r, **summarise(per_cell[c]["records"])} for r, c in cs if c in per_cell
+        ]
     return {
         "date": time.strftime("%Y-%m-%d"),
         "device": device_name(),
@@ -974,6 +1007,16 @@ def _blocker_words(cfg: dict) -> str:
     return f" (boxes {h:g} m tall)" if cfg.get("blockers", 0) and h > 0 else ""
 
 
+def _local_size_words(sources: dict) -> str:
+    n = sources.get("local_size")
+    return (
+        f" Its local frames run the network on {n} px images (--local-size; the frame-0 global "
+        "plan at the checkpoint's size)."
+        if n
+        else ""
+    )
+
+
 def _extension_words(cfg: dict) -> str:
     """The run's departures from the paper's closed loop, as a sentence ("" for none)."""
     words = []
@@ -1011,8 +1054,19 @@ def markdown(results: dict) -> str:
         "paper's); SR: reached without a collision.",
         "",
         _guidance_line(results.get("guidance"), results.get("global_guidance", False))
+        + _local_size_words(results.get("sources") or {})
         + _extension_words(cfg),
         "",
+        *(
+            [
+                f"**Partial**: {results['partial']['episodes']} of "
+                f"{results['partial']['planned']} episodes finished; a cell not started is left "
+                "out, a cell not finished gives its finished episodes (of its planned ones).",
+                "",
+            ]
+            if results.get("partial")
+            else []
+        ),
         "## Table I (static and dynamic settings pooled)",
         "",
         "| Method | sCA | sGR | dCA | dGR | mSR | SR | falls | episodes |",
@@ -1033,6 +1087,8 @@ def markdown(results: dict) -> str:
     for c in results["cells"]:
         w, h = c["resolution"]
         setting = c["setting"] + (" (coloured)" if c["colourful"] else "")
+        if "planned" in c:
+            setting += f" ({c['n']} of {c['planned']} episodes)"
         lines.append(
             f"| {METHOD_NAMES[c['method']]} | {setting} | {c['view']} | {w}x{h} | {_rates(c)} | "
             f"{_pct([c['msr'], *c['msr_ci']])} | {_pct([c['sr'], *c['sr_ci']])} | {c['fell']} | "

@@ -78,10 +78,11 @@ class TrainConfig:
     # warm start: a model checkpoint folder whose (EMA) weights initialise params and EMA; the
     # optimiser, its schedule and the step count start afresh (a fine-tuning run)
     init_from: str | None = None
-    # warm start of the image encoder only: a checkpoint folder whose encoder and layout match
-    # this model's; its encoder weights initialise the encoder, the U-Net starts from random
-    # weights (a new denoiser on a trained encoder, e.g. a shallower U-Net). Exclusive with
-    # init_from.
+    # warm start of the image encoder: a checkpoint folder whose encoder and layout (but for
+    # the image size) match this model's; its encoder weights initialise the encoder, and its
+    # map-reading head's the local head where both have the same LocalConfig (the sweep count
+    # aside); the U-Net starts from random weights (a new denoiser on a trained encoder, e.g.
+    # a shallower U-Net). Exclusive with init_from.
     init_encoder_from: str | None = None
     # training paths keep this many px off obstacles where there is room (make_problems'
     # clearance; 0 = the plain shortest paths of the paper)
@@ -220,13 +221,13 @@ def init_state(tc: TrainConfig) -> TrainState:
     if tc.init_from and tc.init_encoder_from:
         raise ValueError("init_from and init_encoder_from: give one warm start, not both")
     # a warm start's checkpoint is loaded and checked before any weights are initialised
-    encoder = _warm_start_encoder(tc, cfg) if tc.init_encoder_from else None
+    warm = _warm_start_encoder(tc, cfg) if tc.init_encoder_from else None
     if tc.init_from:
         params = _warm_start_params(tc, cfg)
     else:
         params = init_params(cfg, jax.random.fold_in(key, 0))
-    if encoder is not None:
-        params = {**params, "encoder": encoder}
+    if warm is not None:
+        params = {**params, **warm}
     return TrainState(
         step=jnp.zeros((), jnp.int32),
         params=params,
@@ -273,15 +274,32 @@ def _warm_start_params(tc: TrainConfig, cfg: ModelConfig) -> dict:
 
 
 def _warm_start_encoder(tc: TrainConfig, cfg: ModelConfig) -> dict:
+    """{"encoder": ...} of ``tc.init_encoder_from``, and its map-reading head {"local": ...}
+    where both networks have one of the same config (its wavefront's sweep count aside). The
+    layout must match but for the image size (no weight depends on it; a shape that does is
+    caught by the shape check)."""
     src_cfg, params = checkpoint.load(tc.init_encoder_from)
-    for part in ("encoder", "layout"):
-        mine, theirs = getattr(cfg, part), getattr(src_cfg, part)
+    drop = lambda lay: {k: v for k, v in dataclasses.asdict(lay).items() if k != "image_size"}
+    pairs = (("encoder", cfg.encoder, src_cfg.encoder),
+             ("layout", drop(cfg.layout), drop(src_cfg.layout)))  # fmt: skip
+    for part, mine, theirs in pairs:
         if mine != theirs:
             raise ValueError(
                 f"init_encoder_from: checkpoint {tc.init_encoder_from} has {part} {theirs}, "
                 f"but this TrainConfig's model has {mine}"
             )
-    return params["encoder"]
+    out = {"encoder": params["encoder"]}
+    sweeps = lambda c: None if c is None else dataclasses.replace(c, propagate=int(c.propagate > 0))
+    if cfg.local is not None and sweeps(cfg.local) == sweeps(src_cfg.local):
+        out["local"] = params["local"]
+    want = checkpoint.template(cfg)
+    for part, tree in out.items():
+        if jax.tree.map(np.shape, tree) != jax.tree.map(lambda a: tuple(a.shape), want[part]):
+            raise ValueError(
+                f"init_encoder_from: checkpoint {tc.init_encoder_from}'s {part} weights do not "
+                "have this model's shapes"
+            )
+    return out
 
 
 def thin_paths(path: np.ndarray, n_points: np.ndarray, stride: int):
