@@ -13,6 +13,7 @@ from dippest_jax.planning.validity import densify
 
 S = 100
 FAST_CHECKPOINT = DEFAULT_CHECKPOINT.parent / "dipper_fast"  # one U-Net level (its README)
+WAVE_FAST_CHECKPOINT = DEFAULT_CHECKPOINT.parent / "dipper_wave_fast"  # map-reading, one level
 BOX = (slice(95, 125), slice(30, 58))  # rows, cols of the obstacle before the camera shift
 
 
@@ -46,7 +47,11 @@ def _init(cfg, params, f0):
 # the shipped default network in the guided test below and, without guidance, with --slow
 @pytest.mark.parametrize(
     "checkpoint",
-    [pytest.param(DEFAULT_CHECKPOINT, marks=pytest.mark.slow), FAST_CHECKPOINT],
+    [
+        pytest.param(DEFAULT_CHECKPOINT, marks=pytest.mark.slow),
+        FAST_CHECKPOINT,
+        pytest.param(WAVE_FAST_CHECKPOINT, marks=pytest.mark.slow),
+    ],
     ids=lambda p: p.name,
 )
 def test_local_plans_avoid_the_obstacle_the_global_plan_passes_close_to(checkpoint):

@@ -38,9 +38,12 @@ def run(args) -> int:
                 if z["key"].item() == key:
                     problems = {k: z[k] for k in z.files if k != "key"}
         if problems is None:
+            from dippest_jax.training.train import _bar
+
             problems = make_problems(
                 tc.data_seed,
                 tc.n_train,
+                progress=_bar("data"),
                 clearance=tc.clearance,
                 fields=tc.wants_fields(),
                 families=tc.families,

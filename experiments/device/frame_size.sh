@@ -10,7 +10,8 @@
 #      among them);
 #   2. the frame at SIZE, --breakdown;
 #   3. the frame at SIZE with XLA's command buffers taking loops and conditionals (CMDBUF);
-#   4. the frame at SIZE with the wavefront's early stop checked every 4 sweeps (default 8);
+#   4. (if FAST, default checkpoints/dipper_wave_fast, exists) the frame of FAST, a map-reading
+#      network of one U-Net level, --breakdown;
 #   5. bench_quality.py on CHECKPOINT, DDIM-10 with its guidance: held-out success at 1 and 8
 #      samples, latency at batch 1 and plans/s at batch 1,024 (the band steps as the library
 #      runs them by default);
@@ -24,15 +25,18 @@ CMDBUF="--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL"
 t() { python -c "print(int($1 * $sc))"; }
 L=experiments/bench_local.py
 F="--envs 1 --schedulers ddim10 --checkpoint $ck --reps 20 --guidance 0"
-part $(t 80) python $L $F --breakdown --budget $(t 35) --out $res/frame_own.json
-part $(t 80) python $L $F --net-size $size --breakdown --budget $(t 35) \
+part $(t 75) python $L $F --breakdown --budget $(t 35) --out $res/frame_own.json
+part $(t 75) python $L $F --net-size $size --breakdown --budget $(t 35) \
   --out $res/frame_$size.json
-part $(t 45) env XLA_FLAGS="$CMDBUF" python $L $F --net-size $size --budget $(t 20) \
+part $(t 40) env XLA_FLAGS="$CMDBUF" python $L $F --net-size $size --budget $(t 20) \
   --out $res/frame_${size}_cmdbuf.json
-part $(t 40) python $L $F --net-size $size --wave-check 4 --budget $(t 20) \
-  --out $res/frame_${size}_wave4.json
-part $(t 180) python experiments/bench_quality.py --checkpoint $ck --n $n --methods ddim10 \
+fast=${FAST:-checkpoints/dipper_wave_fast}
+if [ -d "$fast" ]; then
+  part $(t 75) python $L --envs 1 --schedulers ddim10 --checkpoint $fast --reps 20 --guidance 0 \
+    --breakdown --budget $(t 35) --out $res/frame_fast.json
+fi
+part $(t 170) python experiments/bench_quality.py --checkpoint $ck --n $n --methods ddim10 \
   --out $res/bench_quality_ddim10.json
-part $(t 120) python experiments/bench_quality.py --checkpoint $ck --n $n --methods ddim2 \
+part $(t 110) python experiments/bench_quality.py --checkpoint $ck --n $n --methods ddim2 \
   --throughput-batch 4096 --out $res/bench_quality_ddim2_4096.json
 echo "== done at ${SECONDS}s"
