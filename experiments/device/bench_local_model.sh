@@ -15,14 +15,14 @@
 #   4. bench_quality.py on CHECKPOINT: the held-out success (1 and 8 samples), latency at
 #      batch 1 and plans/s at batch 1,024 of the denoising methods METHODS (default
 #      ddim2,ddim10; "all" of bench_quality.py's: METHODS=ddpm100,ddim2,...), with its guidance
-#      (all of it), the band steps as BAND (default pallas) computes them;
+#      (all of it), the band steps as BAND (default auto: the library's choice) computes them;
 #   5. bench_quality.py on OLD, DDIM-10 only: the same figures for the planner it replaces;
 #   6. (FULL=1) DDPM-100 frames, GEMM convolutions, the band steps one at a time, dipper_fast.
 # Results in OUTDIR/results.tgz. SCALE (default 1) scales every part's time limit and budget
 # (a CPU smoke test: SCALE=0.5); N (default 200) the held-out problems of parts 4 and 5.
 source "$(dirname "$0")/_bench_common.sh"
 ck=${2:-checkpoints/dipper_wave}; old=${3:-checkpoints/dipper_bw}
-sc=${SCALE:-1}; n=${N:-200}; band=${BAND:-pallas}; methods=${METHODS:-ddim2,ddim10}
+sc=${SCALE:-1}; n=${N:-200}; band=${BAND:-auto}; methods=${METHODS:-ddim2,ddim10}
 # XLA's command buffers (CUDA graphs) with loops and conditionals in them too
 CMDBUF="--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL"
 t() { python -c "print(int($1 * $sc))"; }
