@@ -723,6 +723,7 @@ def run_sim_eval(
     fns: dict = {}
     done_eps, ran_eps, ran_s, ran_chunks = 0, 0, 0.0, 0
     devices: set[str] = set()  # the cards the chunks ran on
+    here = device_name()
     per_cell: dict[Cell, dict] = {}
     for cell, n_eps in cells.items():
         env_cfg = cell_env(cfg, cell)
@@ -787,9 +788,8 @@ def run_sim_eval(
                 "env_frames": float(frames_run * chunk),
                 "compiled": float(compiled),
             }
-            dev = device_name()
-            _save_npz(f, **rec, **{k: np.float64(v) for k, v in t_rec.items()}, device=dev)
-            devices.add(dev)
+            _save_npz(f, **rec, **{k: np.float64(v) for k, v in t_rec.items()}, device=here)
+            devices.add(here)
             parts.append(rec)
             timing.append(t_rec)
             if rec_k:

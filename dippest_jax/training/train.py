@@ -241,6 +241,12 @@ def init_state(tc: TrainConfig) -> TrainState:
 WARM_START_FREE_LAYOUT = ("image_input", "image_size")
 
 
+def _sweeps_aside(local):
+    """A LocalConfig (or None) with its wavefront's sweep count set aside (no weight depends on
+    it; only whether it propagates at all does)."""
+    return None if local is None else dataclasses.replace(local, propagate=int(local.propagate > 0))
+
+
 def _warm_start_params(tc: TrainConfig, cfg: ModelConfig) -> dict:
     src_cfg, params = checkpoint.load(tc.init_from)
 
@@ -254,8 +260,7 @@ def _warm_start_params(tc: TrainConfig, cfg: ModelConfig) -> dict:
         for k in WARM_START_FREE_LAYOUT:
             d["layout"].pop(k)
         if d.get("local"):
-            d["local"].pop("propagate")
-            d["local"]["propagates"] = c.local.propagate > 0
+            d["local"] = dataclasses.asdict(_sweeps_aside(c.local))
         return d
 
     mine, theirs = comparable(cfg), comparable(src_cfg)
@@ -289,8 +294,7 @@ def _warm_start_encoder(tc: TrainConfig, cfg: ModelConfig) -> dict:
                 f"but this TrainConfig's model has {mine}"
             )
     out = {"encoder": params["encoder"]}
-    sweeps = lambda c: None if c is None else dataclasses.replace(c, propagate=int(c.propagate > 0))
-    if cfg.local is not None and sweeps(cfg.local) == sweeps(src_cfg.local):
+    if cfg.local is not None and _sweeps_aside(cfg.local) == _sweeps_aside(src_cfg.local):
         out["local"] = params["local"]
     want = checkpoint.template(cfg)
     for part, tree in out.items():
