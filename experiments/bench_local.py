@@ -4,8 +4,8 @@ goal + DiPPeR sampling of R + 1 candidates + validity) for 1 and for many enviro
     python experiments/bench_local.py --envs 1,64,1024,4096 --schedulers ddim10,ddpm100 \
         --out out/bench_local.json
 
-Uses a shipped checkpoint (``--checkpoint``, default ``checkpoints/dipper_bw``;
-``checkpoints/dipper_fast``, one U-Net level, is the one that meets the 1-env targets on an H100)
+Uses a shipped checkpoint (``--checkpoint``, default DiPPeST's local network,
+``checkpoints/dipper_wave_fast``: map-reading, one U-Net level, 50 px; ``DEFAULT_LOCAL_CHECKPOINT``)
 and the default ``DiPPeSTConfig`` (100x100 frames, horizon buckets (32, 64, 128), R = 3, so 4
 candidates per frame). Frames: colourised held-out maps from the project's generator, the next
 frame shifted one pixel (a robot moving forwards). One environment runs ``jax.jit(step)`` (only
@@ -29,7 +29,12 @@ from common import add_common_args, add_exec_args, exec_config, run_info
 from dippest_jax.cli._args import frame_guidance_spec
 
 PAPER_S_PER_FRAME = 0.42
-SCHEDULERS = {"ddim10": ("ddim", 10), "ddpm100": ("ddpm", 100), "ddim5": ("ddim", 5)}
+SCHEDULERS = {
+    "ddim10": ("ddim", 10),
+    "ddpm100": ("ddpm", 100),
+    "ddim5": ("ddim", 5),
+    "ddim2": ("ddim", 2),
+}
 TARGETS_MS = {("ddpm100", 1): 10.0, ("ddim10", 1): 2.0, ("ddim10", 1024): 100.0}
 
 
@@ -56,7 +61,9 @@ def frames(n: int, seed: int = 1000000):
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--envs", default="1,64,1024,4096")
-    p.add_argument("--schedulers", default="ddim10,ddpm100")
+    p.add_argument(
+        "--schedulers", default="ddim10,ddpm100", help="comma list of " + ", ".join(SCHEDULERS)
+    )
     add_common_args(p, "out/bench_local.json", reps=20, budget=300.0)
     p.add_argument(
         "--batch-horizon",
@@ -95,6 +102,9 @@ def main(argv=None):
     add_exec_args(p)
     p.add_argument("--report", nargs="+", help="print the table of these JSON files and stop")
     args = p.parse_args(argv)
+    for sname in args.schedulers.split(","):
+        if sname not in SCHEDULERS:
+            p.error(f"--schedulers: unknown {sname!r}; expected some of {', '.join(SCHEDULERS)}")
     if args.report:
         runs = [json.loads(Path(f).read_text()) for f in args.report]
         print(report(runs[0]["info"], [r for run in runs for r in run["rows"]]))
@@ -118,9 +128,9 @@ def main(argv=None):
         step,
     )
     from dippest_jax.planning.lk import LKConfig
-    from dippest_jax.planning.planner import load_planner
+    from dippest_jax.planning.planner import DEFAULT_LOCAL_CHECKPOINT, load_planner
 
-    planner = load_planner(args.checkpoint)
+    planner = load_planner(args.checkpoint or DEFAULT_LOCAL_CHECKPOINT)
     if args.net_size:
         try:
             planner = planner.at_size(args.net_size)

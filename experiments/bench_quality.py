@@ -8,9 +8,10 @@ progressively distilled student (``dippest_jax.training.distill``) at its record
 Per method: held-out success at 1 and 8 samples (``make_problems(seed=1000000)``, endpoint
 inpainting, the planner's default horizon; ``dippest_jax.training.evaluate``), the length
 ratio at 8 samples, the latency of one planning call at batch 1 and plans/s at batch 1,024
-(synchronised repeats after a compile; meaningful on a GPU), with the card. Writes the JSON,
-prints a markdown table and draws success against latency (the Pareto front) as a PNG beside
-the JSON. ``--quick``: 1 sample only, 64 problems, batch 64 for throughput (a CPU smoke run).
+(inputs on the device; synchronised repeats after a compile; meaningful on a GPU), with the
+card. ``--guidance off`` samples without the checkpoints' obstacle-cost guidance. Writes the
+JSON, prints a markdown table and draws success against latency (the Pareto front) as a PNG
+beside the JSON. ``--quick``: 1 sample only, 64 problems, batch 64 for throughput (a CPU smoke run).
 Warm-started replanning is measured in the closed loop (``DiPPeSTConfig.warm_steps``), not here.
 """
 
@@ -56,7 +57,9 @@ def measure(planner, name, scheduler, steps, problems, args, ex) -> dict:
     from dippest_jax.training.evaluate import evaluate
 
     kw = dict(scheduler=scheduler, steps=steps, exec=ex)
-    row = dict(method=name, scheduler=str(scheduler), steps=steps, checkpoint=planner.source)
+    g = planner.guidance
+    row = dict(method=name, scheduler=str(scheduler), steps=steps, checkpoint=planner.source,
+               guidance=float(g.scale) if g.on else 0.0)  # fmt: skip
     for s in (1,) if args.quick else (1, 8):
         ev = evaluate(planner, problems, batch=args.eval_batch, num_samples=s, **kw)
         row[f"success_{s}"] = ev["summary"]["all"]["success"]
@@ -68,9 +71,13 @@ def measure(planner, name, scheduler, steps, problems, args, ex) -> dict:
     row["latency_ms_b1"] = _time(one, args.reps) * 1e3
     b = args.throughput_batch
     idx = np.arange(b) % len(problems["free"])
-    imgs = np.stack([to_rgb(f) for f in problems["free"][idx]])
-    many = lambda: planner.plan(imgs, problems["start"][idx], problems["goal"][idx],
-                                jax.random.key(1), **kw).paths  # fmt: skip
+    # the batch's inputs on the device, as a large-scale evaluation holds them: the timing is the
+    # planning program's, not the host-to-device copy of 4,096 images
+    imgs, st, go = jax.device_put(
+        (np.stack([to_rgb(f) for f in problems["free"][idx]]), problems["start"][idx],
+         problems["goal"][idx])
+    )  # fmt: skip
+    many = lambda: planner.plan(imgs, st, go, jax.random.key(1), **kw).paths
     row[f"plans_per_s_b{b}"] = b / _time(many, max(2, args.reps // 4))
     return row
 
@@ -81,15 +88,17 @@ def report(info, rows, throughput_batch) -> str:
         f"Card: {info['device']}; jax {info['jax']}; {info.get('date', '')}; held-out problems: "
         f"{info['n']} (seed 1000000), endpoint inpainting, default horizon.",
         "",
-        "| method | checkpoint | success, 1 sample | line blocked, 1 | success, 8 samples "
-        f"| length ratio, 8 | ms, batch 1 | plans/s, batch {tb} |",
-        "|---|---|---:|---:|---:|---:|---:|---:|",
+        "| method | checkpoint | guidance | success, 1 sample | line blocked, 1 "
+        f"| success, 8 samples | length ratio, 8 | ms, batch 1 | plans/s, batch {tb} |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|",
     ]
     pct = lambda v: "-" if v is None else f"{100 * v:.1f} %"
     num = lambda v, f: "-" if v is None or v != v else f.format(v)
+    gd = lambda v: "recorded" if v is None else ("off" if v == 0 else f"{v:g}")
     for r in rows:
         lines.append(
-            f"| {r['method']} | {Path(r['checkpoint']).name} | {pct(r.get('success_1'))} "
+            f"| {r['method']} | {Path(r['checkpoint']).name} | {gd(r.get('guidance'))} "
+            f"| {pct(r.get('success_1'))} "
             f"| {pct(r.get('line_blocked_1'))} | {pct(r.get('success_8'))} "
             f"| {num(r.get('length_ratio_8'), '{:.3f}')} | {r['latency_ms_b1']:.2f} "
             f"| {r.get(f'plans_per_s_b{tb}', float('nan')):.0f} |"
@@ -147,6 +156,13 @@ def main(argv=None):
     p.add_argument("--throughput-batch", type=int, default=1024)
     p.add_argument("--quick", action="store_true", help="1 sample, a CPU smoke setting")
     p.add_argument("--report", help="print the table of this JSON file and stop")
+    p.add_argument(
+        "--guidance",
+        choices=["recorded", "off"],
+        default="recorded",
+        help="obstacle-cost guidance: each checkpoint's own, as `dippest plan` (the default), "
+        "or off (the paper's sampler, as DiPPeST's local frames)",
+    )
     add_exec_args(p)
     args = p.parse_args(argv)
     if args.report:
@@ -161,13 +177,14 @@ def main(argv=None):
     from dippest_jax.planning.planner import load_planner
     from dippest_jax.training.data import make_problems
 
-    planner = load_planner(args.checkpoint)
+    guide = None if args.guidance == "recorded" else 0.0
+    planner = load_planner(args.checkpoint, guidance=guide)
     problems = make_problems(10**6, args.n)
     info = run_info(planner.source, n=args.n, throughput_batch=args.throughput_batch)
     rows, t0 = [], time.perf_counter()
     todo = [(planner, m, *METHODS[m]) for m in args.methods.split(",")]
     if args.student:
-        student = load_planner(args.student)
+        student = load_planner(args.student, guidance=guide)
         smp = checkpoint.load_config(args.student)[1]["metadata"].get("sampler", {})
         steps = int(smp.get("steps", 2))
         todo.append((student, f"student-{steps}", smp.get("scheduler", "ddim-trailing"), steps))

@@ -4,7 +4,8 @@
 
 Plans ``--n`` problems of ``--seed`` (default 3,000,000: neither a training seed nor the
 held-out seed 10**6 of ``eval_global.py``, so a scale picked here is not picked on the figures
-reported), drawn at the network's own map size, with DDIM-10 and endpoint inpainting, once for
+reported), drawn at the network's own map size, with DDIM-10 (``--steps``) and endpoint
+inpainting, once for
 every guidance scale (:mod:`dippest_jax.diffusion.guidance`, its other settings at their
 defaults) and every ``--samples`` count, with the same noise; ``--routes`` also sweeps the
 weight of the route valley (``GuidanceConfig.route``, networks with propagated fields) and
@@ -102,6 +103,10 @@ def main(argv=None):
         "for every row",
     )
     p.add_argument("--samples", type=int, nargs="+", default=[1])
+    p.add_argument(
+        "--steps", type=int, default=10, help="DDIM steps a plan (10; the guidance that suits "
+        "a few-step sampler differs: e.g. 2)"
+    )  # fmt: skip
     p.add_argument("--n", type=int, default=200, help="validation problems")
     p.add_argument("--seed", type=int, default=3_000_000, help="validation generator seed")
     p.add_argument("--out", default="out/sweep_guidance", help="folder for sweep.json, sweep.md")
@@ -133,6 +138,8 @@ def main(argv=None):
         p.error(f"--sigmas: expected finite numbers > 0, got {args.sigmas}")
     if any(k < 1 for k in args.samples):
         p.error(f"--samples: expected counts >= 1, got {args.samples}")
+    if args.steps < 1:
+        p.error(f"--steps: expected a count >= 1, got {args.steps}")
     if args.n < 1:
         p.error(f"--n: expected at least 1 problem, got {args.n}")
 
@@ -179,7 +186,7 @@ def main(argv=None):
                     iters=iters,
                     sigmas=tuple(args.sigmas),
                 )
-                r = evaluate(planner, probs, num_samples=ns, guidance=guide)
+                r = evaluate(planner, probs, num_samples=ns, guidance=guide, steps=args.steps)
                 v = r["valid"]
                 row = dict(
                     checkpoint=ck,
@@ -207,11 +214,16 @@ def main(argv=None):
                     flush=True,
                 )
     meta = dict(
-        n=args.n, seed=args.seed, scheduler="ddim-10", inpaint=True, sigmas=list(args.sigmas)
+        n=args.n,
+        seed=args.seed,
+        scheduler=f"ddim-{args.steps}",
+        inpaint=True,
+        sigmas=list(args.sigmas),
     )
     (out / "sweep.json").write_text(json.dumps(dict(**meta, rows=rows), indent=1))
     lines = [
-        f"Seed {args.seed}, {args.n} problems, DDIM-10 with inpainting, obstacle cost blurred "
+        f"Seed {args.seed}, {args.n} problems, DDIM-{args.steps} with inpainting, obstacle cost "
+        "blurred "
         f"at {', '.join(f'{x:g}' for x in args.sigmas)} px.",
         "",
         "| checkpoint | samples | scale | route | progress | cap | route noise | noise cells "

@@ -149,3 +149,25 @@ def test_floor_relative_free_mask(maps):
     rgb = dataclasses.replace(maps["cfg"].layout, image_input="rgb")
     rgb_mask = default_free_masks(maps["cfg"].replace(layout=rgb), plain, *ends)
     np.testing.assert_array_equal(rgb_mask, free_mask_from_image(plain))
+
+
+def test_plan_computes_the_default_mask_on_the_device_as_the_host_does(maps):
+    """``Planner.plan`` with no ``free_masks`` scores on the mask computed inside its program:
+    the same plans and validity as with the host's NumPy mask passed in."""
+    from dippest_jax.planning.planner import Planner
+    from dippest_jax.planning.validity import default_free_masks
+
+    cfg = maps["cfg"]
+    planner = Planner(cfg, M.init_params(cfg, jax.random.key(0)))
+    plain = np.round(np.asarray(maps["plain"]) * 255).astype(np.uint8)
+    ends = (maps["px"][:, :2].astype(np.float32), maps["px"][:, 2:].astype(np.float32))
+    kw = dict(steps=2, num_samples=2, horizon=16)
+    host = default_free_masks(cfg, plain, *ends)
+    assert isinstance(host, np.ndarray) and not host.all()
+    got = planner.plan(plain, *ends, jax.random.key(1), **kw)
+    ref = planner.plan(plain, *ends, jax.random.key(1), free_masks=host, **kw)
+    np.testing.assert_array_equal(np.asarray(got.samples), np.asarray(ref.samples))
+    np.testing.assert_array_equal(np.asarray(got.sample_valid), np.asarray(ref.sample_valid))
+    np.testing.assert_array_equal(
+        np.asarray(got.sample_free_fraction), np.asarray(ref.sample_free_fraction)
+    )

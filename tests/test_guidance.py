@@ -291,6 +291,25 @@ def test_the_shipped_map_reading_checkpoint_plans_round_a_wall_with_its_recorded
     assert float(np.asarray(res.paths[0])[:, 0].max()) > 70  # it goes through the gap
 
 
+def test_the_shipped_batch_planner_plans_round_a_wall_in_two_steps():
+    """checkpoints/dipper_wave_fast100 (dipper_wave_fast's weights on 100 px maps) records a
+    guidance of 16 band steps for DDIM-2: with it, in two denoising steps, the wall of the test
+    above is planned round through its gap (mask computed inside the plan's program)."""
+    from dippest_jax.planning.planner import REPO_ROOT, load_planner
+
+    planner = load_planner(REPO_ROOT / "checkpoints" / "dipper_wave_fast100")
+    assert planner.cfg.layout.image_size == (100, 100) and planner.cfg.local.propagate == 128
+    g = planner.guidance
+    assert g.iters == 16 and g.route > 0 and g.route_start > 0
+    free = np.ones((100, 100), bool)
+    free[48:53, 0:70] = False
+    img = np.repeat(np.where(free, 255, 0).astype(np.uint8)[None, ..., None], 3, -1)
+    s, e = np.float32([[30, 20]]), np.float32([[30, 80]])
+    res = planner.plan(img, s, e, jax.random.key(0), steps=2)
+    assert bool(res.valid[0]), np.asarray(res.paths[0])
+    assert float(np.asarray(res.paths[0])[:, 0].max()) > 70
+
+
 def _two_routed_problems(cfg):
     """A planner of ``cfg`` (untrained, one horizon bucket of 16) and two problems on the block
     map, the second mirrored: (planner, image [1, ...], images [2, ...], starts, goals, keys)."""

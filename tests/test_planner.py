@@ -386,3 +386,32 @@ def test_the_planner_plans_with_the_guidance_its_checkpoint_recommends(tiny, exa
     update_metadata(tmp_path / "ck", guidance={"scael": 5.0})
     with pytest.raises(ValueError, match="metadata.guidance"):
         load_planner(tmp_path / "ck")
+
+
+def test_dippest_loads_its_fast_local_network_with_the_default_global_plan(
+    monkeypatch, tiny, tmp_path
+):
+    """With no checkpoint named, DiPPeST's local frames use ``dipper_wave_fast`` and its global
+    plan the default ``dipper_wave``; a named checkpoint plans both, unless a global one is
+    named too."""
+    from dippest_jax.planning.planner import (
+        CHECKPOINT_ENV,
+        DEFAULT_CHECKPOINT,
+        DEFAULT_LOCAL_CHECKPOINT,
+        load_dippest_planners,
+    )
+
+    monkeypatch.delenv(CHECKPOINT_ENV, raising=False)
+    local, glob = load_dippest_planners()
+    assert local.source == str(DEFAULT_LOCAL_CHECKPOINT)
+    assert glob.source == str(DEFAULT_CHECKPOINT)
+    assert local.cfg.layout.image_size == (50, 50) and glob.cfg.layout.image_size == (100, 100)
+    cfg, params = tiny
+    checkpoint.save(tmp_path / "t", cfg, params)
+    local, glob = load_dippest_planners(tmp_path / "t")
+    assert local.source == str(tmp_path / "t") and glob is None
+    local, glob = load_dippest_planners(tmp_path / "t", DEFAULT_CHECKPOINT)
+    assert glob.source == str(DEFAULT_CHECKPOINT)
+    monkeypatch.setenv(CHECKPOINT_ENV, str(tmp_path / "t"))
+    local, glob = load_dippest_planners()
+    assert local.source == str(tmp_path / "t") and glob is None

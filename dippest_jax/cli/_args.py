@@ -53,3 +53,14 @@ def point(text: str) -> tuple[float, float]:
             f"expected 'x,y' (x = column, y = row), got {text!r}"
         ) from e
     return x, y
+
+
+LOCAL_CHECKPOINT_HELP = (
+    "DiPPeR checkpoint for DiPPeST's local frames (default: checkpoints/dipper_wave_fast, with "
+    "checkpoints/dipper_wave's frame-0 global plan; a given one plans both unless "
+    "--global-checkpoint)"
+)
+GLOBAL_CHECKPOINT_HELP = (
+    "another checkpoint for the frame-0 global plan (default: checkpoints/dipper_wave with the "
+    "default local network, else --checkpoint's)"
+)

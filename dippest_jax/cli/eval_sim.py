@@ -6,7 +6,12 @@ from __future__ import annotations
 import argparse
 import sys
 
-from dippest_jax.cli._args import FRAME_GUIDANCE_HELP, frame_guidance_spec
+from dippest_jax.cli._args import (
+    FRAME_GUIDANCE_HELP,
+    GLOBAL_CHECKPOINT_HELP,
+    LOCAL_CHECKPOINT_HELP,
+    frame_guidance_spec,
+)
 
 
 def _names(text: str) -> tuple[str, ...]:
@@ -45,7 +50,7 @@ def _rel(path: str) -> str:
 
 
 def run(args) -> int:
-    from dippest_jax.planning.planner import load_planner
+    from dippest_jax.planning.planner import load_dippest_planners
     from dippest_jax.sim.dwa import DWAConfig
     from dippest_jax.sim.evaluate import OracleConfig, PlannerKnobs, SimEvalConfig, run_sim_eval
 
@@ -89,8 +94,7 @@ def run(args) -> int:
         dwa=DWAConfig(memory=args.dwa_memory),
     )
     try:
-        planner = load_planner(args.checkpoint)
-        glob = load_planner(args.global_checkpoint) if args.global_checkpoint else None
+        planner, glob = load_dippest_planners(args.checkpoint, args.global_checkpoint)
     except (FileNotFoundError, ValueError) as e:
         print(f"dippest eval-sim: --checkpoint: {e}", file=sys.stderr)
         return 2
@@ -252,8 +256,8 @@ def add_parser(sub) -> None:
         default=2,
         help="episodes of each Table I cell (method and setting) written as MP4 (2)",
     )
-    p.add_argument("--checkpoint", help="DiPPeR checkpoint (default: the shipped one)")
-    p.add_argument("--global-checkpoint", help="another checkpoint for the frame-0 global plan")
+    p.add_argument("--checkpoint", help=LOCAL_CHECKPOINT_HELP)
+    p.add_argument("--global-checkpoint", help=GLOBAL_CHECKPOINT_HELP)
     p.add_argument("--policy", help="Go1 policy folder (default: checkpoints/go1_policy)")
     p.add_argument("--scheduler", default="ddim", choices=("ddim", "ddpm", "dpm++2m"))
     p.add_argument("--steps", type=int, default=10, help="denoising steps a plan (10)")

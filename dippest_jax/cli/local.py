@@ -2,7 +2,13 @@
 
 from __future__ import annotations
 
-from dippest_jax.cli._args import GUIDANCE_HELP, nonneg_float, point
+from dippest_jax.cli._args import (
+    GLOBAL_CHECKPOINT_HELP,
+    GUIDANCE_HELP,
+    LOCAL_CHECKPOINT_HELP,
+    nonneg_float,
+    point,
+)
 
 
 def run(args) -> int:
@@ -10,11 +16,10 @@ def run(args) -> int:
 
     from dippest_jax.planning.dippest import DiPPeSTConfig, frame_guidance
     from dippest_jax.planning.footage import load_frames, run_on_frames
-    from dippest_jax.planning.planner import load_planner
+    from dippest_jax.planning.planner import load_dippest_planners
 
     frames = load_frames(args.frames, args.max_frames)
-    planner = load_planner(args.checkpoint)
-    glob = load_planner(args.global_checkpoint) if args.global_checkpoint else None
+    planner, glob = load_dippest_planners(args.checkpoint, args.global_checkpoint)
     buckets = planner.horizon_buckets or (64, 128, 192, 256)
     h, w = frames.shape[1:3]
     cfg = DiPPeSTConfig(
@@ -56,11 +61,8 @@ def add_parser(sub) -> None:
     lo.add_argument("--start", type=point, required=True, help="robot pixel 'x,y' in the frame")
     lo.add_argument("--goal", type=point, required=True, help="goal pixel 'x,y' in frame 0")
     lo.add_argument("--out", default="out/local.mp4", help="overlay MP4 (default out/local.mp4)")
-    lo.add_argument("--checkpoint", help="checkpoint folder (default: the shipped checkpoint)")
-    lo.add_argument(
-        "--global-checkpoint",
-        help="another checkpoint folder for frame 0's global plan (default: --checkpoint's)",
-    )
+    lo.add_argument("--checkpoint", help=LOCAL_CHECKPOINT_HELP)
+    lo.add_argument("--global-checkpoint", help=GLOBAL_CHECKPOINT_HELP)
     lo.add_argument("--steps", type=int, default=10, help="DDIM steps (default 10)")
     lo.add_argument("--max-frames", type=int, help="use only the first N frames")
     lo.add_argument("--guidance", type=nonneg_float, default=0.0, help=GUIDANCE_HELP)

@@ -5,6 +5,8 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from dippest_jax.cli._args import GLOBAL_CHECKPOINT_HELP, LOCAL_CHECKPOINT_HELP
+
 
 def _write_sheet(path, frames, n: int = 4) -> None:
     """``--sheet``: ``n`` frames of the episode, evenly spaced, one above the other, as a PNG."""
@@ -25,7 +27,7 @@ def _planned_video(args, cfg, policy=None) -> int:
     import jax
 
     from dippest_jax.planning.dippest import DiPPeSTConfig
-    from dippest_jax.planning.planner import load_planner
+    from dippest_jax.planning.planner import load_dippest_planners
     from dippest_jax.sim.planned import PlannedConfig, episode_states, make_planned_rollout
     from mjx_env import world as W
     from mjx_env.video import write_episode
@@ -35,17 +37,10 @@ def _planned_video(args, cfg, policy=None) -> int:
               file=sys.stderr)  # fmt: skip
         return 2
     try:
-        planner = load_planner(args.checkpoint)
+        planner, glob = load_dippest_planners(args.checkpoint, args.global_checkpoint)
     except (FileNotFoundError, ValueError) as e:
-        print(f"dippest video: --checkpoint: {e}", file=sys.stderr)
+        print(f"dippest video: --checkpoint, --global-checkpoint: {e}", file=sys.stderr)
         return 2
-    glob = None
-    if args.global_checkpoint:
-        try:
-            glob = load_planner(args.global_checkpoint)
-        except (FileNotFoundError, ValueError) as e:
-            print(f"dippest video: --global-checkpoint: {e}", file=sys.stderr)
-            return 2
     hw = (cfg.camera.height, cfg.camera.width)
     dcfg = DiPPeSTConfig(model=planner.cfg, frame_hw=hw, schedule=planner.schedule)
     sub = max(1, int(round(1.0 / (args.fps * cfg.dt))))
@@ -146,13 +141,10 @@ def add_parser(sub) -> None:
         choices=("line", "dippest"),
         help="line: the straight start-goal line; dippest: plan every frame from the head camera",
     )
-    vi.add_argument(
-        "--checkpoint", help="DiPPeR checkpoint for --planner dippest (default: shipped)"
-    )
+    vi.add_argument("--checkpoint", help="--planner dippest: " + LOCAL_CHECKPOINT_HELP)
     vi.add_argument(
         "--global-checkpoint",
-        help="another checkpoint for --planner dippest's first-frame global plan "
-        "(default: --checkpoint's)",
+        help="--planner dippest: " + GLOBAL_CHECKPOINT_HELP,
     )
     vi.add_argument("--env", default="kinematic_static_medium", help="a name in ENV_NAMES")
     vi.add_argument(

@@ -32,6 +32,9 @@ from dippest_jax.planning.validity import default_free_masks, score_paths, selec
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_CHECKPOINT = REPO_ROOT / "checkpoints" / "dipper_wave"
+# DiPPeST's local frames: a map-reading network of one U-Net level on 50 px images, for the
+# one-environment frame's speed; the frame-0 global plan stays DEFAULT_CHECKPOINT's
+DEFAULT_LOCAL_CHECKPOINT = REPO_ROOT / "checkpoints" / "dipper_wave_fast"
 CHECKPOINT_ENV = "DIPPEST_CHECKPOINT"
 MIN_HORIZON, MAX_HORIZON = 16, 512
 
@@ -82,6 +85,8 @@ def prepare_images(cfg: ModelConfig, images_u8) -> jax.Array:
 
 def _plan(cfg: ModelConfig, scfg: SamplerConfig, params, images_u8, free, starts, goals, keys):
     b, h, w, _ = images_u8.shape
+    if free is None:  # on the device: exact in integers, the mask the host would compute
+        free = default_free_masks(cfg, images_u8, starts, goals)
     img = prepare_images(cfg, images_u8)
     # the network frame is resolution independent: n = 2 p / (size - 1) - 1 on either image
     s_net = pixels_to_net(cfg, starts, (h, w))
@@ -222,9 +227,8 @@ class Planner:
                     f"[0, {w - 1}], y in [0, {h - 1}])"
                 )
         check_batch(("images", "starts", "goals"), images, starts, goals)
-        if free_masks is None:
-            free_masks = default_free_masks(self.cfg, images, starts, goals)
-        check_array("free_masks", free_masks, 3, (b, h, w))
+        if free_masks is not None:  # else computed inside the program (no host pass)
+            check_array("free_masks", free_masks, 3, (b, h, w))
         if horizon is None:
             horizon = default_horizon(
                 starts, goals, (h, w), self.cfg.layout.image_size, self.horizon_buckets
@@ -257,7 +261,7 @@ class Planner:
         args = (
             self.params,
             _on_device(images, np.uint8),
-            _on_device(free_masks, bool),
+            None if free_masks is None else _on_device(free_masks, bool),
             _on_device(starts, np.float32),
             _on_device(goals, np.float32),
             keys,
@@ -369,3 +373,16 @@ def load_planner(
         guidance=guide,
         map_size=None if map_size is None else int(map_size),
     )
+
+
+def load_dippest_planners(checkpoint_path=None, global_checkpoint=None) -> tuple:
+    """DiPPeST's two planners -> (local, global): ``local`` plans its frames, ``global`` (None:
+    ``local`` does) its frame-0 global plan. With neither given (and no
+    ``$DIPPEST_CHECKPOINT``): the local frames with ``DEFAULT_LOCAL_CHECKPOINT``
+    (``dipper_wave_fast``) and the global plan with the default (``dipper_wave``). A given
+    ``checkpoint_path`` (or ``$DIPPEST_CHECKPOINT``) plans both unless ``global_checkpoint``
+    is given too."""
+    glob = None if global_checkpoint is None else load_planner(global_checkpoint)
+    if checkpoint_path is None and not os.environ.get(CHECKPOINT_ENV):
+        return load_planner(DEFAULT_LOCAL_CHECKPOINT), glob or load_planner()
+    return load_planner(checkpoint_path), glob
