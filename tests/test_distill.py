@@ -23,9 +23,12 @@ def test_the_trailing_grids_nest_and_the_config_checks_its_rounds():
         DistillConfig(teacher_steps=12, student_steps=2)
     with pytest.raises(ValueError, match="teacher_steps"):
         DistillConfig(teacher_steps=2, student_steps=2)
+    with pytest.raises(ValueError, match="weighting"):
+        DistillConfig(weighting="x0")
 
 
-def test_a_distilled_student_lowers_its_loss_and_samples_in_two_steps(tmp_path):
+@pytest.mark.parametrize("weighting", ["truncated_snr", "snr"])
+def test_a_distilled_student_lowers_its_loss_and_samples_in_two_steps(tmp_path, weighting):
     tc = tiny_train_config(buckets=(64,))
     cfg = tc.model_config()
     params = M.init_params(cfg, jax.random.key(0))
@@ -34,7 +37,7 @@ def test_a_distilled_student_lowers_its_loss_and_samples_in_two_steps(tmp_path):
     checkpoint.save(tmp_path / "teacher", cfg, params, metadata=meta)
     problems = make_problems(0, 48, chunk=64)
     dc = DistillConfig(teacher_steps=4, student_steps=2, steps_per_round=40, batch_size=8,
-                       lr=1e-3, log_every=10)  # fmt: skip
+                       lr=1e-3, log_every=10, weighting=weighting)  # fmt: skip
     rec = distill(tmp_path / "teacher", tmp_path / "student", dc, problems=problems, progress=None)
     log = rec["rounds"][0]["log"]
     assert [r["step"] for r in log] == [10, 20, 30, 40]

@@ -12,7 +12,12 @@ path x0~ that makes the student's deterministic DDIM step exact (the paper's Alg
 
 with alpha = sqrt(alpha-bar), sigma = sqrt(1 - alpha-bar) (at the end, alpha 1 and sigma 0, so
 x0~ is the teacher's result). The loss is the squared error between the student's clean-path
-estimate (from its eps) and x0~, weighted by max(SNR, 1) ("truncated SNR"). After the round
+estimate (from its eps) and x0~, weighted by max(SNR, 1) ("truncated SNR"; the paper's, for
+networks that predict x0 or v) or, with ``DistillConfig.weighting="snr"``, by SNR: the squared
+error of the noise estimate, the loss a noise-predicting network like DiPPeR's is trained
+with (with truncated SNR its error at the noisiest step counts 1/SNR ~ 4e6 times; neither
+gave a student better than its teacher on dipper_wave's weights: docs/speedups.md,
+"Distillation"). After the round
 the student becomes the next round's teacher. A student samples with
 ``scheduler="ddim-trailing"`` and its step count, which its checkpoint records
 (``metadata.sampler``).
@@ -44,6 +49,8 @@ from dippest_jax.model import (
 from dippest_jax.training.data import make_problems
 from dippest_jax.training.train import TrainConfig, bucket_data, make_batch
 
+WEIGHTINGS = ("truncated_snr", "snr")
+
 
 @dataclass(frozen=True)
 class DistillConfig:
@@ -58,8 +65,13 @@ class DistillConfig:
     data_seed: int = 7  # not the held-out seed
     seed: int = 0
     log_every: int = 100
+    weighting: str = "truncated_snr"  # or "snr": the loss in the noise estimate's terms
 
     def __post_init__(self):
+        if self.weighting not in WEIGHTINGS:
+            raise ValueError(
+                f"weighting: expected one of {', '.join(WEIGHTINGS)}, got {self.weighting!r}"
+            )
         t, s = self.teacher_steps, self.student_steps
         if not (isinstance(t, int) and isinstance(s, int) and 1 <= s < t):
             raise ValueError(f"teacher_steps, student_steps: expected ints 1 <= {s} < {t}")
@@ -101,9 +113,10 @@ def _eps(cfg: ModelConfig, params, img, s, g, x, t):
 
 
 def distill_loss(cfg, sched, ts_student, ts_teacher, student, teacher, img, s, g, path, key,
-                 clip: bool = True):  # fmt: skip
+                 clip: bool = True, weighting: str = "truncated_snr"):  # fmt: skip
     """The round's loss on one batch (module docstring). ts_student [S], ts_teacher [2S]: the
-    two trailing grids, descending; path [B, T, 2] pixels."""
+    two trailing grids, descending; path [B, T, 2] pixels; weighting: "truncated_snr" or
+    "snr" (:data:`WEIGHTINGS`)."""
     k_j, k_n = jax.random.split(key)
     b = path.shape[0]
     n = ts_student.shape[0]
@@ -126,7 +139,8 @@ def distill_loss(cfg, sched, ts_student, ts_teacher, student, teacher, img, s, g
     target = (x_tgt - ratio * x_t) / (a_to - ratio * a_t)
     eps_s = _eps(cfg, student, img, s_net, g_net, x_t, t)
     x0_s = (x_t - s_t * eps_s) / a_t
-    w = jnp.maximum((a_t / s_t) ** 2, 1.0)
+    snr = (a_t / s_t) ** 2
+    w = snr if weighting == "snr" else jnp.maximum(snr, 1.0)
     return jnp.mean(w * (x0_s - target) ** 2)
 
 
@@ -136,7 +150,9 @@ def _make_step(cfg, sched, tc: TrainConfig, dc: DistillConfig, ts_s, ts_t, opt):
         k_b, key = jax.random.split(key)
         img, s, g, path, _ = make_batch(tc, data, k_b)
         loss, grads = jax.value_and_grad(
-            lambda p: distill_loss(cfg, sched, ts_s, ts_t, p, teacher, img, s, g, path, key)
+            lambda p: distill_loss(
+                cfg, sched, ts_s, ts_t, p, teacher, img, s, g, path, key, weighting=dc.weighting
+            )
         )(student)
         updates, opt_state = opt.update(grads, opt_state, student)
         student = optax.apply_updates(student, updates)
@@ -213,4 +229,4 @@ def distill(teacher_dir, out_dir, dc: DistillConfig = DistillConfig(), problems=
     return record
 
 
-__all__ = ["DistillConfig", "distill", "distill_loss"]
+__all__ = ["WEIGHTINGS", "DistillConfig", "distill", "distill_loss"]
