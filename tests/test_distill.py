@@ -10,7 +10,7 @@ from dippest_jax.diffusion.solvers import trailing_spacing
 from dippest_jax.io import checkpoint
 from dippest_jax.planning.planner import load_planner
 from dippest_jax.training.data import make_problems
-from dippest_jax.training.distill import DistillConfig, distill
+from dippest_jax.training.distill import DistillConfig, distill, loss_weight
 from dippest_jax.training.train import tiny_train_config
 
 
@@ -25,10 +25,14 @@ def test_the_trailing_grids_nest_and_the_config_checks_its_rounds():
         DistillConfig(teacher_steps=2, student_steps=2)
     with pytest.raises(ValueError, match="weighting"):
         DistillConfig(weighting="x0")
+    # truncated SNR weighs the clean-path error at least 1 (4e6 times the noise estimate's at
+    # the noisiest step, SNR 2.4e-7); "snr" weighs it by SNR, the noise estimate's error
+    snr = np.array([2.4e-7, 0.5, 1.0, 40.0])
+    np.testing.assert_allclose(loss_weight(snr), [1.0, 1.0, 1.0, 40.0])
+    np.testing.assert_allclose(loss_weight(snr, "snr"), snr)
 
 
-@pytest.mark.parametrize("weighting", ["truncated_snr", "snr"])
-def test_a_distilled_student_lowers_its_loss_and_samples_in_two_steps(tmp_path, weighting):
+def test_a_distilled_student_lowers_its_loss_and_samples_in_two_steps(tmp_path):
     tc = tiny_train_config(buckets=(64,))
     cfg = tc.model_config()
     params = M.init_params(cfg, jax.random.key(0))
@@ -37,7 +41,7 @@ def test_a_distilled_student_lowers_its_loss_and_samples_in_two_steps(tmp_path, 
     checkpoint.save(tmp_path / "teacher", cfg, params, metadata=meta)
     problems = make_problems(0, 48, chunk=64)
     dc = DistillConfig(teacher_steps=4, student_steps=2, steps_per_round=40, batch_size=8,
-                       lr=1e-3, log_every=10, weighting=weighting)  # fmt: skip
+                       lr=1e-3, log_every=10)  # fmt: skip
     rec = distill(tmp_path / "teacher", tmp_path / "student", dc, problems=problems, progress=None)
     log = rec["rounds"][0]["log"]
     assert [r["step"] for r in log] == [10, 20, 30, 40]

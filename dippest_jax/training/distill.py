@@ -139,9 +139,13 @@ def distill_loss(cfg, sched, ts_student, ts_teacher, student, teacher, img, s, g
     target = (x_tgt - ratio * x_t) / (a_to - ratio * a_t)
     eps_s = _eps(cfg, student, img, s_net, g_net, x_t, t)
     x0_s = (x_t - s_t * eps_s) / a_t
-    snr = (a_t / s_t) ** 2
-    w = snr if weighting == "snr" else jnp.maximum(snr, 1.0)
-    return jnp.mean(w * (x0_s - target) ** 2)
+    return jnp.mean(loss_weight((a_t / s_t) ** 2, weighting) * (x0_s - target) ** 2)
+
+
+def loss_weight(snr, weighting: str = "truncated_snr"):
+    """The weight of the clean-path error at signal-to-noise ratio ``snr``: max(SNR, 1)
+    ("truncated_snr") or SNR ("snr": the noise estimate's squared error)."""
+    return snr if weighting == "snr" else jnp.maximum(snr, 1.0)
 
 
 def _make_step(cfg, sched, tc: TrainConfig, dc: DistillConfig, ts_s, ts_t, opt):
@@ -229,4 +233,4 @@ def distill(teacher_dir, out_dir, dc: DistillConfig = DistillConfig(), problems=
     return record
 
 
-__all__ = ["WEIGHTINGS", "DistillConfig", "distill", "distill_loss"]
+__all__ = ["WEIGHTINGS", "DistillConfig", "distill", "distill_loss", "loss_weight"]
