@@ -4,9 +4,8 @@
 
 Plans ``--n`` problems of ``--seed`` (default 3,000,000: neither a training seed nor the
 held-out seed 10**6 of ``eval_global.py``, so a scale picked here is not picked on the figures
-reported), drawn at the network's own map size, with DDIM-10 (``--steps``) and endpoint
-inpainting, once for
-every guidance scale (:mod:`dippest_jax.diffusion.guidance`, its other settings at their
+reported), drawn at the network's own map size, with DDIM-10 (``--steps``) and inpainting, once
+for every guidance scale (:mod:`dippest_jax.diffusion.guidance`, its other settings at their
 defaults) and every ``--samples`` count, with the same noise; ``--routes`` also sweeps the
 weight of the route valley (``GuidanceConfig.route``, networks with propagated fields) and
 ``--progress`` the weight of the waypoints' progress along it (``GuidanceConfig.progress``),
@@ -223,8 +222,7 @@ def main(argv=None):
     (out / "sweep.json").write_text(json.dumps(dict(**meta, rows=rows), indent=1))
     lines = [
         f"Seed {args.seed}, {args.n} problems, DDIM-{args.steps} with inpainting, obstacle cost "
-        "blurred "
-        f"at {', '.join(f'{x:g}' for x in args.sigmas)} px.",
+        f"blurred at {', '.join(f'{x:g}' for x in args.sigmas)} px.",
         "",
         "| checkpoint | samples | scale | route | progress | cap | route noise | noise cells "
         "| route start | iters | success | line blocked | length ratio |",

@@ -22,10 +22,9 @@
 # (a CPU smoke test: SCALE=0.5); N (default 200) the held-out problems of parts 4 and 5.
 source "$(dirname "$0")/_bench_common.sh"
 ck=${2:-checkpoints/dipper_wave}; old=${3:-checkpoints/dipper_bw}
-sc=${SCALE:-1}; n=${N:-200}; band=${BAND:-auto}; methods=${METHODS:-ddim2,ddim10}
+n=${N:-200}; band=${BAND:-auto}; methods=${METHODS:-ddim2,ddim10}
 # XLA's command buffers (CUDA graphs) with loops and conditionals in them too
 CMDBUF="--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL"
-t() { python -c "print(int($1 * $sc))"; }
 L=experiments/bench_local.py
 F="--envs 1 --schedulers ddim10 --checkpoint $ck --reps 20"
 part $(t 80) python $L $F --guidance 0 --budget $(t 40) --breakdown \

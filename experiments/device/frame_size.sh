@@ -20,9 +20,8 @@
 # Results in OUTDIR/results.tgz. SCALE (default 1) scales every time limit (a CPU smoke test:
 # SCALE=0.3); N (default 200) the held-out problems of parts 5 and 6.
 source "$(dirname "$0")/_bench_common.sh"
-ck=${2:-checkpoints/dipper_wave}; size=${3:-50}; sc=${SCALE:-1}; n=${N:-200}
+ck=${2:-checkpoints/dipper_wave}; size=${3:-50}; n=${N:-200}
 CMDBUF="--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL"
-t() { python -c "print(int($1 * $sc))"; }
 L=experiments/bench_local.py
 F="--envs 1 --schedulers ddim10 --checkpoint $ck --reps 20 --guidance 0"
 part $(t 75) python $L $F --breakdown --budget $(t 35) --out $res/frame_own.json

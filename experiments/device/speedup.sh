@@ -12,9 +12,8 @@
 # Results in OUTDIR/results.tgz. SCALE (default 1) scales every time limit; N (default 200) the
 # held-out problems.
 source "$(dirname "$0")/_bench_common.sh"
-sc=${SCALE:-1}; n=${N:-200}; tb=${TB:-4096}
+n=${N:-200}; tb=${TB:-4096}
 CMDBUF="--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL"
-t() { python -c "print(int($1 * $sc))"; }
 fast=checkpoints/dipper_wave_fast
 Q="python experiments/bench_quality.py --guidance off --n $n --throughput-batch $tb"
 part $(t 150) $Q --checkpoint $fast --methods ddim2,ddim5,ddim10 --out $res/quality_fast_off.json

@@ -13,8 +13,7 @@
 # Results in OUTDIR/results.tgz. SCALE (default 1) scales every time limit; N (default 200) the
 # held-out problems.
 source "$(dirname "$0")/_bench_common.sh"
-sc=${SCALE:-1}; n=${N:-200}; tb=${TB:-4096}
-t() { python -c "print(int($1 * $sc))"; }
+n=${N:-200}; tb=${TB:-4096}
 Q="python experiments/bench_quality.py --n $n"
 F=checkpoints/dipper_wave_fast100
 part $(t 80) $Q --methods ddim2 --throughput-batch $tb --checkpoint $F --out $res/tp_fast100.json
