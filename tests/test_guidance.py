@@ -472,3 +472,25 @@ def test_frame_guidance_keeps_the_recorded_settings_without_the_global_plan_term
             frame_guidance(rec, bad)
     with pytest.raises(ValueError, match="guidance: expected"):
         PlannerKnobs(guidance="loud")
+
+
+def test_per_sample_routes_reuse_the_encoders_fields_with_the_same_result():
+    """The sampler's per-sample routes take the encoder's own fields for the first sample (and,
+    without route noise, for every sample) instead of propagating the same costs again: the
+    local maps, fields and costs equal those of propagating every sample."""
+    from dippest_jax.diffusion.sampler import _rerouted_maps
+    from dippest_jax.model.networks import wavefront
+
+    h, w, sweeps = 12, 10, 24
+    cost = jax.random.uniform(jax.random.key(0), (h, w, 8), minval=0.05, maxval=1.0)
+    seeds = jnp.array([[1, 2], [8, 10]], jnp.int32)
+    local_map = jax.random.normal(jax.random.key(1), (h, w, 16))
+    d0 = wavefront(cost[None], seeds[None], sweeps)[0]
+    for noise in (0.0, 0.5):
+        g = GuidanceConfig(scale=2.0, route=1.0, route_noise=noise, route_start=0.2)
+        key = jax.random.key(2)
+        full = _rerouted_maps(g, 3, sweeps, 0, key, local_map, cost, seeds)
+        reused = _rerouted_maps(g, 3, sweeps, 0, key, local_map, cost, seeds, d0)
+        for a, b in zip(full, reused, strict=True):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+        assert (noise > 0) == (not np.array_equal(full[1][1], full[1][0]))

@@ -391,13 +391,16 @@ def sample(
     ex = scfg.exec if scfg.exec.resolved else resolve_exec(model_cfg, scfg, images.shape[0])
     enc_cfg = with_exec_dtype(model_cfg, ex)
     per = scfg.guidance.per_sample_routes
-    cond, local_maps, *route = encode_problem(
-        enc_cfg, params, images, starts, goals, ex.encoder_conv, with_costs=per,
-        wave_check=ex.wave_check,
+    # with per-sample routes the encoder's own fields (a model whose head returns them) are the
+    # first sample's: the sampler reuses them instead of propagating the same costs again
+    reuse = per and model_cfg.local is not None and model_cfg.local.fields
+    cond, local_maps, *extra = encode_problem(
+        enc_cfg, params, images, starts, goals, ex.encoder_conv, with_fields=reuse,
+        with_costs=per, wave_check=ex.wave_check,
     )  # fmt: skip
     return sample_from_cond(
         model_cfg, scfg.replace(exec=ex), params, cond, starts, goals, keys, costs, local_maps,
-        route_costs=route[0] if per else None,
+        route_costs=extra[-1] if per else None, wave_fields=extra[0] if reuse else None,
     )  # fmt: skip
 
 
@@ -413,6 +416,7 @@ def sample_from_cond(
     local_maps=None,
     init_paths=None,
     route_costs=None,
+    wave_fields=None,
 ):
     """:func:`sample` with the conditioning given: cond [B, global_cond_dim] and, for models
     with local map features, local_maps [B, h, w, C] (both from ``model.encode_problem``),
@@ -421,7 +425,11 @@ def sample_from_cond(
     plan several times. init_paths [B, num_samples, T, 2] (network frame): the warm start's
     paths (``scfg.warm_steps``), e.g. the previous plan. route_costs: the wavefront's input
     (``encode_problem(..., with_costs=True)``), which ``guidance.route_noise`` perturbs per
-    sample (needed then, ignored otherwise)."""
+    sample (needed then, ignored otherwise). wave_fields [B, h, w, 2]: optional, the wavefront's
+    fields of the unperturbed route_costs (``encode_problem(..., with_fields=True)`` of a model
+    with ``local.fields``), which the first sample (whose costs are not perturbed) and, without
+    ``guidance.route_noise``, every sample reuses instead of propagating them again: the same
+    fields, one wavefront fewer a problem."""
     check_sampler_config(model_cfg, scfg)
     if init_paths is not None:
         check_array(
@@ -468,6 +476,8 @@ def sample_from_cond(
                 )
             check_array("route_costs[0]", route_costs[0], 4, local_maps.shape[:3] + (8,))
             check_array("route_costs[1]", route_costs[1], 3, (cond.shape[0], 2, 2))
+            if wave_fields is not None:
+                check_array("wave_fields", wave_fields, 4, local_maps.shape[:3] + (2,))
     g = scfg.guidance
     per = g.per_sample_routes
     ex = scfg.exec if scfg.exec.resolved else resolve_exec(model_cfg, scfg, cond.shape[0])
@@ -477,7 +487,9 @@ def sample_from_cond(
     if per:  # each sample's own local map [B, S, h, w, C] from perturbed costs
         sweeps = model_cfg.local.propagate
         reroute = partial(_rerouted_maps, g, scfg.num_samples, sweeps, ex.wave_check)
-        local_maps, d, cost = jax.vmap(reroute)(keys, local_maps.astype(jnp.float32), *route_costs)
+        local_maps, d, cost = jax.vmap(reroute)(
+            keys, local_maps.astype(jnp.float32), *route_costs, wave_fields
+        )
         warm = g.route_warm_steps(scfg.steps)
         if warm is not None and init_paths is None:  # each sample from its own route
             init_paths = jax.vmap(
@@ -510,17 +522,40 @@ ROUTE_NOISE_STREAM = 0x726F75
 
 
 def _rerouted_maps(
-    g: GuidanceConfig, num_samples: int, sweeps: int, check: int, key, local_map, cost, seeds
+    g: GuidanceConfig,
+    num_samples: int,
+    sweeps: int,
+    check: int,
+    key,
+    local_map,
+    cost,
+    seeds,
+    d0=None,
 ):
     """One problem's local map [h, w, C], step costs [h, w, 8] and seeds [2, 2] -> each
     sample's local map [S, h, w, C], its fields from the costs times exp(``route_noise``)
     (:func:`dippest_jax.diffusion.guidance.route_noise`; the first sample's unperturbed), the
-    fields [S, h, w, 2] (unclipped) and the costs [S, h, w, 8] they were propagated from."""
+    fields [S, h, w, 2] (unclipped) and the costs [S, h, w, 8] they were propagated from.
+    d0 [h, w, 2]: the unperturbed costs' fields, if known (the encoder's): the first sample's,
+    and every sample's without ``route_noise``, are then d0 and only the others propagate."""
     h, w = cost.shape[:2]
-    n = route_noise(g, jax.random.fold_in(key, ROUTE_NOISE_STREAM), num_samples, h, w)
-    c = cost[None].astype(jnp.float32) * jnp.exp(n)[..., None]
     maps = jnp.broadcast_to(local_map[None], (num_samples,) + local_map.shape)
-    d = wavefront(c, jnp.broadcast_to(seeds[None], (num_samples, 2, 2)), sweeps, check)
+    c0 = cost.astype(jnp.float32)
+    if g.route_noise > 0:
+        n = route_noise(g, jax.random.fold_in(key, ROUTE_NOISE_STREAM), num_samples, h, w)
+        c = c0[None] * jnp.exp(n)[..., None]
+    else:
+        c = jnp.broadcast_to(c0[None], (num_samples,) + c0.shape)
+    if d0 is None:
+        d = wavefront(c, jnp.broadcast_to(seeds[None], (num_samples, 2, 2)), sweeps, check)
+        return with_fields(maps, d), d, c
+    d0 = d0.astype(jnp.float32)[None]
+    rest = num_samples - 1 if g.route_noise > 0 else 0
+    if rest:
+        more = wavefront(c[1:], jnp.broadcast_to(seeds[None], (rest, 2, 2)), sweeps, check)
+        d = jnp.concatenate([d0, more])
+    else:
+        d = jnp.broadcast_to(d0, (num_samples,) + d0.shape[1:])
     return with_fields(maps, d), d, c
 
 

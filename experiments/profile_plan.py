@@ -1,0 +1,141 @@
+"""Where a batch planning call's time goes: each part of ``Planner.plan`` timed alone.
+
+    python experiments/profile_plan.py --checkpoint checkpoints/dipper_wave_fast100 \
+        --batch 4096 --steps 2 --out out/profile_plan.json
+
+On the same held-out problems as ``bench_quality.py`` (``make_problems(seed=1000000)``, repeated
+to the batch, inputs on the device), each part jitted alone and timed as the median of
+synchronised calls after a compile: the scoring masks computed on the device, the guidance's
+cost maps, the encoder with its local head and wavefront (as the sampler calls it), the same
+with one wavefront sweep (the encoder's own cost), the wavefront alone on the encoder's costs
+(with the planner's early stop and without), and the whole plan with the checkpoint's guidance
+and without. Prints a table (ms a call, us a map) and writes the JSON. Meaningful on a GPU; a
+CPU run (``--batch 8``) checks that it runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+from common import add_common_args, add_exec_args, exec_config, run_info
+
+
+def _time(fn, reps: int) -> float:
+    """Median seconds of synchronised calls after a warm-up (compile) call."""
+    import jax
+
+    jax.block_until_ready(fn())
+    ts = []
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn())
+        ts.append(time.perf_counter() - t0)
+    return statistics.median(ts)
+
+
+def parts(planner, imgs, st, go, steps: int, ex) -> dict:
+    """name -> a no-argument function returning device arrays: each part of the plan alone."""
+    from functools import partial
+
+    import jax
+
+    from dippest_jax.diffusion.guidance import obstacle_cost
+    from dippest_jax.diffusion.sampler import with_exec_dtype
+    from dippest_jax.model.api import encode_problem, pixels_to_net
+    from dippest_jax.model.networks import wavefront
+    from dippest_jax.planning.planner import prepare_images
+    from dippest_jax.planning.validity import default_free_masks
+
+    cfg, g = planner.cfg, planner.guidance
+    exr = ex.resolve(n_envs=imgs.shape[0])
+    hw = imgs.shape[1:3]
+
+    def encoder(pl):
+        c = with_exec_dtype(pl.cfg, exr)
+
+        @jax.jit
+        def run(imgs, st, go):
+            img = prepare_images(pl.cfg, imgs)
+            s, e = pixels_to_net(pl.cfg, st, hw), pixels_to_net(pl.cfg, go, hw)
+            return encode_problem(c, pl.params, img, s, e, exr.encoder_conv, with_fields=True,
+                                  with_costs=True, wave_check=exr.wave_check)  # fmt: skip
+
+        return run
+
+    out = {}
+    masks = jax.jit(partial(default_free_masks, cfg))
+    out["scoring masks"] = lambda: masks(imgs, st, go)
+    free = masks(imgs, st, go)
+    if g.on:
+        ref = max(cfg.layout.image_size)
+        cost_fn = jax.jit(jax.vmap(lambda f: obstacle_cost(f, g.sigmas, ref)))
+        out["guidance cost maps"] = lambda: cost_fn(free)
+    enc = encoder(planner)
+    out["encoder, head and wavefront"] = lambda: enc(imgs, st, go)
+    if cfg.local is not None and cfg.local.propagate:
+        one = encoder(planner.at_size(max(cfg.layout.image_size), propagate=1))
+        out["encoder and head (1 sweep)"] = lambda: one(imgs, st, go)
+        *_, (cost, seeds) = enc(imgs, st, go)
+        n = cfg.local.propagate
+        for check in sorted({exr.wave_check, 0}, reverse=True):
+            w = jax.jit(partial(wavefront, sweeps=n, check=check))
+            out[f"wavefront alone, {n} sweeps, check {check}"] = (
+                lambda w=w: w(cost, seeds)
+            )  # fmt: skip
+    kw = dict(steps=steps, exec=ex)
+    if g.on:
+        out[f"plan, DDIM-{steps}, guided"] = lambda: (
+            planner.plan(imgs, st, go, jax.random.key(1), **kw).paths
+        )
+    out[f"plan, DDIM-{steps}, unguided"] = lambda: (
+        planner.plan(imgs, st, go, jax.random.key(1), guidance=0.0, **kw).paths
+    )
+    return out
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    add_common_args(p, "out/profile_plan.json", reps=10)
+    p.add_argument("--batch", type=int, default=4096, help="maps a call")
+    p.add_argument("--steps", type=int, default=2, help="DDIM steps of the whole plan")
+    p.add_argument("--n", type=int, default=200, help="held-out problems, repeated to the batch")
+    add_exec_args(p)
+    args = p.parse_args(argv)
+    if args.batch < 1 or args.steps < 1:
+        p.error(f"--batch and --steps: expected >= 1, got {args.batch} and {args.steps}")
+    import jax
+
+    from dippest_jax.planning.planner import load_planner
+    from dippest_jax.training.data import make_problems, to_rgb
+
+    ex = exec_config(args)
+    planner = load_planner(args.checkpoint)
+    pr = make_problems(10**6, args.n)
+    idx = np.arange(args.batch) % args.n
+    imgs, st, go = jax.device_put(
+        (np.stack([to_rgb(f) for f in pr["free"][idx]]), pr["start"][idx], pr["goal"][idx])
+    )
+    info = run_info(planner.source, batch=args.batch, steps=args.steps)
+    rows, t0 = [], time.perf_counter()
+    for name, fn in parts(planner, imgs, st, go, args.steps, ex).items():
+        if time.perf_counter() - t0 > args.budget:
+            print("budget reached; stopping", flush=True)
+            break
+        s = _time(fn, args.reps)
+        rows.append(dict(part=name, ms=s * 1e3, us_per_map=s * 1e6 / args.batch))
+        print(f"{name:44s} {s * 1e3:9.2f} ms {s * 1e6 / args.batch:8.2f} us a map", flush=True)
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(json.dumps({"info": info, "rows": rows}, indent=1))
+    print(f"\nCard: {info['device']}; jax {info['jax']}; {info['date']}; {planner.source}, "
+          f"batch {args.batch}\n\n| part | ms a call | us a map |\n|---|---:|---:|")  # fmt: skip
+    for r in rows:
+        print(f"| {r['part']} | {r['ms']:.2f} | {r['us_per_map']:.2f} |")
+
+
+if __name__ == "__main__":
+    main()
