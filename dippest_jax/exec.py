@@ -19,6 +19,7 @@ CONV_CHOICES = ("xla", "matmul", "pallas")  # the U-Net's 1-D convolutions / the
 ENCODER_CONV_CHOICES = ("xla", "matmul")  # the image encoder's 2-D convolutions
 TRACKER_CHOICES = ("jax", "pallas")  # Lucas-Kanade tracking
 BAND_CHOICES = ("xla", "pallas")  # the guidance's band steps
+WAVE_CHOICES = ("xla", "pallas")  # the learned-cost wavefront's sweeps
 DTYPES = ("float32", "bfloat16", "float16")
 
 # "auto" picks GEMM convolutions on GPU up to this many path points per U-Net call (batch x
@@ -46,6 +47,11 @@ AUTO_WAVE_CHECK = 8
 # denoising step's 256 band steps took 1.16 ms unrolled 16 against 3.94 ms in the kernel for 4
 # paths, 5.35 against 84.6 ms for 4,096, so XLA's loop stays the default.
 AUTO_BAND_IMPL = "xla"
+# The wavefront's sweeps on a GPU: "xla" (a sweep a pass over the fields and costs in memory, the
+# batch's slowest map setting the sweeps) or "pallas" (one program a map, its cells in registers,
+# each map stopping at its own fixed point: dippest_jax.model.wave_pallas; the same fields).
+# XLA's stays the default until the kernel is timed on a GPU (experiments/profile_plan.py).
+AUTO_WAVE_IMPL = "xla"
 # ... and the fused Pallas step (where the call can take it) up to this many path points: at the
 # DiPPeST frame of one environment (4 candidates of 64 points) 3.37 against 3.90 ms DDIM-10 and
 # 21.6 against 28.9 ms DDPM-100 on an H100 (docs/benchmarks.md)
@@ -100,7 +106,8 @@ class ExecConfig:
     (:meth:`resolve`). dtype: the networks' compute dtype (None: the model config's). unroll:
     the denoising scan's unroll factor. band_unroll: the guidance's band steps' unroll factor.
     wave_check: the wavefront's early stop, every this many sweeps (0: none; the same fields
-    either way). band_impl: the band steps in "xla" or one "pallas" kernel a path. hoist_film:
+    either way). wave_impl: the wavefront's sweeps in "xla" or one "pallas" kernel a map (the
+    same fields). band_impl: the band steps in "xla" or one "pallas" kernel a path. hoist_film:
     compute every step's FiLM vectors before the loop (they do not depend on x_t). kernels: the
     fused step's launch (:class:`KernelConfig`).
     bucket_group: DiPPeST's batched step with a horizon bucket per environment sorts the
@@ -116,6 +123,7 @@ class ExecConfig:
     unroll: int = 1
     band_unroll: int | str = "auto"
     wave_check: int | str = "auto"
+    wave_impl: str = "auto"
     band_impl: str = "auto"
     hoist_film: bool = True
     kernels: KernelConfig = field(default_factory=KernelConfig)
@@ -127,6 +135,7 @@ class ExecConfig:
             ("encoder_conv", ENCODER_CONV_CHOICES),
             ("tracker", TRACKER_CHOICES),
             ("band_impl", BAND_CHOICES),
+            ("wave_impl", WAVE_CHOICES),
         ):
             v = getattr(self, name)
             if v != "auto" and v not in choices:
@@ -156,7 +165,7 @@ class ExecConfig:
     def resolved(self) -> bool:
         return "auto" not in (
             self.conv, self.encoder_conv, self.tracker, self.band_unroll, self.wave_check,
-            self.band_impl,
+            self.band_impl, self.wave_impl,
         )  # fmt: skip
 
     def resolve(
@@ -173,7 +182,8 @@ class ExecConfig:
         "matmul" up to AUTO_MATMUL_MAX_ROWS, else "xla"; encoder_conv "matmul" for one image,
         else "xla"; tracker "pallas"; band_unroll AUTO_BAND_UNROLL. Elsewhere "xla", "jax"
         (Pallas' interpreter is slow) and 1. wave_check AUTO_WAVE_CHECK everywhere; band_impl
-        AUTO_BAND_IMPL on a GPU, else "xla". Concrete choices are kept."""
+        AUTO_BAND_IMPL and wave_impl AUTO_WAVE_IMPL on a GPU, else "xla". Concrete choices
+        are kept."""
         gpu = (backend or jax.default_backend()) == "gpu"
         conv, enc, trk = self.conv, self.encoder_conv, self.tracker
         if conv == "auto":
@@ -194,9 +204,12 @@ class ExecConfig:
         bimpl = self.band_impl
         if bimpl == "auto":
             bimpl = AUTO_BAND_IMPL if gpu else "xla"
+        wimpl = self.wave_impl
+        if wimpl == "auto":
+            wimpl = AUTO_WAVE_IMPL if gpu else "xla"
         return self.replace(
             conv=conv, encoder_conv=enc, tracker=trk, band_unroll=band, wave_check=wave,
-            band_impl=bimpl,
+            band_impl=bimpl, wave_impl=wimpl,
         )  # fmt: skip
 
 

@@ -236,6 +236,7 @@ def _exec_record(ex) -> dict:
         unroll=ex.unroll,
         band_unroll=ex.band_unroll,
         wave_check=ex.wave_check,
+        wave_impl=ex.wave_impl,
         band_impl=ex.band_impl,
         hoist_film=ex.hoist_film,
         kernels=ex.kernels.__dict__,
@@ -273,9 +274,9 @@ def _breakdown(cfg, params, st, fr, reps: int) -> dict:
         s = pixels_to_net(cfg.model, cfg.current[None], cfg.frame_hw)
         g = pixels_to_net(cfg.model, st.goal[None], cfg.frame_hw)
         *_, (cost, seeds) = encode_problem(cfg.model, params, img, s, g, with_costs=True)
-        check = cfg.exec.wave_check
+        check, impl = cfg.exec.wave_check, cfg.exec.wave_impl
         fns["of it: wavefront"] = (
-            lambda st, cs: wavefront(cs[0], cs[1], loc.propagate, check),
+            lambda st, cs: wavefront(cs[0], cs[1], loc.propagate, check, impl),
             (cost, seeds),
         )
         order = ("LK tracking + pyramid", "of it: LK tracking (pyramids given)", "image encoder")

@@ -76,6 +76,13 @@ def add_exec_args(p: argparse.ArgumentParser) -> None:
         "scan step; the same fields either way; 'auto': 8)",
     )
     g.add_argument(
+        "--wave-impl",
+        default="auto",
+        choices=("auto", "xla", "pallas"),
+        help="the wavefront's sweeps as XLA passes or one Pallas kernel a map (GPU; the same "
+        "fields)",
+    )
+    g.add_argument(
         "--film-in-loop",
         action="store_true",
         help="compute FiLM vectors inside the loop instead of before it",
@@ -135,6 +142,7 @@ def exec_config(args):
         unroll=args.unroll,
         band_unroll=args.band_unroll,
         wave_check=args.wave_check,
+        wave_impl=args.wave_impl,
         band_impl=args.band_impl,
         hoist_film=not args.film_in_loop,
         kernels=kc,

@@ -8,9 +8,10 @@ to the batch, inputs on the device), each part jitted alone and timed as the med
 synchronised calls after a compile: the scoring masks computed on the device, the guidance's
 cost maps, the encoder with its local head and wavefront (as the sampler calls it), the same
 with one wavefront sweep (the encoder's own cost), the wavefront alone on the encoder's costs
-(with the planner's early stop and without), and the whole plan with the checkpoint's guidance
-and without. Prints a table (ms a call, us a map) and writes the JSON. Meaningful on a GPU; a
-CPU run (``--batch 8``) checks that it runs.
+(with the planner's early stop, without, and as one Pallas kernel a map), and the whole plan
+with the checkpoint's guidance, without, and with the Pallas wavefront. The JSON's ``checks``
+compare the Pallas wavefront's fields and plans with XLA's. Prints a table (ms a call, us a map)
+and writes the JSON. Meaningful on a GPU; a CPU run (``--batch 8``) checks that it runs.
 """
 
 from __future__ import annotations
@@ -39,10 +40,13 @@ def _time(fn, reps: int) -> float:
 
 
 def parts(planner, imgs, st, go, steps: int, ex) -> dict:
-    """name -> a no-argument function returning device arrays: each part of the plan alone."""
+    """(name -> a no-argument function returning device arrays: each part of the plan alone;
+    checks, a dict the functions of the third item fill: the Pallas wavefront's fields and
+    plans against XLA's)."""
     from functools import partial
 
     import jax
+    import jax.numpy as jnp
 
     from dippest_jax.diffusion.guidance import obstacle_cost
     from dippest_jax.diffusion.sampler import with_exec_dtype
@@ -63,11 +67,12 @@ def parts(planner, imgs, st, go, steps: int, ex) -> dict:
             img = prepare_images(pl.cfg, imgs)
             s, e = pixels_to_net(pl.cfg, st, hw), pixels_to_net(pl.cfg, go, hw)
             return encode_problem(c, pl.params, img, s, e, exr.encoder_conv, with_fields=True,
-                                  with_costs=True, wave_check=exr.wave_check)  # fmt: skip
+                                  with_costs=True, wave_check=exr.wave_check,
+                                  wave_impl=exr.wave_impl)  # fmt: skip
 
         return run
 
-    out = {}
+    out, checks, checks_to_run = {}, {}, []
     masks = jax.jit(partial(default_free_masks, cfg))
     out["scoring masks"] = lambda: masks(imgs, st, go)
     free = masks(imgs, st, go)
@@ -82,11 +87,30 @@ def parts(planner, imgs, st, go, steps: int, ex) -> dict:
         out["encoder and head (1 sweep)"] = lambda: one(imgs, st, go)
         *_, (cost, seeds) = enc(imgs, st, go)
         n = cfg.local.propagate
-        for check in sorted({exr.wave_check, 0}, reverse=True):
-            w = jax.jit(partial(wavefront, sweeps=n, check=check))
-            out[f"wavefront alone, {n} sweeps, check {check}"] = (
-                lambda w=w: w(cost, seeds)
-            )  # fmt: skip
+        for impl, check in [("xla", c) for c in sorted({exr.wave_check, 0}, reverse=True)] + [
+            ("pallas", 0)
+        ]:
+            w = jax.jit(partial(wavefront, sweeps=n, check=check, impl=impl))
+            name = f"wavefront alone, {n} sweeps, " + (
+                "Pallas" if impl == "pallas" else f"check {check}"
+            )
+            out[name] = lambda w=w: w(cost, seeds)
+        if jax.default_backend() == "gpu":  # the kernel's launch: warps a program
+            from dippest_jax.model.networks import FIELD_BIG, _wave_steps
+            from dippest_jax.model.wave_pallas import wave_sweeps
+
+            steps_ = jax.jit(_wave_steps)(cost)
+            for nw in (4, 8, 16, 32):
+                k = jax.jit(partial(wave_sweeps, sweeps=n, big=FIELD_BIG, warps=nw))
+                out[f"the Pallas sweeps alone, {nw} warps"] = lambda k=k: k(steps_, seeds)
+
+        def check_fields():
+            want = jax.jit(partial(wavefront, sweeps=n, check=exr.wave_check))(cost, seeds)
+            got = jax.jit(partial(wavefront, sweeps=n, impl="pallas"))(cost, seeds)
+            checks["pallas_wavefront_max_abs_diff"] = float(jnp.max(jnp.abs(want - got)))
+            checks["pallas_wavefront_equal"] = bool(jnp.all(want == got))
+
+        checks_to_run.append(check_fields)
     kw = dict(steps=steps, exec=ex)
     if g.on:
         out[f"plan, DDIM-{steps}, guided"] = lambda: (
@@ -95,7 +119,19 @@ def parts(planner, imgs, st, go, steps: int, ex) -> dict:
     out[f"plan, DDIM-{steps}, unguided"] = lambda: (
         planner.plan(imgs, st, go, jax.random.key(1), guidance=0.0, **kw).paths
     )
-    return out
+    if cfg.local is not None and cfg.local.propagate:
+        kp = dict(steps=steps, exec=ex.replace(wave_impl="pallas"))
+        out[f"plan, DDIM-{steps}, {'guided' if g.on else 'unguided'}, Pallas wavefront"] = lambda: (
+            planner.plan(imgs, st, go, jax.random.key(1), **kp).paths
+        )
+
+        def check_plans():
+            a = planner.plan(imgs, st, go, jax.random.key(1), **kw).paths
+            b = planner.plan(imgs, st, go, jax.random.key(1), **kp).paths
+            checks["pallas_plan_max_abs_diff_px"] = float(jnp.max(jnp.abs(a - b)))
+
+        checks_to_run.append(check_plans)
+    return out, checks, checks_to_run
 
 
 def main(argv=None):
@@ -122,19 +158,36 @@ def main(argv=None):
     )
     info = run_info(planner.source, batch=args.batch, steps=args.steps)
     rows, t0 = [], time.perf_counter()
-    for name, fn in parts(planner, imgs, st, go, args.steps, ex).items():
+    fns, checks, checks_to_run = parts(planner, imgs, st, go, args.steps, ex)
+    info["checks"] = checks
+    for fn in checks_to_run:
+        try:
+            fn()
+        except Exception as e:  # a kernel that does not compile: the other parts still run
+            checks.setdefault("errors", []).append(repr(e)[:800])
+    print("checks:", json.dumps(checks), flush=True)
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    for name, fn in fns.items():
         if time.perf_counter() - t0 > args.budget:
             print("budget reached; stopping", flush=True)
             break
-        s = _time(fn, args.reps)
+        try:
+            s = _time(fn, args.reps)
+        except Exception as e:
+            print(f"{name}: failed: {repr(e)[:800]}", flush=True)
+            rows.append(dict(part=name, error=repr(e)[:800]))
+            continue
         rows.append(dict(part=name, ms=s * 1e3, us_per_map=s * 1e6 / args.batch))
         print(f"{name:44s} {s * 1e3:9.2f} ms {s * 1e6 / args.batch:8.2f} us a map", flush=True)
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(json.dumps({"info": info, "rows": rows}, indent=1))
+    Path(args.out).write_text(json.dumps({"info": info, "rows": rows}, indent=1))
     print(f"\nCard: {info['device']}; jax {info['jax']}; {info['date']}; {planner.source}, "
           f"batch {args.batch}\n\n| part | ms a call | us a map |\n|---|---:|---:|")  # fmt: skip
     for r in rows:
-        print(f"| {r['part']} | {r['ms']:.2f} | {r['us_per_map']:.2f} |")
+        if "error" in r:
+            print(f"| {r['part']} | failed | |")
+        else:
+            print(f"| {r['part']} | {r['ms']:.2f} | {r['us_per_map']:.2f} |")
 
 
 if __name__ == "__main__":

@@ -489,8 +489,8 @@ def test_per_sample_routes_reuse_the_encoders_fields_with_the_same_result():
     for noise in (0.0, 0.5):
         g = GuidanceConfig(scale=2.0, route=1.0, route_noise=noise, route_start=0.2)
         key = jax.random.key(2)
-        full = _rerouted_maps(g, 3, sweeps, 0, key, local_map, cost, seeds)
-        reused = _rerouted_maps(g, 3, sweeps, 0, key, local_map, cost, seeds, d0)
+        full = _rerouted_maps(g, 3, sweeps, 0, "xla", key, local_map, cost, seeds)
+        reused = _rerouted_maps(g, 3, sweeps, 0, "xla", key, local_map, cost, seeds, d0)
         for a, b in zip(full, reused, strict=True):
             np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
         assert (noise > 0) == (not np.array_equal(full[1][1], full[1][0]))

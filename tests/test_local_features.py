@@ -313,6 +313,36 @@ def test_the_wavefront_early_stop_gives_every_sweeps_fields_bit_for_bit():
     np.testing.assert_array_equal(grad(8), grad(0))
 
 
+def test_the_pallas_wavefront_gives_the_xla_sweeps_fields_bit_for_bit():
+    """wavefront(..., impl="pallas") (ExecConfig.wave_impl; Pallas' interpreter off the GPU):
+    one program a map, each stopping at its own fixed point, gives the XLA sweeps' fields
+    exactly, converged or cut short, on a map whose cells do not fill a power of two; the same
+    gradient; a bad impl or step layout is a clear error."""
+    from dippest_jax.exec import ExecConfig
+    from dippest_jax.model.networks import FIELD_BIG, wavefront
+    from dippest_jax.model.wave_pallas import num_warps, wave_sweeps
+
+    rng = np.random.default_rng(4)
+    cost = rng.uniform(0.02, 0.2, (2, 9, 13, 8)).astype(np.float32)
+    cost[:, 1:8, 6] = 30.0  # a wall with gaps at both ends
+    cost = jnp.asarray(cost)
+    seeds = jnp.asarray([[[0, 0], [12, 8]], [[3, 4], [3, 4]]])
+    for sweeps in (4, 40):  # cut short, converged
+        ref = np.asarray(wavefront(cost, seeds, sweeps, 8))
+        got = np.asarray(wavefront(cost, seeds, sweeps, impl="pallas"))
+        np.testing.assert_array_equal(got, ref, err_msg=f"{sweeps} sweeps")
+    grad = lambda i: np.asarray(jax.grad(lambda c: wavefront(c, seeds, 40, impl=i).sum())(cost))
+    np.testing.assert_array_equal(grad("pallas"), grad("xla"))
+    assert (num_warps(2500), num_warps(10), num_warps(10**5)) == (16, 4, 32)
+    with pytest.raises(ValueError, match="impl"):
+        wavefront(cost, seeds, 4, impl="cuda")
+    with pytest.raises(ValueError, match="steps"):
+        wave_sweeps(jnp.zeros((1, 4, 3, 3)), seeds[:1], 4, FIELD_BIG)
+    with pytest.raises(ValueError, match="exec.wave_impl"):
+        ExecConfig(wave_impl="cuda")
+    assert ExecConfig().resolve(backend="cpu").wave_impl == "xla"
+
+
 def test_trace_route_follows_the_least_cost_route_to_the_goal():
     """networks.trace_route: the chain of each cell's best neighbour toward the goal, traced by
     doubling, equals a step-by-step NumPy descent; the route's step costs add up to d_goal at

@@ -396,7 +396,7 @@ def sample(
     reuse = per and model_cfg.local is not None and model_cfg.local.fields
     cond, local_maps, *extra = encode_problem(
         enc_cfg, params, images, starts, goals, ex.encoder_conv, with_fields=reuse,
-        with_costs=per, wave_check=ex.wave_check,
+        with_costs=per, wave_check=ex.wave_check, wave_impl=ex.wave_impl,
     )  # fmt: skip
     return sample_from_cond(
         model_cfg, scfg.replace(exec=ex), params, cond, starts, goals, keys, costs, local_maps,
@@ -486,7 +486,7 @@ def sample_from_cond(
     each = (lambda f: jax.vmap(jax.vmap(f))) if per else jax.vmap
     if per:  # each sample's own local map [B, S, h, w, C] from perturbed costs
         sweeps = model_cfg.local.propagate
-        reroute = partial(_rerouted_maps, g, scfg.num_samples, sweeps, ex.wave_check)
+        reroute = partial(_rerouted_maps, g, scfg.num_samples, sweeps, ex.wave_check, ex.wave_impl)
         local_maps, d, cost = jax.vmap(reroute)(
             keys, local_maps.astype(jnp.float32), *route_costs, wave_fields
         )
@@ -526,6 +526,7 @@ def _rerouted_maps(
     num_samples: int,
     sweeps: int,
     check: int,
+    impl: str,
     key,
     local_map,
     cost,
@@ -547,12 +548,12 @@ def _rerouted_maps(
     else:
         c = jnp.broadcast_to(c0[None], (num_samples,) + c0.shape)
     if d0 is None:
-        d = wavefront(c, jnp.broadcast_to(seeds[None], (num_samples, 2, 2)), sweeps, check)
+        d = wavefront(c, jnp.broadcast_to(seeds[None], (num_samples, 2, 2)), sweeps, check, impl)
         return with_fields(maps, d), d, c
     d0 = d0.astype(jnp.float32)[None]
     rest = num_samples - 1 if g.route_noise > 0 else 0
     if rest:
-        more = wavefront(c[1:], jnp.broadcast_to(seeds[None], (rest, 2, 2)), sweeps, check)
+        more = wavefront(c[1:], jnp.broadcast_to(seeds[None], (rest, 2, 2)), sweeps, check, impl)
         d = jnp.concatenate([d0, more])
     else:
         d = jnp.broadcast_to(d0, (num_samples,) + d0.shape[1:])

@@ -35,11 +35,16 @@ def _encoder(cfg: ModelConfig, conv_impl: str = "xla", return_maps: bool = False
 
 
 def _local_head(
-    cfg: ModelConfig, conv_impl: str = "xla", with_cost: bool = False, wave_check: int = 0
+    cfg: ModelConfig,
+    conv_impl: str = "xla",
+    with_cost: bool = False,
+    wave_check: int = 0,
+    wave_impl: str = "xla",
 ) -> LocalHead:
     return LocalHead(
-        cfg.local, cfg.encoder.group_size, _dtype(cfg), conv_impl, with_cost, wave_check
-    )
+        cfg.local, cfg.encoder.group_size, _dtype(cfg), conv_impl, with_cost, wave_check,
+        wave_impl,
+    )  # fmt: skip
 
 
 def image_channels(cfg: ModelConfig) -> int:
@@ -182,6 +187,7 @@ def encode_problem(
     with_fields: bool = False,
     with_costs: bool = False,
     wave_check: int = 0,
+    wave_impl: str = "xla",
 ):
     """image [B, H, W, 3] float in [0, 1], start/goal [B, 2] network frame -> (global_cond
     [B, D], local_map [B, h, w, C] or None without ``cfg.local``); with ``with_fields`` also
@@ -189,7 +195,8 @@ def encode_problem(
     model with ``cfg.local.propagate``, its wavefront's input (step costs [B, h, w, 8], seeds
     [B, 2, 2]; :func:`dippest_jax.model.networks.wavefront`), else None. Everything the sampler
     needs of a problem, computed once per problem. ``wave_check``: the wavefront's early stop
-    (:func:`dippest_jax.model.networks.wavefront`; the same result for every value)."""
+    (:func:`dippest_jax.model.networks.wavefront`; the same result for every value);
+    ``wave_impl`` its sweeps' implementation ("xla" or "pallas"; the same fields)."""
     h, w = cfg.layout.image_size
     check_array("image", image, 4, (None, h, w, 3), kind="float")
     check_range("image", image, 0.0, 1.0)
@@ -212,7 +219,7 @@ def encode_problem(
         fh, fw = x.shape[1:3] if cfg.local.stride == 1 else maps[first_map(cfg.local)].shape[1:3]
         seeds = endpoint_cells(cfg, start, goal, fh, fw)
     want_cost = with_costs and bool(cfg.local.propagate)
-    head = _local_head(cfg, conv_impl, want_cost, wave_check)
+    head = _local_head(cfg, conv_impl, want_cost, wave_check, wave_impl)
     local, fields, *cost = head.apply({"params": params["local"]}, maps, seeds, x)
     cond = make_global_cond(cfg, pooled, start, goal)
     out = (cond, local) + ((fields,) if with_fields else ())

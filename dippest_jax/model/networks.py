@@ -187,7 +187,7 @@ def _sweep(d, steps, n: int):
     return d
 
 
-def _wave_forward(steps, seeds, sweeps: int, check: int = 0):
+def _wave_forward(steps, seeds, sweeps: int, check: int = 0, impl: str = "xla"):
     """steps [B, 8, h, w], seeds [B, S, 2] -> (d, d0), each [B, S, h, w]: the fields after
     ``sweeps`` sweeps, and where they started (0 at the seeds, FIELD_BIG elsewhere).
 
@@ -196,12 +196,20 @@ def _wave_forward(steps, seeds, sweeps: int, check: int = 0):
     that changed nothing reached the fixed point, where every later sweep changes nothing
     either: the fields are the ``sweeps``-sweep fields exactly, bit for bit, in fewer sweeps
     (about a route's length in cells) and fewer loop trips (each a device round trip on a
-    GPU). ``check`` 0: one sweep an iteration of a ``lax.scan``, all ``sweeps`` of them."""
+    GPU). ``check`` 0: one sweep an iteration of a ``lax.scan``, all ``sweeps`` of them.
+    ``impl`` "pallas": every map's sweeps in one program of one kernel, each map stopping at its
+    own fixed point (:mod:`dippest_jax.model.wave_pallas`; the same fields, ``check`` unused)."""
     h, w = steps.shape[-2:]
     yy = jnp.arange(h)[None, None, :, None]
     xx = jnp.arange(w)[None, None, None, :]
     at = (yy == seeds[:, :, 1, None, None]) & (xx == seeds[:, :, 0, None, None])
     d0 = jnp.where(at, 0.0, FIELD_BIG).astype(jnp.float32)
+    if impl == "pallas":
+        from dippest_jax.model.wave_pallas import wave_sweeps
+
+        return jnp.minimum(wave_sweeps(steps, seeds, sweeps, FIELD_BIG), FIELD_BIG), d0
+    if impl != "xla":
+        raise ValueError(f"impl: expected 'xla' or 'pallas', got {impl!r}")
     if check <= 0:
         d, _ = jax.lax.scan(lambda d, _: (_relax(d, steps), None), d0, None, length=sweeps)
         return jnp.minimum(d, FIELD_BIG), d0
@@ -222,17 +230,17 @@ def _wave_forward(steps, seeds, sweeps: int, check: int = 0):
     return jnp.minimum(d, FIELD_BIG), d0
 
 
-@functools.partial(jax.custom_vjp, nondiff_argnums=(2, 3))
-def _wave(steps, seeds, sweeps: int, check: int = 0):
-    return _wave_forward(steps, seeds, sweeps, check)[0]
+@functools.partial(jax.custom_vjp, nondiff_argnums=(2, 3, 4))
+def _wave(steps, seeds, sweeps: int, check: int = 0, impl: str = "xla"):
+    return _wave_forward(steps, seeds, sweeps, check, impl)[0]
 
 
-def _wave_fwd(steps, seeds, sweeps, check):
-    d, d0 = _wave_forward(steps, seeds, sweeps, check)
+def _wave_fwd(steps, seeds, sweeps, check, impl):
+    d, d0 = _wave_forward(steps, seeds, sweeps, check, impl)
     return d, (steps, seeds, d, d0)
 
 
-def _wave_bwd(sweeps, check, res, g):
+def _wave_bwd(sweeps, check, impl, res, g):
     """The exact gradient without the sweeps' intermediates: a converged cell's distance is its
     parent's plus the step between them, so a step's cost receives the upstream gradient of
     every cell below it in the least-cost tree (the subtree sums, gathered by ``sweeps`` sweeps
@@ -259,7 +267,7 @@ def _wave_bwd(sweeps, check, res, g):
 _wave.defvjp(_wave_fwd, _wave_bwd)
 
 
-def wavefront(cost, seeds, sweeps: int, check: int = 0) -> jax.Array:
+def wavefront(cost, seeds, sweeps: int, check: int = 0, impl: str = "xla") -> jax.Array:
     """cost [B, h, w] or [B, h, w, 8] > 0, seeds [B, S, 2] int cells (x = column, y = row) ->
     [B, h, w, S]: for each seed the least cost of an 8-connected path from it to every cell.
     With cost [B, h, w] a step costs the mean of its two cells' costs times its length (1, or
@@ -271,8 +279,9 @@ def wavefront(cost, seeds, sweeps: int, check: int = 0) -> jax.Array:
     stay at ``FIELD_BIG``. Differentiable in ``cost``, with a gradient that keeps nothing of the
     sweeps (``_wave_bwd``). ``check`` > 0 stops early once the fields stop changing, checked
     every ``check`` sweeps, with the same result (an execution choice: ``ExecConfig.wave_check``;
-    :func:`_wave_forward`)."""
-    d = _wave(_wave_steps(cost), seeds.astype(jnp.int32), sweeps, check)
+    :func:`_wave_forward`); ``impl`` "pallas" runs the sweeps in one Pallas kernel, a program a
+    map (``ExecConfig.wave_impl``; the same fields)."""
+    d = _wave(_wave_steps(cost), seeds.astype(jnp.int32), sweeps, check, impl)
     return jnp.moveaxis(d, 1, 3)
 
 
@@ -353,8 +362,10 @@ class LocalHead(nn.Module):
     # with ``cfg.propagate``: also return the learned step costs [B, h, w, 8] the wavefront
     # read (what the sampler's per-sample routes perturb); ignored without it
     with_cost: bool = False
-    # the wavefront's early stop (:func:`wavefront`'s ``check``; the same fields for any value)
+    # the wavefront's early stop and its sweeps' implementation (:func:`wavefront`'s ``check``
+    # and ``impl``; the same fields for any value)
     wave_check: int = 0
+    wave_impl: str = "xla"
 
     @nn.compact
     def __call__(self, maps, seeds=None, image=None):
@@ -392,7 +403,7 @@ class LocalHead(nn.Module):
             # 0.05 at the start, about a cell's cost in FIELD_NORM units
             head = nn.Dense(8, bias_init=nn.initializers.constant(-3.0), name="cost")
             cost = nn.softplus(head(cost_in)) + 1e-3
-            d = wavefront(cost, seeds, c.propagate, self.wave_check)
+            d = wavefront(cost, seeds, c.propagate, self.wave_check, self.wave_impl)
             out = (with_fields(y, d), (d if c.fields else None))
             return out + (cost,) if self.with_cost else out
         fields = nn.Dense(2, name="fields")(y) if c.fields else None

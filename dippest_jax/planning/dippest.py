@@ -259,8 +259,9 @@ def _encode(cfg: DiPPeSTConfig, params, frame, start_px, goal_px):
     g = pixels_to_net(cfg.model, goal_px[None], cfg.frame_hw)
     model = with_exec_dtype(cfg.model, ex)
     cond, local_map = encode_problem(
-        model, params, img, s, g, ex.encoder_conv, wave_check=ex.wave_check
-    )
+        model, params, img, s, g, ex.encoder_conv, wave_check=ex.wave_check,
+        wave_impl=ex.wave_impl,
+    )  # fmt: skip
     return cond[0], None if local_map is None else local_map[0]
 
 

@@ -1,0 +1,137 @@
+"""The learned-cost wavefront's sweeps as one Pallas kernel (``ExecConfig(wave_impl="pallas")``).
+
+:func:`dippest_jax.model.networks.wavefront` in XLA runs each Bellman-Ford sweep as a pass over
+the two fields and the eight step costs in memory: at batch 4,096 on 50x50 cells, 128 sweeps are
+about 15 MB a map and half of a batch plan's time (``docs/speedups.md``, "Where the time goes"),
+and every map runs as many sweeps as the slowest map of the batch needs. Here one program
+propagates one map: its cells are one register tensor a field, each sweep gathers every cell's
+eight neighbours from the map's own buffer (a few kB, in the SM's cache), takes the least of
+``neighbour + step`` as the XLA sweep does, and writes the cells back between two block
+barriers; the program stops after the first sweep that changed no cell of its map, or after
+``sweeps``. Each sweep is the XLA sweep's arithmetic (the same additions, an exact minimum), so
+the fields equal :func:`wavefront`'s bit for bit for every ``check``
+(``tests/test_local_features.py``). Written for Pallas' Triton backend; elsewhere it runs in
+Pallas' interpreter (exact, slow). Triton's shapes are powers of two: a map's ``h w`` cells are
+padded to one, the padding lanes repeating the last cell (they compute and write its value,
+never another's).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jax.experimental import pallas as pl
+
+_LANES = 8  # the seed row: the fields' seed cells, flat
+
+
+def num_warps(cells: int) -> int:
+    """Triton warps for a map of ``cells`` cells (padded to a power of two): about eight lanes
+    a thread, so the eight step costs stay in registers, between 4 and 32 warps."""
+    n = 1 << max(cells - 1, 1).bit_length()
+    return int(min(32, max(4, n // 256)))
+
+
+def _kernel(
+    h: int, w: int, n_seeds: int, sweeps: int, big: float, interpret: bool, seed_ref, step_ref,
+    d_ref,
+):  # fmt: skip
+    """One map: seed_ref [_LANES] int32 (the seeds' flat cells), step_ref [8 h w] float32 (the
+    step into each cell from its neighbour k, ``networks.WAVE_OFFSETS``), d_ref [S h w] float32
+    (the fields: the map's buffer while it runs, the result after)."""
+    from dippest_jax.model.networks import WAVE_OFFSETS
+
+    def barrier():  # the block's threads in step (the interpreter runs them in order)
+        if not interpret:
+            from jax.experimental.pallas import triton as plt
+
+            plt.debug_barrier()
+
+    hw = h * w
+    n = 1 << max(hw - 1, 1).bit_length()
+    cell = jnp.minimum(jax.lax.broadcasted_iota(jnp.int32, (n,), 0), hw - 1)
+    y, x = cell // w, cell % w
+    lane = jax.lax.broadcasted_iota(jnp.int32, (_LANES,), 0)
+    row = seed_ref[pl.ds(0, _LANES)]
+    seeds = [jnp.sum(jnp.where(lane == s, row, 0)) for s in range(n_seeds)]
+    steps = [step_ref[k * hw + cell] for k in range(len(WAVE_OFFSETS))]
+
+    def neighbours():  # each neighbour's flat cell (clamped onto the map), whether it is on it
+        out = []
+        for dy, dx in WAVE_OFFSETS:
+            ny, nx = y + dy, x + dx
+            ok = (ny >= 0) & (ny < h) & (nx >= 0) & (nx < w)
+            out.append((jnp.clip(ny, 0, h - 1) * w + jnp.clip(nx, 0, w - 1), ok))
+        return out
+
+    d = tuple(jnp.where(cell == s, 0.0, big).astype(jnp.float32) for s in seeds)
+    for s in range(n_seeds):
+        d_ref[s * hw + cell] = d[s]
+    barrier()
+
+    def cond(state):
+        i, changed, _ = state
+        return (i < sweeps) & changed
+
+    def body(state):
+        i, _, d = state
+        nbs = neighbours()  # recomputed each sweep: integer work, fewer live registers
+        new = []
+        for s in range(n_seeds):
+            m = None
+            for (idx, ok), st in zip(nbs, steps, strict=True):
+                c = jnp.where(ok, d_ref[s * hw + idx], big) + st
+                m = c if m is None else jnp.minimum(m, c)
+            new.append(jnp.minimum(d[s], m))
+        barrier()  # every neighbour read before any cell is written
+        for s in range(n_seeds):
+            d_ref[s * hw + cell] = new[s]
+        less = new[0] < d[0]
+        for s in range(1, n_seeds):
+            less = less | (new[s] < d[s])
+        changed = jnp.max(less.astype(jnp.int32)) > 0
+        barrier()  # every cell written before the next sweep reads
+        return i + 1, changed, tuple(new)
+
+    jax.lax.while_loop(cond, body, (jnp.int32(0), jnp.bool_(True), d))
+
+
+def wave_sweeps(
+    steps, seeds, sweeps: int, big: float, *, warps: int | None = None,
+    interpret: bool | None = None,
+):  # fmt: skip
+    """steps [B, 8, h, w] float32 (``networks._wave_steps``), seeds [B, S, 2] int cells (x, y)
+    -> [B, S, h, w] float32: the fields after at most ``sweeps`` Jacobi sweeps from 0 at the
+    seeds and ``big`` elsewhere, each map stopping once a sweep changes none of its cells (the
+    same fields as the XLA sweeps, unclipped). ``interpret`` None: Pallas' interpreter off the
+    GPU. One program a map of ``warps`` Triton warps (None: :func:`num_warps`)."""
+    b, k, h, w = steps.shape
+    s = seeds.shape[1]
+    if k != 8:
+        raise ValueError(f"steps: expected [B, 8, h, w], got shape {steps.shape}")
+    if s > _LANES:
+        raise ValueError(f"seeds: expected at most {_LANES} seeds a map, got {s}")
+    if interpret is None:
+        interpret = jax.default_backend() != "gpu"
+    hw = h * w
+    flat = seeds[..., 1].astype(jnp.int32) * w + seeds[..., 0].astype(jnp.int32)  # [B, S]
+    row = jnp.zeros((b, _LANES), jnp.int32).at[:, :s].set(flat)
+    kw = {}
+    if not interpret:
+        from jax.experimental.pallas import triton as pltriton
+
+        nw = num_warps(hw) if warps is None else warps
+        kw["compiler_params"] = pltriton.CompilerParams(num_warps=nw, num_stages=1)
+    kern = lambda *refs: _kernel(h, w, s, sweeps, big, interpret, *refs)
+
+    def one(r, st):
+        return pl.pallas_call(
+            kern,
+            out_shape=jax.ShapeDtypeStruct((s * hw,), jnp.float32),
+            grid=(1,),
+            interpret=interpret,
+            **kw,
+        )(r, st)
+
+    out = jax.vmap(one)(row, steps.astype(jnp.float32).reshape(b, 8 * hw))
+    return out.reshape(b, s, h, w)
