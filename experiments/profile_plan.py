@@ -7,7 +7,8 @@ On the same held-out problems as ``bench_quality.py`` (``make_problems(seed=1000
 to the batch, inputs on the device), each part jitted alone and timed as the median of
 synchronised calls after a compile: the scoring masks computed on the device, the guidance's
 cost maps, the encoder with its local head and wavefront (as the sampler calls it), the same
-with one wavefront sweep (the encoder's own cost), the wavefront alone on the encoder's costs
+with one wavefront sweep (the encoder's own cost; also with GEMM convolutions and in bfloat16),
+the wavefront alone on the encoder's costs
 (with the planner's early stop, without, and as one Pallas kernel a map), and the whole plan
 with the checkpoint's guidance, without, and with the Pallas wavefront. The JSON's ``checks``
 compare the Pallas wavefront's fields and plans with XLA's. Prints a table (ms a call, us a map)
@@ -59,16 +60,16 @@ def parts(planner, imgs, st, go, steps: int, ex) -> dict:
     exr = ex.resolve(n_envs=imgs.shape[0])
     hw = imgs.shape[1:3]
 
-    def encoder(pl):
-        c = with_exec_dtype(pl.cfg, exr)
+    def encoder(pl, x=exr):
+        c = with_exec_dtype(pl.cfg, x)
 
         @jax.jit
         def run(imgs, st, go):
             img = prepare_images(pl.cfg, imgs)
             s, e = pixels_to_net(pl.cfg, st, hw), pixels_to_net(pl.cfg, go, hw)
-            return encode_problem(c, pl.params, img, s, e, exr.encoder_conv, with_fields=True,
-                                  with_costs=True, wave_check=exr.wave_check,
-                                  wave_impl=exr.wave_impl)  # fmt: skip
+            return encode_problem(c, pl.params, img, s, e, x.encoder_conv, with_fields=True,
+                                  with_costs=True, wave_check=x.wave_check,
+                                  wave_impl=x.wave_impl)  # fmt: skip
 
         return run
 
@@ -85,6 +86,14 @@ def parts(planner, imgs, st, go, steps: int, ex) -> dict:
     if cfg.local is not None and cfg.local.propagate:
         one = encoder(planner.at_size(max(cfg.layout.image_size), propagate=1))
         out["encoder and head (1 sweep)"] = lambda: one(imgs, st, go)
+        p1 = planner.at_size(max(cfg.layout.image_size), propagate=1)
+        for label, x in (
+            ("GEMM convolutions", exr.replace(encoder_conv="matmul")),
+            ("bfloat16", exr.replace(dtype="bfloat16")),
+        ):
+            if x != exr:
+                e1 = encoder(p1, x)
+                out[f"encoder and head (1 sweep), {label}"] = lambda e1=e1: e1(imgs, st, go)
         *_, (cost, seeds) = enc(imgs, st, go)
         n = cfg.local.propagate
         for impl, check in [("xla", c) for c in sorted({exr.wave_check, 0}, reverse=True)] + [
