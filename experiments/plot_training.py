@@ -4,8 +4,9 @@
 
 Each run folder (``dippest train --run-dir``) logs ``val_success`` records (``TrainConfig.
 val_every``) beside its loss records; a record's training time is that of the loss record at
-or before its step. Writes the PNG (success against steps, and against seconds of training)
-and prints a markdown table (the PNG is drawn with OpenCV) of every validation point.
+or before its step, a resumed run's times continuing from its previous run's. Writes the PNG
+(success against steps, and against seconds of training) and prints a markdown table (the PNG
+is drawn with OpenCV) of every validation point.
 """
 
 from __future__ import annotations
@@ -21,7 +22,15 @@ import numpy as np
 def read_run(run: Path) -> list[dict]:
     """-> the run's validation points, each with its step, training time and summary values."""
     recs = [json.loads(line) for line in (run / "loss.jsonl").read_text().splitlines() if line]
-    walls = {r["step"]: r["wall_s"] for r in recs if "wall_s" in r}
+    # a resumed run (``--max-wall-s`` then the same command again) logs its own training time
+    # from 0: its times continue from the last one logged before it
+    walls, offset, last = {}, 0.0, 0.0
+    for r in recs:
+        if "wall_s" in r:
+            if r["wall_s"] + offset < last:
+                offset = last
+            last = r["wall_s"] + offset
+            walls[r["step"]] = last
     out = []
     for r in recs:
         if "val_success" not in r:
