@@ -34,6 +34,7 @@ SCHEDULERS = {
     "ddpm100": ("ddpm", 100),
     "ddim5": ("ddim", 5),
     "ddim2": ("ddim", 2),
+    "ddim6": ("ddim", 6),
 }
 TARGETS_MS = {("ddpm100", 1): 10.0, ("ddim10", 1): 2.0, ("ddim10", 1024): 100.0}
 

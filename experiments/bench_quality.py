@@ -3,7 +3,8 @@
     python experiments/bench_quality.py --checkpoint checkpoints/dipper_bw \
         [--student checkpoints/dipper_student] --n 200 --out out/bench_quality.json
 
-Methods: DDPM-100, DDIM-{2,5,10,20}, DPM-Solver++ (2M)-{5,10} and, with ``--student``, a
+Methods: DDPM-100, DDIM-{2,5,10,20}, DPM-Solver++ (2M)-{5,10} (or any step count of these
+rules, e.g. ``ddim3``) and, with ``--student``, a
 progressively distilled student (``dippest_jax.training.distill``) at its recorded step count.
 Per method: held-out success at 1 and 8 samples (``make_problems(seed=1000000)``, endpoint
 inpainting, the planner's default horizon; ``dippest_jax.training.evaluate``), the length
@@ -35,6 +36,19 @@ METHODS = {
     "dpm++2m-5": ("dpm++2m", 5),
     "dpm++2m-10": ("dpm++2m", 10),
 }
+
+
+def parse_method(name: str):
+    """A method's (scheduler, steps): one of METHODS, or any step count of the same rules
+    ("ddim3", "ddpm50", "dpm++2m-7", "ddim-trailing4"); None for a name of neither form."""
+    if name in METHODS:
+        return METHODS[name]
+    for prefix, sched in (("ddim-trailing", "ddim-trailing"), ("dpm++2m-", "dpm++2m"),
+                          ("ddim", "ddim"), ("ddpm", "ddpm")):  # fmt: skip
+        rest = name[len(prefix) :]
+        if name.startswith(prefix) and rest.isdigit() and int(rest) >= 1:
+            return sched, int(rest)
+    return None
 
 
 def _time(fn, reps: int) -> float:
@@ -149,7 +163,10 @@ def main(argv=None):
         "--student", help="a distilled student checkpoint (dippest_jax.training.distill)"
     )
     p.add_argument(
-        "--methods", default=",".join(METHODS), help="comma list of " + ", ".join(METHODS)
+        "--methods",
+        default=",".join(METHODS),
+        help="comma list of " + ", ".join(METHODS) + " (or any step count: ddim3, dpm++2m-7, "
+        "ddpm50, ddim-trailing4)",
     )
     p.add_argument("--n", type=int, default=200, help="held-out problems")
     p.add_argument("--eval-batch", type=int, default=200)
@@ -171,8 +188,11 @@ def main(argv=None):
         return
     ex = exec_config(args)
     for m in args.methods.split(","):
-        if m not in METHODS:
-            p.error(f"--methods: unknown {m!r}; expected some of {', '.join(METHODS)}")
+        if parse_method(m) is None:
+            p.error(
+                f"--methods: unknown {m!r}; expected some of {', '.join(METHODS)} or a rule "
+                "with a step count (e.g. ddim3, dpm++2m-7)"
+            )
     from dippest_jax.io import checkpoint
     from dippest_jax.planning.planner import load_planner
     from dippest_jax.training.data import make_problems
@@ -182,7 +202,7 @@ def main(argv=None):
     problems = make_problems(10**6, args.n)
     info = run_info(planner.source, n=args.n, throughput_batch=args.throughput_batch)
     rows, t0 = [], time.perf_counter()
-    todo = [(planner, m, *METHODS[m]) for m in args.methods.split(",")]
+    todo = [(planner, m, *parse_method(m)) for m in args.methods.split(",")]
     if args.student:
         student = load_planner(args.student, guidance=guide)
         smp = checkpoint.load_config(args.student)[1]["metadata"].get("sampler", {})

@@ -137,3 +137,18 @@ def test_the_steps_table_runs_every_step_count_with_inpainting_at_1_and_8_sample
     assert {(s, n) for s, n, _, _ in rows} == set(STEP_TABLE) and ("ddpm", 100) in STEP_TABLE
     assert all(inpaint for _, _, inpaint, _ in rows) and len(rows) == 2 * len(STEP_TABLE)
     assert settings(quick=True) == [("ddim", 10, i, n) for i in (False, True) for n in (1, 8)]
+
+
+def test_bench_quality_takes_any_step_count_of_its_rules():
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
+    from bench_quality import METHODS, parse_method
+
+    assert parse_method("ddim10") == METHODS["ddim10"] == ("ddim", 10)
+    assert parse_method("ddim3") == ("ddim", 3) and parse_method("ddpm50") == ("ddpm", 50)
+    assert parse_method("dpm++2m-7") == ("dpm++2m", 7)
+    assert parse_method("ddim-trailing4") == ("ddim-trailing", 4)
+    for bad in ("ddim0", "ddim", "euler5", "ddim-3"):
+        assert parse_method(bad) is None, bad

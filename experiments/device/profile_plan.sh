@@ -9,7 +9,8 @@
 #   2. bench_quality.py: its held-out success and plans/s at batch TB, DDIM-2, its guidance;
 #   3. the same with the Pallas wavefront (--wave-impl pallas);
 #   4. bench_local.py: checkpoints/dipper_wave_fast's one-environment DiPPeST frame (unguided,
-#      as DiPPeST samples) at DDIM-2, -5 and -10 with the Pallas wavefront, with its breakdown.
+#      as DiPPeST samples) at DDIM-2, -5, -6 and -10 with the Pallas wavefront, with its
+#      breakdown.
 # Results in OUTDIR/results.tgz. SCALE (default 1) scales every time limit; N (default 200) the
 # held-out problems.
 source "$(dirname "$0")/_bench_common.sh"
@@ -22,6 +23,6 @@ part $(t 100) python experiments/bench_quality.py --n $n --methods ddim2 --throu
 part $(t 100) python experiments/bench_quality.py --n $n --methods ddim2 --throughput-batch $tb \
   --checkpoint $F --wave-impl pallas --out $res/tp_fast100_pallas.json
 part $(t 100) python experiments/bench_local.py --envs 1 --checkpoint checkpoints/dipper_wave_fast \
-  --reps 20 --guidance 0 --schedulers ddim2,ddim5,ddim10 --wave-impl pallas --breakdown \
+  --reps 20 --guidance 0 --schedulers ddim2,ddim5,ddim6,ddim10 --wave-impl pallas --breakdown \
   --budget $(t 60) --out $res/frame_fast_pallas.json
 echo "== done at ${SECONDS}s"
