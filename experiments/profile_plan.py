@@ -12,7 +12,8 @@ the wavefront alone on the encoder's costs
 (with the planner's early stop, without, and as one Pallas kernel a map), and the whole plan
 with the checkpoint's guidance, without, and with the Pallas wavefront. The JSON's ``checks``
 compare the Pallas wavefront's fields and plans with XLA's. Prints a table (ms a call, us a map)
-and writes the JSON. Meaningful on a GPU; a CPU run (``--batch 8``) checks that it runs.
+and writes the JSON and a bar chart beside it (``--report JSON`` redraws the chart). Meaningful
+on a GPU; a CPU run (``--batch 8``) checks that it runs.
 """
 
 from __future__ import annotations
@@ -143,14 +144,52 @@ def parts(planner, imgs, st, go, steps: int, ex) -> dict:
     return out, checks, checks_to_run
 
 
+def profile_png(info: dict, rows: list[dict], path, target_us: float = 10.0) -> None:
+    """A horizontal bar a part (us a map), the speed-up kit's target as a dashed line, as PNG."""
+    import cv2
+
+    rows = [r for r in rows if "us_per_map" in r]
+    if not rows:
+        return
+    w, lh, x0 = 900, 26, 330
+    h = 70 + lh * len(rows) + 30
+    img = np.full((h, w, 3), 255, np.uint8)
+    font = cv2.FONT_HERSHEY_SIMPLEX
+    top = max(target_us * 1.2, max(r["us_per_map"] for r in rows) * 1.1)
+    px = lambda v: int(x0 + (w - x0 - 40) * v / top)
+    title = f"{Path(info.get('checkpoint') or '').name}, batch {info.get('batch')}: us a map"
+    sub = f"{info.get('device')}, jax {info.get('jax')}, {info.get('date')}"
+    cv2.putText(img, title, (10, 24), font, 0.6, (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.putText(img, sub, (10, 46), font, 0.45, (90, 90, 90), 1, cv2.LINE_AA)
+    for i, r in enumerate(rows):
+        y = 64 + i * lh
+        colour = (60, 60, 200) if r["part"].startswith("plan") else (200, 120, 40)
+        cv2.rectangle(img, (x0, y), (px(r["us_per_map"]), y + lh - 8), colour, -1)
+        cv2.putText(img, r["part"][:44], (10, y + 13), font, 0.42, (0, 0, 0), 1, cv2.LINE_AA)
+        cv2.putText(img, f"{r['us_per_map']:.1f}", (px(r["us_per_map"]) + 6, y + 13), font,
+                    0.42, (0, 0, 0), 1, cv2.LINE_AA)  # fmt: skip
+    xt = px(target_us)
+    for y in range(58, h - 30, 8):
+        cv2.line(img, (xt, y), (xt, y + 4), (0, 0, 0), 1)
+    cv2.putText(img, f"target {target_us:g} us", (xt - 40, h - 12), font, 0.42, (0, 0, 0), 1,
+                cv2.LINE_AA)  # fmt: skip
+    cv2.imwrite(str(path), img)
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     add_common_args(p, "out/profile_plan.json", reps=10)
     p.add_argument("--batch", type=int, default=4096, help="maps a call")
     p.add_argument("--steps", type=int, default=2, help="DDIM steps of the whole plan")
     p.add_argument("--n", type=int, default=200, help="held-out problems, repeated to the batch")
+    p.add_argument("--report", help="draw the PNG of this JSON (beside it) and stop")
     add_exec_args(p)
     args = p.parse_args(argv)
+    if args.report:
+        run = json.loads(Path(args.report).read_text())
+        profile_png(run["info"], run["rows"], Path(args.report).with_suffix(".png"))
+        print(f"-> {Path(args.report).with_suffix('.png')}")
+        return
     if args.batch < 1 or args.steps < 1:
         p.error(f"--batch and --steps: expected >= 1, got {args.batch} and {args.steps}")
     import jax
@@ -190,6 +229,7 @@ def main(argv=None):
         print(f"{name:44s} {s * 1e3:9.2f} ms {s * 1e6 / args.batch:8.2f} us a map", flush=True)
         Path(args.out).write_text(json.dumps({"info": info, "rows": rows}, indent=1))
     Path(args.out).write_text(json.dumps({"info": info, "rows": rows}, indent=1))
+    profile_png(info, rows, Path(args.out).with_suffix(".png"))
     print(f"\nCard: {info['device']}; jax {info['jax']}; {info['date']}; {planner.source}, "
           f"batch {args.batch}\n\n| part | ms a call | us a map |\n|---|---:|---:|")  # fmt: skip
     for r in rows:
