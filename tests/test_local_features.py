@@ -319,7 +319,7 @@ def test_the_pallas_wavefront_gives_the_xla_sweeps_fields_bit_for_bit():
     exactly, converged or cut short, on a map whose cells do not fill a power of two; the same
     gradient; a bad impl or step layout is a clear error."""
     from dippest_jax.exec import ExecConfig
-    from dippest_jax.model.networks import FIELD_BIG, wavefront
+    from dippest_jax.model.networks import FIELD_BIG, _wave_steps, wavefront
     from dippest_jax.model.wave_pallas import num_warps, wave_sweeps
 
     rng = np.random.default_rng(4)
@@ -331,6 +331,10 @@ def test_the_pallas_wavefront_gives_the_xla_sweeps_fields_bit_for_bit():
         ref = np.asarray(wavefront(cost, seeds, sweeps, 8))
         got = np.asarray(wavefront(cost, seeds, sweeps, impl="pallas"))
         np.testing.assert_array_equal(got, ref, err_msg=f"{sweeps} sweeps")
+    steps = _wave_steps(cost)
+    every = np.minimum(np.asarray(wave_sweeps(steps, seeds, 4, FIELD_BIG, early_stop=False)),
+                       FIELD_BIG)  # fmt: skip
+    np.testing.assert_array_equal(every, np.moveaxis(np.asarray(wavefront(cost, seeds, 4)), 3, 1))
     grad = lambda i: np.asarray(jax.grad(lambda c: wavefront(c, seeds, 40, impl=i).sum())(cost))
     np.testing.assert_array_equal(grad("pallas"), grad("xla"))
     assert (num_warps(2500), num_warps(10), num_warps(10**5)) == (16, 4, 32)

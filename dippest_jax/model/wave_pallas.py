@@ -33,8 +33,8 @@ def num_warps(cells: int) -> int:
 
 
 def _kernel(
-    h: int, w: int, n_seeds: int, sweeps: int, big: float, interpret: bool, seed_ref, step_ref,
-    d_ref,
+    h: int, w: int, n_seeds: int, sweeps: int, big: float, interpret: bool, early_stop: bool,
+    seed_ref, step_ref, d_ref,
 ):  # fmt: skip
     """One map: seed_ref [_LANES] int32 (the seeds' flat cells), step_ref [8 h w] float32 (the
     step into each cell from its neighbour k, ``networks.WAVE_OFFSETS``), d_ref [S h w] float32
@@ -93,18 +93,22 @@ def _kernel(
         barrier()  # every cell written before the next sweep reads
         return i + 1, changed, tuple(new)
 
-    jax.lax.while_loop(cond, body, (jnp.int32(0), jnp.bool_(True), d))
+    if early_stop:
+        jax.lax.while_loop(cond, body, (jnp.int32(0), jnp.bool_(True), d))
+    else:  # every sweep (no block-wide test a sweep): the same fields
+        jax.lax.fori_loop(0, sweeps, lambda _, st: body(st), (jnp.int32(0), jnp.bool_(True), d))
 
 
 def wave_sweeps(
     steps, seeds, sweeps: int, big: float, *, warps: int | None = None,
-    interpret: bool | None = None,
+    early_stop: bool = True, interpret: bool | None = None,
 ):  # fmt: skip
     """steps [B, 8, h, w] float32 (``networks._wave_steps``), seeds [B, S, 2] int cells (x, y)
     -> [B, S, h, w] float32: the fields after at most ``sweeps`` Jacobi sweeps from 0 at the
     seeds and ``big`` elsewhere, each map stopping once a sweep changes none of its cells (the
     same fields as the XLA sweeps, unclipped). ``interpret`` None: Pallas' interpreter off the
-    GPU. One program a map of ``warps`` Triton warps (None: :func:`num_warps`)."""
+    GPU. One program a map of ``warps`` Triton warps (None: :func:`num_warps`).
+    ``early_stop`` False: every map runs all ``sweeps`` (a fixed loop; the same fields)."""
     b, k, h, w = steps.shape
     s = seeds.shape[1]
     if k != 8:
@@ -122,7 +126,7 @@ def wave_sweeps(
 
         nw = num_warps(hw) if warps is None else warps
         kw["compiler_params"] = pltriton.CompilerParams(num_warps=nw, num_stages=1)
-    kern = lambda *refs: _kernel(h, w, s, sweeps, big, interpret, *refs)
+    kern = lambda *refs: _kernel(h, w, s, sweeps, big, interpret, early_stop, *refs)
 
     def one(r, st):
         return pl.pallas_call(
