@@ -24,18 +24,11 @@ import statistics
 import time
 from pathlib import Path
 
-from common import add_common_args, add_exec_args, exec_config, run_info
+from common import add_common_args, add_exec_args, exec_config, parse_method, run_info
 
 from dippest_jax.cli._args import frame_guidance_spec
 
 PAPER_S_PER_FRAME = 0.42
-SCHEDULERS = {
-    "ddim10": ("ddim", 10),
-    "ddpm100": ("ddpm", 100),
-    "ddim5": ("ddim", 5),
-    "ddim2": ("ddim", 2),
-    "ddim6": ("ddim", 6),
-}
 TARGETS_MS = {("ddpm100", 1): 10.0, ("ddim10", 1): 2.0, ("ddim10", 1024): 100.0}
 
 
@@ -63,7 +56,9 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--envs", default="1,64,1024,4096")
     p.add_argument(
-        "--schedulers", default="ddim10,ddpm100", help="comma list of " + ", ".join(SCHEDULERS)
+        "--schedulers",
+        default="ddim10,ddpm100",
+        help="comma list of step rules with their step counts (ddim10, ddpm100, ddim2, ...)",
     )
     add_common_args(p, "out/bench_local.json", reps=20, budget=300.0)
     p.add_argument(
@@ -104,8 +99,10 @@ def main(argv=None):
     p.add_argument("--report", nargs="+", help="print the table of these JSON files and stop")
     args = p.parse_args(argv)
     for sname in args.schedulers.split(","):
-        if sname not in SCHEDULERS:
-            p.error(f"--schedulers: unknown {sname!r}; expected some of {', '.join(SCHEDULERS)}")
+        if parse_method(sname) is None:
+            p.error(
+                f"--schedulers: unknown {sname!r}; expected a rule and a step count, e.g. ddim10"
+            )
     if args.report:
         runs = [json.loads(Path(f).read_text()) for f in args.report]
         print(report(runs[0]["info"], [r for run in runs for r in run["rows"]]))
@@ -146,7 +143,7 @@ def main(argv=None):
     envs = [int(v) for v in args.envs.split(",")]
     first_all, next_all, goals_all = frames(max(envs))
     for sname in args.schedulers.split(","):
-        kind, steps = SCHEDULERS[sname]
+        kind, steps = parse_method(sname)
         cfg = DiPPeSTConfig(
             model=mcfg,
             lk=LKConfig(loop=args.lk_loop),

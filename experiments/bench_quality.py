@@ -20,48 +20,21 @@ from __future__ import annotations
 
 import argparse
 import json
-import statistics
 import time
 from pathlib import Path
 
 import numpy as np
-from common import add_common_args, add_exec_args, exec_config, run_info
+from common import (
+    add_common_args,
+    add_exec_args,
+    exec_config,
+    median_time,
+    parse_method,
+    run_info,
+)
 
-METHODS = {
-    "ddpm100": ("ddpm", 100),
-    "ddim2": ("ddim", 2),
-    "ddim5": ("ddim", 5),
-    "ddim10": ("ddim", 10),
-    "ddim20": ("ddim", 20),
-    "dpm++2m-5": ("dpm++2m", 5),
-    "dpm++2m-10": ("dpm++2m", 10),
-}
-
-
-def parse_method(name: str):
-    """A method's (scheduler, steps): one of METHODS, or any step count of the same rules
-    ("ddim3", "ddpm50", "dpm++2m-7", "ddim-trailing4"); None for a name of neither form."""
-    if name in METHODS:
-        return METHODS[name]
-    for prefix, sched in (("ddim-trailing", "ddim-trailing"), ("dpm++2m-", "dpm++2m"),
-                          ("ddim", "ddim"), ("ddpm", "ddpm")):  # fmt: skip
-        rest = name[len(prefix) :]
-        if name.startswith(prefix) and rest.isdigit() and int(rest) >= 1:
-            return sched, int(rest)
-    return None
-
-
-def _time(fn, reps: int) -> float:
-    """Median seconds of synchronised calls after a warm-up (compile) call."""
-    import jax
-
-    jax.block_until_ready(fn())
-    ts = []
-    for _ in range(reps):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn())
-        ts.append(time.perf_counter() - t0)
-    return statistics.median(ts)
+# the default methods (any step count of their rules is taken: common.parse_method)
+METHODS = ("ddpm100", "ddim2", "ddim5", "ddim10", "ddim20", "dpm++2m-5", "dpm++2m-10")
 
 
 def measure(planner, name, scheduler, steps, problems, args, ex) -> dict:
@@ -82,7 +55,7 @@ def measure(planner, name, scheduler, steps, problems, args, ex) -> dict:
     img = np.stack([to_rgb(f) for f in problems["free"][:1]])
     one = lambda: planner.plan(img, problems["start"][:1], problems["goal"][:1],
                                jax.random.key(0), **kw).paths  # fmt: skip
-    row["latency_ms_b1"] = _time(one, args.reps) * 1e3
+    row["latency_ms_b1"] = median_time(one, args.reps) * 1e3
     b = args.throughput_batch
     idx = np.arange(b) % len(problems["free"])
     # the batch's inputs on the device, as a large-scale evaluation holds them: the timing is the
@@ -92,7 +65,7 @@ def measure(planner, name, scheduler, steps, problems, args, ex) -> dict:
          problems["goal"][idx])
     )  # fmt: skip
     many = lambda: planner.plan(imgs, st, go, jax.random.key(1), **kw).paths
-    row[f"plans_per_s_b{b}"] = b / _time(many, max(2, args.reps // 4))
+    row[f"plans_per_s_b{b}"] = b / median_time(many, max(2, args.reps // 4))
     return row
 
 

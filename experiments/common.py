@@ -8,9 +8,39 @@ import argparse
 import dataclasses
 import datetime
 import os
+import statistics
+import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+# the step rules a benchmark's method name may start with, longest first: "ddim10", "ddpm100",
+# "dpm++2m-5", "ddim-trailing4" (dippest_jax.diffusion.solvers.SOLVERS)
+METHOD_RULES = ("ddim-trailing", "dpm++2m-", "ddim", "ddpm")
+
+
+def parse_method(name: str):
+    """A method name -> (scheduler, steps): a step rule and its step count ("ddim3", "ddpm100",
+    "dpm++2m-7", "ddim-trailing4"); None for a name of another form."""
+    for prefix in METHOD_RULES:
+        rest = name[len(prefix) :]
+        if name.startswith(prefix) and rest.isdigit() and int(rest) >= 1:
+            return prefix.rstrip("-"), int(rest)
+    return None
+
+
+def median_time(fn, reps: int) -> float:
+    """Median seconds of ``reps`` synchronised calls of ``fn`` after a warm-up (compile) call."""
+    import jax
+
+    jax.block_until_ready(fn())
+    ts = []
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn())
+        ts.append(time.perf_counter() - t0)
+    return statistics.median(ts)
 
 
 def add_common_args(p: argparse.ArgumentParser, out: str, reps: int = 10, budget: float = 300.0):

@@ -20,25 +20,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import statistics
 import time
 from pathlib import Path
 
 import numpy as np
-from common import add_common_args, add_exec_args, exec_config, run_info
-
-
-def _time(fn, reps: int) -> float:
-    """Median seconds of synchronised calls after a warm-up (compile) call."""
-    import jax
-
-    jax.block_until_ready(fn())
-    ts = []
-    for _ in range(reps):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn())
-        ts.append(time.perf_counter() - t0)
-    return statistics.median(ts)
+from common import add_common_args, add_exec_args, exec_config, median_time, run_info
 
 
 def parts(planner, imgs, st, go, steps: int, ex) -> dict:
@@ -223,7 +209,7 @@ def main(argv=None):
             print("budget reached; stopping", flush=True)
             break
         try:
-            s = _time(fn, args.reps)
+            s = median_time(fn, args.reps)
         except Exception as e:
             print(f"{name}: failed: {repr(e)[:800]}", flush=True)
             rows.append(dict(part=name, error=repr(e)[:800]))

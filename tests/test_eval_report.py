@@ -139,16 +139,20 @@ def test_the_steps_table_runs_every_step_count_with_inpainting_at_1_and_8_sample
     assert settings(quick=True) == [("ddim", 10, i, n) for i in (False, True) for n in (1, 8)]
 
 
-def test_bench_quality_takes_any_step_count_of_its_rules():
+def test_the_benchmarks_take_any_step_count_of_their_rules():
     import sys
     from pathlib import Path
 
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
-    from bench_quality import METHODS, parse_method
+    from bench_quality import METHODS
+    from common import parse_method
 
-    assert parse_method("ddim10") == METHODS["ddim10"] == ("ddim", 10)
+    assert [parse_method(m) for m in METHODS] == [
+        ("ddpm", 100), ("ddim", 2), ("ddim", 5), ("ddim", 10), ("ddim", 20), ("dpm++2m", 5),
+        ("dpm++2m", 10),
+    ]  # fmt: skip
     assert parse_method("ddim3") == ("ddim", 3) and parse_method("ddpm50") == ("ddpm", 50)
     assert parse_method("dpm++2m-7") == ("dpm++2m", 7)
     assert parse_method("ddim-trailing4") == ("ddim-trailing", 4)
-    for bad in ("ddim0", "ddim", "euler5", "ddim-3"):
+    for bad in ("ddim0", "ddim", "euler5", "ddim-3", "dpm++2m5"):
         assert parse_method(bad) is None, bad
