@@ -74,7 +74,7 @@ def _kernel(
         return (i < sweeps) & changed
 
     def body(state):
-        i, _, d = state
+        i, changed, d = state
         nbs = neighbours()  # recomputed each sweep: integer work, fewer live registers
         new = []
         for s in range(n_seeds):
@@ -86,10 +86,11 @@ def _kernel(
         barrier()  # every neighbour read before any cell is written
         for s in range(n_seeds):
             d_ref[s * hw + cell] = new[s]
-        less = new[0] < d[0]
-        for s in range(1, n_seeds):
-            less = less | (new[s] < d[s])
-        changed = jnp.max(less.astype(jnp.int32)) > 0
+        if early_stop:  # a block-wide test: did the sweep change a cell of the map?
+            less = new[0] < d[0]
+            for s in range(1, n_seeds):
+                less = less | (new[s] < d[s])
+            changed = jnp.max(less.astype(jnp.int32)) > 0
         barrier()  # every cell written before the next sweep reads
         return i + 1, changed, tuple(new)
 
