@@ -50,8 +50,9 @@ AUTO_BAND_IMPL = "xla"
 # The wavefront's sweeps on a GPU: "xla" (a sweep a pass over the fields and costs in memory, the
 # batch's slowest map setting the sweeps) or "pallas" (one program a map, its cells in registers,
 # each map stopping at its own fixed point: dippest_jax.model.wave_pallas; the same fields).
-# XLA's stays the default until the kernel is timed on a GPU (experiments/profile_plan.py).
-AUTO_WAVE_IMPL = "xla"
+# On an H200 (2026-12-25, experiments/profile_plan.py, batch 4,096 of 50x50 cells, 128 sweeps)
+# the kernel took 3.5 us a map against XLA's 7.6, and a whole DDIM-2 plan 10.9 against 14.8.
+AUTO_WAVE_IMPL = "pallas"
 # ... and the fused Pallas step (where the call can take it) up to this many path points: at the
 # DiPPeST frame of one environment (4 candidates of 64 points) 3.37 against 3.90 ms DDIM-10 and
 # 21.6 against 28.9 ms DDPM-100 on an H100 (docs/benchmarks.md)

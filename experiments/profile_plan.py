@@ -118,11 +118,12 @@ def parts(planner, imgs, st, go, steps: int, ex) -> dict:
     out[f"plan, DDIM-{steps}, unguided"] = lambda: (
         planner.plan(imgs, st, go, jax.random.key(1), guidance=0.0, **kw).paths
     )
-    if cfg.local is not None and cfg.local.propagate:
-        kp = dict(steps=steps, exec=ex.replace(wave_impl="pallas"))
-        out[f"plan, DDIM-{steps}, {'guided' if g.on else 'unguided'}, Pallas wavefront"] = lambda: (
-            planner.plan(imgs, st, go, jax.random.key(1), **kp).paths
-        )
+    if cfg.local is not None and cfg.local.propagate:  # the plan with the other wavefront
+        other = "xla" if ex.resolve().wave_impl == "pallas" else "pallas"
+        kp = dict(steps=steps, exec=ex.replace(wave_impl=other))
+        label = "Pallas" if other == "pallas" else "XLA"
+        name = f"plan, DDIM-{steps}, {'guided' if g.on else 'unguided'}, {label} wavefront"
+        out[name] = lambda: planner.plan(imgs, st, go, jax.random.key(1), **kp).paths
 
         def check_plans():
             a = planner.plan(imgs, st, go, jax.random.key(1), **kw).paths
@@ -197,14 +198,12 @@ def main(argv=None):
     rows, t0 = [], time.perf_counter()
     fns, checks, checks_to_run = parts(planner, imgs, st, go, args.steps, ex)
     info["checks"] = checks
-    for fn in checks_to_run:
-        try:
-            fn()
-        except Exception as e:  # a kernel that does not compile: the other parts still run
-            checks.setdefault("errors", []).append(repr(e)[:800])
-    print("checks:", json.dumps(checks), flush=True)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    for name, fn in fns.items():
+    # the Pallas parts and the checks last, the JSON written after each part: a kernel that
+    # takes the process down leaves the XLA rows
+    order = sorted(fns, key=lambda name: "Pallas" in name)
+    for name in order:
+        fn = fns[name]
         if time.perf_counter() - t0 > args.budget:
             print("budget reached; stopping", flush=True)
             break
@@ -217,6 +216,12 @@ def main(argv=None):
         rows.append(dict(part=name, ms=s * 1e3, us_per_map=s * 1e6 / args.batch))
         print(f"{name:44s} {s * 1e3:9.2f} ms {s * 1e6 / args.batch:8.2f} us a map", flush=True)
         Path(args.out).write_text(json.dumps({"info": info, "rows": rows}, indent=1))
+    for fn in checks_to_run:
+        try:
+            fn()
+        except Exception as e:  # a kernel that does not compile: the other parts still ran
+            checks.setdefault("errors", []).append(repr(e)[:800])
+    print("checks:", json.dumps(checks), flush=True)
     Path(args.out).write_text(json.dumps({"info": info, "rows": rows}, indent=1))
     profile_png(info, rows, Path(args.out).with_suffix(".png"))
     print(f"\nCard: {info['device']}; jax {info['jax']}; {info['date']}; {planner.source}, "

@@ -156,3 +156,33 @@ def test_the_benchmarks_take_any_step_count_of_their_rules():
     assert parse_method("ddim-trailing4") == ("ddim-trailing", 4)
     for bad in ("ddim0", "ddim", "euler5", "ddim-3", "dpm++2m5"):
         assert parse_method(bad) is None, bad
+
+
+def test_the_frame_trace_counts_overlapping_kernels_once_and_reads_perfetto_traces(tmp_path):
+    import gzip
+    import json
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
+    from trace_frame import busy_us, read_trace, summarise
+
+    assert busy_us([]) == 0.0
+    ev = [dict(ts=0.0, dur=10.0), dict(ts=5.0, dur=10.0), dict(ts=30.0, dur=5.0),
+          dict(ts=31.0, dur=1.0)]  # fmt: skip
+    assert busy_us(ev) == 20.0  # [0, 15] and [30, 35]
+    trace = {"traceEvents": [
+        {"ph": "M", "pid": 1, "name": "process_name", "args": {"name": "/device:GPU:0"}},
+        {"ph": "M", "pid": 2, "name": "process_name", "args": {"name": "/host:CPU"}},
+        {"ph": "X", "pid": 1, "tid": 0, "ts": 0.0, "dur": 4.0, "name": "fusion_1"},
+        {"ph": "X", "pid": 1, "tid": 0, "ts": 10.0, "dur": 2.0, "name": "MemcpyDtoH"},
+        {"ph": "X", "pid": 1, "tid": 0, "ts": 20.0, "dur": 4.0, "name": "fusion_1"},
+        {"ph": "X", "pid": 2, "tid": 0, "ts": 0.0, "dur": 99.0, "name": "Execute"},
+    ]}  # fmt: skip
+    run = tmp_path / "plugins" / "profile" / "now"
+    run.mkdir(parents=True)
+    (run / "perfetto_trace.json.gz").write_bytes(gzip.compress(json.dumps(trace).encode()))
+    s = summarise(read_trace(tmp_path), frames_run=2)
+    assert s["where"] == "device" and s["busy_ms_per_frame"] == 5e-3
+    assert (s["events_per_frame"], s["copies_per_frame"]) == (1.5, 0.5)
+    assert s["top"][0] == dict(name="fusion_1", calls_per_frame=1.0, ms_per_frame=4e-3)

@@ -335,6 +335,9 @@ def test_the_pallas_wavefront_gives_the_xla_sweeps_fields_bit_for_bit():
     every = np.minimum(np.asarray(wave_sweeps(steps, seeds, 4, FIELD_BIG, early_stop=False)),
                        FIELD_BIG)  # fmt: skip
     np.testing.assert_array_equal(every, np.moveaxis(np.asarray(wavefront(cost, seeds, 4)), 3, 1))
+    loaded = np.asarray(wave_sweeps(steps, seeds, 40, FIELD_BIG, hold_steps=False))
+    want = np.moveaxis(np.asarray(wavefront(cost, seeds, 40)), 3, 1)
+    np.testing.assert_array_equal(np.minimum(loaded, FIELD_BIG), want)
     grad = lambda i: np.asarray(jax.grad(lambda c: wavefront(c, seeds, 40, impl=i).sum())(cost))
     np.testing.assert_array_equal(grad("pallas"), grad("xla"))
     assert (num_warps(2500), num_warps(10), num_warps(10**5)) == (16, 4, 32)
@@ -345,6 +348,7 @@ def test_the_pallas_wavefront_gives_the_xla_sweeps_fields_bit_for_bit():
     with pytest.raises(ValueError, match="exec.wave_impl"):
         ExecConfig(wave_impl="cuda")
     assert ExecConfig().resolve(backend="cpu").wave_impl == "xla"
+    assert ExecConfig().resolve(backend="gpu").wave_impl == "pallas"
 
 
 def test_trace_route_follows_the_least_cost_route_to_the_goal():

@@ -34,7 +34,7 @@ def num_warps(cells: int) -> int:
 
 def _kernel(
     h: int, w: int, n_seeds: int, sweeps: int, big: float, interpret: bool, early_stop: bool,
-    seed_ref, step_ref, d_ref,
+    hold_steps: bool, seed_ref, step_ref, d_ref,
 ):  # fmt: skip
     """One map: seed_ref [_LANES] int32 (the seeds' flat cells), step_ref [8 h w] float32 (the
     step into each cell from its neighbour k, ``networks.WAVE_OFFSETS``), d_ref [S h w] float32
@@ -54,7 +54,7 @@ def _kernel(
     lane = jax.lax.broadcasted_iota(jnp.int32, (_LANES,), 0)
     row = seed_ref[pl.ds(0, _LANES)]
     seeds = [jnp.sum(jnp.where(lane == s, row, 0)) for s in range(n_seeds)]
-    steps = [step_ref[k * hw + cell] for k in range(len(WAVE_OFFSETS))]
+    held = [step_ref[k * hw + cell] for k in range(len(WAVE_OFFSETS))] if hold_steps else None
 
     def neighbours():  # each neighbour's flat cell (clamped onto the map), whether it is on it
         out = []
@@ -69,13 +69,11 @@ def _kernel(
         d_ref[s * hw + cell] = d[s]
     barrier()
 
-    def cond(state):
-        i, changed, _ = state
-        return (i < sweeps) & changed
-
     def body(state):
-        i, changed, d = state
+        i, d = state
         nbs = neighbours()  # recomputed each sweep: integer work, fewer live registers
+        # the step costs held in registers, or loaded from the map's buffer each sweep
+        steps = held or [step_ref[k * hw + cell] for k in range(len(WAVE_OFFSETS))]
         new = []
         for s in range(n_seeds):
             m = None
@@ -86,30 +84,35 @@ def _kernel(
         barrier()  # every neighbour read before any cell is written
         for s in range(n_seeds):
             d_ref[s * hw + cell] = new[s]
+        i = i + 1
         if early_stop:  # a block-wide test: did the sweep change a cell of the map?
             less = new[0] < d[0]
             for s in range(1, n_seeds):
                 less = less | (new[s] < d[s])
-            changed = jnp.max(less.astype(jnp.int32)) > 0
+            # the count jumps to the end when nothing changed: Triton's while loop takes a
+            # block reduction in its count, not as a flag of its own (which crashes its compiler)
+            i = jnp.where(jnp.max(less.astype(jnp.int32)) > 0, i, sweeps)
         barrier()  # every cell written before the next sweep reads
-        return i + 1, changed, tuple(new)
+        return i, tuple(new)
 
     if early_stop:
-        jax.lax.while_loop(cond, body, (jnp.int32(0), jnp.bool_(True), d))
+        jax.lax.while_loop(lambda state: state[0] < sweeps, body, (jnp.int32(0), d))
     else:  # every sweep (no block-wide test a sweep): the same fields
-        jax.lax.fori_loop(0, sweeps, lambda _, st: body(st), (jnp.int32(0), jnp.bool_(True), d))
+        jax.lax.fori_loop(0, sweeps, lambda _, st: body(st), (jnp.int32(0), d))
 
 
 def wave_sweeps(
     steps, seeds, sweeps: int, big: float, *, warps: int | None = None,
-    early_stop: bool = True, interpret: bool | None = None,
+    early_stop: bool = True, hold_steps: bool = True, interpret: bool | None = None,
 ):  # fmt: skip
     """steps [B, 8, h, w] float32 (``networks._wave_steps``), seeds [B, S, 2] int cells (x, y)
     -> [B, S, h, w] float32: the fields after at most ``sweeps`` Jacobi sweeps from 0 at the
     seeds and ``big`` elsewhere, each map stopping once a sweep changes none of its cells (the
     same fields as the XLA sweeps, unclipped). ``interpret`` None: Pallas' interpreter off the
     GPU. One program a map of ``warps`` Triton warps (None: :func:`num_warps`).
-    ``early_stop`` False: every map runs all ``sweeps`` (a fixed loop; the same fields)."""
+    ``early_stop`` False: every map runs all ``sweeps`` (a fixed loop; the same fields).
+    ``hold_steps`` False: each sweep loads the step costs again instead of holding them in
+    registers (fewer registers a thread; the same fields)."""
     b, k, h, w = steps.shape
     s = seeds.shape[1]
     if k != 8:
@@ -127,7 +130,7 @@ def wave_sweeps(
 
         nw = num_warps(hw) if warps is None else warps
         kw["compiler_params"] = pltriton.CompilerParams(num_warps=nw, num_stages=1)
-    kern = lambda *refs: _kernel(h, w, s, sweeps, big, interpret, early_stop, *refs)
+    kern = lambda *refs: _kernel(h, w, s, sweeps, big, interpret, early_stop, hold_steps, *refs)
 
     def one(r, st):
         return pl.pallas_call(

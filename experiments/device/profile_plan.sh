@@ -4,15 +4,13 @@
 # Parts, each under its own limit:
 #   1. experiments/profile_plan.py on checkpoints/dipper_wave_fast100 at batch TB (default
 #      4,096), DDIM-2: the scoring masks, the guidance's cost maps, the encoder with and without
-#      its wavefront, the wavefront alone, the whole plan guided and unguided, and the wavefront
-#      as one Pallas kernel a map (4-32 warps), checked against XLA's (the JSON's checks);
-#   2. bench_quality.py: its held-out success and plans/s at batch TB, DDIM-2, its guidance;
-#   3. the same with the Pallas wavefront (--wave-impl pallas);
+#      its wavefront, the wavefront alone (XLA's sweeps and the Pallas kernel, 4-32 warps), the
+#      whole plan guided and unguided, checked against XLA's (the JSON's checks);
+#   2. bench_quality.py: its held-out success and plans/s at batch TB, DDIM-2, its guidance
+#      (the GPU default: the Pallas wavefront);
+#   3. the same with XLA's wavefront (--wave-impl xla);
 #   4. bench_local.py: checkpoints/dipper_wave_fast's one-environment DiPPeST frame (unguided,
-#      as DiPPeST samples) at DDIM-2, -5, -6 and -10 with the Pallas wavefront, with its
-#      breakdown.
-# Results in OUTDIR/results.tgz. SCALE (default 1) scales every time limit; N (default 200) the
-# held-out problems.
+#      as DiPPeST samples) at DDIM-5, -6 and -10, with its breakdown.
 source "$(dirname "$0")/_bench_common.sh"
 n=${N:-200}; tb=${TB:-4096}
 F=checkpoints/dipper_wave_fast100
@@ -21,8 +19,8 @@ part $(t 150) python experiments/profile_plan.py --checkpoint $F --batch $tb --s
 part $(t 100) python experiments/bench_quality.py --n $n --methods ddim2 --throughput-batch $tb \
   --checkpoint $F --out $res/tp_fast100.json
 part $(t 100) python experiments/bench_quality.py --n $n --methods ddim2 --throughput-batch $tb \
-  --checkpoint $F --wave-impl pallas --out $res/tp_fast100_pallas.json
-part $(t 100) python experiments/bench_local.py --envs 1 --checkpoint checkpoints/dipper_wave_fast \
-  --reps 20 --guidance 0 --schedulers ddim2,ddim5,ddim6,ddim10 --wave-impl pallas --breakdown \
-  --budget $(t 60) --out $res/frame_fast_pallas.json
+  --checkpoint $F --wave-impl xla --out $res/tp_fast100_xla.json
+part $(t 150) python experiments/bench_local.py --envs 1 --checkpoint checkpoints/dipper_wave_fast \
+  --reps 20 --guidance 0 --schedulers ddim5,ddim6,ddim10 --breakdown --budget $(t 120) \
+  --out $res/frame_fast.json
 echo "== done at ${SECONDS}s"
