@@ -47,7 +47,10 @@ def measure(planner, name, scheduler, steps, problems, args, ex) -> dict:
     g = planner.guidance
     row = dict(method=name, scheduler=str(scheduler), steps=steps, checkpoint=planner.source,
                guidance=float(g.scale) if g.on else 0.0)  # fmt: skip
+    t0 = time.perf_counter()
+    say = lambda what: print(f"  {name}: {what} ({time.perf_counter() - t0:.0f} s)", flush=True)
     for s in (1,) if args.quick else (1, 8):
+        say(f"held-out problems at {s} sample{'s' if s > 1 else ''}")
         ev = evaluate(planner, problems, batch=args.eval_batch, num_samples=s, **kw)
         row[f"success_{s}"] = ev["summary"]["all"]["success"]
         row[f"line_blocked_{s}"] = ev["summary"]["line:blocked"]["success"]
@@ -55,8 +58,10 @@ def measure(planner, name, scheduler, steps, problems, args, ex) -> dict:
     img = np.stack([to_rgb(f) for f in problems["free"][:1]])
     one = lambda: planner.plan(img, problems["start"][:1], problems["goal"][:1],
                                jax.random.key(0), **kw).paths  # fmt: skip
+    say("batch-1 latency")
     row["latency_ms_b1"] = median_time(one, args.reps) * 1e3
     b = args.throughput_batch
+    say(f"plans/s at batch {b}")
     idx = np.arange(b) % len(problems["free"])
     # the batch's inputs on the device, as a large-scale evaluation holds them: the timing is the
     # planning program's, not the host-to-device copy of 4,096 images
