@@ -96,12 +96,14 @@ def parts(planner, imgs, st, go, steps: int, ex) -> dict:
             from dippest_jax.model.wave_pallas import wave_sweeps
 
             steps_ = jax.jit(_wave_steps)(cost)
-            for nw, stop in ((4, True), (8, True), (16, True), (32, True), (16, False)):
-                k = jax.jit(
-                    partial(wave_sweeps, sweeps=n, big=FIELD_BIG, warps=nw, early_stop=stop)
-                )
-                name = f"the Pallas sweeps alone, {nw} warps" + ("" if stop else ", every sweep")
-                out[name] = lambda k=k: k(steps_, seeds)
+            variants = [(nw, {}, "") for nw in (4, 8, 16, 32)] + [
+                (16, dict(early_stop=False), ", every sweep"),
+                (16, dict(hold_steps=False), ", steps loaded"),
+                (16, dict(parts=2), ", two lane parts"),
+            ]
+            for nw, kw_, label in variants:
+                k = jax.jit(partial(wave_sweeps, sweeps=n, big=FIELD_BIG, warps=nw, **kw_))
+                out[f"the Pallas sweeps alone, {nw} warps{label}"] = lambda k=k: k(steps_, seeds)
 
         def check_fields():
             want = jax.jit(partial(wavefront, sweeps=n, check=exr.wave_check))(cost, seeds)

@@ -320,7 +320,7 @@ def test_the_pallas_wavefront_gives_the_xla_sweeps_fields_bit_for_bit():
     gradient; a bad impl or step layout is a clear error."""
     from dippest_jax.exec import ExecConfig
     from dippest_jax.model.networks import FIELD_BIG, _wave_steps, wavefront
-    from dippest_jax.model.wave_pallas import num_warps, wave_sweeps
+    from dippest_jax.model.wave_pallas import lane_parts, num_warps, wave_sweeps
 
     rng = np.random.default_rng(4)
     cost = rng.uniform(0.02, 0.2, (2, 9, 13, 8)).astype(np.float32)
@@ -335,9 +335,14 @@ def test_the_pallas_wavefront_gives_the_xla_sweeps_fields_bit_for_bit():
     every = np.minimum(np.asarray(wave_sweeps(steps, seeds, 4, FIELD_BIG, early_stop=False)),
                        FIELD_BIG)  # fmt: skip
     np.testing.assert_array_equal(every, np.moveaxis(np.asarray(wavefront(cost, seeds, 4)), 3, 1))
-    loaded = np.asarray(wave_sweeps(steps, seeds, 40, FIELD_BIG, hold_steps=False))
     want = np.moveaxis(np.asarray(wavefront(cost, seeds, 40)), 3, 1)
-    np.testing.assert_array_equal(np.minimum(loaded, FIELD_BIG), want)
+    for kw in (dict(hold_steps=False), dict(parts=2), dict(parts=3, early_stop=False)):
+        got = np.asarray(wave_sweeps(steps, seeds, 40, FIELD_BIG, **kw))
+        np.testing.assert_array_equal(np.minimum(got, FIELD_BIG), want, err_msg=str(kw))
+    assert lane_parts(2500) == ((0, 4096),) and lane_parts(2500, 2) == ((0, 2048), (2048, 512))
+    assert lane_parts(117, 3) == ((0, 64), (64, 32), (96, 32))
+    with pytest.raises(ValueError, match="parts"):
+        lane_parts(10, 0)
     grad = lambda i: np.asarray(jax.grad(lambda c: wavefront(c, seeds, 40, impl=i).sum())(cost))
     np.testing.assert_array_equal(grad("pallas"), grad("xla"))
     assert (num_warps(2500), num_warps(10), num_warps(10**5)) == (16, 4, 32)

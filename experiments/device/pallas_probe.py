@@ -1,6 +1,13 @@
-"""Which Pallas-Triton construct the wavefront kernel's GPU run trips on: each probe runs in its
-own process (a crash ends only it) and prints its return code and last lines.
-    python experiments/device/pallas_probe.py [PROBE ...]"""
+"""Which Pallas-Triton constructs the wavefront kernel (dippest_jax.model.wave_pallas) can use on
+a GPU, and what its variants cost: each probe runs in its own process (a crash ends only it)
+and prints its return code and last lines.
+
+    python experiments/device/pallas_probe.py [PROBE ...]     # default: every probe
+
+add, gather, barrier, fori, while*, fori_cond: loop and memory forms on 256 lanes (a while loop
+whose condition carries a block reduction crashed Triton on an H200, jax 0.11.2; while_where is
+the form the kernel uses); wave8, wave50, wave50b: the kernel against XLA's sweeps; time_*: its
+variants (warps, early stop, step costs held or loaded, lane parts) at 4,096 maps of 50x50."""
 
 import subprocess
 import sys
@@ -151,18 +158,22 @@ def tm(f):
     r.block_until_ready(); return (time.perf_counter() - t) / 5 * 1e6 / b
 xf = jax.jit(lambda c, s: wavefront(c, s, sweeps=128))
 print("xla us/map", tm(lambda: xf(cost, seeds)))
-for nw, stop, hold in {warps}:
+for nw, stop, hold, parts in {warps}:
     k = jax.jit(partial(wave_sweeps, sweeps=128, big=FIELD_BIG, warps=nw, early_stop=stop,
-                        hold_steps=hold))
+                        hold_steps=hold, parts=parts))
     got = jnp.moveaxis(jnp.minimum(k(st, seeds), FIELD_BIG), 1, -1)
     us = tm(lambda: k(st, seeds))
-    print(nw, "warps, early stop", stop, "steps held", hold, "equal",
+    print(nw, "warps, early stop", stop, "steps held", hold, "lane parts", parts, "equal",
           bool(jnp.all(got == want)), "us/map", us, flush=True)
 """
-PROBES["time_fixed"] = TIME.format(warps=[(n, False, True) for n in (8, 16, 32)])
-PROBES["time_stop"] = TIME.format(warps=[(n, True, True) for n in (8, 16, 32)])
+PROBES["time_fixed"] = TIME.format(warps=[(n, False, True, 1) for n in (8, 16, 32)])
+PROBES["time_stop"] = TIME.format(warps=[(n, True, True, 1) for n in (8, 16, 32)])
 PROBES["time_hold"] = TIME.format(
-    warps=[(16, True, True)] + [(n, True, False) for n in (4, 8, 16, 32)]
+    warps=[(16, True, True, 1)] + [(n, True, False, 1) for n in (4, 8, 16, 32)]
+)
+# a map's 2,500 cells in 2,048 + 512 lanes in place of 4,096 (wave_pallas.lane_parts)
+PROBES["time_parts"] = TIME.format(
+    warps=[(16, True, True, 1)] + [(n, True, h, 2) for n in (8, 16) for h in (True, False)]
 )
 
 PROBES["while_mem"] = """

@@ -4,8 +4,9 @@
 # Parts, each under its own limit:
 #   1. experiments/profile_plan.py on checkpoints/dipper_wave_fast100 at batch TB (default
 #      4,096), DDIM-2: the scoring masks, the guidance's cost maps, the encoder with and without
-#      its wavefront, the wavefront alone (XLA's sweeps and the Pallas kernel, 4-32 warps), the
-#      whole plan guided and unguided, checked against XLA's (the JSON's checks);
+#      its wavefront, the wavefront alone (XLA's sweeps; the Pallas kernel at 4-32 warps, with
+#      every sweep, with its step costs loaded each sweep, in two lane parts), the whole plan
+#      guided and unguided, checked against XLA's (the JSON's checks);
 #   2. bench_quality.py: its held-out success and plans/s at batch TB, DDIM-2, its guidance
 #      (the GPU default: the Pallas wavefront);
 #   3. the same with XLA's wavefront (--wave-impl xla);
