@@ -82,8 +82,9 @@ def _kernel(
     load_steps = lambda: [[step_ref[k * hw + c] for k in range(nk)] for c in cells]
     held = load_steps() if hold_steps else None
 
-    def neighbours(cell):  # each neighbour's flat cell (clamped onto the map), whether on it
-        y, x = cell // w, cell % w
+    yx = [(c // w, c % w) for c in cells]
+
+    def neighbours(y, x):  # each neighbour's flat cell (clamped onto the map), whether on it
         out = []
         for dy, dx in WAVE_OFFSETS:
             ny, nx = y + dy, x + dx
@@ -103,8 +104,8 @@ def _kernel(
         # the step costs held in registers, or loaded from the map's buffer each sweep
         steps = held or load_steps()
         new = []
-        for c, dp, sp in zip(cells, d, steps, strict=True):
-            nbs = neighbours(c)  # recomputed each sweep: integer work, fewer live registers
+        for (y, x), dp, sp in zip(yx, d, steps, strict=True):
+            nbs = neighbours(y, x)  # recomputed each sweep: integer work, fewer live registers
             news = []
             for s in range(n_seeds):
                 m = None
