@@ -10,7 +10,8 @@ it reports, a frame: the wall time, the time some kernel ran on the device (the 
 kernels' intervals: busy), the idle rest, the number of kernels and of device-to-host copies,
 and the kernels by total time; a busy time well under the wall time means the frame waits on
 launches and host round trips (a loop's trip count read back, say), not on the device's
-arithmetic. Off a GPU the same table lists the host's events. The trace folder stays beside
+arithmetic. It also times a call of a tiny program taking the frame's arguments (the host's
+dispatch of that many buffers). Off a GPU the same table lists the host's events. The trace folder stays beside
 the JSON (``--trace-dir``) for Perfetto (ui.perfetto.dev); ``--keep-all`` keeps the profiler's
 other files (its XPlane, for TensorBoard) too.
 """
@@ -98,6 +99,13 @@ def report(info: dict, res: dict) -> str:
         f"{res['busy_ms_per_frame']:.3f} ms ({100 * res['busy_ms_per_frame'] / res['frame_ms']:.0f}"
         f" %); {res['events_per_frame']:.0f} {res['where']} events and "
         f"{res['copies_per_frame']:.0f} copies a frame",
+    ]
+    if "dispatch_ms" in res:
+        lines.append(
+            f"a call of a tiny program with the frame's {res['arg_buffers']} argument buffers: "
+            f"{res['dispatch_ms']:.3f} ms (the host's dispatch)"
+        )
+    lines += [
         "",
         "| event | calls a frame | ms a frame |",
         "|---|---:|---:|",
@@ -170,6 +178,12 @@ def main(argv=None):
     )
     a = (planner.params, st, jnp.asarray(nxt[0]))
     frame_s = median_time(lambda: fn(*a), args.reps)
+    # the host's cost of a call with the frame's arguments (the network's parameters, the state,
+    # the frame: one buffer each to hand over) and one tiny output: the part of the wall time
+    # that is dispatch, not the frame's kernels
+    noop = jax.jit(lambda prm, st, fr: fr[0, 0, 0]).lower(*a).compile()
+    dispatch_s = median_time(lambda: noop(*a), max(args.reps, 200))
+    n_args = len(jax.tree.leaves(a))
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     trace_dir = Path(args.trace_dir or out.with_suffix("")).resolve()
@@ -185,6 +199,8 @@ def main(argv=None):
             if f.is_file() and f.name != "perfetto_trace.json.gz":
                 f.unlink()
     res["frame_ms"] = frame_s * 1e3
+    res["dispatch_ms"] = dispatch_s * 1e3
+    res["arg_buffers"] = n_args
     info = run_info(planner.source, scheduler=args.scheduler, exec=dataclasses.asdict(cfg.exec))
     out.write_text(json.dumps({"info": info, "result": res}, indent=1, default=str))
     print(report(info, res))
