@@ -11,9 +11,9 @@ kernels' intervals: busy), the idle rest, the number of kernels and of device-to
 and the kernels by total time; a busy time well under the wall time means the frame waits on
 launches and host round trips (a loop's trip count read back, say), not on the device's
 arithmetic. It also times a call of a tiny program taking the frame's arguments (the host's
-dispatch of that many buffers). Off a GPU the same table lists the host's events. The trace folder stays beside
-the JSON (``--trace-dir``) for Perfetto (ui.perfetto.dev); ``--keep-all`` keeps the profiler's
-other files (its XPlane, for TensorBoard) too.
+dispatch of that many buffers). Off a GPU the same table lists the host's events. The trace
+folder stays beside the JSON (``--trace-dir``) for Perfetto (ui.perfetto.dev); ``--keep-all``
+keeps the profiler's other files (its XPlane, for TensorBoard) too.
 """
 
 from __future__ import annotations
