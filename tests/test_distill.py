@@ -25,6 +25,9 @@ def test_the_trailing_grids_nest_and_the_config_checks_its_rounds():
         DistillConfig(teacher_steps=2, student_steps=2)
     with pytest.raises(ValueError, match="weighting"):
         DistillConfig(weighting="x0")
+    with pytest.raises(ValueError, match="prediction"):
+        DistillConfig(prediction="x0")
+    assert DistillConfig().prediction == "v_prediction"
     # truncated SNR weighs the clean-path error at least 1 (4e6 times the noise estimate's at
     # the noisiest step, SNR 2.4e-7); "snr" weighs it by SNR, the noise estimate's error
     snr = np.array([2.4e-7, 0.5, 1.0, 40.0])
@@ -37,7 +40,7 @@ def test_a_distilled_student_lowers_its_loss_and_samples_in_two_steps(tmp_path):
     cfg = tc.model_config()
     params = M.init_params(cfg, jax.random.key(0))
     sched = {"num_train_timesteps": 100, "horizon_buckets": [64]}
-    meta = {"train_config": tc.to_dict(), "schedule": sched}
+    meta = {"train_config": tc.to_dict(), "schedule": sched, "guidance": {"scale": 1.5}}
     checkpoint.save(tmp_path / "teacher", cfg, params, metadata=meta)
     problems = make_problems(0, 48, chunk=64)
     dc = DistillConfig(teacher_steps=4, student_steps=2, steps_per_round=40, batch_size=8,
@@ -49,8 +52,12 @@ def test_a_distilled_student_lowers_its_loss_and_samples_in_two_steps(tmp_path):
     planner = load_planner(tmp_path / "student")
     _, side = checkpoint.load_config(tmp_path / "student")
     assert side["metadata"]["sampler"] == {"scheduler": "ddim-trailing", "steps": 2}
+    # the student predicts v and says so; its planner samples with that schedule
+    assert side["metadata"]["schedule"]["prediction_type"] == "v_prediction"
+    assert planner.schedule.prediction_type == "v_prediction"
+    assert side["metadata"]["guidance"] == {"scale": 1.5}  # the teacher's, kept
     assert planner.horizon_buckets == (64,)
     img = np.repeat(problems["free"][:2, ..., None].astype(np.uint8) * 255, 3, axis=-1)
     res = planner.plan(img, problems["start"][:2], problems["goal"][:2], jax.random.key(1),
-                       scheduler="ddim-trailing", steps=2, num_samples=2)  # fmt: skip
+                       scheduler="ddim-trailing", steps=2, num_samples=2, guidance=0.0)  # fmt: skip
     assert res.samples.shape == (2, 2, 64, 2) and np.isfinite(np.asarray(res.samples)).all()

@@ -65,6 +65,46 @@ def test_ddim_trajectory_matches_diffusers(beta_schedule, steps, eta, rng):
         x = want
 
 
+@pytest.mark.parametrize("spacing", ["leading", "trailing"])
+def test_a_v_predicting_network_steps_as_in_diffusers(spacing, rng):
+    """A v output turned into the noise estimate (eps_from_output) gives diffusers' DDIM step
+    for prediction_type="v_prediction", the noisiest trailing step (t = 99, alpha 5e-4)
+    included."""
+    ref = DDIMScheduler(
+        num_train_timesteps=100,
+        beta_schedule="squaredcos_cap_v2",
+        clip_sample=True,
+        set_alpha_to_one=True,
+        steps_offset=0,
+        prediction_type="v_prediction",
+        timestep_spacing=spacing,
+    )
+    ref.set_timesteps(4)
+    s = S.make_ddim(100, clip_sample=True, num_inference_steps=4)
+    x = rng.normal(size=(3, 16, 2)).astype(np.float32)
+    for t in ref.timesteps:
+        v = (0.8 * rng.normal(size=x.shape)).astype(np.float32)
+        want = ref.step(torch.tensor(v), t, torch.tensor(x)).prev_sample.numpy()
+        ti = int(t)
+        eps = S.eps_from_output("v_prediction", s.alphas_cumprod[ti], jnp.asarray(x), v)
+        got = S.ddim_step(s, eps, ti, jnp.asarray(x))  # prev t: ti - 25 on either grid
+        np.testing.assert_allclose(np.asarray(got), want, rtol=1e-4, atol=1e-4)
+        x = want
+    # the three forms agree: v of (x0, eps), x0 back from v, eps from v
+    x0 = rng.uniform(-1, 1, (8, 2)).astype(np.float32)
+    n = rng.normal(size=x0.shape).astype(np.float32)
+    a = s.alphas_cumprod[40]
+    x_t = np.sqrt(a) * x0 + np.sqrt(1 - a) * n
+    v = S.v_target(a, x0, n)
+    np.testing.assert_allclose(np.asarray(S.x0_from_v(a, x_t, v)), x0, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(S.eps_from_output("v_prediction", a, x_t, v)), n,
+                               atol=1e-5)  # fmt: skip
+    assert S.eps_from_output("epsilon", a, x_t, n) is n
+    with pytest.raises(ValueError, match="prediction_type"):
+        S.eps_from_output("sample", a, x_t, n)
+    assert S.NoiseSchedule(prediction_type="v_prediction").prediction_type == "v_prediction"
+
+
 def test_add_noise_matches_diffusers(rng):
     ref = DDPMScheduler(num_train_timesteps=100, beta_schedule="squaredcos_cap_v2")
     s = S.make_ddpm(100)

@@ -46,6 +46,7 @@ from dippest_jax.diffusion.guidance import (
 from dippest_jax.diffusion.schedulers import (
     NoiseSchedule,
     SchedulerState,
+    eps_from_output,
     step_coefficients,
     x0_estimate,
 )
@@ -196,10 +197,14 @@ def _update(model_cfg, scfg, solver, sched, coef, start, goal, field, xc, eps, i
             scale=None):  # fmt: skip
     """One reverse step of one sample after the network: guidance (when on), the solver's step
     (for linear rules row ``i`` of the coefficient table ``coef``) and inpainting. xc: x [T, 2],
-    or (x, the solver's carry) for rules with a carry; eps, noise [T, 2] (noise: this step's;
-    None when the solver draws none); scale: this sample's guidance scale under
+    or (x, the solver's carry) for rules with a carry; eps, noise [T, 2] (eps: the network's
+    output, its noise estimate or, for a "v_prediction" schedule, v; noise: this step's; None
+    when the solver draws none); scale: this sample's guidance scale under
     ``guidance.spread`` (0: unguided), None without a spread."""
     x, carry = xc if solver.init is not None else (xc, None)
+    pred = scfg.schedule.prediction_type
+    if pred != "epsilon":
+        eps = eps_from_output(pred, sched.alphas_cumprod[sched.timesteps[i]], x, eps)
     if scfg.guidance.on:
         size = field.shape[:2]
         to_px = lambda n: net_to_pixels(model_cfg, n, size)
@@ -365,7 +370,9 @@ def _denoise_problem(model_cfg, scfg, sched, coef, params, loop_params, fparams,
     init = partial(_init_noise, scfg, start, goal, n_steps=n, predraw=True, sched=sched)
     x, noise = jax.vmap(lambda k, p: init(k, init_path=p))(keys, init_paths)
     noise = None if noise is None else jnp.swapaxes(noise, 0, 1)  # [steps, samples, T, 2]
-    if scfg.exec.kernels.fused_tail and not scfg.guidance.on and solver.linear:
+    # the fused tail applies the step to the noise estimate inside its kernel
+    eps_out = scfg.schedule.prediction_type == "epsilon"
+    if scfg.exec.kernels.fused_tail and not scfg.guidance.on and solver.linear and eps_out:
         step = _fused_tail_step(model_cfg, scfg, sched, coef, fparams, film, start, goal,
                                 x.shape[0], noise, local_map)  # fmt: skip
         xb = denoise_loop(step, fused.to_layout(x, fused.IN_PAD), n, unroll, first)

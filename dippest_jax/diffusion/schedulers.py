@@ -17,14 +17,17 @@ import jax.numpy as jnp
 import numpy as np
 
 BETA_SCHEDULES = ("linear", "scaled_linear", "squaredcos_cap_v2")
-PREDICTION_TYPES = ("epsilon",)
+PREDICTION_TYPES = ("epsilon", "v_prediction")
 
 
 @dataclass(frozen=True)
 class NoiseSchedule:
     """The training noise schedule a network belongs with; the defaults are the paper's
     (arXiv 2405.19232, Sec. III: Diffusion Policy's 100 squared-cosine steps, clipped x0, noise
-    prediction). Checkpoints record it (``metadata.schedule``) and the planners sample with it."""
+    prediction). Checkpoints record it (``metadata.schedule``) and the planners sample with it.
+    ``prediction_type`` "v_prediction": the network predicts v = alpha eps - sigma x0 (a
+    progressively distilled student, :mod:`dippest_jax.training.distill`); the sampler turns
+    it into the noise estimate the step rules take (:func:`eps_from_output`)."""
 
     num_train_timesteps: int = 100
     beta_schedule: str = "squaredcos_cap_v2"
@@ -44,7 +47,7 @@ class NoiseSchedule:
         if self.prediction_type not in PREDICTION_TYPES:
             raise ValueError(
                 f"prediction_type: expected one of {PREDICTION_TYPES} (noise prediction, the "
-                f"paper's), got {self.prediction_type!r}"
+                f"paper's; or v, a distilled student's), got {self.prediction_type!r}"
             )
 
     @classmethod
@@ -261,6 +264,41 @@ def add_noise(state: SchedulerState, x0, noise, t):
     """Forward process q(x_t | x_0): x0, noise [B, ...], t [B] int."""
     a = state.alphas_cumprod[t].reshape((-1,) + (1,) * (x0.ndim - 1))
     return jnp.sqrt(a) * x0 + jnp.sqrt(1.0 - a) * noise
+
+
+def _alpha_sigma(alpha_cumprod):
+    a = jnp.asarray(alpha_cumprod, jnp.float32)
+    return jnp.sqrt(a), jnp.sqrt(1.0 - a)
+
+
+def eps_from_output(prediction_type: str, alpha_cumprod, x_t, out):
+    """A network's output at x_t as the noise estimate every step rule takes: ``out`` itself
+    for "epsilon"; for "v_prediction" (v = alpha eps - sigma x0, Salimans & Ho 2022, arXiv
+    2202.00512, Sec. 4) eps = sigma x_t + alpha v, with alpha = sqrt(alpha-bar_t), sigma =
+    sqrt(1 - alpha-bar_t); the step's clean-path estimate (x_t - sigma eps) / alpha is then
+    alpha x_t - sigma v, as diffusers computes it for v."""
+    if prediction_type == "epsilon":
+        return out
+    if prediction_type != "v_prediction":
+        raise ValueError(
+            f"prediction_type: expected one of {PREDICTION_TYPES}, got {prediction_type!r}"
+        )
+    a, s = _alpha_sigma(alpha_cumprod)
+    return s * x_t + a * out.astype(jnp.float32)
+
+
+def v_target(alpha_cumprod, x0, eps):
+    """The v a v-predicting network should give at x_t = alpha x0 + sigma eps."""
+    a, s = _alpha_sigma(alpha_cumprod)
+    return a * eps - s * x0
+
+
+def x0_from_v(alpha_cumprod, x_t, v):
+    """The clean path a v estimate gives at x_t: alpha x_t - sigma v (well conditioned at every
+    timestep, where (x_t - sigma eps) / alpha divides by alpha ~ 5e-4 at the noisiest step of
+    the paper's schedule)."""
+    a, s = _alpha_sigma(alpha_cumprod)
+    return a * x_t - s * v
 
 
 def make_scheduler(kind: str, steps: int, num_train_timesteps: int = 100, **kw) -> SchedulerState:

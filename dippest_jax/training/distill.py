@@ -12,15 +12,22 @@ path x0~ that makes the student's deterministic DDIM step exact (the paper's Alg
 
 with alpha = sqrt(alpha-bar), sigma = sqrt(1 - alpha-bar) (at the end, alpha 1 and sigma 0, so
 x0~ is the teacher's result). The loss is the squared error between the student's clean-path
-estimate (from its eps) and x0~, weighted by max(SNR, 1) ("truncated SNR"; the paper's, for
-networks that predict x0 or v) or, with ``DistillConfig.weighting="snr"``, by SNR: the squared
-error of the noise estimate, the loss a noise-predicting network like DiPPeR's is trained
-with (with truncated SNR its error at the noisiest step counts 1/SNR ~ 4e6 times; neither
-gave a student better than its teacher on dipper_wave's weights: docs/speedups.md,
-"Distillation"). After the round
-the student becomes the next round's teacher. A student samples with
-``scheduler="ddim-trailing"`` and its step count, which its checkpoint records
-(``metadata.sampler``).
+estimate and x0~, weighted by max(SNR, 1) ("truncated SNR", the paper's) or, with
+``DistillConfig.weighting="snr"``, by SNR (for a noise-predicting student, the squared error
+of its noise estimate).
+
+What the student's network predicts is ``DistillConfig.prediction``: "v_prediction" (the
+default, the paper's Sec. 4: v = alpha eps - sigma x0, clean path alpha x_t - sigma v) or
+"epsilon" (DiPPeR's noise estimate, clean path (x_t - sigma eps) / alpha). At the noisiest
+step of a few-step trailing grid (t = 99, alpha ~ 5e-4) the latter multiplies the network's
+error by 1 / alpha ~ 2,000, where the first step of a 2-step student has to produce the whole
+path; the former does not. The first round's teacher is the checkpoint (its recorded
+``prediction_type``, "epsilon" for DiPPeR's); later rounds' teachers are the previous students.
+The student's checkpoint records its ``prediction_type`` in ``metadata.schedule``, and the
+sampler turns a v output into the noise estimate every step rule takes
+(:func:`dippest_jax.diffusion.schedulers.eps_from_output`). Results on the shipped weights:
+docs/speedups.md, "Distillation". A student samples with ``scheduler="ddim-trailing"`` and
+its step count, which its checkpoint records (``metadata.sampler``).
 """
 
 from __future__ import annotations
@@ -36,7 +43,12 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from dippest_jax.diffusion.schedulers import NoiseSchedule, add_noise
+from dippest_jax.diffusion.schedulers import (
+    NoiseSchedule,
+    add_noise,
+    eps_from_output,
+    x0_from_v,
+)
 from dippest_jax.diffusion.solvers import ddim_trailing, solver_state, trailing_spacing
 from dippest_jax.io import checkpoint
 from dippest_jax.model import (
@@ -50,6 +62,7 @@ from dippest_jax.training.data import make_problems
 from dippest_jax.training.train import TrainConfig, bucket_data, make_batch
 
 WEIGHTINGS = ("truncated_snr", "snr")
+PREDICTIONS = ("v_prediction", "epsilon")
 
 
 @dataclass(frozen=True)
@@ -66,8 +79,15 @@ class DistillConfig:
     seed: int = 0
     log_every: int = 100
     weighting: str = "truncated_snr"  # or "snr": the loss in the noise estimate's terms
+    # what the student's network predicts: "v_prediction" (v = alpha eps - sigma x0, the
+    # paper's choice for students) or "epsilon" (the teacher's noise estimate, DiPPeR's)
+    prediction: str = "v_prediction"
 
     def __post_init__(self):
+        if self.prediction not in PREDICTIONS:
+            raise ValueError(
+                f"prediction: expected one of {', '.join(PREDICTIONS)}, got {self.prediction!r}"
+            )
         if self.weighting not in WEIGHTINGS:
             raise ValueError(
                 f"weighting: expected one of {', '.join(WEIGHTINGS)}, got {self.weighting!r}"
@@ -113,10 +133,12 @@ def _eps(cfg: ModelConfig, params, img, s, g, x, t):
 
 
 def distill_loss(cfg, sched, ts_student, ts_teacher, student, teacher, img, s, g, path, key,
-                 clip: bool = True, weighting: str = "truncated_snr"):  # fmt: skip
+                 clip: bool = True, weighting: str = "truncated_snr",
+                 teacher_pred: str = "epsilon", student_pred: str = "epsilon"):  # fmt: skip
     """The round's loss on one batch (module docstring). ts_student [S], ts_teacher [2S]: the
     two trailing grids, descending; path [B, T, 2] pixels; weighting: "truncated_snr" or
-    "snr" (:data:`WEIGHTINGS`)."""
+    "snr" (:data:`WEIGHTINGS`); teacher_pred, student_pred: what each network's output is
+    ("epsilon" or "v_prediction", :data:`PREDICTIONS`)."""
     k_j, k_n = jax.random.split(key)
     b = path.shape[0]
     n = ts_student.shape[0]
@@ -129,16 +151,21 @@ def distill_loss(cfg, sched, ts_student, ts_teacher, student, teacher, img, s, g
     s_net, g_net = pixels_to_net(cfg, s), pixels_to_net(cfg, g)
     acp = sched.alphas_cumprod
     col = lambda v: v[:, None, None]
-    e1 = _eps(cfg, teacher, img, s_net, g_net, x_t, t)
+    a_of = lambda tt: col(acp[tt])
+    e1 = eps_from_output(teacher_pred, a_of(t), x_t, _eps(cfg, teacher, img, s_net, g_net, x_t, t))
     x_mid = _ddim_to(x_t, e1, acp, col(t), col(mid), clip)
-    e2 = _eps(cfg, teacher, img, s_net, g_net, x_mid, mid)
+    out2 = _eps(cfg, teacher, img, s_net, g_net, x_mid, mid)
+    e2 = eps_from_output(teacher_pred, a_of(mid), x_mid, out2)
     x_tgt = jax.lax.stop_gradient(_ddim_to(x_mid, e2, acp, col(mid), col(t_to), clip))
     a_t, s_t = _alpha_sigma(acp, col(t))
     a_to, s_to = _alpha_sigma(acp, col(t_to))
     ratio = s_to / s_t
     target = (x_tgt - ratio * x_t) / (a_to - ratio * a_t)
-    eps_s = _eps(cfg, student, img, s_net, g_net, x_t, t)
-    x0_s = (x_t - s_t * eps_s) / a_t
+    out_s = _eps(cfg, student, img, s_net, g_net, x_t, t)
+    if student_pred == "v_prediction":
+        x0_s = x0_from_v(a_of(t), x_t, out_s)
+    else:
+        x0_s = (x_t - s_t * out_s) / a_t
     return jnp.mean(loss_weight((a_t / s_t) ** 2, weighting) * (x0_s - target) ** 2)
 
 
@@ -148,15 +175,28 @@ def loss_weight(snr, weighting: str = "truncated_snr"):
     return snr if weighting == "snr" else jnp.maximum(snr, 1.0)
 
 
-def _make_step(cfg, sched, tc: TrainConfig, dc: DistillConfig, ts_s, ts_t, opt):
+def _make_step(cfg, sched, tc: TrainConfig, dc: DistillConfig, ts_s, ts_t, opt, teacher_pred):
     @jax.jit
     def step(student, ema, opt_state, teacher, data, key):
         k_b, key = jax.random.split(key)
         img, s, g, path, _ = make_batch(tc, data, k_b)
         loss, grads = jax.value_and_grad(
             lambda p: distill_loss(
-                cfg, sched, ts_s, ts_t, p, teacher, img, s, g, path, key, weighting=dc.weighting
-            )
+                cfg,
+                sched,
+                ts_s,
+                ts_t,
+                p,
+                teacher,
+                img,
+                s,
+                g,
+                path,
+                key,
+                weighting=dc.weighting,
+                teacher_pred=teacher_pred,
+                student_pred=dc.prediction,
+            )  # fmt: skip
         )(student)
         updates, opt_state = opt.update(grads, opt_state, student)
         student = optax.apply_updates(student, updates)
@@ -190,6 +230,7 @@ def distill(teacher_dir, out_dir, dc: DistillConfig = DistillConfig(), problems=
     sched = solver_state(ddim_trailing(), 1, n_train, sch.beta_schedule, sch.clip_sample)
     key = jax.random.key(dc.seed)
     teacher, record = params, {"config": dataclasses.asdict(dc), "rounds": []}
+    teacher_pred = sch.prediction_type
     t0 = time.perf_counter()
     for s_steps in dc.rounds:
         ts_s = jnp.asarray(trailing_spacing(n_train, s_steps))
@@ -197,7 +238,7 @@ def distill(teacher_dir, out_dir, dc: DistillConfig = DistillConfig(), problems=
         opt = optax.chain(optax.clip_by_global_norm(dc.grad_clip), optax.adam(dc.lr))
         student, ema = teacher, teacher
         opt_state = opt.init(student)
-        step = _make_step(cfg, sched, tc, dc, ts_s, ts_t, opt)
+        step = _make_step(cfg, sched, tc, dc, ts_s, ts_t, opt, teacher_pred)
         losses, log = [], []  # device scalars, read back only when logged
         order = sorted(buckets)
         for i in range(dc.steps_per_round):
@@ -212,7 +253,7 @@ def distill(teacher_dir, out_dir, dc: DistillConfig = DistillConfig(), problems=
                     progress(f"distil {2 * s_steps} -> {s_steps} steps: {i + 1}/"
                              f"{dc.steps_per_round} loss {m:.5f}")  # fmt: skip
         record["rounds"].append({"student_steps": s_steps, "log": log})
-        teacher = ema
+        teacher, teacher_pred = ema, dc.prediction
     record["wall_s"] = time.perf_counter() - t0
     record["devices"] = [d.device_kind for d in jax.devices()]
     out = Path(out_dir)
@@ -223,14 +264,20 @@ def distill(teacher_dir, out_dir, dc: DistillConfig = DistillConfig(), problems=
         weights_dtype="float16",
         metadata={
             "train_config": meta.get("train_config", tc.to_dict()),
-            "schedule": {**sch.to_record(), "horizon_buckets": list(tc.buckets)},
+            "schedule": {
+                **dataclasses.replace(sch, prediction_type=dc.prediction).to_record(),
+                "horizon_buckets": list(tc.buckets),
+            },
             "sampler": {"scheduler": "ddim-trailing", "steps": dc.rounds[-1]},
             "distilled_from": str(teacher_dir),
             "distill": record,
+            # the teacher's recommended guidance, if any (re-pick it for the student with
+            # experiments/sweep_guidance.py --record)
+            **({"guidance": meta["guidance"]} if "guidance" in meta else {}),
         },
     )
     (out / "distill.json").write_text(json.dumps(record, indent=1) + "\n")
     return record
 
 
-__all__ = ["WEIGHTINGS", "DistillConfig", "distill", "distill_loss", "loss_weight"]
+__all__ = ["PREDICTIONS", "WEIGHTINGS", "DistillConfig", "distill", "distill_loss", "loss_weight"]
