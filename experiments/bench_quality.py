@@ -144,7 +144,7 @@ def main(argv=None):
         "--methods",
         default=",".join(METHODS),
         help="comma list of " + ", ".join(METHODS) + " (or any step count: ddim3, dpm++2m-7, "
-        "ddpm50, ddim-trailing4)",
+        "ddpm50, ddim-trailing4, ddim-rho3-2: DDIM on a power grid)",
     )
     p.add_argument("--n", type=int, default=200, help="held-out problems")
     p.add_argument("--eval-batch", type=int, default=200)

@@ -8,6 +8,7 @@ import argparse
 import dataclasses
 import datetime
 import os
+import re
 import statistics
 import time
 from pathlib import Path
@@ -22,7 +23,12 @@ METHOD_RULES = ("ddim-trailing", "dpm++2m-", "ddim", "ddpm")
 
 def parse_method(name: str):
     """A method name -> (scheduler, steps): a step rule and its step count ("ddim3", "ddpm100",
-    "dpm++2m-7", "ddim-trailing4"); None for a name of another form."""
+    "dpm++2m-7", "ddim-trailing4", "ddim-rho3-2": DDIM on a power grid, rho 3, 2 steps,
+    "ddim-rho2-t90-2": the same from t = 90, rho 2); None
+    for a name of another form."""
+    m = re.fullmatch(r"(ddim-rho(\d+(?:\.\d+)?)(?:-t\d+)?)-(\d+)", name)
+    if m and float(m.group(2)) >= 1 and int(m.group(3)) >= 1:
+        return m.group(1), int(m.group(3))
     for prefix in METHOD_RULES:
         rest = name[len(prefix) :]
         if name.startswith(prefix) and rest.isdigit() and int(rest) >= 1:

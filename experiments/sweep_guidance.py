@@ -4,7 +4,8 @@
 
 Plans ``--n`` problems of ``--seed`` (default 3,000,000: neither a training seed nor the
 held-out seed 10**6 of ``eval_global.py``, so a scale picked here is not picked on the figures
-reported), drawn at the network's own map size, with DDIM-10 (``--steps``) and inpainting, once
+reported), drawn at the network's own map size, with DDIM-10 (``--steps``; ``--scheduler``
+another rule, e.g. ``ddim-trailing`` for a distilled student) and inpainting, once
 for every guidance scale (:mod:`dippest_jax.diffusion.guidance`, its other settings at their
 defaults) and every ``--samples`` count, with the same noise; ``--routes`` also sweeps the
 weight of the route valley (``GuidanceConfig.route``, networks with propagated fields) and
@@ -106,6 +107,10 @@ def main(argv=None):
         "--steps", type=int, default=10, help="DDIM steps a plan (10; the guidance that suits "
         "a few-step sampler differs: e.g. 2)"
     )  # fmt: skip
+    p.add_argument(
+        "--scheduler", default="ddim", help="the step rule (dippest_jax.diffusion.solvers.SOLVERS;"
+        " ddim-trailing for a distilled student)"
+    )  # fmt: skip
     p.add_argument("--n", type=int, default=200, help="validation problems")
     p.add_argument("--seed", type=int, default=3_000_000, help="validation generator seed")
     p.add_argument("--out", default="out/sweep_guidance", help="folder for sweep.json, sweep.md")
@@ -141,6 +146,10 @@ def main(argv=None):
         p.error(f"--steps: expected a count >= 1, got {args.steps}")
     if args.n < 1:
         p.error(f"--n: expected at least 1 problem, got {args.n}")
+    from dippest_jax.diffusion.solvers import SOLVERS
+
+    if args.scheduler not in SOLVERS:
+        p.error(f"--scheduler: expected one of {', '.join(SOLVERS)}, got {args.scheduler!r}")
 
     from dippest_jax.diffusion.guidance import GuidanceConfig
     from dippest_jax.planning.planner import load_planner
@@ -185,7 +194,8 @@ def main(argv=None):
                     iters=iters,
                     sigmas=tuple(args.sigmas),
                 )
-                r = evaluate(planner, probs, num_samples=ns, guidance=guide, steps=args.steps)
+                r = evaluate(planner, probs, num_samples=ns, guidance=guide, steps=args.steps,
+                             scheduler=args.scheduler)  # fmt: skip
                 v = r["valid"]
                 row = dict(
                     checkpoint=ck,
@@ -215,13 +225,14 @@ def main(argv=None):
     meta = dict(
         n=args.n,
         seed=args.seed,
-        scheduler=f"ddim-{args.steps}",
+        scheduler=f"{args.scheduler}-{args.steps}",
         inpaint=True,
         sigmas=list(args.sigmas),
     )
     (out / "sweep.json").write_text(json.dumps(dict(**meta, rows=rows), indent=1))
     lines = [
-        f"Seed {args.seed}, {args.n} problems, DDIM-{args.steps} with inpainting, obstacle cost "
+        f"Seed {args.seed}, {args.n} problems, {args.scheduler}-{args.steps} with inpainting, "
+        "obstacle cost "
         f"blurred at {', '.join(f'{x:g}' for x in args.sigmas)} px.",
         "",
         "| checkpoint | samples | scale | route | progress | cap | route noise | noise cells "

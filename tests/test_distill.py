@@ -19,6 +19,23 @@ def test_the_trailing_grids_nest_and_the_config_checks_its_rounds():
         big, small = trailing_spacing(100, 2 * s), trailing_spacing(100, s)
         np.testing.assert_array_equal(big[::2], small)
     assert DistillConfig(teacher_steps=16, student_steps=2).rounds == (8, 4, 2)
+    # power grids nest too and put the last step nearer the clean end
+    dc = DistillConfig(teacher_steps=8, grid_rho=3.0)
+    assert dc.scheduler == "ddim-rho3"
+    for s in (2, 4):
+        np.testing.assert_array_equal(dc.grid(100, 2 * s)[::2], dc.grid(100, s))
+    np.testing.assert_array_equal(dc.grid(100, 2), [99, 12])
+    np.testing.assert_array_equal(DistillConfig().grid(100, 2), trailing_spacing(100, 2))
+    late = DistillConfig(teacher_steps=8, grid_rho=2.0, grid_start=90)
+    assert late.scheduler == "ddim-rho2-t90"
+    np.testing.assert_array_equal(late.grid(100, 8), [90, 69, 51, 35, 22, 13, 6, 1])
+    np.testing.assert_array_equal(late.grid(100, 8)[::4], late.grid(100, 2))
+    with pytest.raises(ValueError, match="grid_rho"):
+        DistillConfig(grid_rho=0.5)
+    with pytest.raises(ValueError, match="grid_start"):
+        DistillConfig(grid_start=-1)
+    with pytest.raises(ValueError, match="repeat timesteps"):
+        DistillConfig(teacher_steps=64, grid_rho=3.0).grid(100, 64)
     with pytest.raises(ValueError, match="student_steps"):
         DistillConfig(teacher_steps=12, student_steps=2)
     with pytest.raises(ValueError, match="teacher_steps"):

@@ -154,7 +154,9 @@ def test_the_benchmarks_take_any_step_count_of_their_rules():
     assert parse_method("ddim3") == ("ddim", 3) and parse_method("ddpm50") == ("ddpm", 50)
     assert parse_method("dpm++2m-7") == ("dpm++2m", 7)
     assert parse_method("ddim-trailing4") == ("ddim-trailing", 4)
-    for bad in ("ddim0", "ddim", "euler5", "ddim-3", "dpm++2m5"):
+    assert parse_method("ddim-rho3-2") == ("ddim-rho3", 2)
+    assert parse_method("ddim-rho2-t90-2") == ("ddim-rho2-t90", 2)
+    for bad in ("ddim0", "ddim", "euler5", "ddim-3", "dpm++2m5", "ddim-rho0.5-2", "ddim-rho3"):
         assert parse_method(bad) is None, bad
 
 

@@ -60,6 +60,15 @@ def test_ddpm_and_ddim_are_instances_of_the_interface():
     assert get_solver("ddim", 0.5).draws_noise and not get_solver("ddim").draws_noise
     with pytest.raises(ValueError, match="scheduler"):
         get_solver("euler")
+    # DDIM on a power grid by name: the same DDIM step, its timesteps denser near the end
+    rho = get_solver("ddim-rho3")
+    assert rho.name == "ddim-rho3" and rho.linear
+    np.testing.assert_array_equal(np.asarray(solver_state(rho, 4).timesteps), [99, 42, 12, 2])
+    late = get_solver("ddim-rho2-t90")
+    np.testing.assert_array_equal(np.asarray(solver_state(late, 2).timesteps), [90, 22])
+    for bad in ("ddim-rho0.5", "ddim-rhox", "ddim-rho2-t0", "ddim-rho2-t"):
+        with pytest.raises(ValueError, match="ddim-rho"):
+            get_solver(bad)
     with pytest.raises(ValueError, match="step function or a table"):
         Solver("empty")
 

@@ -16,6 +16,7 @@ example.
 
 from __future__ import annotations
 
+import re
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -43,6 +44,36 @@ def trailing_spacing(num_train_timesteps: int, steps: int) -> np.ndarray:
     distillation needs (:mod:`dippest_jax.training.distill`)."""
     t = np.arange(num_train_timesteps, 0, -num_train_timesteps / steps).round() - 1
     return t.astype(np.int32)
+
+
+def power_spacing(rho: float, start: int | None = None) -> Callable[[int, int], np.ndarray]:
+    """A spacing dense near the end: t_i = round(t0 (1 - i / steps) ** rho), i = 0 .. steps - 1,
+    t0 = ``start`` (default N - 1). rho = 1 and t0 = N - 1: about "trailing"; rho > 1 moves the
+    steps towards the clean end, as Karras et al.'s rho spacing (arXiv 2206.00364, Eq. 5); a
+    t0 below N - 1 takes the initial noise as x at t0, as diffusers' "leading" grids do (DDIM-10
+    starts at t = 90), which spares the first step the clean-path estimate's 1 / sqrt(alpha-bar)
+    ~ 2,000 at t = 99. The grids nest as the trailing ones do (steps / 2's timesteps are every
+    other one of steps'), so progressive distillation can use them (``DistillConfig.grid_rho``,
+    ``grid_start``)."""
+    if not (isinstance(rho, int | float) and np.isfinite(rho) and rho >= 1):
+        raise ValueError(f"rho: expected a number >= 1, got {rho!r}")
+    if start is not None and not (isinstance(start, int) and start >= 1):
+        raise ValueError(f"start: expected a timestep >= 1, got {start!r}")
+
+    def spacing(num_train_timesteps: int, steps: int) -> np.ndarray:
+        t0 = num_train_timesteps - 1 if start is None else start
+        if t0 >= num_train_timesteps:
+            raise ValueError(f"start: expected a timestep < {num_train_timesteps}, got {t0}")
+        u = np.arange(steps) / steps
+        t = np.round(t0 * (1.0 - u) ** rho).astype(np.int32)
+        if steps > 1 and np.any(np.diff(t) >= 0):
+            raise ValueError(
+                f"steps: {steps} steps with rho {rho:g} repeat timesteps ({t.tolist()}); "
+                "expected fewer steps or a smaller rho"
+            )
+        return t
+
+    return spacing
 
 
 def next_timesteps(ts):
@@ -102,10 +133,10 @@ def ddpm() -> Solver:
     )
 
 
-def ddim(eta: float = 0.0, spacing=leading_spacing) -> Solver:
+def ddim(eta: float = 0.0, spacing=leading_spacing, name: str | None = None) -> Solver:
     """DDIM (``eta`` > 0 adds noise), diffusers' ``DDIMScheduler``; each step goes to the next
     of ``spacing``'s timesteps (the end after the last)."""
-    name = "ddim" + ("" if spacing is leading_spacing else "-trailing")
+    name = name or "ddim" + ("" if spacing is leading_spacing else "-trailing")
     return Solver(
         name if eta == 0 else f"{name}-eta{eta:g}",
         spacing,
@@ -117,6 +148,17 @@ def ddim(eta: float = 0.0, spacing=leading_spacing) -> Solver:
 def ddim_trailing() -> Solver:
     """DDIM on "trailing" timesteps: what progressively distilled students sample with."""
     return ddim(0.0, trailing_spacing)
+
+
+def ddim_power(rho: float, start: int | None = None) -> Solver:
+    """DDIM on :func:`power_spacing` timesteps, named "ddim-rho<rho>" or, with ``start``,
+    "ddim-rho<rho>-t<start>" (e.g. "ddim-rho3", "ddim-rho2-t90"): what a student distilled with
+    ``DistillConfig(grid_rho=rho, grid_start=start)`` samples with."""
+    name = f"ddim-rho{rho:g}" + ("" if start is None else f"-t{start}")
+    return ddim(0.0, power_spacing(rho, start), name=name)
+
+
+POWER_NAME = re.compile(r"ddim-rho(\d+(?:\.\d+)?)(?:-t(\d+))?")
 
 
 def _alpha_sigma(sig):
@@ -174,15 +216,20 @@ SOLVERS = {
 
 
 def get_solver(scheduler: str | Solver, eta: float = 0.0) -> Solver:
-    """A :class:`Solver` from a name ("ddpm", "ddim", "dpm++2m") or itself."""
+    """A :class:`Solver` from a name ("ddpm", "ddim", "ddim-trailing", "dpm++2m", "ddim-rho3")
+    or itself."""
     if isinstance(scheduler, Solver):
         return scheduler
     if scheduler == "ddim":
         return ddim(eta)
     if scheduler in SOLVERS:
         return SOLVERS[scheduler]()
+    m = POWER_NAME.fullmatch(scheduler) if isinstance(scheduler, str) else None
+    if m and float(m.group(1)) >= 1 and (m.group(2) is None or int(m.group(2)) >= 1):
+        return ddim_power(float(m.group(1)), None if m.group(2) is None else int(m.group(2)))
     raise ValueError(
-        f"scheduler: expected one of {tuple(SOLVERS)} or a dippest_jax.diffusion.solvers.Solver, "
+        f"scheduler: expected one of {tuple(SOLVERS)}, 'ddim-rho<rho >= 1>[-t<start>]' (e.g. "
+        f"'ddim-rho3', 'ddim-rho2-t90') or a dippest_jax.diffusion.solvers.Solver, "
         f"got {scheduler!r}"
     )
 
@@ -218,6 +265,8 @@ def solver_state(
 __all__ = [
     "SOLVERS",
     "Solver",
+    "ddim_power",
+    "power_spacing",
     "ddim",
     "ddpm",
     "dpm_solver_pp_2m",

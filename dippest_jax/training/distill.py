@@ -4,17 +4,20 @@
 Each round halves the number of DDIM steps: the student (initialised from the teacher) learns
 to land, in one DDIM step from a timestep of its S-step grid, where two DDIM steps of the
 teacher (its 2S-step grid) land from the same noisy path. The grids are diffusers' "trailing"
-spacing, which nests (S's timesteps are every other one of 2S's), so the teacher's two steps
+spacing (or, with ``DistillConfig.grid_rho`` > 1, a power spacing denser near the clean end),
+which nests (S's timesteps are every other one of 2S's), so the teacher's two steps
 go t -> mid -> t', and the student's one step t -> t' (t' < 0: the end). The target is the clean
 path x0~ that makes the student's deterministic DDIM step exact (the paper's Algorithm 2):
 
     x0~ = (x_t' - (sigma_t' / sigma_t) x_t) / (alpha_t' - (sigma_t' / sigma_t) alpha_t)
 
 with alpha = sqrt(alpha-bar), sigma = sqrt(1 - alpha-bar) (at the end, alpha 1 and sigma 0, so
-x0~ is the teacher's result). The loss is the squared error between the student's clean-path
-estimate and x0~, weighted by max(SNR, 1) ("truncated SNR", the paper's) or, with
-``DistillConfig.weighting="snr"``, by SNR (for a noise-predicting student, the squared error
-of its noise estimate).
+x0~ is the teacher's result). On a grid that starts below the schedule's last timestep
+(``DistillConfig.grid_start``) the first step's x_t is the pure noise the sampler starts from,
+so the student learns where the teacher's two steps take that noise. The loss is the squared
+error between the student's clean-path estimate and x0~, weighted by max(SNR, 1) ("truncated
+SNR", the paper's) or, with ``DistillConfig.weighting="snr"``, by SNR (for a noise-predicting
+student, the squared error of its noise estimate).
 
 What the student's network predicts is ``DistillConfig.prediction``: "v_prediction" (the
 default, the paper's Sec. 4: v = alpha eps - sigma x0, clean path alpha x_t - sigma v) or
@@ -26,8 +29,8 @@ path; the former does not. The first round's teacher is the checkpoint (its reco
 The student's checkpoint records its ``prediction_type`` in ``metadata.schedule``, and the
 sampler turns a v output into the noise estimate every step rule takes
 (:func:`dippest_jax.diffusion.schedulers.eps_from_output`). Results on the shipped weights:
-docs/speedups.md, "Distillation". A student samples with ``scheduler="ddim-trailing"`` and
-its step count, which its checkpoint records (``metadata.sampler``).
+docs/speedups.md, "Distillation". A student samples with ``scheduler="ddim-trailing"`` (or
+"ddim-rho<grid_rho>") and its step count, which its checkpoint records (``metadata.sampler``).
 """
 
 from __future__ import annotations
@@ -49,7 +52,7 @@ from dippest_jax.diffusion.schedulers import (
     eps_from_output,
     x0_from_v,
 )
-from dippest_jax.diffusion.solvers import ddim_trailing, solver_state, trailing_spacing
+from dippest_jax.diffusion.solvers import ddim_trailing, get_solver, solver_state
 from dippest_jax.io import checkpoint
 from dippest_jax.model import (
     ModelConfig,
@@ -82,8 +85,21 @@ class DistillConfig:
     # what the student's network predicts: "v_prediction" (v = alpha eps - sigma x0, the
     # paper's choice for students) or "epsilon" (the teacher's noise estimate, DiPPeR's)
     prediction: str = "v_prediction"
+    # the grids' spacing: 1 = diffusers' "trailing" (the paper's even grids); rho > 1 = DDIM
+    # on power_spacing(rho) (dippest_jax.diffusion.solvers), whose last step starts nearer the
+    # clean path (2 steps, rho 3: timesteps 99 and 12, against 99 and 49; with grid_start 90
+    # and rho 2: 90 and 22)
+    grid_rho: float = 1.0
+    # the grids' first timestep (0: the schedule's last, N - 1); below N - 1 the initial noise
+    # is taken as x at it, as diffusers' leading grids do (power_spacing's start)
+    grid_start: int = 0
 
     def __post_init__(self):
+        if not (isinstance(self.grid_rho, int | float) and 1 <= self.grid_rho < float("inf")):
+            raise ValueError(f"grid_rho: expected a number >= 1, got {self.grid_rho!r}")
+        if not (isinstance(self.grid_start, int) and self.grid_start >= 0):
+            raise ValueError(f"grid_start: expected a timestep >= 0 (0: the last), got "
+                             f"{self.grid_start!r}")  # fmt: skip
         if self.prediction not in PREDICTIONS:
             raise ValueError(
                 f"prediction: expected one of {', '.join(PREDICTIONS)}, got {self.prediction!r}"
@@ -100,6 +116,18 @@ class DistillConfig:
             raise ValueError(
                 f"student_steps: expected teacher_steps / 2^k, got {s} for teacher_steps {t}"
             )
+
+    @property
+    def scheduler(self) -> str:
+        """The student's step rule: "ddim-trailing", or "ddim-rho<grid_rho>[-t<grid_start>]"."""
+        if self.grid_rho == 1 and not self.grid_start:
+            return "ddim-trailing"
+        return f"ddim-rho{self.grid_rho:g}" + (f"-t{self.grid_start}" if self.grid_start else "")
+
+    def grid(self, num_train_timesteps: int, steps: int) -> np.ndarray:
+        """The descending timesteps of a ``steps``-step grid (nested: ``grid(n, s)`` is every
+        other one of ``grid(n, 2 s)``)."""
+        return get_solver(self.scheduler).spacing(num_train_timesteps, steps)
 
     @property
     def rounds(self) -> tuple[int, ...]:
@@ -147,7 +175,12 @@ def distill_loss(cfg, sched, ts_student, ts_teacher, student, teacher, img, s, g
     t = ts_student[j]
     mid = ts_teacher[2 * j + 1]
     t_to = jnp.where(j + 1 < n, ts_student[jnp.minimum(j + 1, n - 1)], -1)
-    x_t = add_noise(sched, x0, jax.random.normal(k_n, x0.shape), t)
+    noise = jax.random.normal(k_n, x0.shape)
+    x_t = add_noise(sched, x0, noise, t)
+    # a grid that starts below the schedule's last timestep takes the initial noise as x at its
+    # first timestep (DistillConfig.grid_start): the first step learns from that, as it samples
+    late = ts_student[0] < sched.alphas_cumprod.shape[0] - 1
+    x_t = jnp.where(((j == 0) & late)[:, None, None], noise, x_t)
     s_net, g_net = pixels_to_net(cfg, s), pixels_to_net(cfg, g)
     acp = sched.alphas_cumprod
     col = lambda v: v[:, None, None]
@@ -210,7 +243,7 @@ def distill(teacher_dir, out_dir, dc: DistillConfig = DistillConfig(), problems=
             progress=print) -> dict:  # fmt: skip
     """Distil the checkpoint ``teacher_dir`` round by round (:attr:`DistillConfig.rounds`) and
     write the last student to ``out_dir`` (float16, metadata with the schedule, the sampler
-    ``{"scheduler": "ddim-trailing", "steps": S}`` and every round's losses). ``problems``:
+    ``{"scheduler": dc.scheduler, "steps": S}`` and every round's losses). ``problems``:
     training problems (default: ``make_problems(dc.data_seed, dc.n_train)`` at the teacher's
     recorded map size and clearance). Returns the record written to ``distill.json``."""
     cfg, params = checkpoint.load(teacher_dir)
@@ -231,10 +264,10 @@ def distill(teacher_dir, out_dir, dc: DistillConfig = DistillConfig(), problems=
     key = jax.random.key(dc.seed)
     teacher, record = params, {"config": dataclasses.asdict(dc), "rounds": []}
     teacher_pred = sch.prediction_type
+    grids = {s: dc.grid(n_train, s) for s in (dc.teacher_steps, *dc.rounds)}  # checked early
     t0 = time.perf_counter()
     for s_steps in dc.rounds:
-        ts_s = jnp.asarray(trailing_spacing(n_train, s_steps))
-        ts_t = jnp.asarray(trailing_spacing(n_train, 2 * s_steps))
+        ts_s, ts_t = jnp.asarray(grids[s_steps]), jnp.asarray(grids[2 * s_steps])
         opt = optax.chain(optax.clip_by_global_norm(dc.grad_clip), optax.adam(dc.lr))
         student, ema = teacher, teacher
         opt_state = opt.init(student)
@@ -268,7 +301,7 @@ def distill(teacher_dir, out_dir, dc: DistillConfig = DistillConfig(), problems=
                 **dataclasses.replace(sch, prediction_type=dc.prediction).to_record(),
                 "horizon_buckets": list(tc.buckets),
             },
-            "sampler": {"scheduler": "ddim-trailing", "steps": dc.rounds[-1]},
+            "sampler": {"scheduler": dc.scheduler, "steps": dc.rounds[-1]},
             "distilled_from": str(teacher_dir),
             "distill": record,
             # the teacher's recommended guidance, if any (re-pick it for the student with
