@@ -357,8 +357,10 @@ def test_the_planner_samples_with_the_checkpoints_noise_schedule(tiny, example, 
     same = Planner(cfg, params, "x", (16,), NoiseSchedule(50, "linear"))
     np.testing.assert_array_equal(plan(own), plan(same))
     assert not np.allclose(plan(own), plan(paper))
+    v = load_planner(tmp_path / "own", schedule={"prediction_type": "v_prediction"})
+    assert v.schedule.prediction_type == "v_prediction"  # a v-predicting student's
     with pytest.raises(ValueError, match="prediction_type"):
-        load_planner(tmp_path / "own", schedule={"prediction_type": "v_prediction"})
+        load_planner(tmp_path / "own", schedule={"prediction_type": "sample"})
     with pytest.raises(ValueError, match="beta_schedule"):
         NoiseSchedule(beta_schedule="cosine")
 
